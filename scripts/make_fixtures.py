@@ -1,0 +1,634 @@
+#!/usr/bin/env python3
+"""Generate golden trajectory fixtures for pgrl from the real Gymnasium.
+
+Drives Gymnasium's CartPole-v1 and Acrobot-v1 (the pinned versions in
+scripts/requirements.txt) and writes
+
+    tests/fixtures/cartpole.json
+    tests/fixtures/acrobot.json
+    tests/fixtures/numpy_f32_trig.json   (auxiliary, see below)
+
+relative to the repository root (computed from this file's location).
+
+How to run (from the repository root):
+
+    python -m venv .venv && .venv/bin/pip install -r scripts/requirements.txt \
+        && .venv/bin/python scripts/make_fixtures.py
+
+(any venv location works, e.g. /tmp/fixvenv instead of .venv).
+
+Everything is deterministic: environment resets use fixed seeds, actions and
+random states come from numpy Generators with fixed seeds. Re-running with the
+same pinned versions on the same kind of machine reproduces the files byte for
+byte.
+
+File format (cartpole.json / acrobot.json):
+
+    {
+      "gymnasium_version": "1.4.0",
+      "numpy_version": "...",
+      "env_id": "CartPole-v1" | "Acrobot-v1",
+      "max_episode_steps": 500,
+      "episodes": [
+        {"description": str,
+         "initial_state": [f64...],        # env.unwrapped.state after reset / after setting it
+         "initial_observation": [float...],
+         "steps": [{"action": int, "state": [f64...], "observation": [float...],
+                    "reward": float, "terminated": bool, "truncated": bool}]}
+      ],
+      "one_step": [
+        {"state": [f64...], "action": int, "next_state": [f64...],
+         "observation": [float...], "reward": float, "terminated": bool}
+      ]
+    }
+
+Episodes are produced through gymnasium.make(...) (so with the TimeLimit
+wrapper, 500 steps); one_step entries call env.unwrapped.step directly.
+All floats are Python floats serialised with repr (json.dumps), i.e. the exact
+float64 value round-trips. Observations are float32 in Gymnasium; they are
+widened exactly to float64.
+
+Notes for consumers:
+* CartPole reset() draws a float64 state (not cast to float32); the
+  observation is that state cast to float32.
+* Acrobot reset() casts the drawn state to float32 and stores the float32
+  array as env.state. The reset observation is therefore computed with
+  numpy's *float32* cos/sin (numpy's own SIMD Cody-Waite + polynomial
+  implementation on AVX2/FMA3 machines), which is not bit-identical to
+  libm cosf/sinf nor to (cos(f64) as f32) in a small fraction of cases.
+  numpy_f32_trig.json records numpy's float32 cos/sin on sample inputs in
+  the reset range so that a port of that algorithm can be checked. All
+  states after a step are float64 and observations after a step are
+  float32(cos/sin computed in float64), which matches libm.
+* Acrobot's _dsdt uses `**2` on numpy float64 scalars, which calls C pow(),
+  and glibc pow(x, 2.0) differs from x*x in ~0.1% of inputs.
+"""
+
+import json
+import math
+import os
+import sys
+import warnings
+
+import numpy as np
+
+import gymnasium as gym
+from gymnasium.envs.classic_control import acrobot as acrobot_mod
+
+warnings.filterwarnings("ignore")
+gym.logger.min_level = 50  # silence gymnasium's logger (step after terminated etc.)
+
+REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+FIXTURE_DIR = os.path.join(REPO_ROOT, "tests", "fixtures")
+
+MAX_EPISODE_STEPS = 500
+
+
+# ----------------------------------------------------------------------------
+# helpers
+# ----------------------------------------------------------------------------
+def f64list(a):
+    """float64 list from a state array (float32 or float64), exact."""
+    return [float(v) for v in np.asarray(a).tolist()]
+
+
+def obslist(obs):
+    """Observation (np.float32 array) -> list of exact Python floats."""
+    obs = np.asarray(obs)
+    assert obs.dtype == np.float32, obs.dtype
+    return [float(v) for v in obs]
+
+
+def set_state(env, state):
+    env.unwrapped.state = np.array(state, dtype=np.float64)
+
+
+def check_finite(xs):
+    for v in xs:
+        assert math.isfinite(v), xs
+
+
+# ----------------------------------------------------------------------------
+# episode runner (through the TimeLimit-wrapped env)
+# ----------------------------------------------------------------------------
+def run_episode(env, description, seed, policy, initial_state=None,
+                initial_obs_fn=None, extra_after_done=0, extra_after_trunc=0,
+                max_len=10_000, post_policy=None):
+    """Run one episode.
+
+    policy(step_index, unwrapped_state) -> action (int)
+    Stops when terminated or truncated, then continues extra_after_done more
+    steps if it was terminated (or extra_after_trunc if truncated), using
+    post_policy (if given) instead of policy for those extra steps.
+    """
+    obs, _ = env.reset(seed=seed)
+    if initial_state is not None:
+        set_state(env, initial_state)
+        obs = initial_obs_fn(env)
+    init_state = f64list(env.unwrapped.state)
+    init_obs = obslist(obs)
+    steps = []
+    done_at = None
+    extra = 0
+    i = 0
+    while i < max_len:
+        pol = post_policy if (done_at is not None and post_policy is not None) else policy
+        a = int(pol(i, np.array(env.unwrapped.state, dtype=np.float64)))
+        obs, reward, terminated, truncated, _ = env.step(a)
+        st = f64list(env.unwrapped.state)
+        check_finite(st)
+        steps.append({
+            "action": a,
+            "state": st,
+            "observation": obslist(obs),
+            "reward": float(reward),
+            "terminated": bool(terminated),
+            "truncated": bool(truncated),
+        })
+        i += 1
+        if done_at is None and (terminated or truncated):
+            done_at = i
+            extra = extra_after_done if terminated else extra_after_trunc
+        if done_at is not None and i >= done_at + extra:
+            break
+    first_term = next((j for j, x in enumerate(steps) if x["terminated"]), None)
+    first_trunc = next((j for j, x in enumerate(steps) if x["truncated"]), None)
+    outcome = [f"{len(steps)} steps"]
+    if first_term is not None:
+        outcome.append(f"first terminated at step {first_term + 1}")
+        n_back = sum(1 for j in range(first_term + 1, len(steps))
+                     if not steps[j]["terminated"] and steps[j - 1]["terminated"])
+        if n_back:
+            outcome.append(f"back to non-terminal {n_back} time(s) after that")
+    if first_trunc is not None:
+        outcome.append(f"truncated from step {first_trunc + 1}")
+    return {
+        "description": description + " [" + "; ".join(outcome) + "]",
+        "initial_state": init_state,
+        "initial_observation": init_obs,
+        "steps": steps,
+    }
+
+
+def random_policy(seed, n_actions):
+    rng = np.random.default_rng(seed)
+    return lambda i, s: int(rng.integers(0, n_actions))
+
+
+def scripted_policy(actions, then=None):
+    """Fixed action list; after it, `then` policy (or repeat last)."""
+    def pol(i, s):
+        if i < len(actions):
+            return actions[i]
+        if then is not None:
+            return then(i, s)
+        return actions[-1]
+    return pol
+
+
+# ----------------------------------------------------------------------------
+# CartPole
+# ----------------------------------------------------------------------------
+CP_THETA = 12 * 2 * math.pi / 360  # same expression as gymnasium
+CP_X = 2.4
+
+
+def cp_obs_from_state(env):
+    return np.array(env.unwrapped.state, dtype=np.float32)
+
+
+def cp_balance(i, s):
+    x, x_dot, theta, theta_dot = s
+    return 1 if theta + 0.3 * theta_dot + 0.05 * x + 0.2 * x_dot > 0 else 0
+
+
+def make_cartpole():
+    env = gym.make("CartPole-v1")
+    assert env.spec.max_episode_steps == MAX_EPISODE_STEPS
+    episodes = []
+
+    # 1) random actions from reset(seed=k)
+    for k in range(15):
+        episodes.append(run_episode(
+            env, f"reset seed {k}, uniformly random actions (rng seed {1000 + k}) until done",
+            k, random_policy(1000 + k, 2)))
+
+    # 2) balancing controller, truncated at 500 (two with 3 extra steps)
+    for j, k in enumerate(range(100, 108)):
+        extra = 3 if j in (0, 1) else 0
+        d = f"reset seed {k}, balancing controller, truncated at step 500"
+        if extra:
+            d += f", then {extra} extra steps after truncation"
+        episodes.append(run_episode(env, d, k, cp_balance, extra_after_trunc=extra))
+
+    # 3) stepping after termination
+    for k, extra in [(20, 10), (21, 20), (22, 30)]:
+        episodes.append(run_episode(
+            env, f"reset seed {k}, random actions (rng seed {2000 + k}), then {extra} more random steps after termination",
+            k, random_policy(2000 + k, 2), extra_after_done=extra))
+    episodes.append(run_episode(
+        env, "set state [2.395, 0.3, 0, 0], push left (action 0) for 40 steps: "
+             "terminated (x>2.4), comes back inside (reward 1, terminated False), then terminated again on theta",
+        30, lambda i, s: 0, initial_state=[2.395, 0.3, 0.0, 0.0],
+        initial_obs_fn=cp_obs_from_state, extra_after_done=39))
+    # back and forth across the right edge: right, left x5, right x6, left...
+    episodes.append(run_episode(
+        env, "set state [2.395, 0.3, 0, 0], actions 0,0,0,1,1,1 repeated for 40 steps: back and forth "
+             "across x=2.4, terminated -> not terminated -> terminated several times",
+        31, scripted_policy(([0, 0, 0, 1, 1, 1] * 7)[:40]),
+        initial_state=[2.395, 0.3, 0.0, 0.0], initial_obs_fn=cp_obs_from_state,
+        extra_after_done=39))
+    episodes.append(run_episode(
+        env, "set state [-2.39, -0.4, 0.05, 0.1], random actions (rng seed 3032) then 25 steps after termination",
+        32, random_policy(3032, 2), initial_state=[-2.39, -0.4, 0.05, 0.1],
+        initial_obs_fn=cp_obs_from_state, extra_after_done=25))
+
+    # 4) set states near the thresholds
+    near = [
+        ([2.39, 0.5, 0.0, 0.0], "x near +2.4 moving right"),
+        ([-2.39, -0.5, 0.0, 0.0], "x near -2.4 moving left"),
+        ([0.0, 0.0, 0.2094, 0.1], "theta near +threshold rotating away"),
+        ([0.0, 0.0, -0.2094, -0.1], "theta near -threshold rotating away"),
+        ([0.1, 0.0, 0.2, 0.0], "theta 0.2, controller"),
+        ([2.3, 0.0, 0.0, 0.0], "x 2.3 at rest, controller"),
+        ([0.0, 0.0, CP_THETA, 0.0], "theta exactly at threshold, at rest"),
+        ([CP_X, 0.0, 0.0, 0.0], "x exactly 2.4 at rest"),
+    ]
+    for n, (st, what) in enumerate(near):
+        pol = cp_balance if "controller" in what else random_policy(4000 + n, 2)
+        episodes.append(run_episode(
+            env, f"set state {st} ({what}), " +
+                 ("balancing controller" if pol is cp_balance else f"random actions (rng seed {4000 + n})") +
+                 ", until done (5 extra steps if terminated)",
+            40 + n, pol, initial_state=st, initial_obs_fn=cp_obs_from_state,
+            extra_after_done=5))
+
+    # one_step list (unwrapped)
+    u = gym.make("CartPole-v1").unwrapped
+    rng = np.random.default_rng(12345)
+    one = []
+
+    def do_one(state, action):
+        u.reset(seed=0)
+        state = np.array(state, dtype=np.float64)
+        u.state = state.copy()
+        obs, reward, terminated, truncated, _ = u.step(int(action))
+        assert truncated is False
+        one.append({
+            "state": f64list(state),
+            "action": int(action),
+            "next_state": f64list(u.state),
+            "observation": obslist(obs),
+            "reward": float(reward),
+            "terminated": bool(terminated),
+        })
+
+    for _ in range(1900):
+        s = [rng.uniform(-2.4, 2.4), rng.uniform(-3, 3),
+             rng.uniform(-0.25, 0.25), rng.uniform(-3.5, 3.5)]
+        do_one(s, rng.integers(0, 2))
+    # exact thresholds: with x_dot = 0 the next x equals x exactly, with
+    # theta_dot = 0 the next theta equals theta exactly.
+    xs = []
+    for xv in (CP_X, -CP_X):
+        xs += [xv, float(np.nextafter(xv, np.inf)), float(np.nextafter(xv, -np.inf))]
+    ths = []
+    for tv in (CP_THETA, -CP_THETA):
+        ths += [tv, float(np.nextafter(tv, np.inf)), float(np.nextafter(tv, -np.inf))]
+    for xv in xs:
+        for a in (0, 1):
+            do_one([xv, 0.0, float(rng.uniform(-0.1, 0.1)), float(rng.uniform(-1, 1))], a)
+            do_one([xv, 0.0, 0.0, 0.0], a)
+    for tv in ths:
+        for a in (0, 1):
+            do_one([float(rng.uniform(-1, 1)), float(rng.uniform(-1, 1)), tv, 0.0], a)
+            do_one([0.0, 0.0, tv, 0.0], a)
+    for xv in xs:
+        for tv in ths:
+            do_one([xv, 0.0, tv, 0.0], int(rng.integers(0, 2)))
+    # crossing the threshold from inside by one step
+    for _ in range(20):
+        do_one([2.39, rng.uniform(0.0, 1.0), rng.uniform(-0.2, 0.2), rng.uniform(-1, 1)],
+               rng.integers(0, 2))
+        do_one([rng.uniform(-1, 1), rng.uniform(-1, 1), 0.205, rng.uniform(0.0, 0.5)],
+               rng.integers(0, 2))
+
+    return {
+        "gymnasium_version": gym.__version__,
+        "numpy_version": np.__version__,
+        "env_id": "CartPole-v1",
+        "max_episode_steps": MAX_EPISODE_STEPS,
+        "episodes": episodes,
+        "one_step": one,
+    }
+
+
+# ----------------------------------------------------------------------------
+# Acrobot
+# ----------------------------------------------------------------------------
+PI = math.pi
+MAX_VEL_1 = 4 * PI
+MAX_VEL_2 = 9 * PI
+
+
+def ac_obs_from_state(env):
+    return env.unwrapped._get_ob()
+
+
+def ac_pump_d2(i, s):
+    return 2 if s[3] > 0 else 0
+
+
+def ac_pump_d1neg(i, s):
+    return 0 if s[2] > 0 else 2
+
+
+def ac_pump_sum(i, s):
+    return 2 if s[2] + s[3] > 0 else 0
+
+
+def make_acrobot():
+    env = gym.make("Acrobot-v1")
+    assert env.spec.max_episode_steps == MAX_EPISODE_STEPS
+    episodes = []
+
+    # 1) random actions from reset(seed=k)
+    for k in range(10):
+        episodes.append(run_episode(
+            env, f"reset seed {k} (float32-cast reset state), uniformly random actions (rng seed {5000 + k}) until done",
+            k, random_policy(5000 + k, 3)))
+
+    # 2) energy pumping until termination, then 5-20 extra steps
+    pumps = [("action = 2 if dtheta2 > 0 else 0", ac_pump_d2, list(range(200, 206))),
+             ("action = 0 if dtheta1 > 0 else 2", ac_pump_d1neg, list(range(210, 213))),
+             ("action = 2 if dtheta1 + dtheta2 > 0 else 0", ac_pump_sum, [200, 202, 203])]
+    n = 0
+    for what, pol, seeds in pumps:
+        for k in seeds:
+            extra = 5 + (n * 7) % 16
+            n += 1
+            ep = run_episode(env, (f"reset seed {k}, energy pumping ({what}) until termination, "
+                                   f"then {extra} random actions (rng seed {6000 + k}) after termination"),
+                             k, pol, extra_after_done=extra, post_policy=random_policy(6000 + k, 3))
+            assert any(x["terminated"] for x in ep["steps"]), ep["description"]
+            episodes.append(ep)
+
+    # 3) set states with big velocities (clipping) / angles near +-pi (wrapping)
+    sets = [
+        [PI - 0.01, -PI + 0.02, 12.0, 27.0],
+        [-PI + 0.01, PI - 0.01, -12.3, -27.5],
+        [3.0, -3.0, 4 * PI, 9 * PI],
+        [-3.1, 3.1, -4 * PI, -9 * PI],
+        [0.5, 2.5, 14.0, 30.0],
+        [PI, -PI, 10.0, -25.0],
+        [-PI, PI, -11.0, 26.0],
+        [2.0, 1.0, 20.0, 40.0],
+        [3.0, 0.1, -13.0, -29.0],
+        [0.0, -PI, -12.6, 29.0],
+    ]
+    for n, st in enumerate(sets):
+        ep = run_episode(env, "", 300 + n, random_policy(7000 + n, 3), initial_state=st,
+                         initial_obs_fn=ac_obs_from_state, extra_after_done=10, max_len=60)
+        clip = sum(1 for s in ep["steps"]
+                   if abs(s["state"][2]) == MAX_VEL_1 or abs(s["state"][3]) == MAX_VEL_2)
+        ev = count_acrobot_events(ep)
+        assert clip > 0, st
+        ep["description"] = (f"set state {st}, random actions (rng seed {7000 + n}), at most 60 steps "
+                             f"(10 after termination); velocity clipping in {clip} recorded states "
+                             f"(|dtheta1|==4pi or |dtheta2|==9pi), angle wrapping in {ev['wrap']} steps"
+                             + ep["description"])
+        episodes.append(ep)
+
+    # one_step list (unwrapped)
+    u = gym.make("Acrobot-v1").unwrapped
+    rng = np.random.default_rng(54321)
+    one = []
+
+    def do_one(state, action):
+        u.reset(seed=0)
+        state = np.array(state, dtype=np.float64)
+        u.state = state.copy()
+        obs, reward, terminated, truncated, _ = u.step(int(action))
+        assert truncated is False
+        one.append({
+            "state": f64list(state),
+            "action": int(action),
+            "next_state": f64list(u.state),
+            "observation": obslist(obs),
+            "reward": float(reward),
+            "terminated": bool(terminated),
+        })
+
+    for _ in range(2600):
+        s = [rng.uniform(-PI, PI), rng.uniform(-PI, PI),
+             rng.uniform(-MAX_VEL_1, MAX_VEL_1), rng.uniform(-MAX_VEL_2, MAX_VEL_2)]
+        do_one(s, rng.integers(0, 3))
+    # edge cases: angles exactly +-pi (and one ulp around), velocities at / beyond clip limits
+    angs = [PI, -PI, float(np.nextafter(PI, np.inf)), float(np.nextafter(-PI, -np.inf)),
+            float(np.nextafter(PI, 0)), float(np.nextafter(-PI, 0)), 0.0]
+    v1s = [MAX_VEL_1, -MAX_VEL_1, float(np.nextafter(MAX_VEL_1, 0)), 1.5 * MAX_VEL_1,
+           -1.5 * MAX_VEL_1, 0.0]
+    v2s = [MAX_VEL_2, -MAX_VEL_2, float(np.nextafter(-MAX_VEL_2, 0)), 1.2 * MAX_VEL_2,
+           -1.2 * MAX_VEL_2, 0.0]
+    for _ in range(320):
+        s = [angs[rng.integers(len(angs))], angs[rng.integers(len(angs))],
+             v1s[rng.integers(len(v1s))], v2s[rng.integers(len(v2s))]]
+        # mix in some random components
+        for j in range(4):
+            if rng.random() < 0.25:
+                s[j] = float(rng.uniform(-PI, PI)) if j < 2 else float(
+                    rng.uniform(-MAX_VEL_1, MAX_VEL_1) if j == 2 else rng.uniform(-MAX_VEL_2, MAX_VEL_2))
+        do_one(s, rng.integers(0, 3))
+    # near the goal (termination boundary): theta1 ~ pi, theta2 ~ 0 etc
+    for _ in range(100):
+        s = [rng.uniform(2.0, PI) * (1 if rng.random() < 0.5 else -1),
+             rng.uniform(-1.0, 1.0), rng.uniform(-2, 2), rng.uniform(-2, 2)]
+        do_one(s, rng.integers(0, 3))
+
+    return {
+        "gymnasium_version": gym.__version__,
+        "numpy_version": np.__version__,
+        "env_id": "Acrobot-v1",
+        "max_episode_steps": MAX_EPISODE_STEPS,
+        "episodes": episodes,
+        "one_step": one,
+    }
+
+
+def acrobot_raw_step(state, action):
+    """Gymnasium's own rk4 + _dsdt, before wrap/clip (for event counting)."""
+    e = acrobot_mod.AcrobotEnv()
+    torque = e.AVAIL_TORQUE[action]
+    s_aug = np.append(np.asarray(state), torque)
+    return acrobot_mod.rk4(e._dsdt, s_aug, [0, e.dt])
+
+
+def count_acrobot_events(ep):
+    ev = {"wrap": 0, "multi_wrap": 0, "clip1": 0, "clip2": 0}
+    # (after reset gymnasium's state is float32, but np.append(state, torque)
+    # promotes it to float64 exactly, so float64 here is equivalent)
+    prev = np.array(ep["initial_state"], dtype=np.float64)
+    for s in ep["steps"]:
+        raw = acrobot_raw_step(prev, s["action"])
+        for j in (0, 1):
+            if raw[j] > PI or raw[j] < -PI:
+                ev["wrap"] += 1
+                if raw[j] > 3 * PI or raw[j] < -3 * PI:
+                    ev["multi_wrap"] += 1
+        if abs(raw[2]) > MAX_VEL_1:
+            ev["clip1"] += 1
+        if abs(raw[3]) > MAX_VEL_2:
+            ev["clip2"] += 1
+        prev = np.array(s["state"], dtype=np.float64)
+    return ev
+
+
+# ----------------------------------------------------------------------------
+# auxiliary: numpy float32 trig (used by Acrobot's reset observation)
+# ----------------------------------------------------------------------------
+def make_f32_trig(acro):
+    rng = np.random.default_rng(777)
+    xs = [np.float32(v) for v in rng.uniform(-0.1, 0.1, 1500).astype(np.float32)]
+    for ep in acro["episodes"]:
+        if ep["description"].startswith("reset seed"):  # float32 reset states
+            xs += [np.float32(v) for v in ep["initial_state"][:2]]
+    xs += [np.float32(v) for v in (0.0, -0.0, 0.1, -0.1, 1e-8, -1e-8)]
+    return {
+        "numpy_version": np.__version__,
+        "description": "numpy float32 scalar cos/sin (np.cos(np.float32(x))) as used by "
+                       "Acrobot's _get_ob right after reset, when env.state is float32",
+        "samples": [{"x": float(x), "cos": float(np.cos(x)), "sin": float(np.sin(x))} for x in xs],
+    }
+
+
+# ----------------------------------------------------------------------------
+# verification / summary
+# ----------------------------------------------------------------------------
+def summarize(data):
+    eps = data["episodes"]
+    s = {
+        "episodes": len(eps),
+        "steps": sum(len(e["steps"]) for e in eps),
+        "truncated_at_500": 0,
+        "terminated_episodes": 0,
+        "post_termination_steps": 0,
+        "post_truncation_steps": 0,
+        "reentered_after_termination": 0,
+        "one_step": len(data["one_step"]),
+        "one_step_terminated": sum(1 for o in data["one_step"] if o["terminated"]),
+    }
+    for e in eps:
+        st = e["steps"]
+        first_term = next((i for i, x in enumerate(st) if x["terminated"]), None)
+        first_trunc = next((i for i, x in enumerate(st) if x["truncated"]), None)
+        if first_trunc is not None:
+            assert first_trunc == MAX_EPISODE_STEPS - 1, first_trunc
+            assert all(x["truncated"] for x in st[first_trunc:])
+            if first_term is None or first_term >= first_trunc:
+                s["truncated_at_500"] += 1
+                s["post_truncation_steps"] += len(st) - 1 - first_trunc
+        else:
+            assert len(st) < MAX_EPISODE_STEPS
+        if first_term is not None:
+            s["terminated_episodes"] += 1
+            s["post_termination_steps"] += len(st) - 1 - first_term
+            tail = [x["terminated"] for x in st[first_term:]]
+            if False in tail and True in tail[tail.index(False):]:
+                # terminated -> not terminated -> terminated again
+                s["reentered_after_termination"] += 1
+    return s
+
+
+def cartpole_checks(data):
+    # reward: 1.0 while not terminated and on the first terminating step,
+    # 0.0 on terminated steps after an earlier termination
+    for e in data["episodes"]:
+        seen = False
+        for x in e["steps"]:
+            if not x["terminated"]:
+                assert x["reward"] == 1.0
+            elif not seen:
+                assert x["reward"] == 1.0
+                seen = True
+            else:
+                assert x["reward"] == 0.0
+    for o in data["one_step"]:
+        assert o["reward"] == 1.0
+    # strict threshold checks
+    n_exact = 0
+    for o in data["one_step"]:
+        x, _, th, _ = o["next_state"]
+        exp = x < -CP_X or x > CP_X or th < -CP_THETA or th > CP_THETA
+        assert exp == o["terminated"]
+        if abs(x) == CP_X or abs(th) == CP_THETA:
+            n_exact += 1
+    return {"one_step_next_state_exactly_at_threshold": n_exact}
+
+
+def acrobot_checks(data):
+    ev = {"wrap": 0, "multi_wrap": 0, "clip1": 0, "clip2": 0}
+    for e in data["episodes"]:
+        for k, v in count_acrobot_events(e).items():
+            ev[k] += v
+        for x in e["steps"]:
+            assert x["reward"] == (0.0 if x["terminated"] else -1.0)
+    rec_clip = sum(1 for e in data["episodes"] for x in e["steps"]
+                   if abs(x["state"][2]) == MAX_VEL_1 or abs(x["state"][3]) == MAX_VEL_2)
+    os_ev = {"wrap": 0, "clip1": 0, "clip2": 0}
+    for o in data["one_step"]:
+        raw = acrobot_raw_step(np.array(o["state"]), o["action"])
+        assert np.array_equal(
+            np.array([acrobot_mod.wrap(raw[0], -PI, PI), acrobot_mod.wrap(raw[1], -PI, PI),
+                      acrobot_mod.bound(raw[2], -MAX_VEL_1, MAX_VEL_1),
+                      acrobot_mod.bound(raw[3], -MAX_VEL_2, MAX_VEL_2)]),
+            np.array(o["next_state"]))
+        os_ev["wrap"] += sum(1 for j in (0, 1) if raw[j] > PI or raw[j] < -PI)
+        os_ev["clip1"] += int(abs(raw[2]) > MAX_VEL_1)
+        os_ev["clip2"] += int(abs(raw[3]) > MAX_VEL_2)
+        assert o["reward"] == (0.0 if o["terminated"] else -1.0)
+    return {"episode_wrap_events": ev["wrap"], "episode_multi_wrap_events": ev["multi_wrap"],
+            "episode_clip_dtheta1_events": ev["clip1"], "episode_clip_dtheta2_events": ev["clip2"],
+            "episode_states_at_clip_limit": rec_clip,
+            "one_step_wrap_events": os_ev["wrap"], "one_step_clip_dtheta1_events": os_ev["clip1"],
+            "one_step_clip_dtheta2_events": os_ev["clip2"]}
+
+
+def write_json(name, data):
+    os.makedirs(FIXTURE_DIR, exist_ok=True)
+    path = os.path.join(FIXTURE_DIR, name)
+    text = json.dumps(data, allow_nan=False, separators=(",", ":"))
+    # one episode step / one_step entry per line keeps diffs readable
+    text = text.replace('},{"action"', '},\n{"action"').replace('},{"state"', '},\n{"state"')
+    with open(path, "w") as f:
+        f.write(text)
+        f.write("\n")
+    # round-trip check
+    with open(path) as f:
+        assert json.load(f) == data
+    return path
+
+
+def main():
+    if gym.__version__ != "1.4.0":
+        print(f"warning: expected gymnasium 1.4.0, got {gym.__version__}", file=sys.stderr)
+    cp = make_cartpole()
+    ac = make_acrobot()
+    cp_sum = summarize(cp)
+    cp_sum.update(cartpole_checks(cp))
+    ac_sum = summarize(ac)
+    ac_sum.update(acrobot_checks(ac))
+    assert cp_sum["truncated_at_500"] >= 5, cp_sum
+    assert cp_sum["reentered_after_termination"] >= 1, cp_sum
+    assert ac_sum["episode_states_at_clip_limit"] > 0, ac_sum
+    for name, data, summ in (("cartpole.json", cp, cp_sum), ("acrobot.json", ac, ac_sum)):
+        path = write_json(name, data)
+        print(f"{path}: {os.path.getsize(path)} bytes")
+        for k, v in summ.items():
+            print(f"  {k}: {v}")
+    path = write_json("numpy_f32_trig.json", make_f32_trig(ac))
+    print(f"{path}: {os.path.getsize(path)} bytes")
+    print(f"gymnasium {gym.__version__}, numpy {np.__version__}")
+
+
+if __name__ == "__main__":
+    main()

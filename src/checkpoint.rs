@@ -1,0 +1,171 @@
+//! A run's checkpoint: one self-checking file holding everything needed to continue the run
+//! exactly — both networks and both optimiser states (Burn's burnpack records), every RNG
+//! state, the counters and the metrics so far.
+//!
+//! Layout of `checkpoint.pgrl`: the magic `PGRLCKPT`, a format version (u32 LE), then five
+//! sections each prefixed by its length (u64 LE) — the run state as JSON, the policy, the
+//! value network, the actor optimiser, the critic optimiser — and an FNV-1a 64 checksum of
+//! everything before it. It is written atomically (temp file + rename), so a kill at any
+//! moment leaves the previous complete checkpoint or the new one.
+
+use crate::algo::Agent;
+use crate::rng::RunRngs;
+use crate::util::write_atomic;
+use anyhow::{Context, Result, bail};
+use burn::module::Module;
+use burn::store::ModuleRecord;
+use burn::tensor::Bytes;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+pub const CHECKPOINT_FILE: &str = "checkpoint.pgrl";
+const MAGIC: &[u8; 8] = b"PGRLCKPT";
+const VERSION: u32 = 1;
+const SECTIONS: usize = 5;
+
+/// Everything about a run that is not a tensor.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct RunState {
+    pub run: usize,
+    pub seed: u64,
+    /// Episodes completed (the next episode's index).
+    pub episodes_done: usize,
+    pub env_steps: u64,
+    /// Wall time spent training this run, summed over resumes.
+    pub wall_seconds: f64,
+    pub rngs: RunRngs,
+    pub returns: Vec<f64>,
+    pub lengths: Vec<usize>,
+    /// Network shapes, to explain a checkpoint that does not fit the config.
+    pub policy_hidden: Vec<usize>,
+    pub value_hidden: Vec<usize>,
+}
+
+fn fnv1a(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf29ce484222325;
+    for &b in bytes {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x100000001b3);
+    }
+    h
+}
+
+/// Writes the checkpoint of `agent` and `state` atomically into `path`.
+pub fn save(path: &Path, agent: &Agent, state: &RunState) -> Result<()> {
+    let sections: [Vec<u8>; SECTIONS] = [
+        serde_json::to_vec(state).context("serialising run state")?,
+        agent.policy.clone().into_record().into_bytes()?.to_vec(),
+        agent.value.clone().into_record().into_bytes()?.to_vec(),
+        agent.actor_opt.into_bytes()?.to_vec(),
+        agent.critic_opt.into_bytes()?.to_vec(),
+    ];
+    let mut out = Vec::with_capacity(sections.iter().map(Vec::len).sum::<usize>() + 64);
+    out.extend_from_slice(MAGIC);
+    out.extend_from_slice(&VERSION.to_le_bytes());
+    for s in &sections {
+        out.extend_from_slice(&(s.len() as u64).to_le_bytes());
+        out.extend_from_slice(s);
+    }
+    let sum = fnv1a(&out);
+    out.extend_from_slice(&sum.to_le_bytes());
+    write_atomic(path, &out)
+}
+
+/// The raw sections of a checkpoint file, after the integrity checks.
+struct Sections(Vec<Vec<u8>>);
+
+fn read_sections(path: &Path) -> Result<Sections> {
+    let bytes = std::fs::read(path)
+        .with_context(|| format!("cannot read checkpoint {}", path.display()))?;
+    let corrupt = |why: &str| anyhow::anyhow!("corrupted checkpoint {}: {why}", path.display());
+    if bytes.len() < MAGIC.len() + 4 + 8 || &bytes[..8] != MAGIC {
+        return Err(corrupt("not a pgrl checkpoint (bad header)"));
+    }
+    let (body, tail) = bytes.split_at(bytes.len() - 8);
+    let stored = u64::from_le_bytes(tail.try_into().expect("8 bytes"));
+    if fnv1a(body) != stored {
+        return Err(corrupt("checksum mismatch (truncated or modified file)"));
+    }
+    let version = u32::from_le_bytes(body[8..12].try_into().expect("4 bytes"));
+    if version != VERSION {
+        bail!(
+            "checkpoint {} has format version {version}, this pgrl reads {VERSION}",
+            path.display()
+        );
+    }
+    let mut pos = 12;
+    let mut sections = Vec::with_capacity(SECTIONS);
+    for _ in 0..SECTIONS {
+        let len_end = pos + 8;
+        if len_end > body.len() {
+            return Err(corrupt("section table runs past the end"));
+        }
+        let len = u64::from_le_bytes(body[pos..len_end].try_into().expect("8 bytes")) as usize;
+        let end = len_end
+            .checked_add(len)
+            .filter(|&e| e <= body.len())
+            .ok_or_else(|| corrupt("section runs past the end"))?;
+        sections.push(body[len_end..end].to_vec());
+        pos = end;
+    }
+    if pos != body.len() {
+        return Err(corrupt("trailing bytes"));
+    }
+    Ok(Sections(sections))
+}
+
+/// Reads only the run state (metrics, counters) of a checkpoint.
+pub fn load_state(path: &Path) -> Result<RunState> {
+    let sections = read_sections(path)?;
+    serde_json::from_slice(&sections.0[0])
+        .with_context(|| format!("corrupted checkpoint {}: bad run state", path.display()))
+}
+
+/// Restores `agent` (built fresh from the config) and returns the run state. The networks
+/// are loaded before the optimisers: Burn keys optimiser state by parameter id, and the ids
+/// come back with the weights.
+pub fn load_into(path: &Path, agent: &mut Agent) -> Result<RunState> {
+    let Sections(s) = read_sections(path)?;
+    let state: RunState = serde_json::from_slice(&s[0])
+        .with_context(|| format!("corrupted checkpoint {}: bad run state", path.display()))?;
+    let fit = |what: &str, err: burn::store::RecordError| {
+        anyhow::anyhow!(
+            "checkpoint {} does not fit the config ({what}): {err}",
+            path.display()
+        )
+    };
+    let record = |bytes: &[u8]| ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes.to_vec()));
+    let policy_record = record(&s[1]).map_err(|e| fit("policy", e))?;
+    let value_record = record(&s[2]).map_err(|e| fit("value", e))?;
+    agent.policy = agent
+        .policy
+        .clone()
+        .try_load_record(policy_record)
+        .map_err(|e| {
+            fit(
+                &format!("policy hidden {:?} in the checkpoint", state.policy_hidden),
+                e,
+            )
+        })?;
+    agent.value = agent
+        .value
+        .clone()
+        .try_load_record(value_record)
+        .map_err(|e| {
+            fit(
+                &format!("value hidden {:?} in the checkpoint", state.value_hidden),
+                e,
+            )
+        })?;
+    agent.actor_opt = agent
+        .actor_opt
+        .clone()
+        .from_bytes(Bytes::from_bytes_vec(s[3].clone()))
+        .map_err(|e| fit("actor optimiser", e))?;
+    agent.critic_opt = agent
+        .critic_opt
+        .clone()
+        .from_bytes(Bytes::from_bytes_vec(s[4].clone()))
+        .map_err(|e| fit("critic optimiser", e))?;
+    Ok(state)
+}

@@ -1,0 +1,140 @@
+//! `pgrl eval`: evaluate saved policies without learning.
+
+use crate::config::EnvName;
+use crate::eval::{EvalResult, evaluate_run, run_dirs_with_checkpoints};
+use crate::solve::{GridSolution, solve_cat_monsters};
+use crate::train::{CONFIG_FILE, load_experiment_config};
+use crate::util::{mean_std, write_json_atomic};
+use anyhow::{Result, bail};
+use clap::Args;
+use serde::Serialize;
+use std::path::PathBuf;
+
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// Experiment directory (or one of its run-<k> directories).
+    pub dir: PathBuf,
+    /// Evaluation episodes per run.
+    #[arg(long, default_value_t = 100)]
+    pub episodes: usize,
+    /// Take the arg-max action instead of sampling from π.
+    #[arg(long)]
+    pub greedy: bool,
+    /// Seed of the evaluation episodes.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Print the results as JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Serialize)]
+struct EvalReport {
+    runs: Vec<EvalResult>,
+    mean_return: f64,
+    std_of_run_means: f64,
+    mean_length: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    optimal_cells_agreeing: Option<Vec<usize>>,
+}
+
+pub fn run(args: EvalArgs) -> Result<i32> {
+    if args.episodes == 0 {
+        bail!("--episodes: must be at least 1");
+    }
+    let (exp_dir, run_dirs) = if args.dir.join(CONFIG_FILE).exists() {
+        (args.dir.clone(), run_dirs_with_checkpoints(&args.dir)?)
+    } else {
+        let parent = args.dir.parent().map(PathBuf::from).unwrap_or_default();
+        (parent, vec![args.dir.clone()])
+    };
+    let config = load_experiment_config(&exp_dir)?;
+    if run_dirs.is_empty() {
+        bail!("{} has no run with a checkpoint", exp_dir.display());
+    }
+    let mut results = Vec::new();
+    for dir in &run_dirs {
+        let result = evaluate_run(&config, dir, args.episodes, args.greedy, args.seed)?;
+        write_json_atomic(&dir.join("eval.json"), &result)?;
+        results.push(result);
+    }
+    let means: Vec<f64> = results.iter().map(|r| r.mean_return).collect();
+    let (mean_return, std_of_run_means) = mean_std(&means);
+    let mean_length = mean_std(&results.iter().map(|r| r.mean_length).collect::<Vec<_>>()).0;
+    let solution = (config.env.name == EnvName::CatMonsters).then(|| solve_cat_monsters(1e-12));
+    let agreeing = solution.as_ref().map(|sol| {
+        results
+            .iter()
+            .map(|r| {
+                r.grid_policy.as_ref().map_or(0, |p| {
+                    p.iter()
+                        .zip(&sol.policy)
+                        .filter(|(a, b)| a.is_some() && a == b)
+                        .count()
+                })
+            })
+            .collect::<Vec<_>>()
+    });
+    let report = EvalReport {
+        runs: results,
+        mean_return,
+        std_of_run_means,
+        mean_length,
+        optimal_cells_agreeing: agreeing,
+    };
+    if run_dirs.len() > 1 {
+        write_json_atomic(&exp_dir.join("eval.json"), &report)?;
+    }
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+        return Ok(0);
+    }
+    let mode = if args.greedy {
+        "greedy"
+    } else {
+        "sampled from π"
+    };
+    println!(
+        "{}: {} episodes per run, actions {mode}, seed {}",
+        config.name, args.episodes, args.seed
+    );
+    println!(
+        "{:>5} {:>9} {:>10} {:>9} {:>9} {:>9} {:>9}",
+        "run", "trained", "mean", "std", "min", "max", "length"
+    );
+    for r in &report.runs {
+        println!(
+            "{:>5} {:>9} {:>10.3} {:>9.3} {:>9.3} {:>9.3} {:>9.1}",
+            r.run,
+            r.trained_episodes,
+            r.mean_return,
+            r.std_return,
+            r.min_return,
+            r.max_return,
+            r.mean_length
+        );
+    }
+    println!(
+        "over {} runs: mean return {:.3} ± {:.3} (std of run means), mean length {:.1}",
+        report.runs.len(),
+        mean_return,
+        std_of_run_means,
+        mean_length
+    );
+    if let (Some(sol), Some(agree)) = (&solution, &report.optimal_cells_agreeing) {
+        let optimal = GridSolution::policy_grid(&sol.policy);
+        let cells = sol.policy.iter().filter(|p| p.is_some()).count();
+        for (r, n) in report.runs.iter().zip(agree) {
+            let learned = GridSolution::policy_grid(r.grid_policy.as_deref().unwrap_or(&[]));
+            println!(
+                "\nrun {}: greedy policy vs optimal ({n}/{cells} cells agree)",
+                r.run
+            );
+            println!("{:<12}   {}", "learned", "optimal");
+            for (a, b) in learned.iter().zip(&optimal) {
+                println!("{a:<12}   {b}");
+            }
+        }
+    }
+    Ok(0)
+}

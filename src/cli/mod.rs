@@ -1,0 +1,60 @@
+//! The `pgrl` command line: one module per subcommand. `main.rs` only parses and maps
+//! errors to one line and an exit code.
+
+pub mod eval;
+pub mod resume;
+pub mod solve;
+pub mod train;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "pgrl",
+    version,
+    about = "Policy-gradient RL on Burn: REINFORCE with baseline and one-step actor-critic"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Train the runs of a config (in parallel), writing metrics and checkpoints.
+    Train(train::TrainArgs),
+    /// Continue the unfinished runs of an experiment (or one run) from their checkpoints.
+    Resume(resume::ResumeArgs),
+    /// Evaluate the saved policies of an experiment (or one run) without learning.
+    Eval(eval::EvalArgs),
+    /// Solve a tabular task exactly (value iteration + exact policy evaluation).
+    Solve(solve::SolveArgs),
+}
+
+/// Runs a parsed command; `Ok(code)` is the exit status.
+pub fn run(cli: Cli) -> anyhow::Result<i32> {
+    match cli.command {
+        Command::Train(args) => train::run(args),
+        Command::Resume(args) => resume::run(args),
+        Command::Eval(args) => eval::run(args),
+        Command::Solve(args) => solve::run(args),
+    }
+}
+
+/// Exit status when a signal stopped training (checkpoints written).
+pub const EXIT_INTERRUPTED: i32 = 130;
+
+/// Installs the Ctrl-C / SIGTERM handler: the first signal asks the runs to stop after
+/// their current episode; a second one exits at once (the last checkpoint stays valid,
+/// since checkpoints are written atomically).
+pub fn install_signal_handler() {
+    let _ = ctrlc::set_handler(|| {
+        if crate::train::STOP.swap(true, std::sync::atomic::Ordering::SeqCst) {
+            eprintln!("pgrl: second interrupt, exiting now");
+            std::process::exit(EXIT_INTERRUPTED);
+        }
+        eprintln!(
+            "pgrl: interrupt: finishing the current episodes and writing checkpoints (interrupt again to exit now)"
+        );
+    });
+}

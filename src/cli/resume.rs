@@ -1,0 +1,74 @@
+//! `pgrl resume`: continue an experiment's (or one run's) unfinished runs exactly.
+
+use crate::train::{
+    CONFIG_FILE, TrainOptions, default_jobs, load_experiment_config, run_experiment,
+};
+use anyhow::{Result, bail};
+use clap::Args;
+use std::path::PathBuf;
+
+#[derive(Debug, Args)]
+pub struct ResumeArgs {
+    /// Experiment directory (or one of its run-<k> directories).
+    pub dir: PathBuf,
+    /// Train up to this many episodes per run (default: the config's).
+    #[arg(long)]
+    pub episodes: Option<usize>,
+    /// Runs trained at the same time (default: the number of cores).
+    #[arg(long, short)]
+    pub jobs: Option<usize>,
+    /// No progress bars or tables.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+pub fn run(args: ResumeArgs) -> Result<i32> {
+    // A run directory resumes just that run.
+    let (dir, only_run) = match args
+        .dir
+        .file_name()
+        .and_then(|n| n.to_str())
+        .and_then(|n| n.strip_prefix("run-"))
+        .and_then(|k| k.parse::<usize>().ok())
+    {
+        Some(k) if !args.dir.join(CONFIG_FILE).exists() => (
+            args.dir.parent().map(PathBuf::from).unwrap_or_default(),
+            Some(k),
+        ),
+        _ => (args.dir.clone(), None),
+    };
+    let mut config = load_experiment_config(&dir)?;
+    if args.episodes == Some(0) {
+        bail!("--episodes: must be at least 1");
+    }
+    if let Some(k) = only_run {
+        if k >= config.runs {
+            bail!("{} has runs 0..{}, not run {k}", dir.display(), config.runs);
+        }
+        // Train just run k: a one-run view of the experiment with its seed.
+        config.seed = config.seed.wrapping_add(k as u64);
+        config.runs = 1;
+        let _ = &config;
+        bail!(
+            "resuming a single run directory is not supported yet: resume the experiment {}",
+            dir.display()
+        );
+    }
+    super::install_signal_handler();
+    let options = TrainOptions {
+        jobs: args.jobs.unwrap_or_else(default_jobs),
+        quiet: args.quiet,
+        target_episodes: args.episodes,
+    };
+    let outcome = run_experiment(&dir, &config, &options)?;
+    if outcome.all_already_done() {
+        println!(
+            "{}: all {} runs have finished {} episodes; nothing to do (pass --episodes N to train further)",
+            dir.display(),
+            config.runs,
+            args.episodes.unwrap_or(config.episodes)
+        );
+        return Ok(0);
+    }
+    Ok(super::train::report(&dir, &outcome, args.quiet))
+}

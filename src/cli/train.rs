@@ -1,0 +1,140 @@
+//! `pgrl train`: train the runs of a config.
+
+use crate::config::Config;
+use crate::device::DeviceKind;
+use crate::train::{
+    ExperimentOutcome, RunOutcome, TrainOptions, create_experiment, default_jobs, run_experiment,
+};
+use anyhow::Result;
+use clap::Args;
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// The JSON config to train.
+    #[arg(long, short)]
+    pub config: PathBuf,
+    /// Experiment directory (default: checkpoints/<config name>).
+    #[arg(long, short)]
+    pub out: Option<PathBuf>,
+    /// Override the number of runs.
+    #[arg(long)]
+    pub runs: Option<usize>,
+    /// Override the number of episodes per run.
+    #[arg(long)]
+    pub episodes: Option<usize>,
+    /// Override the base seed (run k uses seed + k).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Override the compute device.
+    #[arg(long, value_enum)]
+    pub device: Option<DeviceKind>,
+    /// Runs trained at the same time (default: the number of cores).
+    #[arg(long, short)]
+    pub jobs: Option<usize>,
+    /// Override any config field: --set actor_optimizer.lr=1e-3 (value parsed as JSON).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Overwrite an existing experiment in the output directory.
+    #[arg(long)]
+    pub force: bool,
+    /// No progress bars or tables.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+/// The config of `pgrl train` after the file, `--set` and the shortcuts.
+pub fn resolve_config(args: &TrainArgs) -> Result<Config> {
+    let mut sets = args.set.clone();
+    if let Some(r) = args.runs {
+        sets.push(format!("runs={r}"));
+    }
+    if let Some(e) = args.episodes {
+        sets.push(format!("episodes={e}"));
+    }
+    if let Some(s) = args.seed {
+        sets.push(format!("seed={s}"));
+    }
+    if let Some(d) = args.device {
+        sets.push(format!("device=\"{}\"", d.name()));
+    }
+    let config = Config::load(&args.config)?;
+    config
+        .with_overrides(&sets)
+        .map_err(|e| anyhow::anyhow!("{}: {e:#}", args.config.display()))
+}
+
+pub fn run(args: TrainArgs) -> Result<i32> {
+    let config = resolve_config(&args)?;
+    let dir = args
+        .out
+        .clone()
+        .unwrap_or_else(|| Path::new("checkpoints").join(&config.name));
+    create_experiment(&dir, &config, args.force)?;
+    super::install_signal_handler();
+    let options = TrainOptions {
+        jobs: args.jobs.unwrap_or_else(default_jobs),
+        quiet: args.quiet,
+        target_episodes: None,
+    };
+    if !args.quiet {
+        eprintln!(
+            "training {} ({} on {}, {} runs x {} episodes, device {}, {} jobs) -> {}",
+            config.name,
+            config.algorithm.as_str(),
+            config.env.name.as_str(),
+            config.runs,
+            config.episodes,
+            config.device.name(),
+            options.jobs.min(config.runs),
+            dir.display()
+        );
+    }
+    let outcome = run_experiment(&dir, &config, &options)?;
+    Ok(report(&dir, &outcome, args.quiet))
+}
+
+/// Prints the end-of-training table and returns the exit status.
+pub fn report(dir: &Path, outcome: &ExperimentOutcome, quiet: bool) -> i32 {
+    if !quiet && let Some(summary) = &outcome.summary {
+        println!(
+            "{:>5} {:>6} {:>9} {:>12} {:>10} {:>11}",
+            "run", "seed", "episodes", "final mean", "wall s", "steps/s"
+        );
+        for r in &summary.runs {
+            println!(
+                "{:>5} {:>6} {:>9} {:>12.3} {:>10.1} {:>11.0}",
+                r.run, r.seed, r.episodes, r.final_mean, r.wall_seconds, r.steps_per_second
+            );
+        }
+        println!(
+            "final mean (last 100 episodes) over {} runs: {:.3} ± {:.3}; {} env steps in {:.1} s of run time",
+            summary.runs.len(),
+            summary.final_mean,
+            summary.final_std,
+            summary.env_steps,
+            summary.wall_seconds
+        );
+    }
+    for (run, message) in outcome.failures() {
+        eprintln!("error: run {run}: {message}");
+    }
+    if outcome.stopped() {
+        eprintln!(
+            "interrupted: checkpoints written; continue with `pgrl resume {}`",
+            dir.display()
+        );
+        return super::EXIT_INTERRUPTED;
+    }
+    if !outcome.failures().is_empty() {
+        return 1;
+    }
+    if outcome
+        .runs
+        .iter()
+        .any(|r| matches!(r, RunOutcome::Failed { .. }))
+    {
+        return 1;
+    }
+    0
+}

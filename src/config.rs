@@ -1,0 +1,331 @@
+//! Experiment configs: JSON read with serde (unknown keys are errors), validated, and
+//! overridable from the command line with dotted `key.path=value` assignments.
+
+use crate::device::DeviceKind;
+use crate::env::EnvOptions;
+use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+use std::path::Path;
+
+/// Which environment, by name, with its options.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EnvConfig {
+    pub name: EnvName,
+    /// Step cap (truncation). Default: 500 for CartPole/Acrobot, 1000 for Cat-vs-Monsters.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_episode_steps: Option<usize>,
+}
+
+impl EnvConfig {
+    pub fn options(&self) -> EnvOptions {
+        EnvOptions {
+            max_episode_steps: self.max_episode_steps,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EnvName {
+    Cartpole,
+    Acrobot,
+    CatMonsters,
+}
+
+impl EnvName {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            EnvName::Cartpole => "cartpole",
+            EnvName::Acrobot => "acrobot",
+            EnvName::CatMonsters => "cat-monsters",
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Algorithm {
+    /// REINFORCE with baseline (Sutton & Barto §13.4).
+    Reinforce,
+    /// One-step actor-critic (Sutton & Barto §13.5).
+    ActorCritic,
+}
+
+impl Algorithm {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Algorithm::Reinforce => "reinforce",
+            Algorithm::ActorCritic => "actor-critic",
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Activation {
+    #[default]
+    Relu,
+    Tanh,
+}
+
+/// Shape of one network (policy or value).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NetworkConfig {
+    /// Hidden layer sizes, e.g. `[128]` or `[128, 32]`.
+    pub hidden: Vec<usize>,
+    #[serde(default)]
+    pub activation: Activation,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum OptimizerKind {
+    Adam,
+    Sgd,
+}
+
+fn default_beta1() -> f64 {
+    0.9
+}
+fn default_beta2() -> f64 {
+    0.999
+}
+/// PyTorch's default (Burn's own default is 1e-5).
+fn default_epsilon() -> f64 {
+    1e-8
+}
+
+/// One network's optimiser.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OptimizerConfig {
+    pub kind: OptimizerKind,
+    /// Learning rate (α_θ for the actor, α_w for the critic).
+    pub lr: f64,
+    /// Adam's β1 (ignored by SGD).
+    #[serde(default = "default_beta1")]
+    pub beta1: f64,
+    /// Adam's β2 (ignored by SGD).
+    #[serde(default = "default_beta2")]
+    pub beta2: f64,
+    /// Adam's ε, PyTorch-compatible default 1e-8 (ignored by SGD).
+    #[serde(default = "default_epsilon")]
+    pub epsilon: f64,
+}
+
+/// The textbook factors the reference study dropped (both off by default).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TextbookConfig {
+    /// REINFORCE: scale the actor update at step t by γ^t.
+    #[serde(default)]
+    pub reinforce_gamma_t: bool,
+    /// Actor-critic: scale the actor update by I, with I ← γI after every step.
+    #[serde(default)]
+    pub actor_critic_discount_i: bool,
+}
+
+fn default_runs() -> usize {
+    5
+}
+fn default_checkpoint_every() -> usize {
+    100
+}
+
+/// A training experiment: everything a run depends on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub name: String,
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub description: String,
+    pub env: EnvConfig,
+    pub algorithm: Algorithm,
+    pub gamma: f64,
+    pub episodes: usize,
+    #[serde(default = "default_runs")]
+    pub runs: usize,
+    /// Run k is seeded with `seed + k`.
+    #[serde(default)]
+    pub seed: u64,
+    #[serde(default)]
+    pub device: DeviceKind,
+    pub policy: NetworkConfig,
+    pub value: NetworkConfig,
+    pub actor_optimizer: OptimizerConfig,
+    pub critic_optimizer: OptimizerConfig,
+    #[serde(default)]
+    pub textbook: TextbookConfig,
+    /// Entropy bonus coefficient on the actor loss (0 = the plain algorithms).
+    #[serde(default)]
+    pub entropy_coef: f64,
+    /// Write a checkpoint every this many episodes (and always at the end).
+    #[serde(default = "default_checkpoint_every")]
+    pub checkpoint_every: usize,
+}
+
+impl Config {
+    /// Reads and validates a config file; errors name the file.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read config {}", path.display()))?;
+        Self::from_json_str(&text).with_context(|| format!("invalid config {}", path.display()))
+    }
+
+    /// Parses and validates a config from JSON text.
+    pub fn from_json_str(text: &str) -> Result<Self> {
+        let config: Config = serde_json::from_str(text)?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Parses and validates a config from a JSON value.
+    pub fn from_value(value: Value) -> Result<Self> {
+        let config: Config = serde_json::from_value(value)?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// The config as a JSON value (for overrides and sweeps).
+    pub fn to_value(&self) -> Value {
+        serde_json::to_value(self).expect("a config always serialises")
+    }
+
+    /// Applies `key.path=value` assignments (value parsed as JSON, else taken as a string).
+    pub fn with_overrides(&self, assignments: &[String]) -> Result<Self> {
+        let mut value = self.to_value();
+        for assignment in assignments {
+            let (key, raw) = assignment
+                .split_once('=')
+                .with_context(|| format!("--set {assignment}: expected KEY=VALUE"))?;
+            let parsed =
+                serde_json::from_str(raw).unwrap_or_else(|_| Value::String(raw.to_string()));
+            set_path(&mut value, key, parsed).with_context(|| format!("--set {assignment}"))?;
+        }
+        Self::from_value(value)
+    }
+
+    /// Checks value ranges that the types alone do not express.
+    pub fn validate(&self) -> Result<()> {
+        if self.name.trim().is_empty() {
+            bail!("name: must not be empty");
+        }
+        if self.name.contains(['/', '\\']) {
+            bail!("name: must not contain a path separator");
+        }
+        if !(self.gamma > 0.0 && self.gamma <= 1.0) {
+            bail!("gamma: {} is outside (0, 1]", self.gamma);
+        }
+        if self.episodes == 0 {
+            bail!("episodes: must be at least 1");
+        }
+        if self.runs == 0 {
+            bail!("runs: must be at least 1");
+        }
+        if self.checkpoint_every == 0 {
+            bail!("checkpoint_every: must be at least 1");
+        }
+        if self.env.max_episode_steps == Some(0) {
+            bail!("env.max_episode_steps: must be at least 1");
+        }
+        if !(self.entropy_coef.is_finite() && self.entropy_coef >= 0.0) {
+            bail!(
+                "entropy_coef: {} must be finite and >= 0",
+                self.entropy_coef
+            );
+        }
+        for (name, net) in [("policy", &self.policy), ("value", &self.value)] {
+            if net.hidden.is_empty() {
+                bail!("{name}.hidden: needs at least one hidden layer");
+            }
+            if let Some(i) = net.hidden.iter().position(|&h| h == 0) {
+                bail!("{name}.hidden[{i}]: a layer needs at least one unit");
+            }
+        }
+        for (name, opt) in [
+            ("actor_optimizer", &self.actor_optimizer),
+            ("critic_optimizer", &self.critic_optimizer),
+        ] {
+            if !(opt.lr.is_finite() && opt.lr > 0.0) {
+                bail!("{name}.lr: {} must be finite and > 0", opt.lr);
+            }
+            for (field, beta) in [("beta1", opt.beta1), ("beta2", opt.beta2)] {
+                if !(0.0..1.0).contains(&beta) {
+                    bail!("{name}.{field}: {beta} is outside [0, 1)");
+                }
+            }
+            if !(opt.epsilon.is_finite() && opt.epsilon > 0.0) {
+                bail!("{name}.epsilon: {} must be finite and > 0", opt.epsilon);
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Sets `key.path` in a JSON object tree; the parent objects must exist (so a typo in a
+/// key's prefix is reported), the last key may be new (and is then rejected by the schema).
+pub fn set_path(root: &mut Value, key: &str, new: Value) -> Result<()> {
+    let mut node = root;
+    let parts: Vec<&str> = key.split('.').collect();
+    for (i, part) in parts.iter().enumerate() {
+        let obj = node
+            .as_object_mut()
+            .with_context(|| format!("{} is not an object", parts[..i].join(".")))?;
+        if i + 1 == parts.len() {
+            obj.insert(part.to_string(), new);
+            return Ok(());
+        }
+        node = obj
+            .get_mut(*part)
+            .with_context(|| format!("unknown key {}", parts[..=i].join(".")))?;
+    }
+    bail!("empty key")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MINIMAL: &str = r#"{
+        "name": "t", "env": {"name": "cat-monsters"}, "algorithm": "reinforce",
+        "gamma": 0.925, "episodes": 10,
+        "policy": {"hidden": [8]}, "value": {"hidden": [8]},
+        "actor_optimizer": {"kind": "adam", "lr": 1e-3},
+        "critic_optimizer": {"kind": "sgd", "lr": 1e-2}
+    }"#;
+
+    #[test]
+    fn minimal_config_gets_defaults() {
+        let c = Config::from_json_str(MINIMAL).unwrap();
+        assert_eq!(c.runs, 5);
+        assert_eq!(c.actor_optimizer.epsilon, 1e-8);
+        assert_eq!(c.device, DeviceKind::Ndarray);
+        assert!(!c.textbook.reinforce_gamma_t);
+    }
+
+    #[test]
+    fn unknown_keys_are_rejected() {
+        let text = MINIMAL.replace("\"gamma\"", "\"gama\": 1, \"gamma\"");
+        let err = Config::from_json_str(&text).unwrap_err().to_string();
+        assert!(err.contains("unknown field `gama`"), "{err}");
+    }
+
+    #[test]
+    fn overrides_apply_and_are_checked() {
+        let c = Config::from_json_str(MINIMAL).unwrap();
+        let d = c
+            .with_overrides(&[
+                "actor_optimizer.lr=0.5".into(),
+                "policy.hidden=[4,4]".into(),
+            ])
+            .unwrap();
+        assert_eq!(d.actor_optimizer.lr, 0.5);
+        assert_eq!(d.policy.hidden, vec![4, 4]);
+        assert!(c.with_overrides(&["actor_optimizer.lrr=1".into()]).is_err());
+        assert!(c.with_overrides(&["nope.lr=1".into()]).is_err());
+        assert!(c.with_overrides(&["gamma=1.5".into()]).is_err());
+    }
+}

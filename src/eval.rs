@@ -1,0 +1,141 @@
+//! Evaluation of saved policies: N episodes without learning, sampling from π or greedy.
+
+use crate::algo::{Agent, greedy_action, policy_logits, sample_action};
+use crate::checkpoint::{self, CHECKPOINT_FILE};
+use crate::config::{Config, EnvName};
+use crate::env::GridModel;
+use crate::env::cat_monsters::NUM_CELLS;
+use crate::rng::stream;
+use crate::train::make_env;
+use crate::util::mean_std;
+use anyhow::{Context, Result};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Stream number of the evaluation RNGs (distinct from the training streams).
+const STREAM_EVAL_ENV: u64 = 10;
+const STREAM_EVAL_ACTIONS: u64 = 11;
+
+/// Results of evaluating one run's policy.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct EvalResult {
+    pub run: usize,
+    /// Episodes of training the policy had.
+    pub trained_episodes: usize,
+    pub episodes: usize,
+    pub greedy: bool,
+    pub seed: u64,
+    pub mean_return: f64,
+    pub std_return: f64,
+    pub min_return: f64,
+    pub max_return: f64,
+    pub mean_length: f64,
+    pub returns: Vec<f64>,
+    /// Cat-vs-Monsters: the greedy action per cell (row-major, `None` for furniture/Food).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grid_policy: Option<Vec<Option<usize>>>,
+}
+
+/// Loads the policy of a run directory's checkpoint into an agent built from `config`.
+pub fn load_agent(config: &Config, run_dir: &Path) -> Result<(Agent, usize, usize)> {
+    let env = make_env(config)?;
+    let seed_hint = 0;
+    let mut agent = Agent::new(config, env.observation_dim(), env.num_actions(), seed_hint);
+    let path = run_dir.join(CHECKPOINT_FILE);
+    if !path.exists() {
+        anyhow::bail!(
+            "no checkpoint in {} (missing {CHECKPOINT_FILE})",
+            run_dir.display()
+        );
+    }
+    let state = checkpoint::load_into(&path, &mut agent)?;
+    Ok((agent, state.run, state.episodes_done))
+}
+
+/// Runs `episodes` evaluation episodes of a run's saved policy.
+pub fn evaluate_run(
+    config: &Config,
+    run_dir: &Path,
+    episodes: usize,
+    greedy: bool,
+    seed: u64,
+) -> Result<EvalResult> {
+    let (agent, run, trained) = load_agent(config, run_dir)?;
+    let policy = agent.inference_policy();
+    let device = agent.device.clone().without_autodiff();
+    let mut env = make_env(config)?;
+    let mut env_rng = stream(seed, STREAM_EVAL_ENV);
+    let mut action_rng = stream(seed, STREAM_EVAL_ACTIONS);
+    let mut returns = Vec::with_capacity(episodes);
+    let mut lengths = Vec::with_capacity(episodes);
+    for _ in 0..episodes {
+        let mut obs = env.reset(&mut env_rng);
+        let (mut ret, mut len) = (0.0, 0usize);
+        loop {
+            let logits = policy_logits(&policy, &obs, &device);
+            let a = if greedy {
+                greedy_action(&logits)
+            } else {
+                sample_action(&logits, &mut action_rng)?
+            };
+            let step = env.step(a)?;
+            ret += step.reward;
+            len += 1;
+            obs = step.observation;
+            if step.terminated || step.truncated {
+                break;
+            }
+        }
+        returns.push(ret);
+        lengths.push(len as f64);
+    }
+    let (mean_return, std_return) = mean_std(&returns);
+    let grid_policy = (config.env.name == EnvName::CatMonsters).then(|| {
+        (0..NUM_CELLS)
+            .map(|i| {
+                let cell = GridModel::cell(i);
+                if GridModel::is_furniture(cell) || GridModel::is_terminal(cell) {
+                    return None;
+                }
+                let mut onehot = vec![0.0f32; NUM_CELLS];
+                onehot[i] = 1.0;
+                Some(greedy_action(&policy_logits(&policy, &onehot, &device)))
+            })
+            .collect()
+    });
+    Ok(EvalResult {
+        run,
+        trained_episodes: trained,
+        episodes,
+        greedy,
+        seed,
+        mean_return,
+        std_return,
+        min_return: returns.iter().copied().fold(f64::INFINITY, f64::min),
+        max_return: returns.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        mean_length: mean_std(&lengths).0,
+        returns,
+        grid_policy,
+    })
+}
+
+/// The run directories (`run-<k>`, in order of k) of an experiment that have a checkpoint.
+pub fn run_dirs_with_checkpoints(dir: &Path) -> Result<Vec<std::path::PathBuf>> {
+    let mut found: Vec<(usize, std::path::PathBuf)> = Vec::new();
+    for entry in std::fs::read_dir(dir).with_context(|| format!("cannot list {}", dir.display()))? {
+        let path = entry?.path();
+        let name = path
+            .file_name()
+            .map(|n| n.to_string_lossy().to_string())
+            .unwrap_or_default();
+        if let Some(k) = name
+            .strip_prefix("run-")
+            .and_then(|k| k.parse::<usize>().ok())
+            && path.join(CHECKPOINT_FILE).exists()
+        {
+            found.push((k, path));
+        }
+    }
+    found.sort();
+    Ok(found.into_iter().map(|(_, p)| p).collect())
+}

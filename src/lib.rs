@@ -1,0 +1,23 @@
+//! pgrl: policy-gradient reinforcement learning on Burn.
+//!
+//! REINFORCE with baseline and one-step actor-critic (Sutton & Barto, 2nd ed., ch. 13) on
+//! Cat-vs-Monsters, CartPole-v1 and Acrobot-v1, with exact resume, evaluation, sweeps and
+//! plots. Data flows one way: config → trainer → runs → (env ⇄ agent) → metrics/checkpoints.
+
+// Burn 0.22 deprecates `Device::ndarray()` in favour of flex, but the ndarray CPU device
+// is the default the users asked for; the allowance lives in `device.rs` only.
+
+pub mod algo;
+pub mod checkpoint;
+pub mod cli;
+pub mod config;
+pub mod device;
+pub mod env;
+pub mod eval;
+pub mod metrics;
+pub mod nets;
+pub mod progress;
+pub mod rng;
+pub mod solve;
+pub mod train;
+pub mod util;

@@ -1,0 +1,124 @@
+//! `metrics.json` (one run) and `summary.json` (all runs of an experiment).
+
+use crate::checkpoint::RunState;
+use crate::util::{mean_std, tail_mean};
+use serde::{Deserialize, Serialize};
+
+/// The window of the "final" figure: the mean return of the last 100 episodes.
+pub const FINAL_WINDOW: usize = 100;
+
+/// One run's learning curve and counters (`run-<k>/metrics.json`).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct RunMetrics {
+    pub run: usize,
+    pub seed: u64,
+    /// Undiscounted return of every episode, in order.
+    pub returns: Vec<f64>,
+    /// Length of every episode.
+    pub lengths: Vec<usize>,
+    pub episodes: usize,
+    pub env_steps: u64,
+    pub wall_seconds: f64,
+    /// Mean return of the last 100 episodes.
+    pub final_mean: f64,
+    /// Set when the run stopped on an error (e.g. the networks diverged).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+}
+
+impl RunMetrics {
+    pub fn from_state(state: &RunState, error: Option<String>) -> Self {
+        Self {
+            run: state.run,
+            seed: state.seed,
+            returns: state.returns.clone(),
+            lengths: state.lengths.clone(),
+            episodes: state.episodes_done,
+            env_steps: state.env_steps,
+            wall_seconds: state.wall_seconds,
+            final_mean: tail_mean(&state.returns, FINAL_WINDOW),
+            error,
+        }
+    }
+
+    pub fn steps_per_second(&self) -> f64 {
+        self.env_steps as f64 / self.wall_seconds.max(1e-9)
+    }
+}
+
+/// Per-run line of `summary.json`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct RunSummary {
+    pub run: usize,
+    pub seed: u64,
+    pub episodes: usize,
+    pub final_mean: f64,
+    pub env_steps: u64,
+    pub wall_seconds: f64,
+    pub steps_per_second: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+}
+
+/// `summary.json`: the mean learning curve over runs and the final figures.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Summary {
+    pub name: String,
+    pub env: String,
+    pub algorithm: String,
+    pub runs: Vec<RunSummary>,
+    /// Per-episode mean return across runs (over the runs that reached that episode).
+    pub mean_returns: Vec<f64>,
+    /// Per-episode population standard deviation across runs.
+    pub std_returns: Vec<f64>,
+    /// Mean over runs of each run's mean return over its last 100 episodes.
+    pub final_mean: f64,
+    /// Population standard deviation of those per-run figures.
+    pub final_std: f64,
+    /// Total wall time of the runs (summed) and env steps per second overall.
+    pub wall_seconds: f64,
+    pub env_steps: u64,
+}
+
+impl Summary {
+    pub fn from_runs(name: &str, env: &str, algorithm: &str, runs: &[RunMetrics]) -> Self {
+        let longest = runs.iter().map(|r| r.returns.len()).max().unwrap_or(0);
+        let mut mean_returns = Vec::with_capacity(longest);
+        let mut std_returns = Vec::with_capacity(longest);
+        for e in 0..longest {
+            let at: Vec<f64> = runs
+                .iter()
+                .filter_map(|r| r.returns.get(e).copied())
+                .collect();
+            let (m, s) = mean_std(&at);
+            mean_returns.push(m);
+            std_returns.push(s);
+        }
+        let finals: Vec<f64> = runs.iter().map(|r| r.final_mean).collect();
+        let (final_mean, final_std) = mean_std(&finals);
+        Self {
+            name: name.to_string(),
+            env: env.to_string(),
+            algorithm: algorithm.to_string(),
+            runs: runs
+                .iter()
+                .map(|r| RunSummary {
+                    run: r.run,
+                    seed: r.seed,
+                    episodes: r.episodes,
+                    final_mean: r.final_mean,
+                    env_steps: r.env_steps,
+                    wall_seconds: r.wall_seconds,
+                    steps_per_second: r.steps_per_second(),
+                    error: r.error.clone(),
+                })
+                .collect(),
+            mean_returns,
+            std_returns,
+            final_mean,
+            final_std,
+            wall_seconds: runs.iter().map(|r| r.wall_seconds).sum(),
+            env_steps: runs.iter().map(|r| r.env_steps).sum(),
+        }
+    }
+}

@@ -1,0 +1,160 @@
+//! The policy network π(a|s,θ) and the value network v̂(s,w): Burn MLPs.
+//!
+//! Initial weights are drawn from the run's own RNG (PyTorch's `nn.Linear` default,
+//! U(−1/√fan_in, 1/√fan_in) for weights and biases) rather than from Burn's device RNG,
+//! which is process-global: parallel runs would otherwise race for it and a run's initial
+//! weights would depend on which other runs share the process.
+
+use crate::config::{Activation, NetworkConfig};
+use crate::rng::PgrlRng;
+use burn::config::Config;
+use burn::module::{Module, Param};
+use burn::nn::Linear;
+use burn::tensor::activation::{relu, tanh};
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::RngExt;
+
+/// A fully connected network: `Linear → act → … → Linear` (no activation on the output).
+#[derive(Module, Debug)]
+pub struct Mlp {
+    pub layers: Vec<Linear>,
+    #[module(skip)]
+    pub activation: Activation,
+}
+
+/// Shape of an [`Mlp`].
+#[derive(Config, Debug)]
+pub struct MlpConfig {
+    pub d_input: usize,
+    pub hidden: Vec<usize>,
+    pub d_output: usize,
+    #[config(default = "Activation::Relu")]
+    pub activation: Activation,
+}
+
+fn linear_from_rng(d_in: usize, d_out: usize, device: &Device, rng: &mut PgrlRng) -> Linear {
+    let bound = 1.0 / (d_in as f32).sqrt();
+    let mut draw =
+        |n: usize| -> Vec<f32> { (0..n).map(|_| rng.random_range(-bound..bound)).collect() };
+    let weight = draw(d_in * d_out);
+    let bias = draw(d_out);
+    Linear {
+        weight: Param::from_data(TensorData::new(weight, [d_in, d_out]), device),
+        bias: Some(Param::from_data(TensorData::new(bias, [d_out]), device)),
+    }
+}
+
+impl MlpConfig {
+    /// Builds the network on `device` with weights drawn from `rng`.
+    pub fn init(&self, device: &Device, rng: &mut PgrlRng) -> Mlp {
+        let mut sizes = vec![self.d_input];
+        sizes.extend(&self.hidden);
+        sizes.push(self.d_output);
+        let layers = sizes
+            .windows(2)
+            .map(|w| linear_from_rng(w[0], w[1], device, rng))
+            .collect();
+        Mlp {
+            layers,
+            activation: self.activation,
+        }
+    }
+}
+
+impl Mlp {
+    /// `[batch, d_input] → [batch, d_output]`.
+    pub fn forward(&self, mut x: Tensor<2>) -> Tensor<2> {
+        let last = self.layers.len() - 1;
+        for (i, layer) in self.layers.iter().enumerate() {
+            x = layer.forward(x);
+            if i < last {
+                x = match self.activation {
+                    Activation::Relu => relu(x),
+                    Activation::Tanh => tanh(x),
+                };
+            }
+        }
+        x
+    }
+
+    /// Hidden sizes, read back from the weights (for checking a checkpoint fits a config).
+    pub fn hidden_sizes(&self) -> Vec<usize> {
+        self.layers[..self.layers.len() - 1]
+            .iter()
+            .map(|l| l.weight.val().dims()[1])
+            .collect()
+    }
+}
+
+/// π(a|s,θ): an MLP whose logits go through a softmax over the actions.
+#[derive(Module, Debug)]
+pub struct PolicyNet {
+    pub mlp: Mlp,
+}
+
+/// Shape of a [`PolicyNet`].
+#[derive(Config, Debug)]
+pub struct PolicyNetConfig {
+    pub obs_dim: usize,
+    pub num_actions: usize,
+    pub hidden: Vec<usize>,
+    #[config(default = "Activation::Relu")]
+    pub activation: Activation,
+}
+
+impl PolicyNetConfig {
+    pub fn from_network(obs_dim: usize, num_actions: usize, net: &NetworkConfig) -> Self {
+        Self::new(obs_dim, num_actions, net.hidden.clone()).with_activation(net.activation)
+    }
+
+    pub fn init(&self, device: &Device, rng: &mut PgrlRng) -> PolicyNet {
+        let mlp = MlpConfig::new(self.obs_dim, self.hidden.clone(), self.num_actions)
+            .with_activation(self.activation)
+            .init(device, rng);
+        PolicyNet { mlp }
+    }
+}
+
+impl PolicyNet {
+    /// Action logits, `[batch, obs_dim] → [batch, num_actions]`.
+    pub fn logits(&self, obs: Tensor<2>) -> Tensor<2> {
+        self.mlp.forward(obs)
+    }
+}
+
+/// v̂(s,w): an MLP with one output.
+#[derive(Module, Debug)]
+pub struct ValueNet {
+    pub mlp: Mlp,
+}
+
+/// Shape of a [`ValueNet`].
+#[derive(Config, Debug)]
+pub struct ValueNetConfig {
+    pub obs_dim: usize,
+    pub hidden: Vec<usize>,
+    #[config(default = "Activation::Relu")]
+    pub activation: Activation,
+}
+
+impl ValueNetConfig {
+    pub fn from_network(obs_dim: usize, net: &NetworkConfig) -> Self {
+        Self::new(obs_dim, net.hidden.clone()).with_activation(net.activation)
+    }
+
+    pub fn init(&self, device: &Device, rng: &mut PgrlRng) -> ValueNet {
+        let mlp = MlpConfig::new(self.obs_dim, self.hidden.clone(), 1)
+            .with_activation(self.activation)
+            .init(device, rng);
+        ValueNet { mlp }
+    }
+}
+
+impl ValueNet {
+    /// State values, `[batch, obs_dim] → [batch]`.
+    pub fn values(&self, obs: Tensor<2>) -> Tensor<1> {
+        let v = self.mlp.forward(obs);
+        let [batch, _] = v.dims();
+        v.reshape([batch])
+    }
+}
