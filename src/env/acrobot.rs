@@ -134,7 +134,8 @@ impl Acrobot {
     }
 
     /// `[cos t1, sin t1, cos t2, sin t2, dt1, dt2]`, computed in float64 and rounded.
-    fn observation(&self) -> Vec<f32> {
+    /// The observation of the current state, as the env's `step` returns it.
+    pub fn observation(&self) -> Vec<f32> {
         let [t1, t2, dt1, dt2] = self.state;
         [t1.cos(), t1.sin(), t2.cos(), t2.sin(), dt1, dt2]
             .iter()

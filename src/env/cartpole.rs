@@ -69,7 +69,8 @@ impl CartPole {
         self.state
     }
 
-    fn observation(&self) -> Vec<f32> {
+    /// The observation of the current state, as the env's `step` returns it.
+    pub fn observation(&self) -> Vec<f32> {
         self.state.iter().map(|&v| v as f32).collect()
     }
 }

@@ -202,6 +202,13 @@ impl CatMonsters {
         self
     }
 
+    /// Continues the transition-noise stream of `other` (for sampling many one-step
+    /// transitions from fresh start states without reseeding).
+    pub fn with_noise_seed_from(mut self, other: &mut CatMonsters) -> Self {
+        self.noise = other.noise.clone();
+        self
+    }
+
     /// Replaces the step cap (1000 by default).
     pub fn with_max_episode_steps(mut self, max: usize) -> Self {
         self.time.max = max;

@@ -1,0 +1,109 @@
+//! Cat-vs-Monsters: the sampled environment agrees with the exact model, and the solver's
+//! figures agree with Monte Carlo rollouts of its policy.
+
+use pgrl::env::cat_monsters::{FOOD, GAMMA, NUM_CELLS};
+use pgrl::env::{CatMonsters, Env, GridAction, GridModel};
+use pgrl::rng::stream;
+use pgrl::solve::solve_cat_monsters;
+
+#[test]
+fn sampled_transitions_match_the_model() {
+    let n = 20_000;
+    for cell in GridModel::states().filter(|&c| !GridModel::is_terminal(c)) {
+        for action in GridAction::ALL {
+            let mut counts = vec![0usize; NUM_CELLS];
+            let mut env = CatMonsters::with_state([cell.0 as f64, cell.1 as f64]).with_noise_seed(7);
+            for _ in 0..n {
+                env = CatMonsters::with_state([cell.0 as f64, cell.1 as f64]).with_noise_seed_from(&mut env);
+                let step = env.step(action as usize).unwrap();
+                let [r, c] = env.state();
+                let next = (r as usize, c as usize);
+                assert_eq!(step.reward, GridModel::reward(next));
+                assert_eq!(step.terminated, next == FOOD);
+                counts[GridModel::index(next)] += 1;
+            }
+            let mut expected = vec![0.0; NUM_CELLS];
+            for (next, p) in GridModel::outcomes(cell, action) {
+                expected[GridModel::index(next)] += p;
+            }
+            for i in 0..NUM_CELLS {
+                let p = expected[i];
+                let freq = counts[i] as f64 / n as f64;
+                let sigma = (p * (1.0 - p) / n as f64).sqrt();
+                assert!(
+                    (freq - p).abs() <= 5.0 * sigma + 1e-12,
+                    "{cell:?} {action:?} -> {:?}: sampled {freq}, model {p}",
+                    GridModel::cell(i)
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn value_iteration_satisfies_bellman_optimality() {
+    let sol = solve_cat_monsters(1e-12);
+    for cell in GridModel::states().filter(|&c| !GridModel::is_terminal(c)) {
+        let best = GridAction::ALL
+            .iter()
+            .map(|&a| {
+                GridModel::outcomes(cell, a)
+                    .iter()
+                    .map(|&(next, p)| {
+                        let v = if next == FOOD { 0.0 } else { sol.values[GridModel::index(next)] };
+                        p * (GridModel::reward(next) + GAMMA * v)
+                    })
+                    .sum::<f64>()
+            })
+            .fold(f64::NEG_INFINITY, f64::max);
+        assert!((best - sol.values[GridModel::index(cell)]).abs() < 1e-10);
+    }
+    // Known optimum of this task (to the printed precision).
+    assert!((sol.start_value - 2.663889).abs() < 1e-6, "{}", sol.start_value);
+}
+
+#[test]
+fn solver_figures_match_monte_carlo_rollouts() {
+    let sol = solve_cat_monsters(1e-12);
+    let mut env = CatMonsters::new();
+    let mut rng = stream(42, 0);
+    let episodes = 40_000;
+    let (mut sum, mut sum_sq, mut len_sum, mut disc_sum) = (0.0, 0.0, 0.0, 0.0);
+    for _ in 0..episodes {
+        env.reset(&mut rng);
+        let (mut ret, mut disc, mut g) = (0.0, 0.0, 1.0);
+        loop {
+            let [r, c] = env.state();
+            let a = sol.policy[GridModel::index((r as usize, c as usize))].unwrap();
+            let step = env.step(a).unwrap();
+            ret += step.reward;
+            disc += g * step.reward;
+            g *= GAMMA;
+            len_sum += 1.0;
+            if step.terminated || step.truncated {
+                break;
+            }
+        }
+        sum += ret;
+        sum_sq += ret * ret;
+        disc_sum += disc;
+    }
+    let n = episodes as f64;
+    let mean = sum / n;
+    let se = ((sum_sq / n - mean * mean) / n).sqrt();
+    assert!((mean - sol.start_undiscounted_return).abs() < 4.0 * se, "MC {mean} ± {se} vs exact {}", sol.start_undiscounted_return);
+    assert!((len_sum / n - sol.start_expected_length).abs() < 0.1, "length {} vs {}", len_sum / n, sol.start_expected_length);
+    assert!((disc_sum / n - sol.start_value).abs() < 0.05, "discounted {} vs V* {}", disc_sum / n, sol.start_value);
+}
+
+#[test]
+fn food_is_absorbing_and_the_cap_truncates() {
+    let mut env = CatMonsters::with_state([4.0, 4.0]);
+    let step = env.step(0).unwrap();
+    assert_eq!((step.reward, step.terminated), (0.0, true));
+    let mut env = CatMonsters::new().with_max_episode_steps(3);
+    env.reset(&mut stream(1, 0));
+    let flags: Vec<bool> = (0..3).map(|_| env.step(0).unwrap().truncated).collect();
+    assert_eq!(flags, [false, false, true]);
+    assert!(env.step(4).is_err());
+}

@@ -1,0 +1,176 @@
+//! Replays trajectories recorded from Gymnasium 1.4.0 (`scripts/make_fixtures.py`) and
+//! requires the Rust environments to reproduce them: rewards and flags identical at every
+//! step, states bit-exact (the tolerances below are the ceilings; the measured
+//! deviation is printed and, on this platform, is 0).
+
+use pgrl::env::{Acrobot, CartPole, Env};
+use serde::Deserialize;
+
+#[derive(Deserialize)]
+struct Fixture {
+    gymnasium_version: String,
+    max_episode_steps: usize,
+    episodes: Vec<Episode>,
+    one_step: Vec<OneStep>,
+}
+
+#[derive(Deserialize)]
+struct Episode {
+    description: String,
+    initial_state: Vec<f64>,
+    initial_observation: Vec<f32>,
+    steps: Vec<RecordedStep>,
+}
+
+#[derive(Deserialize)]
+struct RecordedStep {
+    action: usize,
+    state: Vec<f64>,
+    observation: Vec<f32>,
+    reward: f64,
+    terminated: bool,
+    truncated: bool,
+}
+
+#[derive(Deserialize)]
+struct OneStep {
+    state: Vec<f64>,
+    action: usize,
+    next_state: Vec<f64>,
+    observation: Vec<f32>,
+    reward: f64,
+    terminated: bool,
+}
+
+fn load(name: &str) -> Fixture {
+    let path = format!("{}/tests/fixtures/{name}", env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
+    let f: Fixture = serde_json::from_str(&text).unwrap();
+    assert_eq!(f.gymnasium_version, "1.4.0");
+    f
+}
+
+fn max_abs_diff<A: Into<f64> + Copy, B: Into<f64> + Copy>(a: &[A], b: &[B]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .map(|(&x, &y)| (x.into() - y.into()).abs())
+        .fold(0.0, f64::max)
+}
+
+/// What a replay measured.
+#[derive(Default, Debug)]
+struct Deviation {
+    one_step_state: f64,
+    rollout_state: f64,
+    rollout_observation: f64,
+    reset_observation: f64,
+    steps: usize,
+    truncated: usize,
+    after_termination: usize,
+}
+
+trait Replayable: Env {
+    fn from_state(s: &[f64]) -> Self;
+    fn get_state(&self) -> Vec<f64>;
+    fn current_observation(&self) -> Vec<f32>;
+}
+
+impl Replayable for CartPole {
+    fn from_state(s: &[f64]) -> Self {
+        CartPole::with_state(s.try_into().unwrap())
+    }
+    fn get_state(&self) -> Vec<f64> {
+        self.state().to_vec()
+    }
+    fn current_observation(&self) -> Vec<f32> {
+        self.observation()
+    }
+}
+
+impl Replayable for Acrobot {
+    fn from_state(s: &[f64]) -> Self {
+        Acrobot::with_state(s.try_into().unwrap())
+    }
+    fn get_state(&self) -> Vec<f64> {
+        self.state().to_vec()
+    }
+    fn current_observation(&self) -> Vec<f32> {
+        self.observation()
+    }
+}
+
+fn replay<E: Replayable>(fixture: &Fixture) -> Deviation {
+    let mut d = Deviation::default();
+    for case in &fixture.one_step {
+        let mut env = E::from_state(&case.state);
+        let step = env.step(case.action).unwrap();
+        assert_eq!(step.reward, case.reward, "one-step reward from {:?}", case.state);
+        assert_eq!(step.terminated, case.terminated, "one-step terminated from {:?}", case.state);
+        assert!(!step.truncated);
+        d.one_step_state = d.one_step_state.max(max_abs_diff(&env.get_state(), &case.next_state));
+        assert_eq!(step.observation, case.observation, "one-step observation from {:?}", case.state);
+    }
+    for ep in &fixture.episodes {
+        let mut env = E::from_state(&ep.initial_state);
+        assert_eq!(env.max_episode_steps(), fixture.max_episode_steps);
+        d.reset_observation = d
+            .reset_observation
+            .max(max_abs_diff(&env.current_observation(), &ep.initial_observation));
+        let mut terminated_before = false;
+        for (t, rec) in ep.steps.iter().enumerate() {
+            let step = env.step(rec.action).unwrap();
+            let at = || format!("{} at step {}", ep.description, t + 1);
+            assert_eq!(step.reward, rec.reward, "reward, {}", at());
+            assert_eq!(step.terminated, rec.terminated, "terminated, {}", at());
+            assert_eq!(step.truncated, rec.truncated, "truncated, {}", at());
+            d.rollout_state = d.rollout_state.max(max_abs_diff(&env.get_state(), &rec.state));
+            d.rollout_observation = d
+                .rollout_observation
+                .max(max_abs_diff(&step.observation, &rec.observation));
+            d.steps += 1;
+            d.truncated += rec.truncated as usize;
+            d.after_termination += terminated_before as usize;
+            terminated_before |= rec.terminated;
+        }
+    }
+    d
+}
+
+#[test]
+fn cartpole_matches_gymnasium() {
+    let fixture = load("cartpole.json");
+    let d = replay::<CartPole>(&fixture);
+    eprintln!("CartPole-v1 vs Gymnasium: {d:?}");
+    assert!(d.one_step_state <= 1e-12, "{d:?}");
+    assert!(d.rollout_state <= 1e-9, "{d:?}");
+    assert_eq!(d.rollout_observation, 0.0, "{d:?}");
+    // CartPole's reset observation is the float64 state rounded to float32.
+    assert_eq!(d.reset_observation, 0.0, "{d:?}");
+    assert!(d.truncated >= 5 && d.after_termination > 0, "fixture coverage: {d:?}");
+}
+
+#[test]
+fn acrobot_matches_gymnasium() {
+    let fixture = load("acrobot.json");
+    let d = replay::<Acrobot>(&fixture);
+    eprintln!("Acrobot-v1 vs Gymnasium: {d:?}");
+    assert!(d.one_step_state <= 1e-12, "{d:?}");
+    assert!(d.rollout_state <= 1e-6, "{d:?}");
+    assert!(d.rollout_observation <= 1e-6, "{d:?}");
+    // After reset numpy computes cos/sin in float32: allow one float32 ulp.
+    assert!(d.reset_observation <= 1e-7, "{d:?}");
+    assert!(d.truncated >= 5 && d.after_termination > 0, "fixture coverage: {d:?}");
+}
+
+#[test]
+fn bit_exact_on_this_platform() {
+    // glibc's cos/sin/pow are what numpy calls; on Linux/glibc the replay is bit-exact.
+    if !cfg!(all(target_os = "linux", target_env = "gnu")) {
+        return;
+    }
+    let c = replay::<CartPole>(&load("cartpole.json"));
+    let a = replay::<Acrobot>(&load("acrobot.json"));
+    assert_eq!((c.one_step_state, c.rollout_state), (0.0, 0.0), "{c:?}");
+    assert_eq!((a.one_step_state, a.rollout_state, a.rollout_observation), (0.0, 0.0, 0.0), "{a:?}");
+}
