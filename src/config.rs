@@ -177,14 +177,15 @@ impl Config {
 
     /// Parses and validates a config from JSON text.
     pub fn from_json_str(text: &str) -> Result<Self> {
-        let config: Config = serde_json::from_str(text)?;
+        let de = &mut serde_json::Deserializer::from_str(text);
+        let config: Config = serde_path_to_error::deserialize(de).map_err(describe)?;
         config.validate()?;
         Ok(config)
     }
 
     /// Parses and validates a config from a JSON value.
     pub fn from_value(value: Value) -> Result<Self> {
-        let config: Config = serde_json::from_value(value)?;
+        let config: Config = serde_path_to_error::deserialize(value).map_err(describe)?;
         config.validate()?;
         Ok(config)
     }
@@ -262,6 +263,16 @@ impl Config {
             }
         }
         Ok(())
+    }
+}
+
+/// "path.to.key: what is wrong" (serde's message already has line and column).
+fn describe<E: std::fmt::Display>(err: serde_path_to_error::Error<E>) -> anyhow::Error {
+    let path = err.path().to_string();
+    if path == "." || path.is_empty() {
+        anyhow::anyhow!("{}", err.inner())
+    } else {
+        anyhow::anyhow!("{path}: {}", err.inner())
     }
 }
 

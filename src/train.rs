@@ -32,6 +32,8 @@ pub struct TrainOptions {
     pub quiet: bool,
     /// Train each run up to this many episodes (default: the config's `episodes`).
     pub target_episodes: Option<usize>,
+    /// Train only this run (the others are left as they are).
+    pub only_run: Option<usize>,
 }
 
 impl Default for TrainOptions {
@@ -40,6 +42,7 @@ impl Default for TrainOptions {
             jobs: default_jobs(),
             quiet: true,
             target_episodes: None,
+            only_run: None,
         }
     }
 }
@@ -147,25 +150,31 @@ pub fn run_experiment(
     options: &TrainOptions,
 ) -> Result<ExperimentOutcome> {
     let target = options.target_episodes.unwrap_or(config.episodes);
+    preflight(dir, config)?;
     let board = ProgressBoard::new(options.quiet);
+    let selected: Vec<usize> = match options.only_run {
+        Some(k) => vec![k],
+        None => (0..config.runs).collect(),
+    };
     let next = AtomicUsize::new(0);
     let outcomes: Mutex<Vec<Option<RunOutcome>>> = Mutex::new(vec![None; config.runs]);
-    let jobs = options.jobs.clamp(1, config.runs);
+    let jobs = options.jobs.clamp(1, selected.len());
     std::thread::scope(|scope| {
         for _ in 0..jobs {
             scope.spawn(|| {
                 loop {
-                    let run = next.fetch_add(1, Ordering::SeqCst);
-                    if run >= config.runs {
+                    let Some(&run) = selected.get(next.fetch_add(1, Ordering::SeqCst)) else {
                         break;
-                    }
+                    };
                     let outcome = train_run(dir, config, run, target, &board).unwrap_or_else(|e| {
                         RunOutcome::Failed {
                             run,
                             message: format!("{e:#}"),
                         }
                     });
-                    if let RunOutcome::Failed { message, .. } = &outcome {
+                    if let RunOutcome::Failed { message, .. } = &outcome
+                        && !options.quiet
+                    {
                         board.println(&format!("run {run} failed: {message}"));
                     }
                     outcomes.lock().expect("no poisoned lock")[run] = Some(outcome);
@@ -173,12 +182,27 @@ pub fn run_experiment(
             });
         }
     });
-    let runs: Vec<RunOutcome> = outcomes
+    let mut runs: Vec<RunOutcome> = Vec::with_capacity(config.runs);
+    for (run, outcome) in outcomes
         .into_inner()
         .expect("no poisoned lock")
         .into_iter()
-        .map(|o| o.expect("every run reported"))
-        .collect();
+        .enumerate()
+    {
+        match outcome {
+            Some(o) => runs.push(o),
+            // A run left alone (`only_run`): its metrics still belong in the summary.
+            None => {
+                let ckpt = run_dir(dir, run).join(CHECKPOINT_FILE);
+                if ckpt.exists() {
+                    let state = checkpoint::load_state(&ckpt)?;
+                    runs.push(RunOutcome::AlreadyDone(RunMetrics::from_state(
+                        &state, None,
+                    )));
+                }
+            }
+        }
+    }
     let metrics: Vec<RunMetrics> = runs
         .iter()
         .filter_map(|r| match r {
@@ -203,6 +227,21 @@ pub fn run_experiment(
         Some(summary)
     };
     Ok(ExperimentOutcome { runs, summary })
+}
+
+/// Loads every existing checkpoint of the experiment once before any training starts, so
+/// that a corrupt checkpoint or one that does not fit the config is one clear error and
+/// nothing is touched.
+fn preflight(dir: &Path, config: &Config) -> Result<()> {
+    let env = make_env(config)?;
+    for run in 0..config.runs {
+        let ckpt = run_dir(dir, run).join(CHECKPOINT_FILE);
+        if ckpt.exists() {
+            let mut agent = Agent::new(config, env.observation_dim(), env.num_actions(), 0);
+            checkpoint::load_into(&ckpt, &mut agent)?;
+        }
+    }
+    Ok(())
 }
 
 /// Builds the env of a config.
@@ -267,6 +306,10 @@ fn train_run(
             &RunMetrics::from_state(state, None),
         )
     };
+    if !ckpt.exists() {
+        // Episode 0: the initial weights, so a run always has a checkpoint to fall back to.
+        save(&mut state, &agent)?;
+    }
     while state.episodes_done < target {
         if STOP.load(Ordering::SeqCst) {
             if saved_at != state.episodes_done {

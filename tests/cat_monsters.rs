@@ -12,9 +12,11 @@ fn sampled_transitions_match_the_model() {
     for cell in GridModel::states().filter(|&c| !GridModel::is_terminal(c)) {
         for action in GridAction::ALL {
             let mut counts = vec![0usize; NUM_CELLS];
-            let mut env = CatMonsters::with_state([cell.0 as f64, cell.1 as f64]).with_noise_seed(7);
+            let mut env =
+                CatMonsters::with_state([cell.0 as f64, cell.1 as f64]).with_noise_seed(7);
             for _ in 0..n {
-                env = CatMonsters::with_state([cell.0 as f64, cell.1 as f64]).with_noise_seed_from(&mut env);
+                env = CatMonsters::with_state([cell.0 as f64, cell.1 as f64])
+                    .with_noise_seed_from(&mut env);
                 let step = env.step(action as usize).unwrap();
                 let [r, c] = env.state();
                 let next = (r as usize, c as usize);
@@ -50,7 +52,11 @@ fn value_iteration_satisfies_bellman_optimality() {
                 GridModel::outcomes(cell, a)
                     .iter()
                     .map(|&(next, p)| {
-                        let v = if next == FOOD { 0.0 } else { sol.values[GridModel::index(next)] };
+                        let v = if next == FOOD {
+                            0.0
+                        } else {
+                            sol.values[GridModel::index(next)]
+                        };
                         p * (GridModel::reward(next) + GAMMA * v)
                     })
                     .sum::<f64>()
@@ -59,7 +65,11 @@ fn value_iteration_satisfies_bellman_optimality() {
         assert!((best - sol.values[GridModel::index(cell)]).abs() < 1e-10);
     }
     // Known optimum of this task (to the printed precision).
-    assert!((sol.start_value - 2.663889).abs() < 1e-6, "{}", sol.start_value);
+    assert!(
+        (sol.start_value - 2.663889).abs() < 1e-6,
+        "{}",
+        sol.start_value
+    );
 }
 
 #[test]
@@ -91,9 +101,23 @@ fn solver_figures_match_monte_carlo_rollouts() {
     let n = episodes as f64;
     let mean = sum / n;
     let se = ((sum_sq / n - mean * mean) / n).sqrt();
-    assert!((mean - sol.start_undiscounted_return).abs() < 4.0 * se, "MC {mean} ± {se} vs exact {}", sol.start_undiscounted_return);
-    assert!((len_sum / n - sol.start_expected_length).abs() < 0.1, "length {} vs {}", len_sum / n, sol.start_expected_length);
-    assert!((disc_sum / n - sol.start_value).abs() < 0.05, "discounted {} vs V* {}", disc_sum / n, sol.start_value);
+    assert!(
+        (mean - sol.start_undiscounted_return).abs() < 4.0 * se,
+        "MC {mean} ± {se} vs exact {}",
+        sol.start_undiscounted_return
+    );
+    assert!(
+        (len_sum / n - sol.start_expected_length).abs() < 0.1,
+        "length {} vs {}",
+        len_sum / n,
+        sol.start_expected_length
+    );
+    assert!(
+        (disc_sum / n - sol.start_value).abs() < 0.05,
+        "discounted {} vs V* {}",
+        disc_sum / n,
+        sol.start_value
+    );
 }
 
 #[test]

@@ -105,18 +105,33 @@ fn replay<E: Replayable>(fixture: &Fixture) -> Deviation {
     for case in &fixture.one_step {
         let mut env = E::from_state(&case.state);
         let step = env.step(case.action).unwrap();
-        assert_eq!(step.reward, case.reward, "one-step reward from {:?}", case.state);
-        assert_eq!(step.terminated, case.terminated, "one-step terminated from {:?}", case.state);
+        assert_eq!(
+            step.reward, case.reward,
+            "one-step reward from {:?}",
+            case.state
+        );
+        assert_eq!(
+            step.terminated, case.terminated,
+            "one-step terminated from {:?}",
+            case.state
+        );
         assert!(!step.truncated);
-        d.one_step_state = d.one_step_state.max(max_abs_diff(&env.get_state(), &case.next_state));
-        assert_eq!(step.observation, case.observation, "one-step observation from {:?}", case.state);
+        d.one_step_state = d
+            .one_step_state
+            .max(max_abs_diff(&env.get_state(), &case.next_state));
+        assert_eq!(
+            step.observation, case.observation,
+            "one-step observation from {:?}",
+            case.state
+        );
     }
     for ep in &fixture.episodes {
         let mut env = E::from_state(&ep.initial_state);
         assert_eq!(env.max_episode_steps(), fixture.max_episode_steps);
-        d.reset_observation = d
-            .reset_observation
-            .max(max_abs_diff(&env.current_observation(), &ep.initial_observation));
+        d.reset_observation = d.reset_observation.max(max_abs_diff(
+            &env.current_observation(),
+            &ep.initial_observation,
+        ));
         let mut terminated_before = false;
         for (t, rec) in ep.steps.iter().enumerate() {
             let step = env.step(rec.action).unwrap();
@@ -124,7 +139,9 @@ fn replay<E: Replayable>(fixture: &Fixture) -> Deviation {
             assert_eq!(step.reward, rec.reward, "reward, {}", at());
             assert_eq!(step.terminated, rec.terminated, "terminated, {}", at());
             assert_eq!(step.truncated, rec.truncated, "truncated, {}", at());
-            d.rollout_state = d.rollout_state.max(max_abs_diff(&env.get_state(), &rec.state));
+            d.rollout_state = d
+                .rollout_state
+                .max(max_abs_diff(&env.get_state(), &rec.state));
             d.rollout_observation = d
                 .rollout_observation
                 .max(max_abs_diff(&step.observation, &rec.observation));
@@ -147,7 +164,10 @@ fn cartpole_matches_gymnasium() {
     assert_eq!(d.rollout_observation, 0.0, "{d:?}");
     // CartPole's reset observation is the float64 state rounded to float32.
     assert_eq!(d.reset_observation, 0.0, "{d:?}");
-    assert!(d.truncated >= 5 && d.after_termination > 0, "fixture coverage: {d:?}");
+    assert!(
+        d.truncated >= 5 && d.after_termination > 0,
+        "fixture coverage: {d:?}"
+    );
 }
 
 #[test]
@@ -160,7 +180,10 @@ fn acrobot_matches_gymnasium() {
     assert!(d.rollout_observation <= 1e-6, "{d:?}");
     // After reset numpy computes cos/sin in float32: allow one float32 ulp.
     assert!(d.reset_observation <= 1e-7, "{d:?}");
-    assert!(d.truncated >= 5 && d.after_termination > 0, "fixture coverage: {d:?}");
+    assert!(
+        d.truncated >= 5 && d.after_termination > 0,
+        "fixture coverage: {d:?}"
+    );
 }
 
 #[test]
@@ -172,5 +195,9 @@ fn bit_exact_on_this_platform() {
     let c = replay::<CartPole>(&load("cartpole.json"));
     let a = replay::<Acrobot>(&load("acrobot.json"));
     assert_eq!((c.one_step_state, c.rollout_state), (0.0, 0.0), "{c:?}");
-    assert_eq!((a.one_step_state, a.rollout_state, a.rollout_observation), (0.0, 0.0, 0.0), "{a:?}");
+    assert_eq!(
+        (a.one_step_state, a.rollout_state, a.rollout_observation),
+        (0.0, 0.0, 0.0),
+        "{a:?}"
+    );
 }

@@ -21,8 +21,12 @@ fn device() -> Device {
 fn nets(activation: Activation) -> (PolicyNet, ValueNet) {
     let mut rng = stream(3, 2);
     let dev = device();
-    let p = PolicyNetConfig::new(OBS, ACTIONS, vec![5, 4]).with_activation(activation).init(&dev, &mut rng);
-    let v = ValueNetConfig::new(OBS, vec![6]).with_activation(activation).init(&dev, &mut rng);
+    let p = PolicyNetConfig::new(OBS, ACTIONS, vec![5, 4])
+        .with_activation(activation)
+        .init(&dev, &mut rng);
+    let v = ValueNetConfig::new(OBS, vec![6])
+        .with_activation(activation)
+        .init(&dev, &mut rng);
     (p, v)
 }
 
@@ -62,8 +66,14 @@ fn burn_grads(mlp: &Mlp, loss: Tensor<1>) -> Vec<Vec<f32>> {
     mlp.layers
         .iter()
         .flat_map(|l| {
-            let w = g.get::<2>(l.weight.id).map(to_host).unwrap_or_else(|| vec![0.0; l.weight.val().dims().iter().product()]);
-            let b = g.get::<1>(l.bias.as_ref().unwrap().id).map(to_host).unwrap();
+            let w = g
+                .get::<2>(l.weight.id)
+                .map(to_host)
+                .unwrap_or_else(|| vec![0.0; l.weight.val().dims().iter().product()]);
+            let b = g
+                .get::<1>(l.bias.as_ref().unwrap().id)
+                .map(to_host)
+                .unwrap();
             [w, b]
         })
         .collect()
@@ -79,7 +89,10 @@ fn check(mlp: &Mlp, analytic: Vec<Vec<f32>>, loss_of: impl Fn(&Mlp) -> f64) {
             let down = loss_of(&perturbed(mlp, layer, bias, k, -eps));
             let fd = (up - down) / (2.0 * eps as f64);
             let g = grad[k] as f64;
-            assert!((fd - g).abs() <= 2e-3 + 1e-2 * fd.abs(), "layer {layer} bias {bias} elem {k}: burn {g} vs fd {fd}");
+            assert!(
+                (fd - g).abs() <= 2e-3 + 1e-2 * fd.abs(),
+                "layer {layer} bias {bias} elem {k}: burn {g} vs fd {fd}"
+            );
             checked += 1;
         }
     }
@@ -92,7 +105,9 @@ fn scalar(t: Tensor<1>) -> f64 {
 
 fn batch() -> EpisodeBatch {
     EpisodeBatch {
-        states: vec![0.1, -0.4, 0.7, 0.9, 0.2, -0.3, -0.5, 0.5, 0.05, 0.3, 0.3, -0.8],
+        states: vec![
+            0.1, -0.4, 0.7, 0.9, 0.2, -0.3, -0.5, 0.5, 0.05, 0.3, 0.3, -0.8,
+        ],
         actions: vec![0, 2, 1, 2],
         returns: vec![1.5, -0.7, 2.0, 0.4],
         actor_weights: vec![1.0, 0.9, 0.81, 0.729],
@@ -128,7 +143,13 @@ fn reinforce_actor_gradient_matches_finite_differences() {
     }
 }
 
-fn ac_losses(p: &PolicyNet, v: &ValueNet, s: &[f32], s_next: &[f32], bootstrap: f64) -> (Tensor<1>, Tensor<1>) {
+fn ac_losses(
+    p: &PolicyNet,
+    v: &ValueNet,
+    s: &[f32],
+    s_next: &[f32],
+    bootstrap: f64,
+) -> (Tensor<1>, Tensor<1>) {
     let dev = device();
     let logits = p.logits(tensor2(s.to_vec(), 1, OBS, &dev));
     let values = v.values(tensor2([s, s_next].concat(), 2, OBS, &dev));
@@ -144,14 +165,24 @@ fn actor_critic_gradients_match_finite_differences() {
         // Semi-gradient: the target R + γ v̂(S′) is a constant, so the finite difference
         // holds it at its unperturbed value.
         let dev = device();
-        let target = -0.3 + bootstrap * to_host(v.valid().values(tensor2(s2.to_vec(), 1, OBS, &dev.clone().without_autodiff())))[0] as f64;
+        let target = -0.3
+            + bootstrap
+                * to_host(v.valid().values(tensor2(
+                    s2.to_vec(),
+                    1,
+                    OBS,
+                    &dev.clone().without_autodiff(),
+                )))[0] as f64;
         let analytic = burn_grads(&v.mlp, critic);
         check(&v.mlp, analytic, |m| {
-            let v_s = to_host(ValueNet { mlp: m.clone() }.values(tensor2(s.to_vec(), 1, OBS, &dev)))[0] as f64;
+            let v_s = to_host(ValueNet { mlp: m.clone() }.values(tensor2(s.to_vec(), 1, OBS, &dev)))
+                [0] as f64;
             0.5 * (target - v_s) * (target - v_s)
         });
         let analytic = burn_grads(&p.mlp, actor);
-        check(&p.mlp, analytic, |m| scalar(ac_losses(&PolicyNet { mlp: m.clone() }, &v, &s, &s2, bootstrap).1));
+        check(&p.mlp, analytic, |m| {
+            scalar(ac_losses(&PolicyNet { mlp: m.clone() }, &v, &s, &s2, bootstrap).1)
+        });
     }
 }
 
@@ -162,13 +193,15 @@ fn one_sgd_step_moves_value_to_target_and_raises_good_actions() {
     let dev = device();
     let plain = dev.clone().without_autodiff();
     let (s, s2) = ([0.2f32, -0.6, 0.4], [0.25f32, -0.5, 0.3]);
-    let v_of = |v: &ValueNet| to_host(v.valid().values(tensor2(s.to_vec(), 1, OBS, &plain)))[0] as f64;
+    let v_of =
+        |v: &ValueNet| to_host(v.valid().values(tensor2(s.to_vec(), 1, OBS, &plain)))[0] as f64;
     let pi_of = |p: &PolicyNet| {
         let l = to_host(p.valid().logits(tensor2(s.to_vec(), 1, OBS, &plain)));
         pgrl::algo::softmax_host(&l)[1]
     };
     let (v0, pi0) = (v_of(&v), pi_of(&p));
-    let target = -0.3 + 0.99 * to_host(v.valid().values(tensor2(s2.to_vec(), 1, OBS, &plain)))[0] as f64;
+    let target =
+        -0.3 + 0.99 * to_host(v.valid().values(tensor2(s2.to_vec(), 1, OBS, &plain)))[0] as f64;
     let delta = target - v0;
     let (critic, actor) = ac_losses(&p, &v, &s, &s2, 0.99);
     let mut grads = (critic + actor).backward();
@@ -179,12 +212,18 @@ fn one_sgd_step_moves_value_to_target_and_raises_good_actions() {
     let p1 = opt_p.step(1e-2, p, gp);
     let v1 = opt_v.step(1e-2, v, gv);
     let (v1s, pi1) = (v_of(&v1), pi_of(&p1));
-    assert!((target - v1s).abs() < (target - v0).abs(), "v̂(S) {v0} -> {v1s}, target {target}");
+    assert!(
+        (target - v1s).abs() < (target - v0).abs(),
+        "v̂(S) {v0} -> {v1s}, target {target}"
+    );
     // The action taken was 1; π(1|S) rises iff δ > 0 (modulo the small entropy term).
     if delta > 0.05 {
         assert!(pi1 > pi0, "δ = {delta}: π(A|S) {pi0} -> {pi1}");
     } else if delta < -0.05 {
         assert!(pi1 < pi0, "δ = {delta}: π(A|S) {pi0} -> {pi1}");
     }
-    assert!(delta.abs() > 0.05, "test transition should have a clear δ, got {delta}");
+    assert!(
+        delta.abs() > 0.05,
+        "test transition should have a clear δ, got {delta}"
+    );
 }

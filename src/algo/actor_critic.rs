@@ -14,15 +14,24 @@ use burn::optim::GradientsParams;
 use burn::tensor::Tensor;
 use burn::tensor::activation::log_softmax;
 
-pub fn train_episode(agent: &mut Agent, env: &mut dyn Env, rngs: &mut RunRngs) -> Result<EpisodeResult> {
+pub fn train_episode(
+    agent: &mut Agent,
+    env: &mut dyn Env,
+    rngs: &mut RunRngs,
+) -> Result<EpisodeResult> {
     let s = agent.settings;
     let (obs_dim, device) = (agent.obs_dim, agent.device.clone());
     let mut obs = env.reset(&mut rngs.env);
-    let mut episode = EpisodeResult { ret: 0.0, length: 0 };
+    let mut episode = EpisodeResult {
+        ret: 0.0,
+        length: 0,
+    };
     let mut i_factor = 1.0f64;
     loop {
         // A ~ π(·|S, θ): the forward pass that samples is the one the actor loss uses.
-        let logits = agent.policy.logits(tensor2(obs.clone(), 1, obs_dim, &device));
+        let logits = agent
+            .policy
+            .logits(tensor2(obs.clone(), 1, obs_dim, &device));
         let a = sample_action(&to_host(logits.clone()), &mut rngs.actions)?;
         let step = env.step(a)?;
         episode.ret += step.reward;
@@ -33,15 +42,30 @@ pub fn train_episode(agent: &mut Agent, env: &mut dyn Env, rngs: &mut RunRngs) -
         pair.extend_from_slice(&step.observation);
         let values = agent.value.values(tensor2(pair, 2, obs_dim, &device));
         let bootstrap = if step.terminated { 0.0 } else { s.gamma };
-        let actor_weight = if s.textbook.actor_critic_discount_i { i_factor } else { 1.0 };
-        let (critic_loss, actor_loss) =
-            losses(logits, values, a, step.reward, bootstrap, actor_weight, s.entropy_coef);
+        let actor_weight = if s.textbook.actor_critic_discount_i {
+            i_factor
+        } else {
+            1.0
+        };
+        let (critic_loss, actor_loss) = losses(
+            logits,
+            values,
+            a,
+            step.reward,
+            bootstrap,
+            actor_weight,
+            s.entropy_coef,
+        );
 
         let mut grads = (critic_loss + actor_loss).backward();
         let actor_grads = GradientsParams::from_module(&mut grads, &agent.policy);
         let critic_grads = GradientsParams::from_module(&mut grads, &agent.value);
-        agent.policy = agent.actor_opt.step(s.actor_lr, agent.policy.clone(), actor_grads);
-        agent.value = agent.critic_opt.step(s.critic_lr, agent.value.clone(), critic_grads);
+        agent.policy = agent
+            .actor_opt
+            .step(s.actor_lr, agent.policy.clone(), actor_grads);
+        agent.value = agent
+            .critic_opt
+            .step(s.critic_lr, agent.value.clone(), critic_grads);
 
         i_factor *= s.gamma;
         if step.terminated || step.truncated {
@@ -64,13 +88,22 @@ pub fn losses(
     entropy_coef: f64,
 ) -> (Tensor<1>, Tensor<1>) {
     let v_s = values.clone().slice([0..1]);
-    let target = values.slice([1..2]).detach().mul_scalar(bootstrap).add_scalar(reward);
+    let target = values
+        .slice([1..2])
+        .detach()
+        .mul_scalar(bootstrap)
+        .add_scalar(reward);
     let delta = target - v_s;
     let critic_loss = delta.clone().square().sum().mul_scalar(0.5);
 
     let log_probs = log_softmax(logits, 1);
-    let log_prob_taken = log_probs.clone().slice([0..1, action..action + 1]).reshape([1]);
-    let mut actor_loss = (delta.detach() * log_prob_taken).sum().mul_scalar(-actor_weight);
+    let log_prob_taken = log_probs
+        .clone()
+        .slice([0..1, action..action + 1])
+        .reshape([1]);
+    let mut actor_loss = (delta.detach() * log_prob_taken)
+        .sum()
+        .mul_scalar(-actor_weight);
     if entropy_coef > 0.0 {
         let entropy = (log_probs.clone().exp() * log_probs).sum().neg();
         actor_loss = actor_loss - entropy.mul_scalar(entropy_coef);

@@ -31,7 +31,11 @@ pub struct EpisodeBatch {
     pub actor_weights: Vec<f32>,
 }
 
-pub fn train_episode(agent: &mut Agent, env: &mut dyn Env, rngs: &mut RunRngs) -> Result<EpisodeResult> {
+pub fn train_episode(
+    agent: &mut Agent,
+    env: &mut dyn Env,
+    rngs: &mut RunRngs,
+) -> Result<EpisodeResult> {
     let s = agent.settings;
 
     // 1. Generate an episode S0, A0, R1, …, S_{T-1}, A_{T-1}, R_T following π(·|·, θ),
@@ -54,11 +58,19 @@ pub fn train_episode(agent: &mut Agent, env: &mut dyn Env, rngs: &mut RunRngs) -
             break Some(obs);
         }
     };
-    let episode = EpisodeResult { ret: rewards.iter().sum(), length: actions.len() };
+    let episode = EpisodeResult {
+        ret: rewards.iter().sum(),
+        length: actions.len(),
+    };
 
     // 2. G_t = R_{t+1} + γ G_{t+1}, backwards from G_T = 0 (terminated) or v̂(S_T) (truncated).
     let mut g = match truncated_at {
-        Some(last) => to_host(agent.value.valid().values(tensor2(last, 1, agent.obs_dim, &plain)))[0] as f64,
+        Some(last) => to_host(
+            agent
+                .value
+                .valid()
+                .values(tensor2(last, 1, agent.obs_dim, &plain)),
+        )[0] as f64,
         None => 0.0,
     };
     let mut returns = vec![0.0f32; actions.len()];
@@ -67,12 +79,29 @@ pub fn train_episode(agent: &mut Agent, env: &mut dyn Env, rngs: &mut RunRngs) -
         returns[t] = g as f32;
     }
     let actor_weights = (0..actions.len())
-        .map(|t| if s.textbook.reinforce_gamma_t { s.gamma.powi(t as i32) as f32 } else { 1.0 })
+        .map(|t| {
+            if s.textbook.reinforce_gamma_t {
+                s.gamma.powi(t as i32) as f32
+            } else {
+                1.0
+            }
+        })
         .collect();
-    let batch = EpisodeBatch { states, actions, returns, actor_weights };
+    let batch = EpisodeBatch {
+        states,
+        actions,
+        returns,
+        actor_weights,
+    };
 
     // 3. Both losses, one backward (they share no parameters), one step per optimiser.
-    let (critic_loss, actor_loss) = losses(&agent.policy, &agent.value, &batch, s.entropy_coef, &agent.device);
+    let (critic_loss, actor_loss) = losses(
+        &agent.policy,
+        &agent.value,
+        &batch,
+        s.entropy_coef,
+        &agent.device,
+    );
     let loss = critic_loss + actor_loss;
     let loss_value = to_host(loss.clone())[0];
     if !loss_value.is_finite() {
@@ -81,8 +110,12 @@ pub fn train_episode(agent: &mut Agent, env: &mut dyn Env, rngs: &mut RunRngs) -
     let mut grads = loss.backward();
     let actor_grads = GradientsParams::from_module(&mut grads, &agent.policy);
     let critic_grads = GradientsParams::from_module(&mut grads, &agent.value);
-    agent.policy = agent.actor_opt.step(s.actor_lr, agent.policy.clone(), actor_grads);
-    agent.value = agent.critic_opt.step(s.critic_lr, agent.value.clone(), critic_grads);
+    agent.policy = agent
+        .actor_opt
+        .step(s.actor_lr, agent.policy.clone(), actor_grads);
+    agent.value = agent
+        .critic_opt
+        .step(s.critic_lr, agent.value.clone(), critic_grads);
     Ok(episode)
 }
 

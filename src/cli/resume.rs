@@ -1,7 +1,7 @@
 //! `pgrl resume`: continue an experiment's (or one run's) unfinished runs exactly.
 
 use crate::train::{
-    CONFIG_FILE, TrainOptions, default_jobs, load_experiment_config, run_experiment,
+    CONFIG_FILE, RunOutcome, TrainOptions, default_jobs, load_experiment_config, run_experiment,
 };
 use anyhow::{Result, bail};
 use clap::Args;
@@ -37,7 +37,7 @@ pub fn run(args: ResumeArgs) -> Result<i32> {
         ),
         _ => (args.dir.clone(), None),
     };
-    let mut config = load_experiment_config(&dir)?;
+    let config = load_experiment_config(&dir)?;
     if args.episodes == Some(0) {
         bail!("--episodes: must be at least 1");
     }
@@ -45,23 +45,23 @@ pub fn run(args: ResumeArgs) -> Result<i32> {
         if k >= config.runs {
             bail!("{} has runs 0..{}, not run {k}", dir.display(), config.runs);
         }
-        // Train just run k: a one-run view of the experiment with its seed.
-        config.seed = config.seed.wrapping_add(k as u64);
-        config.runs = 1;
-        let _ = &config;
-        bail!(
-            "resuming a single run directory is not supported yet: resume the experiment {}",
-            dir.display()
-        );
     }
     super::install_signal_handler();
     let options = TrainOptions {
         jobs: args.jobs.unwrap_or_else(default_jobs),
         quiet: args.quiet,
         target_episodes: args.episodes,
+        only_run,
     };
     let outcome = run_experiment(&dir, &config, &options)?;
-    if outcome.all_already_done() {
+    let selected_done =
+        match only_run {
+            Some(k) => outcome.runs.iter().all(
+                |r| !matches!(r, RunOutcome::Finished(m) | RunOutcome::Stopped(m) if m.run == k),
+            ) && outcome.failures().is_empty(),
+            None => outcome.all_already_done(),
+        };
+    if selected_done {
         println!(
             "{}: all {} runs have finished {} episodes; nothing to do (pass --episodes N to train further)",
             dir.display(),

@@ -76,6 +76,7 @@ pub fn run(args: TrainArgs) -> Result<i32> {
         jobs: args.jobs.unwrap_or_else(default_jobs),
         quiet: args.quiet,
         target_episodes: None,
+        only_run: None,
     };
     if !args.quiet {
         eprintln!(

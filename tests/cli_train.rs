@@ -1,0 +1,213 @@
+//! `pgrl train` / `resume` from the command line: the files it writes, determinism across
+//! `--jobs`, and exact resume (after a clean stop and after SIGINT).
+
+mod common;
+use common::*;
+use std::time::{Duration, Instant};
+
+#[test]
+fn train_writes_the_documented_files() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = write_config(tmp.path(), "c.json", &tiny_config("reinforce"));
+    let out = tmp.path().join("exp");
+    pgrl()
+        .args(["train", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&out)
+        .arg("--quiet")
+        .assert()
+        .success();
+    let config = read_json(&out.join("config.json"));
+    assert_eq!(config["name"], "tiny-reinforce");
+    assert_eq!(config["actor_optimizer"]["epsilon"], 1e-8);
+    for k in 0..2 {
+        let m = read_json(&out.join(format!("run-{k}/metrics.json")));
+        for key in [
+            "returns",
+            "lengths",
+            "seed",
+            "env_steps",
+            "wall_seconds",
+            "final_mean",
+        ] {
+            assert!(m.get(key).is_some(), "metrics.json lacks {key}");
+        }
+        assert_eq!(m["returns"].as_array().unwrap().len(), 30);
+        assert_eq!(m["seed"], 11 + k);
+        assert!(out.join(format!("run-{k}/checkpoint.pgrl")).exists());
+    }
+    let s = read_json(&out.join("summary.json"));
+    assert_eq!(s["mean_returns"].as_array().unwrap().len(), 30);
+    assert_eq!(s["std_returns"].as_array().unwrap().len(), 30);
+    assert_eq!(s["runs"].as_array().unwrap().len(), 2);
+    assert!(s["final_mean"].is_f64() && s["final_std"].is_f64());
+}
+
+#[test]
+fn metrics_do_not_depend_on_jobs_or_on_other_runs() {
+    let tmp = tempfile::tempdir().unwrap();
+    for algo in ["reinforce", "actor-critic"] {
+        let mut c = tiny_config(algo);
+        c["runs"] = 3.into();
+        let cfg = write_config(tmp.path(), "c.json", &c);
+        let mut results = Vec::new();
+        for (jobs, runs) in [("1", "3"), ("2", "3"), ("2", "2")] {
+            let out = tmp.path().join(format!("{algo}-j{jobs}-r{runs}"));
+            pgrl()
+                .args(["train", "-q", "--jobs", jobs, "--runs", runs, "--config"])
+                .arg(&cfg)
+                .arg("--out")
+                .arg(&out)
+                .assert()
+                .success();
+            results.push(
+                (0..2)
+                    .map(|k| returns_of(&out.join(format!("run-{k}"))))
+                    .collect::<Vec<_>>(),
+            );
+        }
+        assert_eq!(results[0], results[1], "{algo}: --jobs 1 vs --jobs 2");
+        assert_eq!(
+            results[0], results[2],
+            "{algo}: run k must not depend on how many runs share the process"
+        );
+        assert_ne!(
+            results[0][0], results[0][1],
+            "{algo}: different seeds should differ"
+        );
+    }
+}
+
+/// Trains E straight and E/2 + resume to E; returns and final weights must be identical.
+fn check_exact_resume(algo: &str) {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = write_config(tmp.path(), "c.json", &tiny_config(algo));
+    let straight = tmp.path().join("straight");
+    let split = tmp.path().join("split");
+    pgrl()
+        .args(["train", "-q", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&straight)
+        .assert()
+        .success();
+    // Stop at 13 (not a checkpoint multiple): the run checkpoints at its target.
+    pgrl()
+        .args(["train", "-q", "--episodes", "13", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&split)
+        .assert()
+        .success();
+    pgrl()
+        .args(["resume", "-q", "--episodes", "30"])
+        .arg(&split)
+        .assert()
+        .success();
+    for k in 0..2 {
+        assert_eq!(
+            returns_of(&straight.join(format!("run-{k}"))),
+            returns_of(&split.join(format!("run-{k}"))),
+            "{algo} run {k} returns"
+        );
+        assert_eq!(
+            saved_weights(&straight, k),
+            saved_weights(&split, k),
+            "{algo} run {k} weights"
+        );
+    }
+    // Resuming a finished experiment changes nothing.
+    let before = snapshot(&split);
+    pgrl()
+        .args(["resume", "-q"])
+        .arg(&split)
+        .assert()
+        .success()
+        .stdout(predicates::str::contains("nothing to do"));
+    assert_eq!(before, snapshot(&split));
+}
+
+#[test]
+fn resume_is_exact_reinforce() {
+    check_exact_resume("reinforce");
+}
+
+#[test]
+fn resume_is_exact_actor_critic() {
+    check_exact_resume("actor-critic");
+}
+
+#[test]
+fn resume_after_sigint_is_exact() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut c = tiny_config("actor-critic");
+    c["episodes"] = 400.into();
+    c["runs"] = 1.into();
+    c["checkpoint_every"] = 1000.into();
+    let cfg = write_config(tmp.path(), "c.json", &c);
+    let straight = tmp.path().join("straight");
+    let split = tmp.path().join("split");
+    pgrl()
+        .args(["train", "-q", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&straight)
+        .assert()
+        .success();
+
+    let bin = assert_cmd::cargo::cargo_bin("pgrl");
+    let mut child = std::process::Command::new(bin)
+        .args(["train", "-q", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&split)
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(700));
+    assert!(
+        std::process::Command::new("kill")
+            .args(["-INT", &child.id().to_string()])
+            .status()
+            .unwrap()
+            .success()
+    );
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(Instant::now() < deadline, "pgrl did not stop after SIGINT");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert_eq!(
+        status.code(),
+        Some(130),
+        "interrupted training exits with 130"
+    );
+    let done = returns_of(&split.join("run-0")).len();
+    assert!(
+        done > 0 && done < 400,
+        "stopped mid-run, after {done} episodes"
+    );
+    pgrl().args(["resume", "-q"]).arg(&split).assert().success();
+    assert_eq!(
+        returns_of(&straight.join("run-0")),
+        returns_of(&split.join("run-0"))
+    );
+    assert_eq!(saved_weights(&straight, 0), saved_weights(&split, 0));
+}
+
+#[test]
+fn resume_one_run_directory_continues_only_that_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = write_config(tmp.path(), "c.json", &tiny_config("reinforce"));
+    let straight = tmp.path().join("straight");
+    let split = tmp.path().join("split");
+    pgrl().args(["train", "-q", "--config"]).arg(&cfg).arg("--out").arg(&straight).assert().success();
+    pgrl().args(["train", "-q", "--episodes", "10", "--config"]).arg(&cfg).arg("--out").arg(&split).assert().success();
+    let run0_before = snapshot(&split.join("run-0"));
+    pgrl().args(["resume", "-q", "--episodes", "30"]).arg(split.join("run-1")).assert().success();
+    assert_eq!(run0_before, snapshot(&split.join("run-0")), "run 0 untouched");
+    assert_eq!(returns_of(&straight.join("run-1")), returns_of(&split.join("run-1")));
+}
