@@ -97,8 +97,9 @@ fn solve_linear(mut m: Vec<Vec<f64>>) -> Vec<f64> {
             if row != col {
                 let f = m[row][col] / p;
                 if f != 0.0 {
-                    for k in col..=n {
-                        m[row][k] -= f * m[col][k];
+                    let pivot_row = m[col].clone();
+                    for (x, p) in m[row][col..].iter_mut().zip(&pivot_row[col..]) {
+                        *x -= f * p;
                     }
                 }
             }

@@ -162,10 +162,7 @@ pub fn run_experiment(
     std::thread::scope(|scope| {
         for _ in 0..jobs {
             scope.spawn(|| {
-                loop {
-                    let Some(&run) = selected.get(next.fetch_add(1, Ordering::SeqCst)) else {
-                        break;
-                    };
+                while let Some(&run) = selected.get(next.fetch_add(1, Ordering::SeqCst)) {
                     let outcome = train_run(dir, config, run, target, &board).unwrap_or_else(|e| {
                         RunOutcome::Failed {
                             run,

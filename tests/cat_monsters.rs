@@ -11,7 +11,7 @@ fn sampled_transitions_match_the_model() {
     let n = 20_000;
     for cell in GridModel::states().filter(|&c| !GridModel::is_terminal(c)) {
         for action in GridAction::ALL {
-            let mut counts = vec![0usize; NUM_CELLS];
+            let mut counts = [0usize; NUM_CELLS];
             let mut env =
                 CatMonsters::with_state([cell.0 as f64, cell.1 as f64]).with_noise_seed(7);
             for _ in 0..n {
@@ -24,7 +24,7 @@ fn sampled_transitions_match_the_model() {
                 assert_eq!(step.terminated, next == FOOD);
                 counts[GridModel::index(next)] += 1;
             }
-            let mut expected = vec![0.0; NUM_CELLS];
+            let mut expected = [0.0; NUM_CELLS];
             for (next, p) in GridModel::outcomes(cell, action) {
                 expected[GridModel::index(next)] += p;
             }

@@ -204,10 +204,33 @@ fn resume_one_run_directory_continues_only_that_run() {
     let cfg = write_config(tmp.path(), "c.json", &tiny_config("reinforce"));
     let straight = tmp.path().join("straight");
     let split = tmp.path().join("split");
-    pgrl().args(["train", "-q", "--config"]).arg(&cfg).arg("--out").arg(&straight).assert().success();
-    pgrl().args(["train", "-q", "--episodes", "10", "--config"]).arg(&cfg).arg("--out").arg(&split).assert().success();
+    pgrl()
+        .args(["train", "-q", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&straight)
+        .assert()
+        .success();
+    pgrl()
+        .args(["train", "-q", "--episodes", "10", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&split)
+        .assert()
+        .success();
     let run0_before = snapshot(&split.join("run-0"));
-    pgrl().args(["resume", "-q", "--episodes", "30"]).arg(split.join("run-1")).assert().success();
-    assert_eq!(run0_before, snapshot(&split.join("run-0")), "run 0 untouched");
-    assert_eq!(returns_of(&straight.join("run-1")), returns_of(&split.join("run-1")));
+    pgrl()
+        .args(["resume", "-q", "--episodes", "30"])
+        .arg(split.join("run-1"))
+        .assert()
+        .success();
+    assert_eq!(
+        run0_before,
+        snapshot(&split.join("run-0")),
+        "run 0 untouched"
+    );
+    assert_eq!(
+        returns_of(&straight.join("run-1")),
+        returns_of(&split.join("run-1"))
+    );
 }

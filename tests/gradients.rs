@@ -84,11 +84,12 @@ fn check(mlp: &Mlp, analytic: Vec<Vec<f32>>, loss_of: impl Fn(&Mlp) -> f64) {
     let eps = 1e-2f32;
     let mut checked = 0;
     for ((layer, bias, values), grad) in params(mlp).into_iter().zip(analytic) {
-        for k in 0..values.len() {
+        assert_eq!(values.len(), grad.len());
+        for (k, &g) in grad.iter().enumerate() {
+            let g = g as f64;
             let up = loss_of(&perturbed(mlp, layer, bias, k, eps));
             let down = loss_of(&perturbed(mlp, layer, bias, k, -eps));
             let fd = (up - down) / (2.0 * eps as f64);
-            let g = grad[k] as f64;
             assert!(
                 (fd - g).abs() <= 2e-3 + 1e-2 * fd.abs(),
                 "layer {layer} bias {bias} elem {k}: burn {g} vs fd {fd}"

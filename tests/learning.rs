@@ -1,7 +1,6 @@
 //! Short learning runs (seconds, release build) that must clear real thresholds.
 
 use pgrl::config::Config;
-use pgrl::solve::solve_cat_monsters;
 use pgrl::train::{TrainOptions, create_experiment, run_experiment};
 
 fn train(config_file: &str, overrides: &[&str]) -> pgrl::metrics::Summary {
@@ -21,8 +20,85 @@ fn train(config_file: &str, overrides: &[&str]) -> pgrl::metrics::Summary {
 fn cartpole_reinforce_learns_in_300_episodes() {
     // The study's configuration, cut to 300 episodes; a uniform-random policy scores ~22.
     let s = train("cartpole-reinforce.json", &["runs=2", "episodes=300"]);
-    eprintln!("CartPole REINFORCE, 300 episodes: final mean {} ± {}", s.final_mean, s.final_std);
+    eprintln!(
+        "CartPole REINFORCE, 300 episodes: final mean {} ± {}",
+        s.final_mean, s.final_std
+    );
     for r in &s.runs {
-        assert!(r.final_mean > 150.0, "run {} final mean {}", r.run, r.final_mean);
+        assert!(
+            r.final_mean > 150.0,
+            "run {} final mean {}",
+            r.run,
+            r.final_mean
+        );
+    }
+}
+
+/// The uniform-random policy on Cat-vs-Monsters with a 200-step cap scores about −82.5
+/// (`pgrl eval` of an untrained policy, 1000 episodes); the optimum is what `pgrl solve`
+/// prints (≈ 7.68).
+const CAT_RANDOM: f64 = -82.5;
+
+#[test]
+fn cat_monsters_reinforce_learns() {
+    let s = train(
+        "cat-monsters-reinforce.json",
+        &[
+            "runs=4",
+            "episodes=1000",
+            "env.max_episode_steps=200",
+            "actor_optimizer.lr=1e-3",
+            "policy.hidden=[32]",
+            "value.hidden=[32]",
+            "policy.activation=\"tanh\"",
+            "value.activation=\"tanh\"",
+        ],
+    );
+    let optimum = pgrl::solve::solve_cat_monsters(1e-12).start_undiscounted_return;
+    eprintln!(
+        "Cat-vs-Monsters REINFORCE: final mean {} ± {} (random {CAT_RANDOM}, optimum {optimum})",
+        s.final_mean, s.final_std
+    );
+    for r in &s.runs {
+        assert!(
+            r.final_mean > -15.0,
+            "run {} final mean {}",
+            r.run,
+            r.final_mean
+        );
+    }
+    assert!(s.final_mean > -12.0, "{}", s.final_mean);
+    let per_run: Vec<f64> = s.runs.iter().map(|r| r.final_mean).collect();
+    eprintln!("per run: {per_run:?}");
+    // Most runs settle in a local optimum (avoid the monsters, never reach the Food); at
+    // least one must find the Food reliably.
+    let best = per_run.iter().copied().fold(f64::MIN, f64::max);
+    assert!(best > 0.5 * optimum, "best run {best}, optimum {optimum}");
+}
+
+#[test]
+fn cat_monsters_actor_critic_learns() {
+    let s = train(
+        "cat-monsters-actor-critic.json",
+        &[
+            "runs=2",
+            "episodes=300",
+            "env.max_episode_steps=200",
+            "actor_optimizer.lr=1e-3",
+            "policy.hidden=[32]",
+            "value.hidden=[32]",
+        ],
+    );
+    eprintln!(
+        "Cat-vs-Monsters actor-critic: final mean {} ± {}",
+        s.final_mean, s.final_std
+    );
+    for r in &s.runs {
+        assert!(
+            r.final_mean > -15.0,
+            "run {} final mean {}",
+            r.run,
+            r.final_mean
+        );
     }
 }

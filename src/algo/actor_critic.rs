@@ -87,9 +87,9 @@ pub fn losses(
     actor_weight: f64,
     entropy_coef: f64,
 ) -> (Tensor<1>, Tensor<1>) {
-    let v_s = values.clone().slice([0..1]);
+    let v_s = values.clone().narrow(0, 0, 1);
     let target = values
-        .slice([1..2])
+        .narrow(0, 1, 1)
         .detach()
         .mul_scalar(bootstrap)
         .add_scalar(reward);

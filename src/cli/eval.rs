@@ -130,7 +130,7 @@ pub fn run(args: EvalArgs) -> Result<i32> {
                 "\nrun {}: greedy policy vs optimal ({n}/{cells} cells agree)",
                 r.run
             );
-            println!("{:<12}   {}", "learned", "optimal");
+            println!("{:<12}   optimal", "learned");
             for (a, b) in learned.iter().zip(&optimal) {
                 println!("{a:<12}   {b}");
             }

@@ -41,10 +41,10 @@ pub fn run(args: ResumeArgs) -> Result<i32> {
     if args.episodes == Some(0) {
         bail!("--episodes: must be at least 1");
     }
-    if let Some(k) = only_run {
-        if k >= config.runs {
-            bail!("{} has runs 0..{}, not run {k}", dir.display(), config.runs);
-        }
+    if let Some(k) = only_run
+        && k >= config.runs
+    {
+        bail!("{} has runs 0..{}, not run {k}", dir.display(), config.runs);
     }
     super::install_signal_handler();
     let options = TrainOptions {
