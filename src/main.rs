@@ -4,6 +4,10 @@
 use clap::Parser;
 use pgrl::cli::{Cli, run};
 
+/// Burn's per-operation overhead is mostly allocation on networks this small.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() {
     // A bug must still end in one readable line, not a backtrace.
     std::panic::set_hook(Box::new(|info| {

@@ -1,6 +1,7 @@
 //! The `pgrl` command line: one module per subcommand. `main.rs` only parses and maps
 //! errors to one line and an exit code.
 
+pub mod bench;
 pub mod eval;
 pub mod resume;
 pub mod solve;
@@ -27,6 +28,8 @@ pub enum Command {
     Resume(resume::ResumeArgs),
     /// Evaluate the saved policies of an experiment (or one run) without learning.
     Eval(eval::EvalArgs),
+    /// Measure env, rollout and training throughput (single-threaded).
+    Bench(bench::BenchArgs),
     /// Solve a tabular task exactly (value iteration + exact policy evaluation).
     Solve(solve::SolveArgs),
 }
@@ -38,6 +41,7 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
         Command::Resume(args) => resume::run(args),
         Command::Eval(args) => eval::run(args),
         Command::Solve(args) => solve::run(args),
+        Command::Bench(args) => bench::run(args),
     }
 }
 

@@ -1,0 +1,84 @@
+//! `pgrl bench`: throughput table for the shipped configs (single-threaded).
+
+use crate::bench::{BenchRow, bench_config};
+use crate::config::Config;
+use crate::device::DeviceKind;
+use crate::util::write_json_atomic;
+use anyhow::Result;
+use clap::Args;
+use std::path::PathBuf;
+
+#[derive(Debug, Args)]
+pub struct BenchArgs {
+    /// Devices to measure (default: both).
+    #[arg(long, value_enum)]
+    pub device: Vec<DeviceKind>,
+    /// Configs to measure (default: the six in configs/).
+    #[arg(long)]
+    pub config: Vec<PathBuf>,
+    /// Env steps per measurement (more = steadier, slower).
+    #[arg(long, default_value_t = 20_000)]
+    pub steps: u64,
+    /// Where to write the results.
+    #[arg(long, default_value = "bench.json")]
+    pub out: PathBuf,
+    /// Print the results as JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+const SHIPPED: [&str; 6] = [
+    "cat-monsters-reinforce",
+    "cat-monsters-actor-critic",
+    "acrobot-reinforce",
+    "acrobot-actor-critic",
+    "cartpole-reinforce",
+    "cartpole-actor-critic",
+];
+
+pub fn run(args: BenchArgs) -> Result<i32> {
+    let devices = if args.device.is_empty() {
+        vec![DeviceKind::Ndarray, DeviceKind::Flex]
+    } else {
+        args.device.clone()
+    };
+    let configs = if args.config.is_empty() {
+        SHIPPED
+            .iter()
+            .map(|n| PathBuf::from(format!("configs/{n}.json")))
+            .collect()
+    } else {
+        args.config.clone()
+    };
+    let mut rows: Vec<BenchRow> = Vec::new();
+    if !args.json {
+        println!(
+            "{:<28} {:>8} {:>12} {:>12} {:>12} {:>12} {:>8}",
+            "config", "device", "env st/s", "rollout st/s", "train st/s", "µs/update", "ep len"
+        );
+    }
+    for path in &configs {
+        let config = Config::load(path)?;
+        for &device in &devices {
+            let row = bench_config(&config, device, args.steps)?;
+            if !args.json {
+                println!(
+                    "{:<28} {:>8} {:>12.0} {:>12.0} {:>12.0} {:>12.1} {:>8.1}",
+                    row.config,
+                    row.device,
+                    row.env_steps_per_second,
+                    row.rollout_steps_per_second,
+                    row.train_steps_per_second,
+                    row.us_per_update,
+                    row.mean_episode_length
+                );
+            }
+            rows.push(row);
+        }
+    }
+    write_json_atomic(&args.out, &rows)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&rows)?);
+    }
+    Ok(0)
+}
