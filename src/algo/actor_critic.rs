@@ -6,11 +6,10 @@
 //! −δ ln π(A|S) with δ held constant (scaled by I, I ← γI, if the textbook switch is on).
 //! Both losses share one backward pass.
 
-use super::{Agent, EpisodeResult, sample_action, tensor2, to_host};
+use super::{Agent, EpisodeResult, entropy, sample_action, tensor2, to_host};
 use crate::env::Env;
 use crate::rng::RunRngs;
 use anyhow::Result;
-use burn::optim::GradientsParams;
 use burn::tensor::Tensor;
 use burn::tensor::activation::log_softmax;
 
@@ -57,15 +56,7 @@ pub fn train_episode(
             s.entropy_coef,
         );
 
-        let mut grads = (critic_loss + actor_loss).backward();
-        let actor_grads = GradientsParams::from_module(&mut grads, &agent.policy);
-        let critic_grads = GradientsParams::from_module(&mut grads, &agent.value);
-        agent.policy = agent
-            .actor_opt
-            .step(s.actor_lr, agent.policy.clone(), actor_grads);
-        agent.value = agent
-            .critic_opt
-            .step(s.critic_lr, agent.value.clone(), critic_grads);
+        agent.step_networks(critic_loss + actor_loss);
 
         i_factor *= s.gamma;
         if step.terminated || step.truncated {
@@ -105,8 +96,7 @@ pub fn losses(
         .sum()
         .mul_scalar(-actor_weight);
     if entropy_coef > 0.0 {
-        let entropy = (log_probs.clone().exp() * log_probs).sum().neg();
-        actor_loss = actor_loss - entropy.mul_scalar(entropy_coef);
+        actor_loss = actor_loss - entropy(log_probs).mul_scalar(entropy_coef);
     }
     (critic_loss, actor_loss)
 }

@@ -13,7 +13,7 @@ use crate::nets::{PolicyNet, PolicyNetConfig, ValueNet, ValueNetConfig};
 use crate::rng::{PgrlRng, RunRngs, init_rng};
 use anyhow::{Result, bail};
 use burn::module::Module;
-use burn::optim::{AdamConfig, ModuleOptimizer, SgdConfig};
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer, SgdConfig};
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::RngExt;
 
@@ -103,10 +103,31 @@ impl Agent {
         }
     }
 
+    /// One backward pass through the sum of the critic and actor losses (they share no
+    /// parameters, so each network gets exactly its own loss's gradient), then one step of
+    /// each network's own optimiser with its own learning rate.
+    pub fn step_networks(&mut self, loss: Tensor<1>) {
+        let mut grads = loss.backward();
+        let actor_grads = GradientsParams::from_module(&mut grads, &self.policy);
+        let critic_grads = GradientsParams::from_module(&mut grads, &self.value);
+        let s = self.settings;
+        self.policy = self
+            .actor_opt
+            .step(s.actor_lr, self.policy.clone(), actor_grads);
+        self.value = self
+            .critic_opt
+            .step(s.critic_lr, self.value.clone(), critic_grads);
+    }
+
     /// The policy without autodiff, for rollouts and evaluation (no graph is built).
     pub fn inference_policy(&self) -> PolicyNet {
         self.policy.valid()
     }
+}
+
+/// Total entropy Σ_rows H(π(·|s)) of a batch of log-probabilities `[batch, actions]`.
+pub fn entropy(log_probs: Tensor<2>) -> Tensor<1> {
+    (log_probs.clone().exp() * log_probs).sum().neg()
 }
 
 /// A `[rows, cols]` float tensor from host data.

@@ -10,13 +10,14 @@
 //! If the time limit truncated the episode, the return is bootstrapped from v̂(S_T) (that
 //! state is not terminal); after a termination it is not.
 
-use super::{Agent, EpisodeResult, policy_logits, sample_action, tensor1, tensor2, to_host};
+use super::{
+    Agent, EpisodeResult, entropy, policy_logits, sample_action, tensor1, tensor2, to_host,
+};
 use crate::env::Env;
 use crate::nets::{PolicyNet, ValueNet};
 use crate::rng::RunRngs;
 use anyhow::{Result, bail};
 use burn::module::Module;
-use burn::optim::GradientsParams;
 use burn::tensor::activation::log_softmax;
 use burn::tensor::{Device, Tensor};
 
@@ -107,15 +108,7 @@ pub fn train_episode(
     if !loss_value.is_finite() {
         bail!("the loss became {loss_value} (learning rate too high?)");
     }
-    let mut grads = loss.backward();
-    let actor_grads = GradientsParams::from_module(&mut grads, &agent.policy);
-    let critic_grads = GradientsParams::from_module(&mut grads, &agent.value);
-    agent.policy = agent
-        .actor_opt
-        .step(s.actor_lr, agent.policy.clone(), actor_grads);
-    agent.value = agent
-        .critic_opt
-        .step(s.critic_lr, agent.value.clone(), critic_grads);
+    agent.step_networks(loss);
     Ok(episode)
 }
 
@@ -145,8 +138,7 @@ pub fn losses(
         .reshape([t_len]);
     let mut actor_loss = (delta.detach() * log_prob_taken).sum().neg();
     if entropy_coef > 0.0 {
-        let entropy = (log_probs.clone().exp() * log_probs).sum().neg();
-        actor_loss = actor_loss - entropy.mul_scalar(entropy_coef);
+        actor_loss = actor_loss - entropy(log_probs).mul_scalar(entropy_coef);
     }
     (critic_loss, actor_loss)
 }
