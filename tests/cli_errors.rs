@@ -144,6 +144,16 @@ fn config_errors() {
     fails_cleanly(pgrl().args(["eval"]).assert(), 2, &[]);
 }
 
+/// Both `pgrl resume` and `pgrl eval` on `out` fail cleanly with these messages.
+fn resume_and_eval_fail(out: &Path, resume_needles: &[&str], eval_needles: &[&str]) {
+    let resume = pgrl()
+        .args(["resume", "-q", "--episodes", "40"])
+        .arg(out)
+        .assert();
+    fails_cleanly(resume, 1, resume_needles);
+    fails_cleanly(pgrl().args(["eval"]).arg(out).assert(), 1, eval_needles);
+}
+
 /// A trained tiny experiment to break in various ways.
 fn trained(tmp: &Path) -> std::path::PathBuf {
     let cfg = write_config(tmp, "c.json", &tiny_config("reinforce"));
@@ -182,17 +192,9 @@ fn checkpoint_errors_leave_files_untouched() {
     // Truncated.
     std::fs::write(&ckpt, &good[..good.len() / 2]).unwrap();
     let before = snapshot(&out);
-    fails_cleanly(
-        pgrl()
-            .args(["resume", "-q", "--episodes", "40"])
-            .arg(&out)
-            .assert(),
-        1,
+    resume_and_eval_fail(
+        &out,
         &["checkpoint.pgrl", "corrupted checkpoint"],
-    );
-    fails_cleanly(
-        pgrl().args(["eval"]).arg(&out).assert(),
-        1,
         &["checkpoint.pgrl", "corrupted checkpoint"],
     );
     assert_eq!(before, snapshot(&out));
@@ -235,17 +237,9 @@ fn checkpoint_errors_leave_files_untouched() {
     c["policy"]["hidden"] = json!([32]);
     std::fs::write(&config_path, serde_json::to_string(&c).unwrap()).unwrap();
     let before = snapshot(&out);
-    fails_cleanly(
-        pgrl()
-            .args(["resume", "-q", "--episodes", "40"])
-            .arg(&out)
-            .assert(),
-        1,
+    resume_and_eval_fail(
+        &out,
         &["does not fit the config", "policy"],
-    );
-    fails_cleanly(
-        pgrl().args(["eval"]).arg(&out).assert(),
-        1,
         &["does not fit the config"],
     );
     assert_eq!(before, snapshot(&out));

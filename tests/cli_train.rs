@@ -85,21 +85,9 @@ fn check_exact_resume(algo: &str) {
     let cfg = write_config(tmp.path(), "c.json", &tiny_config(algo));
     let straight = tmp.path().join("straight");
     let split = tmp.path().join("split");
-    pgrl()
-        .args(["train", "-q", "--config"])
-        .arg(&cfg)
-        .arg("--out")
-        .arg(&straight)
-        .assert()
-        .success();
+    train_ok(&cfg, &straight, &[]);
     // Stop at 13 (not a checkpoint multiple): the run checkpoints at its target.
-    pgrl()
-        .args(["train", "-q", "--episodes", "13", "--config"])
-        .arg(&cfg)
-        .arg("--out")
-        .arg(&split)
-        .assert()
-        .success();
+    train_ok(&cfg, &split, &["--episodes", "13"]);
     pgrl()
         .args(["resume", "-q", "--episodes", "30"])
         .arg(&split)
@@ -148,13 +136,7 @@ fn resume_after_sigint_is_exact() {
     let cfg = write_config(tmp.path(), "c.json", &c);
     let straight = tmp.path().join("straight");
     let split = tmp.path().join("split");
-    pgrl()
-        .args(["train", "-q", "--config"])
-        .arg(&cfg)
-        .arg("--out")
-        .arg(&straight)
-        .assert()
-        .success();
+    train_ok(&cfg, &straight, &[]);
 
     let bin = assert_cmd::cargo::cargo_bin("pgrl");
     let mut child = std::process::Command::new(bin)
@@ -204,20 +186,8 @@ fn resume_one_run_directory_continues_only_that_run() {
     let cfg = write_config(tmp.path(), "c.json", &tiny_config("reinforce"));
     let straight = tmp.path().join("straight");
     let split = tmp.path().join("split");
-    pgrl()
-        .args(["train", "-q", "--config"])
-        .arg(&cfg)
-        .arg("--out")
-        .arg(&straight)
-        .assert()
-        .success();
-    pgrl()
-        .args(["train", "-q", "--episodes", "10", "--config"])
-        .arg(&cfg)
-        .arg("--out")
-        .arg(&split)
-        .assert()
-        .success();
+    train_ok(&cfg, &straight, &[]);
+    train_ok(&cfg, &split, &["--episodes", "10"]);
     let run0_before = snapshot(&split.join("run-0"));
     pgrl()
         .args(["resume", "-q", "--episodes", "30"])

@@ -16,6 +16,17 @@ fn train(config_file: &str, overrides: &[&str]) -> pgrl::metrics::Summary {
     outcome.summary.unwrap()
 }
 
+fn assert_every_run_above(s: &pgrl::metrics::Summary, bound: f64) {
+    for r in &s.runs {
+        assert!(
+            r.final_mean > bound,
+            "run {} final mean {} <= {bound}",
+            r.run,
+            r.final_mean
+        );
+    }
+}
+
 #[test]
 fn cartpole_reinforce_learns_in_300_episodes() {
     // The study's configuration, cut to 300 episodes; a uniform-random policy scores ~22.
@@ -59,14 +70,7 @@ fn cat_monsters_reinforce_learns() {
         "Cat-vs-Monsters REINFORCE: final mean {} ± {} (random {CAT_RANDOM}, optimum {optimum})",
         s.final_mean, s.final_std
     );
-    for r in &s.runs {
-        assert!(
-            r.final_mean > -15.0,
-            "run {} final mean {}",
-            r.run,
-            r.final_mean
-        );
-    }
+    assert_every_run_above(&s, -15.0);
     assert!(s.final_mean > -12.0, "{}", s.final_mean);
     let per_run: Vec<f64> = s.runs.iter().map(|r| r.final_mean).collect();
     eprintln!("per run: {per_run:?}");
@@ -95,12 +99,5 @@ fn cat_monsters_actor_critic_learns() {
         "Cat-vs-Monsters actor-critic: final mean {} ± {}",
         s.final_mean, s.final_std
     );
-    for r in &s.runs {
-        assert!(
-            r.final_mean > -15.0,
-            "run {} final mean {}",
-            r.run,
-            r.final_mean
-        );
-    }
+    assert_every_run_above(&s, -15.0);
 }

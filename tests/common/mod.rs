@@ -28,6 +28,19 @@ pub fn tiny_config(algorithm: &str) -> Value {
     })
 }
 
+/// `pgrl train -q [extra...] --config CFG --out OUT`, which must succeed.
+pub fn train_ok(cfg: &Path, out: &Path, extra: &[&str]) {
+    pgrl()
+        .args(["train", "-q"])
+        .args(extra)
+        .arg("--config")
+        .arg(cfg)
+        .arg("--out")
+        .arg(out)
+        .assert()
+        .success();
+}
+
 pub fn write_config(dir: &Path, name: &str, config: &Value) -> PathBuf {
     let path = dir.join(name);
     std::fs::write(&path, serde_json::to_string_pretty(config).unwrap()).unwrap();
