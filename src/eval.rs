@@ -39,8 +39,8 @@ pub struct EvalResult {
 /// Loads the policy of a run directory's checkpoint into an agent built from `config`.
 pub fn load_agent(config: &Config, run_dir: &Path) -> Result<(Agent, usize, usize)> {
     let env = make_env(config)?;
-    let seed_hint = 0;
-    let mut agent = Agent::new(config, env.observation_dim(), env.num_actions(), seed_hint);
+    // Any seed: the checkpoint replaces the initial weights.
+    let mut agent = Agent::new(config, env.observation_dim(), env.num_actions(), 0);
     let path = run_dir.join(CHECKPOINT_FILE);
     if !path.exists() {
         anyhow::bail!(

@@ -9,7 +9,7 @@ use crate::env::{self, Env};
 use crate::metrics::{FINAL_WINDOW, RunMetrics, Summary};
 use crate::progress::ProgressBoard;
 use crate::rng::RunRngs;
-use crate::util::{read_json, tail_mean, write_json_atomic};
+use crate::util::{tail_mean, write_json_atomic};
 use anyhow::{Context, Result, bail};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -341,9 +341,4 @@ fn train_run(
     }
     progress.finish();
     Ok(RunOutcome::Finished(RunMetrics::from_state(&state, None)))
-}
-
-/// Reads a run's metrics file.
-pub fn load_run_metrics(run_dir: &Path) -> Result<RunMetrics> {
-    read_json(&run_dir.join(METRICS_FILE))
 }

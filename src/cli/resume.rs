@@ -1,7 +1,7 @@
 //! `pgrl resume`: continue an experiment's (or one run's) unfinished runs exactly.
 
 use crate::train::{
-    CONFIG_FILE, RunOutcome, TrainOptions, default_jobs, load_experiment_config, run_experiment,
+    CONFIG_FILE, TrainOptions, default_jobs, load_experiment_config, run_experiment,
 };
 use anyhow::{Result, bail};
 use clap::Args;
@@ -54,14 +54,8 @@ pub fn run(args: ResumeArgs) -> Result<i32> {
         only_run,
     };
     let outcome = run_experiment(&dir, &config, &options)?;
-    let selected_done =
-        match only_run {
-            Some(k) => outcome.runs.iter().all(
-                |r| !matches!(r, RunOutcome::Finished(m) | RunOutcome::Stopped(m) if m.run == k),
-            ) && outcome.failures().is_empty(),
-            None => outcome.all_already_done(),
-        };
-    if selected_done {
+    // Runs left alone by a one-run resume count as already done, so this covers both cases.
+    if outcome.all_already_done() {
         println!(
             "{}: all {} runs have finished {} episodes; nothing to do (pass --episodes N to train further)",
             dir.display(),

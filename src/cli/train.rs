@@ -3,7 +3,7 @@
 use crate::config::Config;
 use crate::device::DeviceKind;
 use crate::train::{
-    ExperimentOutcome, RunOutcome, TrainOptions, create_experiment, default_jobs, run_experiment,
+    ExperimentOutcome, TrainOptions, create_experiment, default_jobs, run_experiment,
 };
 use anyhow::Result;
 use clap::Args;
@@ -128,13 +128,6 @@ pub fn report(dir: &Path, outcome: &ExperimentOutcome, quiet: bool) -> i32 {
         return super::EXIT_INTERRUPTED;
     }
     if !outcome.failures().is_empty() {
-        return 1;
-    }
-    if outcome
-        .runs
-        .iter()
-        .any(|r| matches!(r, RunOutcome::Failed { .. }))
-    {
         return 1;
     }
     0
