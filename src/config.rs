@@ -162,6 +162,10 @@ pub struct Config {
     /// Entropy bonus coefficient on the actor loss (0 = the plain algorithms).
     #[serde(default)]
     pub entropy_coef: f64,
+    /// Anneal the entropy bonus linearly from `entropy_coef` to 0 over this many episodes
+    /// (explore early, converge to a near-deterministic policy later); unset = constant.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub entropy_decay_episodes: Option<usize>,
     /// Write a checkpoint every this many episodes (and always at the end).
     #[serde(default = "default_checkpoint_every")]
     pub checkpoint_every: usize,
@@ -209,6 +213,14 @@ impl Config {
         Self::from_value(value)
     }
 
+    /// The entropy coefficient of the episode that follows `episodes_done` episodes.
+    pub fn entropy_coef_at(&self, episodes_done: usize) -> f64 {
+        match self.entropy_decay_episodes {
+            Some(n) => self.entropy_coef * (1.0 - episodes_done as f64 / n as f64).max(0.0),
+            None => self.entropy_coef,
+        }
+    }
+
     /// Checks value ranges that the types alone do not express.
     pub fn validate(&self) -> Result<()> {
         if self.name.trim().is_empty() {
@@ -237,6 +249,9 @@ impl Config {
                 "entropy_coef: {} must be finite and >= 0",
                 self.entropy_coef
             );
+        }
+        if self.entropy_decay_episodes == Some(0) {
+            bail!("entropy_decay_episodes: must be at least 1");
         }
         for (name, net) in [("policy", &self.policy), ("value", &self.value)] {
             if net.hidden.is_empty() {

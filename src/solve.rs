@@ -149,6 +149,51 @@ pub fn solve_cat_monsters(tolerance: f64) -> GridSolution {
 }
 
 impl GridSolution {
+    /// Every action whose one-step lookahead is within `1e-9` of the best in `cell` (the
+    /// optimal actions; usually one).
+    pub fn optimal_actions(&self, cell: (usize, usize)) -> Vec<usize> {
+        let q: Vec<f64> = GridAction::ALL
+            .iter()
+            .map(|&a| q_value(&self.values, cell, a, self.gamma))
+            .collect();
+        let best = q.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        (0..q.len()).filter(|&a| q[a] >= best - 1e-9).collect()
+    }
+
+    /// The cells the optimal policy visits with non-zero probability from the start
+    /// (the Food excluded), in row-major order.
+    pub fn reachable_cells(&self) -> Vec<(usize, usize)> {
+        let mut seen = [false; NUM_CELLS];
+        let mut stack = vec![START];
+        seen[GridModel::index(START)] = true;
+        while let Some(cell) = stack.pop() {
+            let action =
+                GridAction::ALL[self.policy[GridModel::index(cell)].expect("non-terminal")];
+            for (next, p) in GridModel::outcomes(cell, action) {
+                let i = GridModel::index(next);
+                if p > 0.0 && !seen[i] && !GridModel::is_terminal(next) {
+                    seen[i] = true;
+                    stack.push(next);
+                }
+            }
+        }
+        GridModel::states()
+            .filter(|&c| seen[GridModel::index(c)])
+            .collect()
+    }
+
+    /// The reachable cells (see [`Self::reachable_cells`]) where `policy` (an action per
+    /// cell, row-major) takes a non-optimal action: empty iff `policy` is optimal.
+    pub fn mismatched_cells(&self, policy: &[Option<usize>]) -> Vec<(usize, usize)> {
+        self.reachable_cells()
+            .into_iter()
+            .filter(|&c| match policy[GridModel::index(c)] {
+                Some(a) => !self.optimal_actions(c).contains(&a),
+                None => true,
+            })
+            .collect()
+    }
+
     /// The greedy policy as five lines of arrows ('#' furniture, 'F' food).
     pub fn policy_grid(policy: &[Option<usize>]) -> Vec<String> {
         (0..ROWS)

@@ -120,7 +120,14 @@ pub fn create_experiment(dir: &Path, config: &Config, force: bool) -> Result<()>
             if name.starts_with("run-") && path.is_dir() {
                 std::fs::remove_dir_all(&path)
                     .with_context(|| format!("cannot remove {}", path.display()))?;
-            } else if [SUMMARY_FILE, CONFIG_FILE, "eval.json"].contains(&name.as_str()) {
+            } else if [
+                SUMMARY_FILE,
+                CONFIG_FILE,
+                "eval.json",
+                crate::sweep::WALL_FILE,
+            ]
+            .contains(&name.as_str())
+            {
                 std::fs::remove_file(&path)
                     .with_context(|| format!("cannot remove {}", path.display()))?;
             }
@@ -315,6 +322,7 @@ fn train_run(
             progress.finish();
             return Ok(RunOutcome::Stopped(RunMetrics::from_state(&state, None)));
         }
+        agent.settings.entropy_coef = config.entropy_coef_at(state.episodes_done);
         let episode = agent
             .train_episode(env.as_mut(), &mut state.rngs)
             .with_context(|| {

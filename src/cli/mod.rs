@@ -3,8 +3,11 @@
 
 pub mod bench;
 pub mod eval;
+pub mod plot;
+pub mod reproduce;
 pub mod resume;
 pub mod solve;
+pub mod sweep;
 pub mod train;
 
 use clap::{Parser, Subcommand};
@@ -32,6 +35,12 @@ pub enum Command {
     Bench(bench::BenchArgs),
     /// Solve a tabular task exactly (value iteration + exact policy evaluation).
     Solve(solve::SolveArgs),
+    /// Plot learning curves (mean ± std over runs) of experiments to PNG or SVG.
+    Plot(plot::PlotArgs),
+    /// Train every point of a hyperparameter grid (resumable, shardable) and rank them.
+    Sweep(sweep::SweepArgs),
+    /// Train the reference study's six configs (and the tuned ones) and write REPORT.md.
+    Reproduce(reproduce::ReproduceArgs),
 }
 
 /// Runs a parsed command; `Ok(code)` is the exit status.
@@ -42,6 +51,9 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
         Command::Eval(args) => eval::run(args),
         Command::Solve(args) => solve::run(args),
         Command::Bench(args) => bench::run(args),
+        Command::Sweep(args) => sweep::run(args),
+        Command::Reproduce(args) => reproduce::run(args),
+        Command::Plot(args) => plot::run(args),
     }
 }
 

@@ -23,6 +23,15 @@ pub struct ResumeArgs {
 }
 
 pub fn run(args: ResumeArgs) -> Result<i32> {
+    // A sweep directory continues the sweep (finished points are kept).
+    if crate::sweep::is_sweep_dir(&args.dir) {
+        if args.episodes.is_some() {
+            bail!("--episodes does not apply to a sweep (its points' episodes are fixed)");
+        }
+        return super::sweep::run(super::sweep::SweepArgs::continue_dir(
+            &args.dir, args.jobs, args.quiet,
+        ));
+    }
     // A run directory resumes just that run.
     let (dir, only_run) = match args
         .dir

@@ -1,0 +1,203 @@
+//! `pgrl sweep`: train every point of a grid, continue an interrupted sweep, run one shard
+//! of it, or merge the shards' results into one ranked table.
+
+use crate::sweep::{self, Shard, Sweep};
+use crate::train::{TrainOptions, default_jobs};
+use anyhow::{Result, bail};
+use clap::Args;
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, Args)]
+pub struct SweepArgs {
+    /// A sweep file (e.g. configs/sweeps/cartpole-reinforce.json), or the directory of a
+    /// sweep to continue.
+    pub sweep: PathBuf,
+    /// Sweep directory (default: checkpoints/sweeps/<sweep name>).
+    #[arg(long, short)]
+    pub out: Option<PathBuf>,
+    /// Runs trained at the same time within a point (default: the number of cores).
+    #[arg(long, short)]
+    pub jobs: Option<usize>,
+    /// Train only the points with index ≡ I (mod N), e.g. `--shard 0/4` (one machine of four).
+    #[arg(long)]
+    pub shard: Option<Shard>,
+    /// Train nothing: rank what the sweep directory holds (merges the shards' points).
+    #[arg(long)]
+    pub report: bool,
+    /// Train nothing: list the grid points.
+    #[arg(long)]
+    pub list: bool,
+    /// Override a base-config field for every point (KEY=JSON, repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+    /// Override the runs per point.
+    #[arg(long)]
+    pub runs: Option<usize>,
+    /// Override the episodes per run.
+    #[arg(long)]
+    pub episodes: Option<usize>,
+    /// No progress bars.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+impl SweepArgs {
+    /// Continue the sweep stored in `dir` (what `pgrl resume DIR` does for a sweep).
+    pub fn continue_dir(dir: &Path, jobs: Option<usize>, quiet: bool) -> Self {
+        Self {
+            sweep: dir.to_path_buf(),
+            out: None,
+            jobs,
+            shard: None,
+            report: false,
+            list: false,
+            sets: Vec::new(),
+            runs: None,
+            episodes: None,
+            quiet,
+        }
+    }
+}
+
+pub fn run(args: SweepArgs) -> Result<i32> {
+    let (dir, sweep) = resolve(&args)?;
+    if args.list {
+        for point in &sweep.points {
+            println!("{}  {}", point.name, sweep::describe(&point.settings));
+        }
+        return Ok(0);
+    }
+    if args.report {
+        let stored = sweep::load(&dir)?;
+        if stored != sweep {
+            bail!(
+                "{} holds a different sweep than {}",
+                dir.display(),
+                args.sweep.display()
+            );
+        }
+        return write_report(&dir, &sweep, None);
+    }
+    sweep::prepare(&dir, &sweep)?;
+    super::install_signal_handler();
+    let shard = args.shard.unwrap_or(Shard::ALL);
+    let options = TrainOptions {
+        jobs: args.jobs.unwrap_or_else(default_jobs),
+        quiet: args.quiet,
+        target_episodes: None,
+        only_run: None,
+    };
+    let mine = sweep.shard_points(shard).len();
+    if !args.quiet {
+        eprintln!(
+            "sweep {}: {} of {} points ({} runs x {} episodes each) -> {}",
+            sweep.name,
+            mine,
+            sweep.points.len(),
+            sweep.points.first().map_or(0, |p| p.config.runs),
+            sweep.points.first().map_or(0, |p| p.config.episodes),
+            dir.display()
+        );
+    }
+    let mut done = 0;
+    let outcome = sweep::run(&dir, &sweep, shard, &options, |point, outcome| {
+        done += 1;
+        let figure = outcome
+            .summary
+            .as_ref()
+            .map_or("no finished run".into(), |s| {
+                format!("final {:.2} ± {:.2}", s.final_mean, s.final_std)
+            });
+        eprintln!(
+            "[{done}/{mine}] {} {}: {figure}",
+            point.name,
+            sweep::describe(&point.settings)
+        );
+        for (run, message) in outcome.failures() {
+            eprintln!("  run {run} failed: {message}");
+        }
+    })?;
+    if outcome.stopped {
+        eprintln!(
+            "interrupted: checkpoints written; continue with `pgrl sweep {}`",
+            dir.display()
+        );
+        return Ok(super::EXIT_INTERRUPTED);
+    }
+    if shard.is_all() {
+        write_report(&dir, &sweep, None)
+    } else {
+        eprintln!(
+            "shard {}/{} done; when every shard has finished: pgrl sweep {} --report",
+            shard.index,
+            shard.count,
+            dir.display()
+        );
+        write_report(&dir, &sweep, Some(shard))
+    }
+}
+
+/// The sweep directory and the resolved sweep, from a sweep file or a sweep directory.
+fn resolve(args: &SweepArgs) -> Result<(PathBuf, Sweep)> {
+    if sweep::is_sweep_dir(&args.sweep) {
+        if !args.sets.is_empty() || args.runs.is_some() || args.episodes.is_some() {
+            bail!(
+                "{} is an existing sweep: its settings are fixed (--set/--runs/--episodes apply to a sweep file)",
+                args.sweep.display()
+            );
+        }
+        if let Some(out) = &args.out
+            && out != &args.sweep
+        {
+            bail!("give either a sweep directory or --out, not both");
+        }
+        return Ok((args.sweep.clone(), sweep::load(&args.sweep)?));
+    }
+    if args.sweep.is_dir() {
+        bail!(
+            "{} is a directory but not a pgrl sweep (no {})",
+            args.sweep.display(),
+            sweep::SPEC_FILE
+        );
+    }
+    let mut sets = args.sets.clone();
+    if let Some(runs) = args.runs {
+        sets.push(format!("runs={runs}"));
+    }
+    if let Some(episodes) = args.episodes {
+        sets.push(format!("episodes={episodes}"));
+    }
+    let sweep = Sweep::from_file(&args.sweep, &sets)?;
+    let dir = args
+        .out
+        .clone()
+        .unwrap_or_else(|| Path::new("checkpoints").join("sweeps").join(&sweep.name));
+    Ok((dir, sweep))
+}
+
+/// Ranks the points and prints the table; a full report also goes to `sweep.json` and
+/// `SWEEP.md` (a shard only prints its own points).
+fn write_report(dir: &Path, sweep: &Sweep, shard: Option<Shard>) -> Result<i32> {
+    let mut report = sweep::report(dir, sweep)?;
+    match shard {
+        None => {
+            report.write(dir)?;
+            print!("{}", report.markdown());
+            println!(
+                "\n(written to {} and {})",
+                dir.join(sweep::RESULTS_FILE).display(),
+                dir.join(sweep::TABLE_FILE).display()
+            );
+        }
+        Some(shard) => {
+            let mine: Vec<&str> = sweep
+                .shard_points(shard)
+                .iter()
+                .map(|p| p.name.as_str())
+                .collect();
+            report.points.retain(|r| mine.contains(&r.name.as_str()));
+            print!("{}", report.markdown());
+        }
+    }
+    Ok(0)
+}

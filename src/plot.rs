@@ -1,0 +1,673 @@
+//! Learning curves of experiments (`pgrl plot`), as PNG or SVG.
+//!
+//! Each experiment directory's `summary.json` gives the per-episode mean return over runs
+//! and the population standard deviation across runs. Both are smoothed with the same
+//! *trailing* moving average of `W` episodes (point `t` is the mean of episodes
+//! `t-W+1..=t`, fewer at the start; no look-ahead, like the "mean of the last 100 episodes"
+//! of `final_mean`), then drawn as a line with a shaded band of ±1 (smoothed) std.
+//! Dashed reference lines mark what is known: the exact Cat-vs-Monsters optimum from the
+//! solver and CartPole-v1's maximum return of 500.
+//!
+//! Text is drawn with DejaVu Sans embedded in the binary (`assets/fonts/`, from the
+//! upstream 2.37 release as packaged on npm as `dejavu-fonts-ttf`; Bitstream Vera / Arev
+//! licence beside it), so plotting needs no system fonts.
+
+use crate::solve::solve_cat_monsters;
+use crate::train::SUMMARY_FILE;
+use crate::util::{read_json, write_atomic};
+use ab_glyph::{Font, FontRef, PxScale, ScaleFont, point};
+use anyhow::{Context, Result, anyhow, bail};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, VPos};
+// Not `BackendStyle`: its `stroke_width` would clash with `Color::stroke_width`.
+use plotters_backend::{BackendColor, BackendCoord, DrawingErrorKind};
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+
+/// The embedded font, registered as plotters' "sans-serif".
+static FONT: &[u8] = include_bytes!("../assets/fonts/DejaVuSans.ttf");
+const FAMILY: &str = "sans-serif";
+
+/// Default image size in pixels.
+pub const DEFAULT_WIDTH: u32 = 1024;
+pub const DEFAULT_HEIGHT: u32 = 640;
+
+/// Opacity of the ±1 std band.
+const BAND_ALPHA: f64 = 0.2;
+
+/// One colour per experiment (Tableau 10: distinct, and readable on white).
+const PALETTE: [RGBColor; 10] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
+    RGBColor(23, 190, 207),
+];
+const REFERENCE_COLOR: RGBColor = RGBColor(60, 60, 60);
+
+/// The learning curve of one experiment.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Curve {
+    /// Legend label (the config name unless overridden).
+    pub label: String,
+    /// Env name as in the config ("cat-monsters", "cartpole", "acrobot").
+    pub env: String,
+    pub algorithm: String,
+    /// Number of runs behind the mean.
+    pub runs: usize,
+    /// Per-episode mean return over runs.
+    pub mean: Vec<f64>,
+    /// Per-episode population std across runs.
+    pub std: Vec<f64>,
+}
+
+/// The part of `summary.json` that a plot needs.
+#[derive(Debug, Deserialize)]
+struct SummaryCurves {
+    name: String,
+    env: String,
+    algorithm: String,
+    runs: Vec<serde::de::IgnoredAny>,
+    mean_returns: Vec<f64>,
+    std_returns: Vec<f64>,
+}
+
+/// Loads an experiment's curve from `DIR/summary.json`; errors name the file.
+pub fn load_curve(dir: &Path) -> Result<Curve> {
+    let path = dir.join(SUMMARY_FILE);
+    if !dir.exists() {
+        bail!(
+            "cannot read {}: no such directory {}",
+            path.display(),
+            dir.display()
+        );
+    }
+    let s: SummaryCurves = read_json(&path)?;
+    if s.mean_returns.is_empty() {
+        bail!("invalid {}: mean_returns is empty", path.display());
+    }
+    if s.mean_returns.len() != s.std_returns.len() {
+        bail!(
+            "invalid {}: mean_returns has {} episodes but std_returns has {}",
+            path.display(),
+            s.mean_returns.len(),
+            s.std_returns.len()
+        );
+    }
+    if let Some(e) = (0..s.mean_returns.len())
+        .find(|&e| !s.mean_returns[e].is_finite() || !s.std_returns[e].is_finite())
+    {
+        bail!(
+            "invalid {}: non-finite value at episode {}",
+            path.display(),
+            e + 1
+        );
+    }
+    Ok(Curve {
+        label: s.name,
+        env: s.env,
+        algorithm: s.algorithm,
+        runs: s.runs.len(),
+        mean: s.mean_returns,
+        std: s.std_returns,
+    })
+}
+
+/// Trailing moving average over `window` points: `out[t]` is the mean of
+/// `values[t+1-window..=t]` (of `values[..=t]` while fewer than `window` precede it).
+/// `window` 0 or 1 returns the values unchanged. Same length as the input.
+pub fn smooth(values: &[f64], window: usize) -> Vec<f64> {
+    if window <= 1 {
+        return values.to_vec();
+    }
+    let mut out = Vec::with_capacity(values.len());
+    let mut sum = 0.0;
+    for (t, &v) in values.iter().enumerate() {
+        sum += v;
+        if t >= window {
+            sum -= values[t - window];
+        }
+        out.push(sum / (t + 1).min(window) as f64);
+    }
+    out
+}
+
+/// Output format, chosen by the file extension.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Format {
+    Png,
+    Svg,
+}
+
+impl Format {
+    /// `.png` or `.svg` (any case); anything else is an error.
+    pub fn from_path(path: &Path) -> Result<Self> {
+        let ext = path
+            .extension()
+            .map(|e| e.to_string_lossy().to_ascii_lowercase());
+        match ext.as_deref() {
+            Some("png") => Ok(Self::Png),
+            Some("svg") => Ok(Self::Svg),
+            Some(other) => bail!(
+                "--out {}: unsupported extension .{other} (use .png or .svg)",
+                path.display()
+            ),
+            None => bail!("--out {}: no extension (use .png or .svg)", path.display()),
+        }
+    }
+}
+
+/// What to draw and where.
+#[derive(Debug, Clone)]
+pub struct PlotOptions {
+    pub out: PathBuf,
+    /// Trailing moving-average window in episodes (0 or 1 = raw curves).
+    pub smooth: usize,
+    /// Title; `None` names the env(s).
+    pub title: Option<String>,
+    pub width: u32,
+    pub height: u32,
+}
+
+/// A horizontal dashed line with its label.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Reference {
+    pub value: f64,
+    pub label: String,
+}
+
+/// The known reference returns of the envs present (each env once, in order of appearance).
+pub fn references(curves: &[Curve]) -> Vec<Reference> {
+    let mut out = Vec::new();
+    for env in distinct_envs(curves) {
+        match env.as_str() {
+            "cat-monsters" => {
+                let v = solve_cat_monsters(1e-12).start_undiscounted_return;
+                out.push(Reference {
+                    value: v,
+                    label: format!("optimum (solver) {v:.2}"),
+                });
+            }
+            "cartpole" => out.push(Reference {
+                value: 500.0,
+                label: "max return 500".to_string(),
+            }),
+            _ => {}
+        }
+    }
+    out
+}
+
+fn distinct_envs(curves: &[Curve]) -> Vec<String> {
+    let mut envs: Vec<String> = Vec::new();
+    for c in curves {
+        if !envs.contains(&c.env) {
+            envs.push(c.env.clone());
+        }
+    }
+    envs
+}
+
+/// The env's usual name ("Cat-vs-Monsters", "CartPole-v1", "Acrobot-v1").
+pub fn env_title(env: &str) -> &str {
+    match env {
+        "cat-monsters" => "Cat-vs-Monsters",
+        "cartpole" => "CartPole-v1",
+        "acrobot" => "Acrobot-v1",
+        other => other,
+    }
+}
+
+/// The default title: the env name(s).
+pub fn default_title(curves: &[Curve]) -> String {
+    let names: Vec<String> = distinct_envs(curves)
+        .iter()
+        .map(|e| env_title(e).to_string())
+        .collect();
+    format!("{}: learning curves", names.join(", "))
+}
+
+/// Draws the curves to `opts.out` (PNG or SVG by extension), written atomically.
+pub fn plot(curves: &[Curve], opts: &PlotOptions) -> Result<()> {
+    if curves.is_empty() {
+        bail!("nothing to plot");
+    }
+    let format = Format::from_path(&opts.out)?;
+    register_embedded_font()?;
+    let dir = match opts.out.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    if !dir.is_dir() {
+        bail!(
+            "cannot write {}: {} is not a directory",
+            opts.out.display(),
+            dir.display()
+        );
+    }
+    let size = (opts.width, opts.height);
+    match format {
+        Format::Svg => {
+            let mut svg = String::new();
+            {
+                let root = SVGBackend::with_string(&mut svg, size).into_drawing_area();
+                draw(&root, curves, opts)?;
+                root.present().map_err(drawing_error)?;
+            }
+            write_atomic(&opts.out, svg.as_bytes())
+        }
+        Format::Png => {
+            // The encoder picks the format from the extension, so the temporary file
+            // keeps `.png`; it sits beside the target so that the rename is atomic.
+            let stem = opts
+                .out
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            let tmp = dir.join(format!(".{stem}.tmp-{}.png", std::process::id()));
+            let result = (|| -> Result<()> {
+                {
+                    let root = GlyphText::new(BitMapBackend::new(&tmp, size))?.into_drawing_area();
+                    draw(&root, curves, opts)?;
+                    root.present().map_err(drawing_error)?;
+                }
+                std::fs::rename(&tmp, &opts.out)?;
+                Ok(())
+            })();
+            if result.is_err() {
+                let _ = std::fs::remove_file(&tmp);
+            }
+            result.with_context(|| format!("cannot write {}", opts.out.display()))
+        }
+    }
+}
+
+fn register_embedded_font() -> Result<()> {
+    static REGISTERED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    let ok = *REGISTERED
+        .get_or_init(|| plotters::style::register_font(FAMILY, FontStyle::Normal, FONT).is_ok());
+    if ok {
+        Ok(())
+    } else {
+        Err(anyhow!("the embedded font DejaVuSans.ttf is invalid"))
+    }
+}
+
+fn drawing_error<E: std::fmt::Display>(e: E) -> anyhow::Error {
+    anyhow!("drawing the plot: {e}")
+}
+
+/// A bitmap backend whose text is rasterised here with ab_glyph: plotters 0.3.7's ab_glyph
+/// text drops each glyph's left side bearing (uneven letter spacing, "lea rning"). Layout
+/// boxes stay plotters' own (sum of advances and kerning), so anchoring is unchanged; the
+/// baseline sits at the cap height, so capitals fill the box and descenders hang below.
+struct GlyphText<'a> {
+    inner: BitMapBackend<'a>,
+    font: FontRef<'static>,
+}
+
+impl<'a> GlyphText<'a> {
+    fn new(inner: BitMapBackend<'a>) -> Result<Self> {
+        let font = FontRef::try_from_slice(FONT)
+            .map_err(|_| anyhow!("the embedded font DejaVuSans.ttf is invalid"))?;
+        Ok(Self { inner, font })
+    }
+}
+
+type BitmapError<'a> = DrawingErrorKind<<BitMapBackend<'a> as DrawingBackend>::ErrorType>;
+
+impl<'a> DrawingBackend for GlyphText<'a> {
+    type ErrorType = <BitMapBackend<'a> as DrawingBackend>::ErrorType;
+
+    fn get_size(&self) -> (u32, u32) {
+        self.inner.get_size()
+    }
+    fn ensure_prepared(&mut self) -> Result<(), BitmapError<'a>> {
+        self.inner.ensure_prepared()
+    }
+    fn present(&mut self) -> Result<(), BitmapError<'a>> {
+        self.inner.present()
+    }
+    fn draw_pixel(
+        &mut self,
+        point: BackendCoord,
+        color: BackendColor,
+    ) -> Result<(), BitmapError<'a>> {
+        self.inner.draw_pixel(point, color)
+    }
+    fn draw_line<S: plotters_backend::BackendStyle>(
+        &mut self,
+        from: BackendCoord,
+        to: BackendCoord,
+        style: &S,
+    ) -> Result<(), BitmapError<'a>> {
+        self.inner.draw_line(from, to, style)
+    }
+    fn draw_rect<S: plotters_backend::BackendStyle>(
+        &mut self,
+        upper_left: BackendCoord,
+        bottom_right: BackendCoord,
+        style: &S,
+        fill: bool,
+    ) -> Result<(), BitmapError<'a>> {
+        self.inner.draw_rect(upper_left, bottom_right, style, fill)
+    }
+    fn draw_path<S: plotters_backend::BackendStyle, I: IntoIterator<Item = BackendCoord>>(
+        &mut self,
+        path: I,
+        style: &S,
+    ) -> Result<(), BitmapError<'a>> {
+        self.inner.draw_path(path, style)
+    }
+    fn draw_circle<S: plotters_backend::BackendStyle>(
+        &mut self,
+        center: BackendCoord,
+        radius: u32,
+        style: &S,
+        fill: bool,
+    ) -> Result<(), BitmapError<'a>> {
+        self.inner.draw_circle(center, radius, style, fill)
+    }
+    fn fill_polygon<S: plotters_backend::BackendStyle, I: IntoIterator<Item = BackendCoord>>(
+        &mut self,
+        vert: I,
+        style: &S,
+    ) -> Result<(), BitmapError<'a>> {
+        self.inner.fill_polygon(vert, style)
+    }
+    fn blit_bitmap(
+        &mut self,
+        pos: BackendCoord,
+        size: (u32, u32),
+        src: &[u8],
+    ) -> Result<(), BitmapError<'a>> {
+        self.inner.blit_bitmap(pos, size, src)
+    }
+
+    fn draw_text<T: plotters_backend::BackendTextStyle>(
+        &mut self,
+        text: &str,
+        style: &T,
+        pos: BackendCoord,
+    ) -> Result<(), BitmapError<'a>> {
+        let color = style.color();
+        if color.alpha == 0.0 {
+            return Ok(());
+        }
+        let ((min_x, min_y), (max_x, max_y)) = style
+            .layout_box(text)
+            .map_err(|e| DrawingErrorKind::FontError(Box::new(e)))?;
+        let (width, height) = (max_x - min_x, max_y - min_y);
+        let dx = match style.anchor().h_pos {
+            HPos::Left => 0,
+            HPos::Right => -width,
+            HPos::Center => -width / 2,
+        };
+        let dy = match style.anchor().v_pos {
+            VPos::Top => 0,
+            VPos::Center => -height / 2,
+            VPos::Bottom => -height,
+        };
+        let scale = PxScale::from(style.size() as f32);
+        let font = self.font.as_scaled(scale);
+        let cap = font
+            .outline_glyph(font.scaled_glyph('H'))
+            .map_or(0.75 * scale.y, |g| -g.px_bounds().min.y);
+        // Coverage per pixel of the text box, then composited (one draw per pixel).
+        let mut pixels: Vec<(i32, i32, f32)> = Vec::new();
+        let mut caret = 0.0f32;
+        let mut prev = None;
+        for c in text.chars() {
+            let id = font.glyph_id(c);
+            if let Some(p) = prev {
+                caret += font.kern(p, id);
+            }
+            let glyph = id.with_scale_and_position(scale, point(caret, cap));
+            if let Some(outline) = font.outline_glyph(glyph) {
+                let b = outline.px_bounds();
+                outline.draw(|x, y, coverage| {
+                    pixels.push((
+                        b.min.x as i32 + x as i32,
+                        b.min.y as i32 + y as i32,
+                        coverage,
+                    ));
+                });
+            }
+            caret += font.h_advance(id);
+            prev = Some(id);
+        }
+        let trans = style.transform();
+        let (w, h) = self.get_size();
+        for (x, y, coverage) in pixels {
+            let (x, y) = trans.transform(x + dx - min_x, y + dy - min_y);
+            let (x, y) = (pos.0 + x, pos.1 + y);
+            if coverage > 0.0 && x >= 0 && x < w as i32 && y >= 0 && y < h as i32 {
+                let alpha = color.alpha * f64::from(coverage.min(1.0));
+                self.inner.draw_pixel(
+                    (x, y),
+                    BackendColor {
+                        alpha,
+                        rgb: color.rgb,
+                    },
+                )?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Tick labels with as many decimals as the tick spacing (about a tenth of the span) needs.
+fn tick_decimals(span: f64) -> usize {
+    let step = span / 10.0;
+    if step >= 1.0 {
+        0
+    } else {
+        (-step.log10().floor()).clamp(1.0, 6.0) as usize
+    }
+}
+
+/// Axis range of `lo..hi` with a margin of `pad` of its width on both sides.
+fn padded(lo: f64, hi: f64, pad: f64) -> (f64, f64) {
+    if hi - lo <= f64::EPSILON * lo.abs().max(1.0) {
+        return (lo - 1.0, hi + 1.0);
+    }
+    let m = (hi - lo) * pad;
+    (lo - m, hi + m)
+}
+
+fn draw<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    curves: &[Curve],
+    opts: &PlotOptions,
+) -> Result<()> {
+    root.fill(&WHITE).map_err(drawing_error)?;
+
+    // Smoothed curves and their bands, in plot coordinates (episodes count from 1).
+    let series: Vec<(Vec<f64>, Vec<f64>)> = curves
+        .iter()
+        .map(|c| (smooth(&c.mean, opts.smooth), smooth(&c.std, opts.smooth)))
+        .collect();
+    let refs = references(curves);
+    let episodes = curves.iter().map(|c| c.mean.len()).max().unwrap_or(1);
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for (m, s) in &series {
+        for (m, s) in m.iter().zip(s) {
+            lo = lo.min(m - s);
+            hi = hi.max(m + s);
+        }
+    }
+    for r in &refs {
+        lo = lo.min(r.value);
+        hi = hi.max(r.value);
+    }
+    let (y0, y1) = padded(lo, hi, 0.05);
+    let (x0, x1) = if episodes <= 1 {
+        (0.5, 1.5)
+    } else {
+        (1.0, episodes as f64)
+    };
+
+    let title = opts.title.clone().unwrap_or_else(|| default_title(curves));
+    let mut chart = ChartBuilder::on(root)
+        .caption(title, (FAMILY, 26))
+        .margin(18)
+        .x_label_area_size(56)
+        .y_label_area_size(80)
+        .build_cartesian_2d(x0..x1, y0..y1)
+        .map_err(drawing_error)?;
+    let x_fmt = |x: &f64| format!("{x:.0}");
+    let decimals = tick_decimals(y1 - y0);
+    let y_fmt = move |y: &f64| format!("{y:.decimals$}");
+    chart
+        .configure_mesh()
+        .x_desc("episode")
+        .y_desc("return (undiscounted)")
+        .axis_desc_style((FAMILY, 19))
+        .label_style((FAMILY, 15))
+        .x_label_formatter(&x_fmt)
+        .y_label_formatter(&y_fmt)
+        .max_light_lines(0)
+        .bold_line_style(RGBColor(228, 228, 228))
+        .axis_style(RGBColor(90, 90, 90))
+        .draw()
+        .map_err(drawing_error)?;
+
+    // Bands first, so that no band covers another experiment's line.
+    for (k, (m, s)) in series.iter().enumerate() {
+        let color = PALETTE[k % PALETTE.len()];
+        let upper = m
+            .iter()
+            .zip(s)
+            .enumerate()
+            .map(|(e, (m, s))| ((e + 1) as f64, m + s));
+        let lower = m
+            .iter()
+            .zip(s)
+            .enumerate()
+            .map(|(e, (m, s))| ((e + 1) as f64, m - s));
+        let mut points: Vec<(f64, f64)> = upper.collect();
+        points.extend(lower.rev());
+        chart
+            .draw_series(std::iter::once(Polygon::new(
+                points,
+                color.mix(BAND_ALPHA).filled(),
+            )))
+            .map_err(drawing_error)?;
+    }
+
+    for r in &refs {
+        chart
+            .draw_series(DashedLineSeries::new(
+                vec![(x0, r.value), (x1, r.value)],
+                10,
+                6,
+                REFERENCE_COLOR.stroke_width(2),
+            ))
+            .map_err(drawing_error)?;
+        let label = EmptyElement::at((x0, r.value))
+            + Text::new(
+                r.label.clone(),
+                (8, -22),
+                (FAMILY, 16).into_font().color(&REFERENCE_COLOR),
+            );
+        chart
+            .draw_series(std::iter::once(label))
+            .map_err(drawing_error)?;
+    }
+
+    for (k, (curve, (m, _))) in curves.iter().zip(&series).enumerate() {
+        let color = PALETTE[k % PALETTE.len()];
+        chart
+            .draw_series(LineSeries::new(
+                m.iter().enumerate().map(|(e, &v)| ((e + 1) as f64, v)),
+                color.stroke_width(2),
+            ))
+            .map_err(drawing_error)?
+            .label(curve.label.clone())
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(3))
+            });
+    }
+
+    // Legend-only entries: what the band is, and the smoothing.
+    let band_note = if curves.iter().all(|c| c.runs == curves[0].runs) {
+        format!("shaded: ±1 std over runs ({} runs)", curves[0].runs)
+    } else {
+        "shaded: ±1 std over runs".to_string()
+    };
+    chart
+        .draw_series(std::iter::empty::<PathElement<(f64, f64)>>())
+        .map_err(drawing_error)?
+        .label(band_note)
+        .legend(|(x, y)| {
+            Rectangle::new(
+                [(x, y - 7), (x + 24, y + 7)],
+                RGBColor(90, 90, 90).mix(BAND_ALPHA * 1.5).filled(),
+            )
+        });
+    if opts.smooth > 1 {
+        chart
+            .draw_series(std::iter::empty::<PathElement<(f64, f64)>>())
+            .map_err(drawing_error)?
+            .label(format!("trailing mean over {} episodes", opts.smooth))
+            .legend(|(x, y)| EmptyElement::at((x, y)));
+    }
+
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerRight)
+        .margin(14)
+        .label_font((FAMILY, 16))
+        .background_style(WHITE.mix(0.9))
+        .border_style(RGBColor(170, 170, 170))
+        .draw()
+        .map_err(drawing_error)?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn smooth_is_a_trailing_mean() {
+        let v = [1.0, 2.0, 3.0, 4.0, 5.0];
+        assert_eq!(smooth(&v, 1), v.to_vec());
+        assert_eq!(smooth(&v, 0), v.to_vec());
+        assert_eq!(smooth(&v, 2), vec![1.0, 1.5, 2.5, 3.5, 4.5]);
+        assert_eq!(smooth(&v, 3), vec![1.0, 1.5, 2.0, 3.0, 4.0]);
+        // A window longer than the data is the running mean.
+        assert_eq!(smooth(&v, 10), vec![1.0, 1.5, 2.0, 2.5, 3.0]);
+        assert!(smooth(&[], 5).is_empty());
+    }
+
+    #[test]
+    fn format_follows_the_extension() {
+        assert_eq!(
+            Format::from_path(Path::new("a/b.png")).unwrap(),
+            Format::Png
+        );
+        assert_eq!(Format::from_path(Path::new("b.SVG")).unwrap(), Format::Svg);
+        assert!(Format::from_path(Path::new("b.jpg")).is_err());
+        assert!(Format::from_path(Path::new("b")).is_err());
+    }
+
+    #[test]
+    fn tick_decimals_follow_the_span() {
+        assert_eq!(tick_decimals(400.0), 0);
+        assert_eq!(tick_decimals(10.0), 0);
+        assert_eq!(tick_decimals(5.0), 1);
+        assert_eq!(tick_decimals(0.5), 2);
+    }
+
+    #[test]
+    fn the_embedded_font_registers() {
+        register_embedded_font().unwrap();
+    }
+}

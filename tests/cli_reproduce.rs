@@ -1,0 +1,85 @@
+//! `pgrl reproduce --quick`: the whole pipeline (six shipped configs, training, greedy
+//! evaluation, report, figures) as a smoke test, continuing from its own checkpoints.
+
+mod common;
+
+use common::{pgrl, read_json, snapshot};
+
+#[test]
+fn reproduce_quick_writes_the_report_and_figures() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("report");
+    let run = || {
+        pgrl()
+            .args(["reproduce", "--quick", "-q", "--out"])
+            .arg(&out)
+            .assert()
+            .success()
+    };
+    run();
+    let report = read_json(&out.join("report.json"));
+    let rows = report["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 6, "six env × algorithm pairs");
+    for row in rows {
+        assert_eq!(row["runs"], 2);
+        assert_eq!(row["episodes"], 20);
+        assert!(row["greedy_mean"].as_f64().unwrap().is_finite());
+        assert!(row["steps_per_second"].as_f64().unwrap() > 0.0);
+    }
+    let cat = &rows[0];
+    assert_eq!(cat["env"], "cat-monsters");
+    assert_eq!(cat["study"], 6.82);
+    assert!((cat["optimum"].as_f64().unwrap() - 7.680577).abs() < 1e-5);
+    assert!(cat["greedy_optimal_runs"].as_u64().unwrap() <= 2);
+    assert!(rows[2]["optimum"].is_null(), "no known optimum for Acrobot");
+    assert!(
+        rows[5]["study"].is_null(),
+        "CartPole actor-critic not reported"
+    );
+
+    let md = std::fs::read_to_string(out.join("REPORT.md")).unwrap();
+    assert!(md.contains("| Cat-vs-Monsters | reinforce | cat-monsters-reinforce | 6.82 |"));
+    assert!(md.contains("not reported"));
+    for env in ["cat-monsters", "acrobot", "cartpole"] {
+        let png = std::fs::read(out.join(format!("{env}.png"))).unwrap();
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "{env}.png is a PNG");
+        assert!(md.contains(&format!("![{env}.png]({env}.png)")));
+    }
+
+    // Running it again trains nothing: the experiments are unchanged.
+    let experiments = |dir: &std::path::Path| {
+        snapshot(dir)
+            .into_iter()
+            .filter(|(p, _)| p.components().any(|c| c.as_os_str() == "run-0"))
+            .collect::<Vec<_>>()
+    };
+    let before = experiments(&out);
+    run();
+    assert_eq!(before, experiments(&out));
+}
+
+#[test]
+fn reproduce_rejects_conflicting_options() {
+    let output = pgrl()
+        .args(["reproduce", "--quick", "--episodes", "5"])
+        .output()
+        .unwrap();
+    assert!(!output.status.success());
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.starts_with("error:") && stderr.contains("--quick"),
+        "{stderr}"
+    );
+    let tmp = tempfile::tempdir().unwrap();
+    let output = pgrl()
+        .args(["reproduce", "--quick", "--configs"])
+        .arg(tmp.path())
+        .output()
+        .unwrap();
+    assert!(!output.status.success());
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.contains("cat-monsters-reinforce.json") && stderr.lines().count() == 1,
+        "{stderr}"
+    );
+}
