@@ -84,6 +84,10 @@ pub struct Row {
     /// Cat-vs-Monsters: runs whose greedy policy is optimal in every cell the optimal
     /// policy reaches.
     pub greedy_optimal_runs: Option<usize>,
+    /// Cat-vs-Monsters: per run, the number of those cells where the greedy action is not
+    /// optimal.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub greedy_cells_off: Vec<usize>,
     pub wall_seconds: f64,
     pub env_steps: u64,
     /// Env steps per second of one run (steps over the runs' summed run time).
@@ -178,14 +182,12 @@ fn row(
 ) -> Result<Row> {
     let summary: Summary = read_json(&dir.join(SUMMARY_FILE))?;
     let mut greedy = Vec::new();
-    let mut optimal_runs = 0;
+    let mut cells_off = Vec::new();
     for run_dir in run_dirs_with_checkpoints(dir)? {
         let eval = evaluate_run(config, &run_dir, EVAL_EPISODES, true, EVAL_SEED)?;
         greedy.push(eval.mean_return);
-        if let Some(policy) = &eval.grid_policy
-            && solution.mismatched_cells(policy).is_empty()
-        {
-            optimal_runs += 1;
+        if let Some(policy) = &eval.grid_policy {
+            cells_off.push(solution.mismatched_cells(policy).len());
         }
     }
     let (greedy_mean, greedy_std) = mean_std(&greedy);
@@ -208,7 +210,8 @@ fn row(
         greedy_mean,
         greedy_std,
         optimum,
-        greedy_optimal_runs: is_cat.then_some(optimal_runs),
+        greedy_optimal_runs: is_cat.then(|| cells_off.iter().filter(|&&n| n == 0).count()),
+        greedy_cells_off: cells_off,
         wall_seconds: wall_time(dir)?.unwrap_or(summary.wall_seconds),
         env_steps: summary.env_steps,
         steps_per_second: summary.env_steps as f64 / summary.wall_seconds.max(1e-9),
@@ -294,7 +297,7 @@ impl Report {
             "Final = mean over runs of each run's mean undiscounted return over its last 100 episodes (± population std over runs). \
              Greedy = the saved policies (end of training) acting greedily for {EVAL_EPISODES} episodes each, mean (± std) over runs. \
              Optimum: Cat-vs-Monsters = the optimal policy's expected return from `pgrl solve cat-monsters`; CartPole = the 500-step cap; \
-             Acrobot has no exactly known optimum. Cat-vs-Monsters \"optimal greedy\" counts the runs whose greedy action is optimal in every cell the optimal policy reaches. \
+             Acrobot has no exactly known optimum. Cat-vs-Monsters \"optimal greedy\" counts the runs whose greedy action is optimal in every one of the 15 cells the optimal policy reaches from the start (\"cells off\": per run, how many are not). \
              Env steps/s is per run (one core).\n\n"
         ));
         out.push_str("| env | algorithm | config | study | pgrl final | greedy | optimum | optimal greedy | runs × episodes | wall s | env steps/s |\n");
@@ -311,8 +314,15 @@ impl Report {
                 r.greedy_mean,
                 r.greedy_std,
                 opt(r.optimum, 2),
-                r.greedy_optimal_runs
-                    .map_or("–".to_string(), |n| format!("{n}/{}", r.runs)),
+                r.greedy_optimal_runs.map_or("–".to_string(), |n| format!(
+                    "{n}/{} (cells off: {})",
+                    r.runs,
+                    r.greedy_cells_off
+                        .iter()
+                        .map(|c| c.to_string())
+                        .collect::<Vec<_>>()
+                        .join(",")
+                )),
                 r.runs,
                 r.episodes,
                 r.wall_seconds,

@@ -249,6 +249,23 @@ impl GridSolution {
             "\nV*(s0) = {:.6}\nexpected undiscounted return from s0 = {:.6}\nexpected episode length from s0 = {:.6}\n",
             self.start_value, self.start_undiscounted_return, self.start_expected_length
         ));
+        let reached: Vec<String> = self
+            .reachable_cells()
+            .iter()
+            .map(|(r, c)| format!("({r},{c})"))
+            .collect();
+        out.push_str(&format!(
+            "cells the optimal policy reaches from s0 ({}): {}\n",
+            reached.len(),
+            reached.join(" ")
+        ));
+        // Optimal actions that tie (within 1e-9) in some cell.
+        for cell in self.reachable_cells() {
+            let best = self.optimal_actions(cell);
+            if best.len() > 1 {
+                out.push_str(&format!("tie in {cell:?}: actions {best:?}\n"));
+            }
+        }
         out
     }
 }

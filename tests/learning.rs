@@ -51,35 +51,28 @@ fn cartpole_reinforce_learns_in_300_episodes() {
 const CAT_RANDOM: f64 = -82.5;
 
 #[test]
-fn cat_monsters_reinforce_learns() {
+fn cat_monsters_reinforce_learns_near_the_optimum() {
+    // The tuned recipe (γ^t factor, α_θ = 1e-2, entropy bonus 0.3 annealed to 0), cut to
+    // 3 runs × 1000 episodes with the annealing over 500. With the study's settings most
+    // runs instead settle on "hide in the corner" (≈ −10 with this cap).
     let s = train(
-        "cat-monsters-reinforce.json",
-        &[
-            "runs=4",
-            "episodes=1000",
-            "env.max_episode_steps=200",
-            "actor_optimizer.lr=1e-3",
-            "policy.hidden=[32]",
-            "value.hidden=[32]",
-            "policy.activation=\"tanh\"",
-            "value.activation=\"tanh\"",
-        ],
+        "tuned/cat-monsters-reinforce.json",
+        &["runs=3", "episodes=1000", "entropy_decay_episodes=500"],
     );
     let optimum = pgrl::solve::solve_cat_monsters(1e-12).start_undiscounted_return;
+    let per_run: Vec<f64> = s.runs.iter().map(|r| r.final_mean).collect();
     eprintln!(
-        "Cat-vs-Monsters REINFORCE: final mean {} ± {} (random {CAT_RANDOM}, optimum {optimum})",
+        "Cat-vs-Monsters REINFORCE: final mean {} ± {} per run {per_run:?} (random {CAT_RANDOM}, optimum {optimum})",
         s.final_mean, s.final_std
     );
-    assert_every_run_above(&s, -15.0);
-    assert!(s.final_mean > -12.0, "{}", s.final_mean);
-    let per_run: Vec<f64> = s.runs.iter().map(|r| r.final_mean).collect();
-    eprintln!("per run: {per_run:?}");
-    // Many runs settle in a local optimum (avoid the monsters, never reach the Food: about
-    // −11 with this cap); at least one must reach the Food on most episodes. On this
-    // machine the best run scores ≈ 4.0 (optimum ≈ 7.68); the bound leaves room for other
-    // CPUs, whose matmul kernels round differently.
-    let best = per_run.iter().copied().fold(f64::MIN, f64::max);
-    assert!(best > 0.0, "best run {best}, optimum {optimum}");
+    // Measured here: 7.38, 6.24, 8.23 (mean 7.28). The last-100-episode mean of a
+    // near-optimal policy still has a standard error of ~0.4 (monster hits cost 8).
+    assert_every_run_above(&s, 5.5);
+    assert!(
+        s.final_mean > 6.8,
+        "mean {} vs optimum {optimum}",
+        s.final_mean
+    );
 }
 
 #[test]
