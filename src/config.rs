@@ -324,6 +324,27 @@ mod tests {
     }"#;
 
     #[test]
+    fn entropy_bonus_anneals_linearly_to_zero() {
+        let c = Config::from_json_str(MINIMAL)
+            .unwrap()
+            .with_overrides(&["entropy_coef=0.3".into()])
+            .unwrap();
+        assert_eq!(c.entropy_coef_at(0), 0.3);
+        assert_eq!(c.entropy_coef_at(5000), 0.3, "constant without a decay");
+        let c = c
+            .with_overrides(&["entropy_decay_episodes=100".into()])
+            .unwrap();
+        assert_eq!(c.entropy_coef_at(0), 0.3);
+        assert!((c.entropy_coef_at(25) - 0.225).abs() < 1e-12);
+        assert_eq!(c.entropy_coef_at(100), 0.0);
+        assert_eq!(c.entropy_coef_at(150), 0.0);
+        let err = c
+            .with_overrides(&["entropy_decay_episodes=0".into()])
+            .unwrap_err();
+        assert!(format!("{err:#}").contains("entropy_decay_episodes"));
+    }
+
+    #[test]
     fn minimal_config_gets_defaults() {
         let c = Config::from_json_str(MINIMAL).unwrap();
         assert_eq!(c.runs, 5);

@@ -26,8 +26,9 @@ pub const PAIRS: [(&str, &str, Option<f64>); 6] = [
     ("cartpole", "actor-critic", None),
 ];
 
-/// Greedy-evaluation episodes per run.
-pub const EVAL_EPISODES: usize = 100;
+/// Greedy-evaluation episodes per run (the standard error of a Cat-vs-Monsters mean
+/// return over 1000 episodes is ~0.1).
+pub const EVAL_EPISODES: usize = 1000;
 /// Seed of the evaluation episodes (the same for every run and config).
 pub const EVAL_SEED: u64 = 12345;
 
@@ -62,6 +63,8 @@ pub struct ReproduceOptions {
     pub train: TrainOptions,
     /// Moving-average window of the figures.
     pub smooth: usize,
+    /// Greedy-evaluation episodes per run.
+    pub eval_episodes: usize,
 }
 
 /// One row of the report.
@@ -76,7 +79,7 @@ pub struct Row {
     pub episodes: usize,
     pub final_mean: f64,
     pub final_std: f64,
-    /// Mean over runs of the greedy policy's mean return over `EVAL_EPISODES` episodes.
+    /// Mean over runs of the greedy policy's mean return over `eval_episodes` episodes.
     pub greedy_mean: f64,
     pub greedy_std: f64,
     /// The known optimum of the expected return (none for Acrobot).
@@ -113,6 +116,10 @@ pub fn resolve_configs(options: &ReproduceOptions) -> Result<Vec<(Variant, Confi
     for &variant in &options.variants {
         for (env, algo, study) in PAIRS {
             let path = variant.config_path(&options.configs, env, algo);
+            // Not every pair has tuned settings yet: the report lists the missing ones.
+            if variant == Variant::Tuned && !path.exists() {
+                continue;
+            }
             let config = Config::load(&path)?
                 .with_overrides(&options.overrides)
                 .with_context(|| format!("{}", path.display()))?;
@@ -147,7 +154,14 @@ pub fn reproduce(options: &ReproduceOptions) -> Result<Report> {
     for (variant, config, study) in &configs {
         let dir = options.out.join(&config.name);
         if dir.join(SUMMARY_FILE).exists() {
-            rows.push(row(&dir, *variant, config, *study, &solution)?);
+            rows.push(row(
+                &dir,
+                *variant,
+                config,
+                *study,
+                &solution,
+                options.eval_episodes,
+            )?);
         }
     }
     let figures = draw_figures(&options.out, &configs, options.smooth)?;
@@ -179,12 +193,13 @@ fn row(
     config: &Config,
     study: Option<f64>,
     solution: &GridSolution,
+    eval_episodes: usize,
 ) -> Result<Row> {
     let summary: Summary = read_json(&dir.join(SUMMARY_FILE))?;
     let mut greedy = Vec::new();
     let mut cells_off = Vec::new();
     for run_dir in run_dirs_with_checkpoints(dir)? {
-        let eval = evaluate_run(config, &run_dir, EVAL_EPISODES, true, EVAL_SEED)?;
+        let eval = evaluate_run(config, &run_dir, eval_episodes, true, EVAL_SEED)?;
         greedy.push(eval.mean_return);
         if let Some(policy) = &eval.grid_policy {
             cells_off.push(solution.mismatched_cells(policy).len());
@@ -295,10 +310,11 @@ impl Report {
         ));
         out.push_str(&format!(
             "Final = mean over runs of each run's mean undiscounted return over its last 100 episodes (± population std over runs). \
-             Greedy = the saved policies (end of training) acting greedily for {EVAL_EPISODES} episodes each, mean (± std) over runs. \
+             Greedy = the saved policies (end of training) acting greedily for {} episodes each, mean (± std) over runs. \
              Optimum: Cat-vs-Monsters = the optimal policy's expected return from `pgrl solve cat-monsters`; CartPole = the 500-step cap; \
              Acrobot has no exactly known optimum. Cat-vs-Monsters \"optimal greedy\" counts the runs whose greedy action is optimal in every one of the 15 cells the optimal policy reaches from the start (\"cells off\": per run, how many are not). \
-             Env steps/s is per run (one core).\n\n"
+             Env steps/s is per run (one core).\n\n",
+            options.eval_episodes
         ));
         out.push_str("| env | algorithm | config | study | pgrl final | greedy | optimum | optimal greedy | runs × episodes | wall s | env steps/s |\n");
         out.push_str("|---|---|---|---:|---:|---:|---:|---:|---|---:|---:|\n");
@@ -328,6 +344,23 @@ impl Report {
                 r.wall_seconds,
                 r.steps_per_second,
             ));
+        }
+        if options.variants.contains(&Variant::Tuned) {
+            let missing: Vec<String> = PAIRS
+                .iter()
+                .filter(|(env, algo, _)| {
+                    !Variant::Tuned
+                        .config_path(&options.configs, env, algo)
+                        .exists()
+                })
+                .map(|(env, algo, _)| format!("{env}-{algo}"))
+                .collect();
+            if !missing.is_empty() {
+                out.push_str(&format!(
+                    "\nNo tuned config shipped (yet) for: {}.\n",
+                    missing.join(", ")
+                ));
+            }
         }
         let errors: Vec<String> = self
             .rows

@@ -59,6 +59,39 @@ fn reproduce_quick_writes_the_report_and_figures() {
 }
 
 #[test]
+fn reproduce_tuned_runs_every_shipped_tuned_config() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("tuned");
+    pgrl()
+        .args(["reproduce", "--quick", "--tuned-only", "-q", "--out"])
+        .arg(&out)
+        .assert()
+        .success();
+    let shipped = std::fs::read_dir("configs/tuned")
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .unwrap()
+                .path()
+                .extension()
+                .is_some_and(|x| x == "json")
+        })
+        .count();
+    assert!(shipped >= 1);
+    let report = read_json(&out.join("report.json"));
+    let rows = report["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), shipped);
+    for row in rows {
+        assert_eq!(row["variant"], "tuned");
+        assert!(row["config"].as_str().unwrap().ends_with("-tuned"));
+    }
+    let md = std::fs::read_to_string(out.join("REPORT.md")).unwrap();
+    if shipped < 6 {
+        assert!(md.contains("No tuned config shipped (yet) for:"));
+    }
+}
+
+#[test]
 fn reproduce_rejects_conflicting_options() {
     let output = pgrl()
         .args(["reproduce", "--quick", "--episodes", "5"])

@@ -11,6 +11,7 @@ use std::path::PathBuf;
 const QUICK_RUNS: usize = 2;
 const QUICK_EPISODES: usize = 20;
 const QUICK_STEP_CAP: usize = 100;
+const QUICK_EVAL_EPISODES: usize = 20;
 
 #[derive(Debug, Args)]
 pub struct ReproduceArgs {
@@ -38,7 +39,7 @@ pub struct ReproduceArgs {
     /// Runs trained at the same time (default: the number of cores).
     #[arg(long, short)]
     pub jobs: Option<usize>,
-    /// Smoke test: 2 runs × 20 episodes with a 100-step cap (checks the pipeline, not the results).
+    /// Smoke test: 2 runs × 20 episodes with a 100-step cap, 20 evaluation episodes (checks the pipeline, not the results).
     #[arg(long)]
     pub quick: bool,
     /// Moving-average window of the figures (default: episodes / 50, at least 1).
@@ -88,6 +89,11 @@ pub fn run(args: ReproduceArgs) -> Result<i32> {
             only_run: None,
         },
         smooth: args.smooth.unwrap_or((episodes_hint / 50).max(1)),
+        eval_episodes: if args.quick {
+            QUICK_EVAL_EPISODES
+        } else {
+            crate::report::EVAL_EPISODES
+        },
     };
     super::install_signal_handler();
     let report = reproduce(&options)?;
