@@ -278,10 +278,17 @@ pub fn is_sweep_dir(dir: &Path) -> bool {
 }
 
 /// Creates the experiment directory of `config`, or checks that the existing one was made
-/// from the same config (then training continues from its checkpoints).
+/// from the same config (then training continues from its checkpoints). A config that
+/// differs only by more episodes extends the experiment (`pgrl reproduce --episodes 500`,
+/// then `pgrl reproduce` continues every run to 2000).
 pub fn ensure_experiment(dir: &Path, config: &Config) -> Result<()> {
     if dir.join(CONFIG_FILE).exists() {
         let stored = load_experiment_config(dir)?;
+        let mut extended = stored.clone();
+        extended.episodes = config.episodes;
+        if extended == *config && config.episodes > stored.episodes {
+            return write_json_atomic(&dir.join(CONFIG_FILE), config);
+        }
         if stored != *config {
             bail!(
                 "{} holds an experiment with a different config; move it away or use another --out",

@@ -92,6 +92,46 @@ fn reproduce_tuned_runs_every_shipped_tuned_config() {
 }
 
 #[test]
+fn reproduce_with_more_episodes_extends_the_experiments() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("r");
+    let run = |episodes: &str| {
+        pgrl()
+            .args([
+                "reproduce",
+                "-q",
+                "--runs",
+                "1",
+                "--eval-episodes",
+                "2",
+                "--episodes",
+                episodes,
+                "--out",
+            ])
+            .arg(&out)
+            .output()
+            .unwrap()
+    };
+    assert!(run("3").status.success());
+    let first = common::returns_of(&out.join("cartpole-reinforce/run-0"));
+    assert_eq!(first.len(), 3);
+    assert!(run("5").status.success());
+    let extended = common::returns_of(&out.join("cartpole-reinforce/run-0"));
+    assert_eq!(extended.len(), 5);
+    assert_eq!(
+        extended[..3],
+        first[..],
+        "the first episodes are kept, not retrained"
+    );
+    let fewer = run("4");
+    assert!(
+        !fewer.status.success(),
+        "fewer episodes than trained is refused"
+    );
+    assert!(String::from_utf8_lossy(&fewer.stderr).contains("different config"));
+}
+
+#[test]
 fn reproduce_rejects_conflicting_options() {
     let output = pgrl()
         .args(["reproduce", "--quick", "--episodes", "5"])

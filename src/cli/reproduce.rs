@@ -42,6 +42,9 @@ pub struct ReproduceArgs {
     /// Smoke test: 2 runs × 20 episodes with a 100-step cap, 20 evaluation episodes (checks the pipeline, not the results).
     #[arg(long)]
     pub quick: bool,
+    /// Greedy-evaluation episodes per run (default 1000; 20 with --quick).
+    #[arg(long)]
+    pub eval_episodes: Option<usize>,
     /// Moving-average window of the figures (default: episodes / 50, at least 1).
     #[arg(long)]
     pub smooth: Option<usize>,
@@ -51,6 +54,9 @@ pub struct ReproduceArgs {
 }
 
 pub fn run(args: ReproduceArgs) -> Result<i32> {
+    if args.eval_episodes == Some(0) {
+        bail!("--eval-episodes: must be at least 1");
+    }
     let mut overrides = Vec::new();
     if args.quick {
         if args.runs.is_some() || args.episodes.is_some() {
@@ -89,11 +95,11 @@ pub fn run(args: ReproduceArgs) -> Result<i32> {
             only_run: None,
         },
         smooth: args.smooth.unwrap_or((episodes_hint / 50).max(1)),
-        eval_episodes: if args.quick {
+        eval_episodes: args.eval_episodes.unwrap_or(if args.quick {
             QUICK_EVAL_EPISODES
         } else {
             crate::report::EVAL_EPISODES
-        },
+        }),
     };
     super::install_signal_handler();
     let report = reproduce(&options)?;
