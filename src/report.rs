@@ -65,6 +65,8 @@ pub struct ReproduceOptions {
     pub smooth: usize,
     /// Greedy-evaluation episodes per run.
     pub eval_episodes: usize,
+    /// Train nothing: report what the directory holds.
+    pub report_only: bool,
 }
 
 /// One row of the report.
@@ -136,7 +138,12 @@ pub fn reproduce(options: &ReproduceOptions) -> Result<Report> {
     std::fs::create_dir_all(&options.out)
         .with_context(|| format!("cannot create {}", options.out.display()))?;
     let mut interrupted = false;
-    for (_, config, _) in &configs {
+    let to_train = if options.report_only {
+        &[][..]
+    } else {
+        &configs[..]
+    };
+    for (_, config, _) in to_train {
         let dir = options.out.join(&config.name);
         ensure_experiment(&dir, config)?;
         let start = Instant::now();

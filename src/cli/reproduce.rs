@@ -48,6 +48,9 @@ pub struct ReproduceArgs {
     /// Moving-average window of the figures (default: episodes / 50, at least 1).
     #[arg(long)]
     pub smooth: Option<usize>,
+    /// Train nothing: evaluate and report what DIR holds (e.g. after an interrupted run).
+    #[arg(long)]
+    pub report_only: bool,
     /// No progress bars.
     #[arg(long, short)]
     pub quiet: bool,
@@ -95,6 +98,7 @@ pub fn run(args: ReproduceArgs) -> Result<i32> {
             only_run: None,
         },
         smooth: args.smooth.unwrap_or((episodes_hint / 50).max(1)),
+        report_only: args.report_only,
         eval_episodes: args.eval_episodes.unwrap_or(if args.quick {
             QUICK_EVAL_EPISODES
         } else {

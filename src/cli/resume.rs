@@ -62,7 +62,12 @@ pub fn run(args: ResumeArgs) -> Result<i32> {
         target_episodes: args.episodes,
         only_run,
     };
+    let start = std::time::Instant::now();
     let outcome = run_experiment(&dir, &config, &options)?;
+    if !outcome.all_already_done() {
+        // Wall time over all sessions (wall.json), for reports.
+        crate::sweep::add_wall_time(&dir, start.elapsed().as_secs_f64())?;
+    }
     // Runs left alone by a one-run resume count as already done, so this covers both cases.
     if outcome.all_already_done() {
         println!(

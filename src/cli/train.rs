@@ -29,6 +29,10 @@ pub struct TrainArgs {
     /// Override the compute device.
     #[arg(long, value_enum)]
     pub device: Option<DeviceKind>,
+    /// Train the runs as batched programs (true) or each alone (false); default: the
+    /// config's `batched`, else batched where that is faster and exactly the same.
+    #[arg(long, value_name = "true|false")]
+    pub batched: Option<bool>,
     /// Runs trained at the same time (default: the number of cores).
     #[arg(long, short)]
     pub jobs: Option<usize>,
@@ -57,6 +61,9 @@ pub fn resolve_config(args: &TrainArgs) -> Result<Config> {
     }
     if let Some(d) = args.device {
         sets.push(format!("device=\"{}\"", d.name()));
+    }
+    if let Some(b) = args.batched {
+        sets.push(format!("batched={b}"));
     }
     let config = Config::load(&args.config)?;
     config
@@ -91,7 +98,12 @@ pub fn run(args: TrainArgs) -> Result<i32> {
             dir.display()
         );
     }
+    let start = std::time::Instant::now();
     let outcome = run_experiment(&dir, &config, &options)?;
+    if !outcome.all_already_done() {
+        // Wall time over all sessions (wall.json), for reports.
+        crate::sweep::add_wall_time(&dir, start.elapsed().as_secs_f64())?;
+    }
     Ok(report(&dir, &outcome, args.quiet))
 }
 
