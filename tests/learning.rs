@@ -76,21 +76,19 @@ fn cat_monsters_reinforce_learns_near_the_optimum() {
 }
 
 #[test]
-fn cat_monsters_actor_critic_learns() {
+fn cat_monsters_actor_critic_learns_near_the_optimum() {
+    // The tuned recipe (I ← γI factor, α_θ = 3e-3, entropy bonus 0.3 annealed to 0), cut to
+    // 2 runs × 800 episodes with the annealing over 400.
     let s = train(
-        "cat-monsters-actor-critic.json",
-        &[
-            "runs=2",
-            "episodes=300",
-            "env.max_episode_steps=200",
-            "actor_optimizer.lr=1e-3",
-            "policy.hidden=[32]",
-            "value.hidden=[32]",
-        ],
+        "tuned/cat-monsters-actor-critic.json",
+        &["runs=2", "episodes=800", "entropy_decay_episodes=400"],
     );
+    let per_run: Vec<f64> = s.runs.iter().map(|r| r.final_mean).collect();
     eprintln!(
-        "Cat-vs-Monsters actor-critic: final mean {} ± {}",
+        "Cat-vs-Monsters actor-critic: final mean {} ± {} per run {per_run:?} (random {CAT_RANDOM})",
         s.final_mean, s.final_std
     );
-    assert_every_run_above(&s, -15.0);
+    // Measured here: 7.18, 6.94 (optimum 7.68).
+    assert_every_run_above(&s, 5.5);
+    assert!(s.final_mean > 6.5, "mean {}", s.final_mean);
 }
