@@ -1,7 +1,7 @@
 //! `pgrl bench`: single-threaded throughput of the environments, of policy rollouts and of
 //! training, per env × algorithm at the shipped configs' network sizes.
 
-use crate::algo::{Agent, policy_logits, sample_action};
+use crate::algo::{Agent, EpisodeResult, policy_logits, sample_action};
 use crate::config::Config;
 use crate::device::DeviceKind;
 use crate::env::{self, EnvOptions};
@@ -71,14 +71,8 @@ pub fn bench_config(config: &Config, device: DeviceKind, budget_steps: u64) -> R
     }
     let rollout_rate = steps as f64 / start.elapsed().as_secs_f64();
 
-    let mut rngs = crate::rng::RunRngs::new(0);
     let start = Instant::now();
-    let (mut steps, mut episodes) = (0u64, 0u64);
-    while steps < budget_steps {
-        let ep = agent.train_episode(env.as_mut(), &mut rngs)?;
-        steps += ep.length as u64;
-        episodes += 1;
-    }
+    let (steps, episodes) = train_for(&mut agent, env.as_mut(), budget_steps)?;
     let elapsed = start.elapsed().as_secs_f64();
     let train_rate = steps as f64 / elapsed;
     let updates = match config.algorithm {
@@ -96,4 +90,120 @@ pub fn bench_config(config: &Config, device: DeviceKind, budget_steps: u64) -> R
         us_per_update,
         mean_episode_length: steps as f64 / episodes as f64,
     })
+}
+
+/// Trains from seed 0 for at least `budget_steps` env steps; returns (steps, episodes).
+/// Not inlined, so that a profiler can single it out
+/// (`valgrind --tool=callgrind --toggle-collect=pgrl::bench::train_for ...`).
+#[inline(never)]
+pub fn train_for(
+    agent: &mut Agent,
+    env: &mut dyn crate::env::Env,
+    budget_steps: u64,
+) -> Result<(u64, u64)> {
+    let mut rngs = crate::rng::RunRngs::new(0);
+    let (mut steps, mut episodes) = (0u64, 0u64);
+    while steps < budget_steps {
+        let ep = agent.train_episode(env, &mut rngs)?;
+        steps += ep.length as u64;
+        episodes += 1;
+    }
+    Ok((steps, episodes))
+}
+
+/// Batched training throughput: `runs` runs (seeds 0, 1, …) of `config` as one batch on one
+/// thread, each run training at least `budget_steps` env steps.
+#[derive(Debug, Clone, Serialize)]
+pub struct BatchBenchRow {
+    pub config: String,
+    pub device: String,
+    pub runs: usize,
+    /// Env steps of all runs together per second.
+    pub train_steps_per_second: f64,
+    /// Wall time per lockstep step (actor-critic) or per round of episodes (REINFORCE),
+    /// divided by the number of steps of the longest run's episodes: µs per batched step.
+    pub us_per_batched_step: f64,
+}
+
+/// A bench run of a batch: trains until it has done `budget` env steps.
+struct BenchRun {
+    env: Box<dyn crate::env::Env>,
+    rngs: crate::rng::RunRngs,
+    steps: u64,
+    budget: u64,
+}
+
+impl crate::batched::BatchRun for BenchRun {
+    fn env_rngs(&mut self) -> (&mut dyn crate::env::Env, &mut crate::rng::RunRngs) {
+        (self.env.as_mut(), &mut self.rngs)
+    }
+    fn wants_episode(&self) -> bool {
+        self.steps < self.budget
+    }
+    fn episode_done(&mut self, episode: EpisodeResult, _: &crate::batched::Batch, _: usize) {
+        self.steps += episode.length as u64;
+    }
+    fn diverged(&mut self, _: anyhow::Error) {
+        self.budget = 0;
+    }
+    fn leave(&mut self, _: &crate::batched::Batch, _: usize) {}
+}
+
+/// Measures `runs` runs of `config` trained as one batch (see [`BatchBenchRow`]).
+pub fn bench_batched(
+    config: &Config,
+    device: DeviceKind,
+    runs: usize,
+    budget_steps: u64,
+) -> Result<BatchBenchRow> {
+    let mut config = config.clone();
+    config.device = device;
+    let make = || env::make(config.env.name.as_str(), config.env.options());
+    let probe = make()?;
+    let agents: Vec<Agent> = (0..runs)
+        .map(|k| {
+            Agent::new(
+                &config,
+                probe.observation_dim(),
+                probe.num_actions(),
+                k as u64,
+            )
+        })
+        .collect();
+    let mut batch = crate::batched::Batch::from_agents(&agents.iter().collect::<Vec<_>>())?;
+    let mut bench_runs = (0..runs)
+        .map(|k| {
+            Ok(BenchRun {
+                env: make()?,
+                rngs: crate::rng::RunRngs::new(k as u64),
+                steps: 0,
+                budget: budget_steps,
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let start = Instant::now();
+    train_batch_for(&mut batch, &mut bench_runs, config.algorithm)?;
+    let elapsed = start.elapsed().as_secs_f64();
+    let total: u64 = bench_runs.iter().map(|r| r.steps).sum();
+    let longest = bench_runs.iter().map(|r| r.steps).max().unwrap_or(1);
+    Ok(BatchBenchRow {
+        config: config.name.clone(),
+        device: device.name().to_string(),
+        runs,
+        train_steps_per_second: total as f64 / elapsed,
+        us_per_batched_step: elapsed * 1e6 / longest as f64,
+    })
+}
+
+/// Not inlined, so that a profiler can single it out (as [`train_for`]).
+#[inline(never)]
+fn train_batch_for(
+    batch: &mut crate::batched::Batch,
+    runs: &mut [BenchRun],
+    algorithm: crate::config::Algorithm,
+) -> Result<()> {
+    match algorithm {
+        crate::config::Algorithm::ActorCritic => crate::batched::actor_critic::train(batch, runs),
+        crate::config::Algorithm::Reinforce => crate::batched::reinforce::train(batch, runs),
+    }
 }

@@ -4,7 +4,8 @@
 //!
 //! Layout of `checkpoint.pgrl`: the magic `PGRLCKPT`, a format version (u32 LE), then five
 //! sections each prefixed by its length (u64 LE) — the run state as JSON, the policy, the
-//! value network, the actor optimiser, the critic optimiser — and an FNV-1a 64 checksum of
+//! value network, the actor optimiser, the critic optimiser (each optimiser as the record
+//! Burn's own Adam/SGD would write, see `optim.rs`) — and an FNV-1a 64 checksum of
 //! everything before it. It is written atomically (temp file + rename), so a kill at any
 //! moment leaves the previous complete checkpoint or the new one.
 
@@ -56,8 +57,8 @@ pub fn save(path: &Path, agent: &Agent, state: &RunState) -> Result<()> {
         serde_json::to_vec(state).context("serialising run state")?,
         agent.policy.clone().into_record().into_bytes()?.to_vec(),
         agent.value.clone().into_record().into_bytes()?.to_vec(),
-        agent.actor_opt.into_bytes()?.to_vec(),
-        agent.critic_opt.into_bytes()?.to_vec(),
+        agent.actor_opt.run_record(0, &agent.policy)?,
+        agent.critic_opt.run_record(0, &agent.value)?,
     ];
     let mut out = Vec::with_capacity(sections.iter().map(Vec::len).sum::<usize>() + 64);
     out.extend_from_slice(MAGIC);
@@ -157,15 +158,19 @@ pub fn load_into(path: &Path, agent: &mut Agent) -> Result<RunState> {
                 e,
             )
         })?;
-    agent.actor_opt = agent
+    let opt_fit = |what: &str, err: anyhow::Error| {
+        anyhow::anyhow!(
+            "checkpoint {} does not fit the config ({what}): {err:#}",
+            path.display()
+        )
+    };
+    agent
         .actor_opt
-        .clone()
-        .from_bytes(Bytes::from_bytes_vec(s[3].clone()))
-        .map_err(|e| fit("actor optimiser", e))?;
-    agent.critic_opt = agent
+        .load_run_record(0, &agent.policy, &s[3])
+        .map_err(|e| opt_fit("actor optimiser", e))?;
+    agent
         .critic_opt
-        .clone()
-        .from_bytes(Bytes::from_bytes_vec(s[4].clone()))
-        .map_err(|e| fit("critic optimiser", e))?;
+        .load_run_record(0, &agent.value, &s[4])
+        .map_err(|e| opt_fit("critic optimiser", e))?;
     Ok(state)
 }

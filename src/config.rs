@@ -166,6 +166,10 @@ pub struct Config {
     /// (explore early, converge to a near-deterministic policy later); unset = constant.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub entropy_decay_episodes: Option<usize>,
+    /// Train the runs as batched programs (`true`), each alone (`false`), or (unset)
+    /// batched where that is faster and gives the same results bit for bit (`batched.rs`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub batched: Option<bool>,
     /// Write a checkpoint every this many episodes (and always at the end).
     #[serde(default = "default_checkpoint_every")]
     pub checkpoint_every: usize,

@@ -8,6 +8,7 @@
 // is the default the users asked for; the allowance lives in `device.rs` only.
 
 pub mod algo;
+pub mod batched;
 pub mod bench;
 pub mod checkpoint;
 pub mod cli;
@@ -17,6 +18,7 @@ pub mod env;
 pub mod eval;
 pub mod metrics;
 pub mod nets;
+pub mod optim;
 pub mod plot;
 pub mod progress;
 pub mod report;

@@ -62,16 +62,24 @@ impl MlpConfig {
 }
 
 impl Mlp {
+    /// A network without layers: a stand-in to leave behind while an optimiser owns the real
+    /// network (`std::mem::replace`). Handing the optimiser a clone instead would leave every
+    /// parameter shared, and shared tensors must be copied (element by element on ndarray)
+    /// before they can be updated.
+    pub fn placeholder() -> Self {
+        Mlp {
+            layers: Vec::new(),
+            activation: Activation::Relu,
+        }
+    }
+
     /// `[batch, d_input] → [batch, d_output]`.
     pub fn forward(&self, mut x: Tensor<2>) -> Tensor<2> {
         let last = self.layers.len() - 1;
         for (i, layer) in self.layers.iter().enumerate() {
             x = layer.forward(x);
             if i < last {
-                x = match self.activation {
-                    Activation::Relu => relu(x),
-                    Activation::Tanh => tanh(x),
-                };
+                x = activate(self.activation, x);
             }
         }
         x
@@ -83,6 +91,56 @@ impl Mlp {
             .iter()
             .map(|l| l.weight.val().dims()[1])
             .collect()
+    }
+}
+
+/// The hidden-layer activation, for tensors of any rank.
+pub fn activate<const D: usize>(activation: Activation, x: Tensor<D>) -> Tensor<D> {
+    match activation {
+        Activation::Relu => relu(x),
+        Activation::Tanh => tanh(x),
+    }
+}
+
+/// An [`Mlp`] prepared for many forwards without learning (rollouts, evaluation): plain
+/// (non-autodiff) weights, and each bias stored already shaped `[1, d_out]` — Burn's
+/// `Linear::forward` reshapes it on every call, one op of the ~8 a single-state forward
+/// costs. The ops are otherwise `Linear`'s (matmul, then broadcast add), so the outputs are
+/// the same bit for bit.
+#[derive(Debug, Clone)]
+pub struct InferenceMlp {
+    layers: Vec<(Tensor<2>, Tensor<2>)>,
+    activation: Activation,
+}
+
+impl InferenceMlp {
+    pub fn new(mlp: &Mlp) -> Self {
+        let mlp = mlp.valid();
+        let layers = mlp
+            .layers
+            .iter()
+            .map(|l| {
+                let bias = l.bias.as_ref().expect("pgrl layers have biases").val();
+                let d_out = bias.dims()[0];
+                (l.weight.val(), bias.reshape([1, d_out]))
+            })
+            .collect();
+        Self {
+            layers,
+            activation: mlp.activation,
+        }
+    }
+
+    /// `[batch, d_input] → [batch, d_output]`, as [`Mlp::forward`].
+    pub fn forward(&self, mut x: Tensor<2>) -> Tensor<2> {
+        let last = self.layers.len() - 1;
+        for (i, (weight, bias)) in self.layers.iter().enumerate() {
+            x = x.matmul(weight.clone()) + bias.clone();
+            if i < last {
+                x = activate(self.activation, x);
+            }
+        }
+        x
     }
 }
 

@@ -1,13 +1,15 @@
-//! The trainer: runs the seeded runs of an experiment on worker threads, each run alone
-//! with its own env, agent and RNGs (so its metrics depend only on the config and its
-//! seed), checkpointing as it goes; then writes `summary.json`.
+//! The trainer: runs the seeded runs of an experiment on worker threads — each run alone
+//! with its own env, agent and RNGs, or several runs as one batched program (`batched`),
+//! where each run still has its own env, RNGs, optimiser state and files, so that its
+//! metrics depend only on its config and its seed — checkpointing as it goes; then writes
+//! `summary.json`.
 
-use crate::algo::Agent;
+use crate::algo::{Agent, EpisodeResult};
 use crate::checkpoint::{self, CHECKPOINT_FILE, RunState};
-use crate::config::Config;
+use crate::config::{Algorithm, Config};
 use crate::env::{self, Env};
 use crate::metrics::{FINAL_WINDOW, RunMetrics, Summary};
-use crate::progress::ProgressBoard;
+use crate::progress::{ProgressBoard, RunProgress};
 use crate::rng::RunRngs;
 use crate::util::{tail_mean, write_json_atomic};
 use anyhow::{Context, Result, bail};
@@ -150,52 +152,371 @@ pub fn load_experiment_config(dir: &Path) -> Result<Config> {
 }
 
 /// Trains every run of the experiment in `dir` (created with [`create_experiment`]) up to
-/// the target, resuming each from its checkpoint if it has one.
+/// the target, resuming each from its checkpoint if it has one: as one batched program per
+/// job where the config allows it (see [`run_experiments_batched`]), else each run alone.
 pub fn run_experiment(
     dir: &Path,
     config: &Config,
     options: &TrainOptions,
 ) -> Result<ExperimentOutcome> {
-    let target = options.target_episodes.unwrap_or(config.episodes);
-    preflight(dir, config)?;
+    let mut outcomes = run_experiments_batched(&[(config.clone(), dir.to_path_buf())], options)?;
+    Ok(outcomes.remove(0))
+}
+
+/// Trains several experiments (each created with [`create_experiment`]), e.g. the points of
+/// a sweep: the runs of experiments that differ only in what each run may set for itself
+/// (learning rates, seeds, γ, Adam's β/ε, textbook switches, run and episode counts) share
+/// batches — one batched Burn program per job, see `batched` — and every other run trains
+/// alone. Whether a config's runs are batched follows its `batched` field (unset: batched
+/// when that is faster, i.e. more runs than jobs, and bit-identical to training them alone).
+/// Returns each experiment's outcome, in order; every run's results are those it gets when
+/// its own experiment is trained by itself.
+pub fn run_experiments_batched(
+    experiments: &[(Config, PathBuf)],
+    options: &TrainOptions,
+) -> Result<Vec<ExperimentOutcome>> {
+    let mut members = Vec::new();
+    for (exp, (config, dir)) in experiments.iter().enumerate() {
+        preflight(dir, config)?;
+        if let Some(why) = (config.batched == Some(true))
+            .then(|| crate::batched::unsupported(config))
+            .flatten()
+        {
+            bail!("{}: batched training does not support {why}", config.name);
+        }
+        let runs = match options.only_run {
+            Some(k) => vec![k],
+            None => (0..config.runs).collect(),
+        };
+        members.extend(runs.into_iter().map(|run| Member { exp, run }));
+    }
+    let jobs = options.jobs.max(1);
+    let tasks = plan_tasks(experiments, &members, jobs, options.only_run.is_some());
     let board = ProgressBoard::new(options.quiet);
-    let selected: Vec<usize> = match options.only_run {
-        Some(k) => vec![k],
-        None => (0..config.runs).collect(),
-    };
+    let labelled = experiments.len() > 1;
     let next = AtomicUsize::new(0);
-    let outcomes: Mutex<Vec<Option<RunOutcome>>> = Mutex::new(vec![None; config.runs]);
-    let jobs = options.jobs.clamp(1, selected.len());
+    let outcomes: Mutex<Vec<Vec<Option<RunOutcome>>>> = Mutex::new(
+        experiments
+            .iter()
+            .map(|(c, _)| vec![None; c.runs])
+            .collect(),
+    );
     std::thread::scope(|scope| {
-        for _ in 0..jobs {
+        for _ in 0..jobs.min(tasks.len()) {
             scope.spawn(|| {
-                while let Some(&run) = selected.get(next.fetch_add(1, Ordering::SeqCst)) {
-                    let outcome = train_run(dir, config, run, target, &board).unwrap_or_else(|e| {
-                        RunOutcome::Failed {
-                            run,
-                            message: format!("{e:#}"),
+                while let Some(task) = tasks.get(next.fetch_add(1, Ordering::SeqCst)) {
+                    let trainer = Trainer {
+                        experiments,
+                        options,
+                        board: &board,
+                        labelled,
+                    };
+                    for (m, outcome) in trainer.train(task) {
+                        if let RunOutcome::Failed { message, .. } = &outcome
+                            && !options.quiet
+                        {
+                            board.println(&format!("{} failed: {message}", trainer.label(m)));
                         }
-                    });
-                    if let RunOutcome::Failed { message, .. } = &outcome
-                        && !options.quiet
-                    {
-                        board.println(&format!("run {run} failed: {message}"));
+                        outcomes.lock().expect("no poisoned lock")[m.exp][m.run] = Some(outcome);
                     }
-                    outcomes.lock().expect("no poisoned lock")[run] = Some(outcome);
                 }
             });
         }
     });
+    experiments
+        .iter()
+        .zip(outcomes.into_inner().expect("no poisoned lock"))
+        .map(|((config, dir), runs)| summarize(dir, config, runs))
+        .collect()
+}
+
+/// Run `run` of experiment `exp`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Member {
+    exp: usize,
+    run: usize,
+}
+
+/// What one worker thread trains at a time.
+#[derive(Debug)]
+enum Task {
+    Alone(Member),
+    Batch(Vec<Member>),
+}
+
+/// Groups the runs into tasks: the batchable runs of each shape into `jobs` batches (as
+/// even as possible), every other run alone. Batches come first (the longer tasks).
+fn plan_tasks(
+    experiments: &[(Config, PathBuf)],
+    members: &[Member],
+    jobs: usize,
+    one_run: bool,
+) -> Vec<Task> {
+    let config = |m: &Member| &experiments[m.exp].0;
+    let mut groups: Vec<(BatchKey, Vec<Member>)> = Vec::new();
+    let mut alone = Vec::new();
+    for m in members {
+        let c = config(m);
+        let wanted = c.batched != Some(false) && crate::batched::unsupported(c).is_none();
+        if !wanted || one_run {
+            alone.push(Task::Alone(*m));
+            continue;
+        }
+        let key = BatchKey::of(c);
+        match groups.iter_mut().find(|(k, _)| *k == key) {
+            Some((_, group)) => group.push(*m),
+            None => groups.push((key, vec![*m])),
+        }
+    }
+    let mut tasks = Vec::new();
+    for (_, group) in groups {
+        // Unset `batched` batches only where that is faster (more runs than jobs, an
+        // algorithm that gains) and exactly the same computation.
+        let auto = group.iter().all(|m| config(m).batched.is_none());
+        let gains = group
+            .iter()
+            .all(|m| crate::batched::auto_batches(config(m)));
+        if auto && (group.len() <= jobs || !gains) {
+            tasks.extend(group.into_iter().map(Task::Alone));
+            continue;
+        }
+        let batches = jobs.min(group.len());
+        let size = group.len().div_ceil(batches);
+        tasks.extend(group.chunks(size).map(|c| Task::Batch(c.to_vec())));
+    }
+    tasks.extend(alone);
+    tasks
+}
+
+/// What runs must share to be trained in one batch: everything but the per-run settings.
+#[derive(Debug, Clone, PartialEq)]
+struct BatchKey(serde_json::Value);
+
+impl BatchKey {
+    fn of(config: &Config) -> Self {
+        let mut v = config.to_value();
+        let obj = v.as_object_mut().expect("a config is an object");
+        for per_run in [
+            "name",
+            "description",
+            "gamma",
+            "episodes",
+            "runs",
+            "seed",
+            "textbook",
+            "checkpoint_every",
+            "batched",
+        ] {
+            obj.remove(per_run);
+        }
+        for opt in ["actor_optimizer", "critic_optimizer"] {
+            if let Some(o) = obj.get_mut(opt).and_then(|o| o.as_object_mut()) {
+                for field in ["lr", "beta1", "beta2", "epsilon"] {
+                    o.remove(field);
+                }
+            }
+        }
+        Self(v)
+    }
+}
+
+/// Trains tasks; shared by the worker threads.
+struct Trainer<'a> {
+    experiments: &'a [(Config, PathBuf)],
+    options: &'a TrainOptions,
+    board: &'a ProgressBoard,
+    /// Progress labels name the experiment (several experiments at once).
+    labelled: bool,
+}
+
+impl Trainer<'_> {
+    fn label(&self, m: Member) -> String {
+        if self.labelled {
+            format!("{} run {}", self.experiments[m.exp].0.name, m.run)
+        } else {
+            format!("run {}", m.run)
+        }
+    }
+
+    fn config(&self, m: Member) -> &Config {
+        &self.experiments[m.exp].0
+    }
+
+    fn target(&self, m: Member) -> usize {
+        self.options
+            .target_episodes
+            .unwrap_or(self.config(m).episodes)
+    }
+
+    fn failed(m: Member, e: anyhow::Error) -> RunOutcome {
+        RunOutcome::Failed {
+            run: m.run,
+            message: format!("{e:#}"),
+        }
+    }
+
+    fn train(&self, task: &Task) -> Vec<(Member, RunOutcome)> {
+        match task {
+            Task::Alone(m) => {
+                vec![(
+                    *m,
+                    self.train_alone(*m).unwrap_or_else(|e| Self::failed(*m, e)),
+                )]
+            }
+            Task::Batch(members) => self.train_batch(members),
+        }
+    }
+
+    /// Opens a run: a fresh agent for its config, restored from its checkpoint if any.
+    fn open(&self, m: Member) -> Result<(Agent, Box<dyn Env>, Opened)> {
+        let config = self.config(m);
+        let env = make_env(config)?;
+        let seed = config.seed.wrapping_add(m.run as u64);
+        let mut agent = Agent::new(config, env.observation_dim(), env.num_actions(), seed);
+        let dir = &self.experiments[m.exp].1;
+        let opened = RunTracker::open(
+            dir,
+            config,
+            m.run,
+            self.target(m),
+            self.board,
+            self.label(m),
+            &mut agent,
+        )?;
+        Ok((agent, env, opened))
+    }
+
+    /// Trains one run alone up to its target, from its checkpoint if there is one.
+    fn train_alone(&self, m: Member) -> Result<RunOutcome> {
+        let config = self.config(m);
+        let (mut agent, mut env, opened) = self.open(m)?;
+        let mut tracker = match opened {
+            Opened::Done(outcome) => return Ok(outcome),
+            Opened::Train(t) => t,
+        };
+        while tracker.wants_episode() {
+            agent.settings.entropy_coef = config.entropy_coef_at(tracker.state.episodes_done);
+            let episode = agent
+                .train_episode(env.as_mut(), &mut tracker.state.rngs)
+                .map_err(|e| tracker.diverged(e))?;
+            if tracker.record(episode) {
+                tracker.save(&agent)?;
+            }
+        }
+        tracker.finish(&agent)
+    }
+
+    /// Trains runs of one shape as one batched program, each up to its own target.
+    fn train_batch(&self, members: &[Member]) -> Vec<(Member, RunOutcome)> {
+        let mut outcomes = Vec::new();
+        let (mut agents, mut slots) = (Vec::new(), Vec::new());
+        for &m in members {
+            match self.open(m) {
+                Ok((agent, env, Opened::Train(tracker))) => {
+                    agents.push(agent);
+                    slots.push(Slot {
+                        member: m,
+                        tracker,
+                        env,
+                        failed: None,
+                        outcome: None,
+                    });
+                }
+                Ok((_, _, Opened::Done(outcome))) => outcomes.push((m, outcome)),
+                Err(e) => outcomes.push((m, Self::failed(m, e))),
+            }
+        }
+        if slots.is_empty() {
+            return outcomes;
+        }
+        let algorithm = self.config(slots[0].member).algorithm;
+        let batch = crate::batched::Batch::from_agents(&agents.iter().collect::<Vec<_>>());
+        drop(agents);
+        let trained = batch.and_then(|mut batch| match algorithm {
+            Algorithm::ActorCritic => crate::batched::actor_critic::train(&mut batch, &mut slots),
+            Algorithm::Reinforce => crate::batched::reinforce::train(&mut batch, &mut slots),
+        });
+        let error = trained.err().map(|e| format!("{e:#}"));
+        for slot in slots {
+            let m = slot.member;
+            let outcome = match (slot.outcome, &error) {
+                (Some(outcome), _) => outcome,
+                (None, Some(message)) => RunOutcome::Failed {
+                    run: m.run,
+                    message: message.clone(),
+                },
+                (None, None) => unreachable!("every run leaves the batch before it ends"),
+            };
+            outcomes.push((m, outcome));
+        }
+        outcomes
+    }
+}
+
+/// A run of a batch, as the batched algorithms see it.
+struct Slot {
+    member: Member,
+    tracker: Box<RunTracker>,
+    env: Box<dyn Env>,
+    /// Why the run wants no more episodes before its target.
+    failed: Option<String>,
+    /// Set when the run has left the batch.
+    outcome: Option<RunOutcome>,
+}
+
+impl crate::batched::BatchRun for Slot {
+    fn env_rngs(&mut self) -> (&mut dyn Env, &mut RunRngs) {
+        (self.env.as_mut(), &mut self.tracker.state.rngs)
+    }
+
+    fn wants_episode(&self) -> bool {
+        self.failed.is_none() && self.outcome.is_none() && self.tracker.wants_episode()
+    }
+
+    fn episode_done(
+        &mut self,
+        episode: EpisodeResult,
+        batch: &crate::batched::Batch,
+        index: usize,
+    ) {
+        if self.tracker.record(episode)
+            && let Err(e) = self.tracker.save(&batch.agent(index))
+        {
+            self.failed = Some(format!("{e:#}"));
+        }
+    }
+
+    fn diverged(&mut self, error: anyhow::Error) {
+        self.failed = Some(format!("{:#}", self.tracker.diverged(error)));
+    }
+
+    fn leave(&mut self, batch: &crate::batched::Batch, index: usize) {
+        let run = self.member.run;
+        self.outcome = Some(match self.failed.take() {
+            Some(message) => RunOutcome::Failed { run, message },
+            None => self
+                .tracker
+                .finish(&batch.agent(index))
+                .unwrap_or_else(|e| RunOutcome::Failed {
+                    run,
+                    message: format!("{e:#}"),
+                }),
+        });
+    }
+}
+
+/// The summary of an experiment's runs (`None`: a run left alone by a one-run resume,
+/// whose saved metrics still belong in the summary); writes `summary.json` if any run
+/// trained.
+fn summarize(
+    dir: &Path,
+    config: &Config,
+    outcomes: Vec<Option<RunOutcome>>,
+) -> Result<ExperimentOutcome> {
     let mut runs: Vec<RunOutcome> = Vec::with_capacity(config.runs);
-    for (run, outcome) in outcomes
-        .into_inner()
-        .expect("no poisoned lock")
-        .into_iter()
-        .enumerate()
-    {
+    for (run, outcome) in outcomes.into_iter().enumerate() {
         match outcome {
             Some(o) => runs.push(o),
-            // A run left alone (`only_run`): its metrics still belong in the summary.
             None => {
                 let ckpt = run_dir(dir, run).join(CHECKPOINT_FILE);
                 if ckpt.exists() {
@@ -253,100 +574,152 @@ pub fn make_env(config: &Config) -> Result<Box<dyn Env>> {
     Ok(env::make(config.env.name.as_str(), config.env.options())?)
 }
 
-/// Trains one run up to `target` episodes, from its checkpoint if there is one.
-fn train_run(
-    dir: &Path,
-    config: &Config,
-    run: usize,
+/// One run being trained: its state, checkpoint and metrics files and progress bar —
+/// the bookkeeping the one-run and the batched trainers share.
+pub struct RunTracker {
+    pub state: RunState,
     target: usize,
-    board: &ProgressBoard,
-) -> Result<RunOutcome> {
-    let seed = config.seed.wrapping_add(run as u64);
-    let rdir = run_dir(dir, run);
-    std::fs::create_dir_all(&rdir).with_context(|| format!("cannot create {}", rdir.display()))?;
-    let ckpt = rdir.join(CHECKPOINT_FILE);
-    let mut env = make_env(config)?;
-    let mut agent = Agent::new(config, env.observation_dim(), env.num_actions(), seed);
-    let mut state = if ckpt.exists() {
-        let state = checkpoint::load_into(&ckpt, &mut agent)?;
-        if state.seed != seed || state.run != run {
-            bail!(
-                "checkpoint {} belongs to run {} (seed {}), not run {run} (seed {seed})",
-                ckpt.display(),
-                state.run,
-                state.seed
-            );
-        }
-        state
-    } else {
-        RunState {
-            run,
-            seed,
-            episodes_done: 0,
-            env_steps: 0,
-            wall_seconds: 0.0,
-            rngs: RunRngs::new(seed),
-            returns: Vec::new(),
-            lengths: Vec::new(),
-            policy_hidden: config.policy.hidden.clone(),
-            value_hidden: config.value.hidden.clone(),
-        }
-    };
-    if state.episodes_done >= target {
-        return Ok(RunOutcome::AlreadyDone(RunMetrics::from_state(
-            &state, None,
-        )));
-    }
-    let mut progress = board.run(format!("run {run}"), state.episodes_done, target);
-    let started = Instant::now();
-    let wall_before = state.wall_seconds;
-    let steps_before = state.env_steps;
-    let mut saved_at = state.episodes_done;
-    let save = |state: &mut RunState, agent: &Agent| -> Result<()> {
-        state.wall_seconds = wall_before + started.elapsed().as_secs_f64();
-        checkpoint::save(&ckpt, agent, state)?;
-        write_json_atomic(
-            &rdir.join(METRICS_FILE),
-            &RunMetrics::from_state(state, None),
-        )
-    };
-    if !ckpt.exists() {
-        // Episode 0: the initial weights, so a run always has a checkpoint to fall back to.
-        save(&mut state, &agent)?;
-    }
-    while state.episodes_done < target {
-        if STOP.load(Ordering::SeqCst) {
-            if saved_at != state.episodes_done {
-                save(&mut state, &agent)?;
+    checkpoint_every: usize,
+    rdir: PathBuf,
+    ckpt: PathBuf,
+    progress: RunProgress,
+    started: Instant,
+    wall_before: f64,
+    steps_before: u64,
+    /// Episodes in the last checkpoint written.
+    saved_at: usize,
+}
+
+/// A run opened for training.
+pub enum Opened {
+    Train(Box<RunTracker>),
+    /// Already at its target: nothing to do.
+    Done(RunOutcome),
+}
+
+impl RunTracker {
+    /// Opens run `run` of the experiment in `dir`: restores `agent` (fresh for the run's
+    /// seed) from the run's checkpoint, or writes the episode-0 checkpoint of the fresh
+    /// agent, so that a run always has a checkpoint to fall back to.
+    pub fn open(
+        dir: &Path,
+        config: &Config,
+        run: usize,
+        target: usize,
+        board: &ProgressBoard,
+        label: String,
+        agent: &mut Agent,
+    ) -> Result<Opened> {
+        let seed = config.seed.wrapping_add(run as u64);
+        let rdir = run_dir(dir, run);
+        std::fs::create_dir_all(&rdir)
+            .with_context(|| format!("cannot create {}", rdir.display()))?;
+        let ckpt = rdir.join(CHECKPOINT_FILE);
+        let resumed = ckpt.exists();
+        let state = if resumed {
+            let state = checkpoint::load_into(&ckpt, agent)?;
+            if state.seed != seed || state.run != run {
+                bail!(
+                    "checkpoint {} belongs to run {} (seed {}), not run {run} (seed {seed})",
+                    ckpt.display(),
+                    state.run,
+                    state.seed
+                );
             }
-            progress.finish();
-            return Ok(RunOutcome::Stopped(RunMetrics::from_state(&state, None)));
+            state
+        } else {
+            RunState {
+                run,
+                seed,
+                episodes_done: 0,
+                env_steps: 0,
+                wall_seconds: 0.0,
+                rngs: RunRngs::new(seed),
+                returns: Vec::new(),
+                lengths: Vec::new(),
+                policy_hidden: config.policy.hidden.clone(),
+                value_hidden: config.value.hidden.clone(),
+            }
+        };
+        if state.episodes_done >= target {
+            return Ok(Opened::Done(RunOutcome::AlreadyDone(
+                RunMetrics::from_state(&state, None),
+            )));
         }
-        agent.settings.entropy_coef = config.entropy_coef_at(state.episodes_done);
-        let episode = agent
-            .train_episode(env.as_mut(), &mut state.rngs)
-            .with_context(|| {
-                format!(
-                    "diverged in episode {} (last good checkpoint kept: episode {saved_at})",
-                    state.episodes_done + 1
-                )
-            })?;
+        let mut tracker = RunTracker {
+            progress: board.run(label, state.episodes_done, target),
+            started: Instant::now(),
+            wall_before: state.wall_seconds,
+            steps_before: state.env_steps,
+            saved_at: state.episodes_done,
+            state,
+            target,
+            checkpoint_every: config.checkpoint_every,
+            rdir,
+            ckpt,
+        };
+        if !resumed {
+            tracker.save(agent)?;
+        }
+        Ok(Opened::Train(Box::new(tracker)))
+    }
+
+    /// Whether the run should play another episode: below its target, and no stop signal.
+    pub fn wants_episode(&self) -> bool {
+        self.state.episodes_done < self.target && !STOP.load(Ordering::SeqCst)
+    }
+
+    /// Records a finished episode; true if a checkpoint is due now.
+    pub fn record(&mut self, episode: EpisodeResult) -> bool {
+        let state = &mut self.state;
         state.returns.push(episode.ret);
         state.lengths.push(episode.length);
         state.episodes_done += 1;
         state.env_steps += episode.length as u64;
-        if state.episodes_done % config.checkpoint_every == 0 || state.episodes_done == target {
-            save(&mut state, &agent)?;
-            saved_at = state.episodes_done;
-        }
-        let rate =
-            (state.env_steps - steps_before) as f64 / started.elapsed().as_secs_f64().max(1e-9);
-        progress.update(
+        let rate = (state.env_steps - self.steps_before) as f64
+            / self.started.elapsed().as_secs_f64().max(1e-9);
+        self.progress.update(
             state.episodes_done,
             tail_mean(&state.returns, FINAL_WINDOW),
             rate,
         );
+        state.episodes_done.is_multiple_of(self.checkpoint_every)
+            || state.episodes_done == self.target
     }
-    progress.finish();
-    Ok(RunOutcome::Finished(RunMetrics::from_state(&state, None)))
+
+    /// Writes the checkpoint (the run's networks and optimisers are `agent`'s) and metrics.
+    pub fn save(&mut self, agent: &Agent) -> Result<()> {
+        self.state.wall_seconds = self.wall_before + self.started.elapsed().as_secs_f64();
+        checkpoint::save(&self.ckpt, agent, &self.state)?;
+        write_json_atomic(
+            &self.rdir.join(METRICS_FILE),
+            &RunMetrics::from_state(&self.state, None),
+        )?;
+        self.saved_at = self.state.episodes_done;
+        Ok(())
+    }
+
+    /// The error of a run whose next episode failed (the networks diverged).
+    pub fn diverged(&self, error: anyhow::Error) -> anyhow::Error {
+        error.context(format!(
+            "diverged in episode {} (last good checkpoint kept: episode {})",
+            self.state.episodes_done + 1,
+            self.saved_at
+        ))
+    }
+
+    /// Ends the run: at its target, or stopped by a signal (checkpointed first).
+    pub fn finish(&mut self, agent: &Agent) -> Result<RunOutcome> {
+        let stopped = self.state.episodes_done < self.target;
+        if stopped && self.saved_at != self.state.episodes_done {
+            self.save(agent)?;
+        }
+        self.progress.finish();
+        let metrics = RunMetrics::from_state(&self.state, None);
+        Ok(if stopped {
+            RunOutcome::Stopped(metrics)
+        } else {
+            RunOutcome::Finished(metrics)
+        })
+    }
 }

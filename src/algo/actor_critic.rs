@@ -5,8 +5,18 @@
 //! Critic: one step on ½δ² (a semi-gradient: v̂(S′) is a constant); actor: one step on
 //! −δ ln π(A|S) with δ held constant (scaled by I, I ← γI, if the textbook switch is on).
 //! Both losses share one backward pass.
+//!
+//! The lean update: the losses' gradient with respect to the two networks' outputs (the
+//! logits of S, and v̂(S), v̂(S′)) is a handful of floats, computed on the host by
+//! [`output_gradients`]; Burn then backpropagates it through the networks from the
+//! surrogate Σ logits·g_π + Σ values·g_v. That replaces ~20 small autodiff ops per step
+//! (log-softmax, slicing, the two losses) and their backward steps by 5, with the same
+//! gradients bit for bit (tests/lean_update.rs). With an entropy bonus the losses are
+//! built as a graph by [`losses`] instead.
 
-use super::{Agent, EpisodeResult, entropy, sample_action, tensor2, to_host};
+use super::{
+    Agent, EpisodeResult, entropy, log_softmax_backward, sample_action, tensor1, tensor2, to_host,
+};
 use crate::env::Env;
 use crate::rng::RunRngs;
 use anyhow::Result;
@@ -31,7 +41,8 @@ pub fn train_episode(
         let logits = agent
             .policy
             .logits(tensor2(obs.clone(), 1, obs_dim, &device));
-        let a = sample_action(&to_host(logits.clone()), &mut rngs.actions)?;
+        let host_logits = to_host(logits.clone());
+        let a = sample_action(&host_logits, &mut rngs.actions)?;
         let step = env.step(a)?;
         episode.ret += step.reward;
         episode.length += 1;
@@ -46,17 +57,31 @@ pub fn train_episode(
         } else {
             1.0
         };
-        let (critic_loss, actor_loss) = losses(
-            logits,
-            values,
-            a,
-            step.reward,
-            bootstrap,
-            actor_weight,
-            s.entropy_coef,
-        );
-
-        agent.step_networks(critic_loss + actor_loss);
+        let loss = if s.entropy_coef > 0.0 {
+            let (critic_loss, actor_loss) = losses(
+                logits,
+                values,
+                a,
+                step.reward,
+                bootstrap,
+                actor_weight,
+                s.entropy_coef,
+            );
+            critic_loss + actor_loss
+        } else {
+            let host_values = to_host(values.clone());
+            let (g_logits, g_values) = output_gradients(
+                &host_logits,
+                [host_values[0], host_values[1]],
+                a,
+                step.reward,
+                bootstrap,
+                actor_weight,
+            );
+            let g_logits = tensor2(g_logits, 1, agent.num_actions, &device);
+            (logits * g_logits).sum() + (values * tensor1(g_values.to_vec(), &device)).sum()
+        };
+        agent.step_networks(loss);
 
         i_factor *= s.gamma;
         if step.terminated || step.truncated {
@@ -99,4 +124,28 @@ pub fn losses(
         actor_loss = actor_loss - entropy(log_probs).mul_scalar(entropy_coef);
     }
     (critic_loss, actor_loss)
+}
+
+/// The gradient of [`losses`] (without entropy bonus) with respect to the logits of S
+/// `[1, actions]` and to `[v̂(S), v̂(S′)]`, computed on the host with the f32 operations
+/// Burn's autodiff performs for it, in the same order, so that the result is the same bit
+/// for bit:
+/// - critic: ∂(½δ²)/∂v̂(S) = −δ, with δ = (v̂(S′)·γ′ + R) − v̂(S); v̂(S′) is a constant (0);
+/// - actor: ln π(A|S) has upstream gradient q = −I·δ, which [`log_softmax_backward`] takes
+///   back to the logits.
+pub fn output_gradients(
+    logits: &[f32],
+    values: [f32; 2],
+    action: usize,
+    reward: f64,
+    bootstrap: f64,
+    actor_weight: f64,
+) -> (Vec<f32>, [f32; 2]) {
+    let [v_s, v_next] = values;
+    let delta = (v_next * bootstrap as f32 + reward as f32) - v_s;
+    let mut upstream = vec![0.0f32; logits.len()];
+    upstream[action] = (-actor_weight) as f32 * delta;
+    let mut g_logits = Vec::with_capacity(logits.len());
+    log_softmax_backward(logits, &upstream, &mut g_logits);
+    (g_logits, [-delta, 0.0])
 }

@@ -9,11 +9,11 @@ pub mod reinforce;
 
 use crate::config::{Algorithm, Config, OptimizerConfig, OptimizerKind, TextbookConfig};
 use crate::env::Env;
-use crate::nets::{PolicyNet, PolicyNetConfig, ValueNet, ValueNetConfig};
+use crate::nets::{InferenceMlp, Mlp, PolicyNet, PolicyNetConfig, ValueNet, ValueNetConfig};
+use crate::optim::{AdamHyper, NetOptimizer, Rule};
 use crate::rng::{PgrlRng, RunRngs, init_rng};
 use anyhow::{Result, bail};
-use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer, SgdConfig};
+use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::RngExt;
 
@@ -42,8 +42,8 @@ pub struct AgentSettings {
 pub struct Agent {
     pub policy: PolicyNet,
     pub value: ValueNet,
-    pub actor_opt: ModuleOptimizer,
-    pub critic_opt: ModuleOptimizer,
+    pub actor_opt: NetOptimizer,
+    pub critic_opt: NetOptimizer,
     pub settings: AgentSettings,
     /// The autodiff device the networks train on.
     pub device: Device,
@@ -51,15 +51,16 @@ pub struct Agent {
     pub num_actions: usize,
 }
 
-/// Builds one network's optimiser from the config (Burn's Adam or SGD).
-pub fn make_optimizer(config: &OptimizerConfig) -> ModuleOptimizer {
+/// The update rule of one network's optimiser config (Adam's hyperparameters in f32, as
+/// Burn's `AdamConfig` holds them).
+pub fn optimizer_rule(config: &OptimizerConfig) -> Rule {
     match config.kind {
-        OptimizerKind::Adam => AdamConfig::new()
-            .with_beta_1(config.beta1 as f32)
-            .with_beta_2(config.beta2 as f32)
-            .with_epsilon(config.epsilon as f32)
-            .init(),
-        OptimizerKind::Sgd => SgdConfig::new().init(),
+        OptimizerKind::Adam => Rule::Adam(AdamHyper {
+            beta1: config.beta1 as f32,
+            beta2: config.beta2 as f32,
+            epsilon: config.epsilon as f32,
+        }),
+        OptimizerKind::Sgd => Rule::Sgd,
     }
 }
 
@@ -75,8 +76,8 @@ impl Agent {
         Self {
             policy,
             value,
-            actor_opt: make_optimizer(&config.actor_optimizer),
-            critic_opt: make_optimizer(&config.critic_optimizer),
+            actor_opt: NetOptimizer::new(vec![optimizer_rule(&config.actor_optimizer)]),
+            critic_opt: NetOptimizer::new(vec![optimizer_rule(&config.critic_optimizer)]),
             settings: AgentSettings {
                 algorithm: config.algorithm,
                 gamma: config.gamma,
@@ -108,26 +109,53 @@ impl Agent {
     /// each network's own optimiser with its own learning rate.
     pub fn step_networks(&mut self, loss: Tensor<1>) {
         let mut grads = loss.backward();
-        let actor_grads = GradientsParams::from_module(&mut grads, &self.policy);
-        let critic_grads = GradientsParams::from_module(&mut grads, &self.value);
+        let mut actor_grads = GradientsParams::from_module(&mut grads, &self.policy);
+        let mut critic_grads = GradientsParams::from_module(&mut grads, &self.value);
         let s = self.settings;
+        // By value, not cloned: see `Mlp::placeholder`.
+        let placeholder = || Mlp::placeholder();
+        let policy = std::mem::replace(&mut self.policy, PolicyNet { mlp: placeholder() });
         self.policy = self
             .actor_opt
-            .step(s.actor_lr, self.policy.clone(), actor_grads);
+            .step(&[s.actor_lr], &[true], policy, &mut actor_grads);
+        let value = std::mem::replace(&mut self.value, ValueNet { mlp: placeholder() });
         self.value = self
             .critic_opt
-            .step(s.critic_lr, self.value.clone(), critic_grads);
+            .step(&[s.critic_lr], &[true], value, &mut critic_grads);
     }
 
     /// The policy without autodiff, for rollouts and evaluation (no graph is built).
-    pub fn inference_policy(&self) -> PolicyNet {
-        self.policy.valid()
+    pub fn inference_policy(&self) -> InferenceMlp {
+        InferenceMlp::new(&self.policy.mlp)
     }
 }
 
 /// Total entropy Σ_rows H(π(·|s)) of a batch of log-probabilities `[batch, actions]`.
 pub fn entropy(log_probs: Tensor<2>) -> Tensor<1> {
     (log_probs.clone().exp() * log_probs).sum().neg()
+}
+
+/// The gradient with respect to one row of logits of a loss that depends on them only
+/// through `log_softmax(logits)`, given the loss's gradient `upstream` with respect to those
+/// log-probabilities. It replays, on the host and in the same order, the f32 operations of
+/// Burn's autodiff backward through its log-softmax (`x − max`, `exp`, row sum, `log`,
+/// subtraction), so the result is the one Burn computes bit for bit:
+/// g_i = u_i + ((−Σ_j u_j) · (1/Σ_j e_j)) · e_i with e_j = exp(x_j − max x).
+/// Both sums run in index order, as both Burn CPU devices reduce rows this short (flex's
+/// SIMD row sum only splits rows of at least one vector width, 8 on AVX2); every pgrl env
+/// has at most 4 actions.
+pub fn log_softmax_backward(logits: &[f32], upstream: &[f32], out: &mut Vec<f32>) {
+    let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let exps = logits.iter().map(|&l| (l - max).exp());
+    let total = exps.clone().fold(0.0f32, |acc, e| acc + e);
+    let upstream_total = upstream.iter().fold(0.0f32, |acc, &u| acc + -u);
+    let through_normaliser = upstream_total * (1.0 / total);
+    out.extend(
+        upstream
+            .iter()
+            .zip(exps)
+            .map(|(&u, e)| u + through_normaliser * e),
+    );
 }
 
 /// A `[rows, cols]` float tensor from host data.
@@ -187,6 +215,6 @@ pub fn greedy_action(logits: &[f32]) -> usize {
 }
 
 /// Logits of one observation under an inference (non-autodiff) policy.
-pub fn policy_logits(policy: &PolicyNet, obs: &[f32], device: &Device) -> Vec<f32> {
-    to_host(policy.logits(tensor2(obs.to_vec(), 1, obs.len(), device)))
+pub fn policy_logits(policy: &InferenceMlp, obs: &[f32], device: &Device) -> Vec<f32> {
+    to_host(policy.forward(tensor2(obs.to_vec(), 1, obs.len(), device)))
 }

@@ -1,11 +1,12 @@
 //! `pgrl bench`: throughput table for the shipped configs (single-threaded).
 
-use crate::bench::{BenchRow, bench_config};
+use crate::bench::{BatchBenchRow, BenchRow, bench_batched, bench_config};
 use crate::config::Config;
 use crate::device::DeviceKind;
 use crate::util::write_json_atomic;
 use anyhow::Result;
 use clap::Args;
+use serde::Serialize;
 use std::path::PathBuf;
 
 #[derive(Debug, Args)]
@@ -25,6 +26,17 @@ pub struct BenchArgs {
     /// Print the results as JSON instead of a table.
     #[arg(long)]
     pub json: bool,
+    /// Also measure batched training with these numbers of runs per batch (e.g. 1,5,23).
+    #[arg(long, value_delimiter = ',')]
+    pub batch_runs: Vec<usize>,
+}
+
+/// What `pgrl bench` writes.
+#[derive(Debug, Serialize)]
+struct BenchReport {
+    rows: Vec<BenchRow>,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    batched: Vec<BatchBenchRow>,
 }
 
 const SHIPPED: [&str; 6] = [
@@ -76,9 +88,39 @@ pub fn run(args: BenchArgs) -> Result<i32> {
             rows.push(row);
         }
     }
-    write_json_atomic(&args.out, &rows)?;
+    let mut batched = Vec::new();
+    if !args.batch_runs.is_empty() && !args.json {
+        println!(
+            "\n{:<28} {:>8} {:>6} {:>12} {:>14}",
+            "batched config", "device", "runs", "train st/s", "µs/batch step"
+        );
+    }
+    for path in configs.iter().filter(|_| !args.batch_runs.is_empty()) {
+        let config = Config::load(path)?;
+        for &device in &devices {
+            for &runs in &args.batch_runs {
+                if runs == 0 {
+                    anyhow::bail!("--batch-runs: a batch needs at least one run");
+                }
+                let row = bench_batched(&config, device, runs, args.steps)?;
+                if !args.json {
+                    println!(
+                        "{:<28} {:>8} {:>6} {:>12.0} {:>14.1}",
+                        row.config,
+                        row.device,
+                        row.runs,
+                        row.train_steps_per_second,
+                        row.us_per_batched_step
+                    );
+                }
+                batched.push(row);
+            }
+        }
+    }
+    let report = BenchReport { rows, batched };
+    write_json_atomic(&args.out, &report)?;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&rows)?);
+        println!("{}", serde_json::to_string_pretty(&report)?);
     }
     Ok(0)
 }

@@ -85,3 +85,27 @@ pub fn saved_weights(exp_dir: &Path, run: usize) -> Vec<Vec<f32>> {
     }
     out
 }
+
+/// Sends SIGINT to `child` after `after`, then waits (at most a minute) for it to exit.
+pub fn interrupt(
+    child: &mut std::process::Child,
+    after: std::time::Duration,
+) -> std::process::ExitStatus {
+    std::thread::sleep(after);
+    let kill = std::process::Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(kill.success());
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            return s;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "pgrl did not stop after SIGINT"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}

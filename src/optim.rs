@@ -1,0 +1,671 @@
+//! pgrl's optimiser: Adam (or plain SGD) for one network, or for R runs' copies of it whose
+//! parameters are stacked on a leading run dimension, each run with its own learning rate,
+//! step count and moments, and runs that can sit a step out.
+//!
+//! Why not Burn's optimisers: `ModuleOptimizer` takes one scalar learning rate and updates
+//! every parameter it gets a gradient for, and Burn's `Adam` issues about a dozen tensor
+//! ops per parameter tensor — on networks this small that per-op overhead, not arithmetic,
+//! is what an update costs (BENCHMARKS.md). Here the whole update of a parameter is one
+//! host loop per run doing Burn 0.22's f32 operations in Burn's order, so the results are
+//! **bit-identical** to `AdamConfig::init()` / `SgdConfig::init()` (tests below), and the
+//! moments live on the host between steps.
+//!
+//! Checkpoints keep Burn's optimiser record format: [`NetOptimizer::run_record`] and
+//! [`NetOptimizer::load_run_record`] write and read one run's state as the record Burn's
+//! `Adam` would have saved for that run's single-run network, so old checkpoints resume and
+//! batched and one-run training read each other's checkpoints.
+
+use anyhow::{Context, Result, bail};
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
+use burn::optim::{
+    AdamState, AdaptiveMomentumState, GradientsParams, LearningRate, ModuleOptimizer, Optimizer,
+    SgdConfig,
+};
+use burn::tensor::{Bytes, Device, Tensor, TensorData};
+use std::collections::VecDeque;
+use std::sync::{Arc, Mutex};
+
+/// Adam's hyperparameters, in f32 as Burn's `AdamConfig` holds them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AdamHyper {
+    pub beta1: f32,
+    pub beta2: f32,
+    pub epsilon: f32,
+}
+
+/// An update rule with its hyperparameters (the learning rate is given at each step).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Rule {
+    Adam(AdamHyper),
+    /// Plain SGD, Burn's `SgdConfig::new()`: p ← p − lr·g.
+    Sgd,
+}
+
+/// The moment buffers of one [`adam_update`]: existing ones to update, or buffers to
+/// initialise on the first step (their old contents are ignored).
+pub enum Moments<'a> {
+    Update { m: &'a mut [f32], v: &'a mut [f32] },
+    Init { m: &'a mut [f32], v: &'a mut [f32] },
+}
+
+/// One Adam step of `param` (in place) with gradient `grad`, for step number `time`
+/// (1 for the first step, when the moments are initialised from the gradient, as Burn
+/// does). Burn 0.22's `AdaptiveMomentum`, operation by operation:
+/// m ← β1·m + (1−β1)·g, v ← β2·v + (1−β2)·g², p ← p − lr·(m·c)/(√v + ε·√(1−β2^t)),
+/// with c = √(1−β2^t)/(1−β1^t).
+pub fn adam_update(
+    hyper: &AdamHyper,
+    lr: LearningRate,
+    time: usize,
+    param: &mut [f32],
+    grad: &[f32],
+    moments: Moments<'_>,
+) {
+    let t = time as i32;
+    let bias_correction2_sqrt = (1.0 - hyper.beta2.powi(t)).sqrt();
+    let k = AdamStep {
+        beta1: hyper.beta1,
+        beta2: hyper.beta2,
+        f1: 1.0 - hyper.beta1,
+        f2: 1.0 - hyper.beta2,
+        combined_factor: bias_correction2_sqrt / (1.0 - hyper.beta1.powi(t)),
+        eps: hyper.epsilon * bias_correction2_sqrt,
+        lr: lr as f32,
+    };
+    let (m, v, first) = match moments {
+        Moments::Init { m, v } => (m, v, true),
+        Moments::Update { m, v } => (m, v, false),
+    };
+    assert!(
+        param.len() == grad.len() && m.len() == grad.len() && v.len() == grad.len(),
+        "adam_update: slices of different lengths"
+    );
+    // The sqrt and the division dominate: 8 lanes with AVX where the CPU has it (IEEE
+    // operations, so the same bits as the 4-lane SSE2 baseline).
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx") {
+        // SAFETY: the CPU supports AVX (checked just above).
+        unsafe { adam_loop_avx(&k, first, param, grad, m, v) };
+        return;
+    }
+    adam_loop(&k, first, param, grad, m, v);
+}
+
+/// The per-step constants of [`adam_update`].
+struct AdamStep {
+    beta1: f32,
+    beta2: f32,
+    f1: f32,
+    f2: f32,
+    combined_factor: f32,
+    eps: f32,
+    lr: f32,
+}
+
+#[inline(always)]
+fn adam_loop(k: &AdamStep, first: bool, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+    let n = g.len();
+    let (p, m, v) = (&mut p[..n], &mut m[..n], &mut v[..n]);
+    if first {
+        for i in 0..n {
+            m[i] = g[i] * k.f1;
+            v[i] = (g[i] * g[i]) * k.f2;
+            p[i] -= ((m[i] * k.combined_factor) / (v[i].sqrt() + k.eps)) * k.lr;
+        }
+    } else {
+        for i in 0..n {
+            m[i] = m[i] * k.beta1 + g[i] * k.f1;
+            v[i] = v[i] * k.beta2 + (g[i] * g[i]) * k.f2;
+            p[i] -= ((m[i] * k.combined_factor) / (v[i].sqrt() + k.eps)) * k.lr;
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+fn adam_loop_avx(
+    k: &AdamStep,
+    first: bool,
+    p: &mut [f32],
+    g: &[f32],
+    m: &mut [f32],
+    v: &mut [f32],
+) {
+    adam_loop(k, first, p, g, m, v)
+}
+
+/// One plain SGD step, Burn's order: p ← p − (g·lr).
+pub fn sgd_update(lr: LearningRate, param: &mut [f32], grad: &[f32]) {
+    let lr = lr as f32;
+    for (p, &g) in param.iter_mut().zip(grad) {
+        *p -= g * lr;
+    }
+}
+
+/// The state of one parameter tensor, for all runs (each run owns a contiguous chunk).
+#[derive(Debug, Clone)]
+struct ParamState {
+    /// Steps taken by each run (Adam's t).
+    steps: Vec<usize>,
+    /// Adam's moments, `numel` values (empty for SGD).
+    m: Vec<f32>,
+    v: Vec<f32>,
+}
+
+/// The optimiser of one network for `runs` runs (1 for plain, unstacked parameters).
+#[derive(Debug, Clone)]
+pub struct NetOptimizer {
+    /// One rule per run; all of the same kind.
+    rules: Vec<Rule>,
+    /// Per parameter tensor, in module order (filled on the first step or load).
+    params: Vec<ParamState>,
+}
+
+impl NetOptimizer {
+    /// An optimiser for runs with these rules (one per run, all Adam or all SGD).
+    pub fn new(rules: Vec<Rule>) -> Self {
+        assert!(!rules.is_empty(), "an optimiser needs at least one run");
+        assert!(
+            rules
+                .iter()
+                .all(|r| matches!(r, Rule::Sgd) == matches!(rules[0], Rule::Sgd)),
+            "all runs of a batch use the same kind of optimiser"
+        );
+        Self {
+            rules,
+            params: Vec::new(),
+        }
+    }
+
+    pub fn runs(&self) -> usize {
+        self.rules.len()
+    }
+
+    /// Steps taken so far by `run` (0 before its first update).
+    pub fn steps(&self, run: usize) -> usize {
+        self.params.first().map_or(0, |p| p.steps[run])
+    }
+
+    /// One step of `module`: each run `r` with `active[r]` moves its chunk of every
+    /// parameter that has a gradient, with learning rate `lrs[r]`; the other runs' values
+    /// and state are left exactly as they are.
+    pub fn step<M: Module>(
+        &mut self,
+        lrs: &[LearningRate],
+        active: &[bool],
+        module: M,
+        grads: &mut GradientsParams,
+    ) -> M {
+        assert!(lrs.len() == self.runs() && active.len() == self.runs());
+        module.map(&mut StepMapper {
+            optimizer: self,
+            lrs,
+            active,
+            grads,
+            index: 0,
+        })
+    }
+
+    fn update_tensor<const D: usize>(
+        &mut self,
+        index: usize,
+        lrs: &[LearningRate],
+        active: &[bool],
+        param: Tensor<D>,
+        grad: Tensor<D>,
+    ) -> Tensor<D> {
+        let device = param.device();
+        let mut param = param.into_data();
+        let grad = grad.into_data();
+        let numel = grad.num_elements();
+        let runs = self.runs();
+        let chunk = numel / runs;
+        if self.params.len() == index {
+            self.params.push(ParamState::new(&self.rules, numel));
+        }
+        let state = &mut self.params[index];
+        let values = param
+            .as_mut_slice::<f32>()
+            .expect("pgrl parameters are f32");
+        let grad = grad.as_slice::<f32>().expect("pgrl gradients are f32");
+        for run in (0..runs).filter(|&r| active[r]) {
+            let span = run * chunk..(run + 1) * chunk;
+            let (p, g) = (&mut values[span.clone()], &grad[span.clone()]);
+            match &self.rules[run] {
+                Rule::Adam(hyper) => {
+                    let (m, v) = (&mut state.m[span.clone()], &mut state.v[span]);
+                    let moments = if state.steps[run] == 0 {
+                        Moments::Init { m, v }
+                    } else {
+                        Moments::Update { m, v }
+                    };
+                    adam_update(hyper, lrs[run], state.steps[run] + 1, p, g, moments);
+                }
+                Rule::Sgd => sgd_update(lrs[run], p, g),
+            }
+            state.steps[run] += 1;
+        }
+        Tensor::from_data(param, &device)
+    }
+
+    /// Run `run`'s state alone: the optimiser of its one-run network.
+    pub fn run_optimizer(&self, run: usize) -> NetOptimizer {
+        let runs = self.runs();
+        let params = self
+            .params
+            .iter()
+            .map(|p| {
+                let chunk = p.m.len() / runs;
+                ParamState {
+                    steps: vec![p.steps[run]],
+                    m: p.m[run * chunk..(run + 1) * chunk].to_vec(),
+                    v: p.v[run * chunk..(run + 1) * chunk].to_vec(),
+                }
+            })
+            .collect();
+        NetOptimizer {
+            rules: vec![self.rules[run]],
+            params,
+        }
+    }
+
+    /// The optimiser of a batch from its runs' one-run optimisers, in order. A run that has
+    /// not stepped yet may have no state; the others must have one per parameter.
+    pub fn stack(runs: &[&NetOptimizer]) -> Result<NetOptimizer> {
+        let rules: Vec<Rule> = runs.iter().map(|o| o.rules[0]).collect();
+        if rules
+            .iter()
+            .any(|r| matches!(r, Rule::Sgd) != matches!(rules[0], Rule::Sgd))
+        {
+            bail!("runs of one batch must all use Adam or all SGD");
+        }
+        let Some(shape) = runs.iter().find(|o| !o.params.is_empty()) else {
+            return Ok(NetOptimizer::new(rules));
+        };
+        let mut params = Vec::with_capacity(shape.params.len());
+        for (i, template) in shape.params.iter().enumerate() {
+            let mut p = ParamState {
+                steps: Vec::new(),
+                m: Vec::new(),
+                v: Vec::new(),
+            };
+            for o in runs {
+                match o.params.get(i) {
+                    Some(q) if q.m.len() == template.m.len() => {
+                        p.steps.push(q.steps[0]);
+                        p.m.extend_from_slice(&q.m);
+                        p.v.extend_from_slice(&q.v);
+                    }
+                    None if o.params.is_empty() => {
+                        p.steps.push(0);
+                        p.m.extend(std::iter::repeat_n(0.0, template.m.len()));
+                        p.v.extend(std::iter::repeat_n(0.0, template.v.len()));
+                    }
+                    _ => bail!("runs of one batch have different network shapes"),
+                }
+            }
+            params.push(p);
+        }
+        Ok(NetOptimizer { rules, params })
+    }
+
+    /// Run `run`'s state as the bytes of the optimiser record Burn's `Adam` (or `Sgd`)
+    /// would have saved after training `module` — that run's own single-run network, whose
+    /// parameters come in the same order as this optimiser's.
+    pub fn run_record(&self, run: usize, module: &impl Module) -> Result<Vec<u8>> {
+        let bytes = match self.rules[run] {
+            // SGD has no state: Burn's empty record.
+            Rule::Sgd => SgdConfig::new().init().into_bytes()?,
+            Rule::Adam(_) => {
+                let states: VecDeque<Option<HostMoments>> = self
+                    .params
+                    .iter()
+                    .map(|p| p.run_moments(run, self.runs()))
+                    .collect();
+                let queue = Arc::new(Mutex::new(states));
+                let mut burn_opt: ModuleOptimizer = Inject(queue.clone()).into();
+                if !self.params.is_empty() {
+                    // Inject hands each parameter its state and leaves its value alone.
+                    let _ = burn_opt.step(0.0, module.clone(), zero_grads(module));
+                }
+                if !queue.lock().expect("no poisoned lock").is_empty() {
+                    bail!("optimiser state does not fit the network (parameter count)");
+                }
+                burn_opt.into_bytes()?
+            }
+        };
+        Ok(bytes.to_vec())
+    }
+
+    /// Loads run `run`'s state from a record written by [`Self::run_record`] (or by Burn's
+    /// `Adam` for the one-run network `module`, whose parameter ids the record is keyed by).
+    pub fn load_run_record(
+        &mut self,
+        run: usize,
+        module: &impl Module,
+        bytes: &[u8],
+    ) -> Result<()> {
+        let bytes = Bytes::from_bytes_vec(bytes.to_vec());
+        if self.rules[run] == Rule::Sgd {
+            // Nothing to restore, but the section must still be a readable record.
+            SgdConfig::new()
+                .init()
+                .from_bytes(bytes)
+                .context("bad optimiser record")?;
+            return Ok(());
+        }
+        let found = Arc::new(Mutex::new(Vec::new()));
+        let burn_opt: ModuleOptimizer = Extract(found.clone()).into();
+        let mut burn_opt = burn_opt.from_bytes(bytes).context("bad optimiser record")?;
+        let _ = burn_opt.step(0.0, module.clone(), zero_grads(module));
+        let found = std::mem::take(&mut *found.lock().expect("no poisoned lock"));
+        let runs = self.runs();
+        if self.params.is_empty() {
+            self.params = found
+                .iter()
+                .map(|(numel, _)| ParamState::new(&self.rules, numel * runs))
+                .collect();
+        }
+        if found.len() != self.params.len() {
+            bail!(
+                "optimiser state has {} parameters, the network {}",
+                found.len(),
+                self.params.len()
+            );
+        }
+        for (state, (numel, moments)) in self.params.iter_mut().zip(found) {
+            if state.steps.len() * numel != state.m.len() {
+                bail!("optimiser state does not fit the network (parameter size)");
+            }
+            let span = run * numel..(run + 1) * numel;
+            match moments {
+                Some(h) if h.m.len() == numel && h.v.len() == numel => {
+                    state.m[span.clone()].copy_from_slice(&h.m);
+                    state.v[span].copy_from_slice(&h.v);
+                    state.steps[run] = h.time;
+                }
+                Some(_) => bail!("optimiser state does not fit the network (moment size)"),
+                None => state.steps[run] = 0,
+            }
+        }
+        Ok(())
+    }
+}
+
+impl ParamState {
+    fn new(rules: &[Rule], numel: usize) -> Self {
+        let moments = if matches!(rules[0], Rule::Adam(_)) {
+            numel
+        } else {
+            0
+        };
+        Self {
+            steps: vec![0; rules.len()],
+            m: vec![0.0; moments],
+            v: vec![0.0; moments],
+        }
+    }
+
+    fn run_moments(&self, run: usize, runs: usize) -> Option<HostMoments> {
+        let chunk = self.m.len() / runs;
+        let span = run * chunk..(run + 1) * chunk;
+        (self.steps[run] > 0).then(|| HostMoments {
+            time: self.steps[run],
+            m: self.m[span.clone()].to_vec(),
+            v: self.v[span].to_vec(),
+        })
+    }
+}
+
+/// Walks a module's parameters in order and updates each one that has a gradient.
+struct StepMapper<'a> {
+    optimizer: &'a mut NetOptimizer,
+    lrs: &'a [LearningRate],
+    active: &'a [bool],
+    grads: &'a mut GradientsParams,
+    index: usize,
+}
+
+impl ModuleMapper for StepMapper<'_> {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let (id, tensor, mapper) = param.consume();
+        let index = self.index;
+        self.index += 1;
+        let Some(grad) = self.grads.remove::<D>(id) else {
+            return Param::from_mapped_value(id, tensor, mapper);
+        };
+        let updated =
+            self.optimizer
+                .update_tensor(index, self.lrs, self.active, tensor.inner(), grad);
+        Param::from_mapped_value(id, Tensor::from_inner(updated).require_grad(), mapper)
+    }
+}
+
+/// One parameter's Adam state of one run, on the host.
+#[derive(Debug, Clone)]
+struct HostMoments {
+    time: usize,
+    m: Vec<f32>,
+    v: Vec<f32>,
+}
+
+/// Zero gradients for every parameter of `module` (to make Burn visit each one).
+fn zero_grads(module: &impl Module) -> GradientsParams {
+    struct Zeros(GradientsParams);
+    impl ModuleVisitor for Zeros {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            self.0.register(param.id, param.val().inner().zeros_like());
+        }
+    }
+    let mut zeros = Zeros(GradientsParams::new());
+    module.visit(&mut zeros);
+    zeros.0
+}
+
+/// A Burn optimiser that leaves each parameter as it is and gives it the next state from
+/// the queue: stepping a `ModuleOptimizer` around it once puts host state into Burn's own
+/// (private) optimiser state, which Burn then serialises in its record format.
+#[derive(Clone)]
+struct Inject(Arc<Mutex<VecDeque<Option<HostMoments>>>>);
+
+/// The reverse of [`Inject`]: records each parameter's state (and size) as Burn hands it.
+#[derive(Clone)]
+struct Extract(Arc<Mutex<Vec<ParamFound>>>);
+
+/// A parameter's element count and Adam state (if it has stepped), in module order.
+type ParamFound = (usize, Option<HostMoments>);
+
+fn adam_state_to_device<const D: usize>(mut state: AdamState<D>, device: &Device) -> AdamState<D> {
+    state.momentum = state.momentum.to_device(device);
+    state
+}
+
+fn host_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data()
+        .try_into_vec::<f32>()
+        .expect("pgrl optimiser state is f32")
+}
+
+impl Optimizer for Inject {
+    type State<const D: usize> = AdamState<D>;
+
+    fn step<const D: usize>(
+        &self,
+        _lr: LearningRate,
+        tensor: Tensor<D>,
+        _grad: Tensor<D>,
+        _state: Option<Self::State<D>>,
+    ) -> (Tensor<D>, Option<Self::State<D>>) {
+        let next = self
+            .0
+            .lock()
+            .expect("no poisoned lock")
+            .pop_front()
+            .flatten();
+        let (shape, device) = (tensor.shape(), tensor.device());
+        let state = next.map(|h| {
+            let t = |v: Vec<f32>| Tensor::from_data(TensorData::new(v, shape.clone()), &device);
+            AdamState::new(AdaptiveMomentumState::new(h.time, t(h.m), t(h.v)))
+        });
+        (tensor, state)
+    }
+
+    fn to_device<const D: usize>(state: Self::State<D>, device: &Device) -> Self::State<D> {
+        adam_state_to_device(state, device)
+    }
+}
+
+impl Optimizer for Extract {
+    type State<const D: usize> = AdamState<D>;
+
+    fn step<const D: usize>(
+        &self,
+        _lr: LearningRate,
+        tensor: Tensor<D>,
+        _grad: Tensor<D>,
+        state: Option<Self::State<D>>,
+    ) -> (Tensor<D>, Option<Self::State<D>>) {
+        let moments = state.clone().map(|s| HostMoments {
+            time: s.momentum.time,
+            m: host_vec(s.momentum.moment_1),
+            v: host_vec(s.momentum.moment_2),
+        });
+        self.0
+            .lock()
+            .expect("no poisoned lock")
+            .push((tensor.shape().num_elements(), moments));
+        (tensor, state)
+    }
+
+    fn to_device<const D: usize>(state: Self::State<D>, device: &Device) -> Self::State<D> {
+        adam_state_to_device(state, device)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::device::DeviceKind;
+    use burn::nn::Linear;
+    use burn::optim::AdamConfig;
+
+    const HYPER: AdamHyper = AdamHyper {
+        beta1: 0.9,
+        beta2: 0.999,
+        epsilon: 1e-8,
+    };
+
+    fn linear(device: &Device) -> Linear {
+        let w: Vec<f32> = (0..12)
+            .map(|i| ((i * 7 % 11) as f32 - 5.0) * 0.13)
+            .collect();
+        Linear {
+            weight: Param::from_data(TensorData::new(w, [4, 3]), device),
+            bias: Some(Param::from_data(
+                TensorData::new(vec![0.1f32, -0.2, 0.3], [3]),
+                device,
+            )),
+        }
+    }
+
+    fn values(l: &Linear) -> Vec<u32> {
+        let mut out = host_vec(l.weight.val());
+        out.extend(host_vec(l.bias.as_ref().unwrap().val()));
+        out.into_iter().map(f32::to_bits).collect()
+    }
+
+    fn grads(l: &Linear, step: usize, device: &Device) -> GradientsParams {
+        let x = Tensor::<2>::from_data(
+            TensorData::new(
+                (0..8)
+                    .map(|i| (i as f32 - 3.5) * (step as f32 + 0.7))
+                    .collect(),
+                [2, 4],
+            ),
+            device,
+        );
+        GradientsParams::from_grads(l.forward(x).square().sum().backward(), l)
+    }
+
+    /// Several steps with varied gradients give Burn's results bit for bit (both rules,
+    /// both devices), and the state round-trips through Burn's record: Burn's Adam loaded
+    /// from our record and we loaded from Burn's continue identically.
+    #[test]
+    fn bit_identical_to_burn_and_record_compatible() {
+        for kind in [DeviceKind::Ndarray, DeviceKind::Flex] {
+            let device = kind.autodiff();
+            for rule in [Rule::Adam(HYPER), Rule::Sgd] {
+                let mut ours = NetOptimizer::new(vec![rule]);
+                let mut theirs = match rule {
+                    Rule::Adam(_) => AdamConfig::new().with_epsilon(1e-8).init(),
+                    Rule::Sgd => SgdConfig::new().init(),
+                };
+                let (mut a, mut b) = (linear(&device), linear(&device));
+                for step in 0..6 {
+                    let (mut ga, gb) = (grads(&a, step, &device), grads(&b, step, &device));
+                    a = ours.step(&[3e-3], &[true], a, &mut ga);
+                    b = theirs.step(3e-3, b, gb);
+                    assert_eq!(values(&a), values(&b), "{kind:?} {rule:?} step {step}");
+                }
+                let mut theirs_from_ours = theirs
+                    .clone()
+                    .from_bytes(Bytes::from_bytes_vec(ours.run_record(0, &a).unwrap()))
+                    .unwrap();
+                let mut ours_from_theirs = NetOptimizer::new(vec![rule]);
+                ours_from_theirs
+                    .load_run_record(0, &b, &theirs.into_bytes().unwrap())
+                    .unwrap();
+                let (a2, b2) = (a.clone(), b.clone());
+                let a3 = theirs_from_ours.step(1e-3, a2, grads(&a, 9, &device));
+                let b3 = ours_from_theirs.step(&[1e-3], &[true], b2, &mut grads(&b, 9, &device));
+                assert_eq!(values(&a3), values(&b3), "{kind:?} {rule:?} after reload");
+            }
+        }
+    }
+
+    /// Two runs stacked in one tensor: each moves as it would alone, an inactive run does
+    /// not move at all, and each run's learning rate only affects that run.
+    #[test]
+    fn runs_are_independent() {
+        let device = DeviceKind::Flex.autodiff();
+        let plain = device.clone().without_autodiff();
+        let param = |w: Vec<f32>, dims: Vec<usize>| -> Param<Tensor<2>> {
+            Param::from_data(TensorData::new(w, dims), &device)
+        };
+        let grads_for = |p: &Param<Tensor<2>>, g: Vec<f32>, dims: Vec<usize>| {
+            let mut grads = GradientsParams::new();
+            grads.register(
+                p.id,
+                Tensor::<2>::from_data(TensorData::new(g, dims), &plain),
+            );
+            grads
+        };
+        let (w, g) = (
+            [[0.5f32, -1.0, 2.0], [0.25, 0.75, -0.5]],
+            [[0.1f32, -0.3, 0.2], [-0.4, 0.05, 0.6]],
+        );
+        let lrs = [1e-2, 3e-2];
+        let mut opt = NetOptimizer::new(vec![Rule::Adam(HYPER); 2]);
+        let mut p = param(w.concat(), vec![2, 3]);
+        let schedule = [[true, true], [true, false], [true, true]];
+        for active in &schedule {
+            let mut grads = grads_for(&p, g.concat(), vec![2, 3]);
+            p = opt.step(&lrs, active, p, &mut grads);
+        }
+        assert_eq!((opt.steps(0), opt.steps(1)), (3, 2));
+        let stacked = host_vec(p.val());
+        for run in 0..2 {
+            let mut alone = NetOptimizer::new(vec![Rule::Adam(HYPER)]);
+            let mut q = param(w[run].to_vec(), vec![1, 3]);
+            for _ in 0..opt.steps(run) {
+                let mut grads = grads_for(&q, g[run].to_vec(), vec![1, 3]);
+                q = alone.step(&lrs[run..=run], &[true], q, &mut grads);
+            }
+            assert_eq!(
+                host_vec(q.val()),
+                stacked[run * 3..run * 3 + 3],
+                "run {run}"
+            );
+        }
+    }
+}

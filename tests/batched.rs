@@ -1,0 +1,284 @@
+//! Batched training (R runs as one Burn program) against training each run alone: the same
+//! returns and the same weights bit for bit where the batched computation is exact (one-step
+//! actor-critic on both devices, REINFORCE on ndarray), to float rounding for REINFORCE on
+//! flex; no coupling between runs (learning rates, episode targets); exact resume in both
+//! modes and across them.
+
+mod common;
+use common::{pgrl, saved_weights, write_config};
+use pgrl::config::Config;
+use pgrl::train::{TrainOptions, create_experiment, run_experiment, run_experiments_batched};
+use serde_json::json;
+use std::path::{Path, PathBuf};
+
+/// A small config of the shipped shapes' kind (hidden layers shrunk where it does not matter).
+fn config(env: &str, algorithm: &str, device: &str, hidden: usize, episodes: usize) -> Config {
+    Config::from_value(json!({
+        "name": format!("{env}-{algorithm}-{device}"),
+        "env": {"name": env, "max_episode_steps": 120},
+        "algorithm": algorithm,
+        "gamma": 0.97,
+        "episodes": episodes,
+        "runs": 3,
+        "seed": 5,
+        "device": device,
+        "policy": {"hidden": [hidden]},
+        "value": {"hidden": [hidden]},
+        "actor_optimizer": {"kind": "adam", "lr": 3e-3},
+        "critic_optimizer": {"kind": "adam", "lr": 1e-2},
+        "checkpoint_every": 4
+    }))
+    .unwrap()
+}
+
+fn options(jobs: usize) -> TrainOptions {
+    TrainOptions {
+        jobs,
+        ..TrainOptions::default()
+    }
+}
+
+/// Trains `config` in a fresh `dir` with `batched` forced on (one batch: 1 job) or off.
+fn train(dir: &Path, config: &Config, batched: bool) -> Vec<Vec<f64>> {
+    let mut c = config.clone();
+    c.batched = Some(batched);
+    create_experiment(dir, &c, true).unwrap();
+    let outcome = run_experiment(dir, &c, &options(1)).unwrap();
+    assert!(outcome.failures().is_empty(), "{:?}", outcome.failures());
+    returns(dir, c.runs)
+}
+
+fn returns(dir: &Path, runs: usize) -> Vec<Vec<f64>> {
+    (0..runs)
+        .map(|k| common::returns_of(&dir.join(format!("run-{k}"))))
+        .collect()
+}
+
+fn bits(dir: &Path, run: usize) -> Vec<Vec<u32>> {
+    saved_weights(dir, run)
+        .into_iter()
+        .map(|p| p.into_iter().map(f32::to_bits).collect())
+        .collect()
+}
+
+#[test]
+fn batched_runs_are_bit_identical_to_runs_alone() {
+    let tmp = tempfile::tempdir().unwrap();
+    for c in [
+        config("cartpole", "actor-critic", "flex", 256, 10),
+        config("acrobot", "actor-critic", "ndarray", 32, 2),
+        config("cat-monsters", "actor-critic", "flex", 32, 6),
+        config("cat-monsters", "reinforce", "ndarray", 32, 16),
+        config("cartpole", "reinforce", "ndarray", 256, 16),
+    ] {
+        let (a, b) = (tmp.path().join("batched"), tmp.path().join("alone"));
+        assert_eq!(train(&a, &c, true), train(&b, &c, false), "{}", c.name);
+        for k in 0..c.runs {
+            assert_eq!(bits(&a, k), bits(&b, k), "{} run {k}: weights", c.name);
+        }
+    }
+}
+
+/// On flex, a batched REINFORCE update pads the episodes and flex's matmul rounds some
+/// rows differently for another row count: the runs agree to rounding, not bit for bit.
+#[test]
+fn batched_reinforce_on_flex_matches_to_rounding() {
+    let tmp = tempfile::tempdir().unwrap();
+    let c = config("cartpole", "reinforce", "flex", 256, 6);
+    let (a, b) = (tmp.path().join("batched"), tmp.path().join("alone"));
+    assert_eq!(train(&a, &c, true), train(&b, &c, false), "same episodes");
+    for k in 0..c.runs {
+        for (x, y) in saved_weights(&a, k).iter().zip(saved_weights(&b, k)) {
+            for (x, y) in x.iter().zip(y) {
+                assert!(
+                    (x - y).abs() <= 1e-6 * x.abs().max(1.0),
+                    "run {k}: {x} vs {y}"
+                );
+            }
+        }
+    }
+}
+
+/// Three experiments of one shape in one batch: changing one's learning rate or episode
+/// count changes nothing in the others, and each equals its experiment trained alone.
+#[test]
+fn runs_in_a_batch_do_not_couple() {
+    let tmp = tempfile::tempdir().unwrap();
+    for base in [
+        config("cartpole", "actor-critic", "flex", 64, 8),
+        config("cat-monsters", "reinforce", "ndarray", 32, 12),
+    ] {
+        let variant = |i: usize, lr: f64, episodes: usize| {
+            let mut c = base.clone();
+            c.name = format!("{}-{i}", base.name);
+            c.runs = 1;
+            c.seed = 40 + i as u64;
+            c.episodes = episodes;
+            c.actor_optimizer.lr = lr;
+            c.batched = Some(true);
+            c
+        };
+        let train_all = |tag: &str, configs: Vec<Config>| -> Vec<Vec<Vec<f64>>> {
+            let experiments: Vec<(Config, PathBuf)> = configs
+                .into_iter()
+                .map(|c| {
+                    let dir = tmp.path().join(format!("{tag}-{}", c.name));
+                    create_experiment(&dir, &c, true).unwrap();
+                    (c, dir)
+                })
+                .collect();
+            let outcomes = run_experiments_batched(&experiments, &options(1)).unwrap();
+            assert!(outcomes.iter().all(|o| o.failures().is_empty()));
+            experiments.iter().map(|(_, d)| returns(d, 1)).collect()
+        };
+        let e = base.episodes;
+        let first = train_all(
+            "a",
+            vec![
+                variant(0, 3e-3, e),
+                variant(1, 1e-3, e),
+                variant(2, 2e-3, e / 2),
+            ],
+        );
+        let second = train_all(
+            "b",
+            vec![
+                variant(0, 3e-3, e),
+                variant(1, 3e-2, e * 2),
+                variant(2, 2e-3, e / 2),
+            ],
+        );
+        assert_eq!(
+            first[0], second[0],
+            "{}: run 0 moved with run 1's lr",
+            base.name
+        );
+        assert_eq!(
+            first[2], second[2],
+            "{}: run 2 moved with run 1's lr",
+            base.name
+        );
+        assert_ne!(
+            first[1], second[1],
+            "{}: run 1's lr should matter",
+            base.name
+        );
+        assert_eq!(first[2][0].len(), e / 2, "a run stops at its own target");
+        let alone = tmp.path().join("alone");
+        let mut c = variant(2, 2e-3, e / 2);
+        c.batched = Some(false);
+        create_experiment(&alone, &c, true).unwrap();
+        run_experiment(&alone, &c, &options(1)).unwrap();
+        assert_eq!(
+            returns(&alone, 1),
+            first[2],
+            "{}: batched run vs alone",
+            base.name
+        );
+    }
+}
+
+/// Training 12 episodes straight, or 6 then resuming to 12 — batched both times, or
+/// batched then alone, or alone then batched — gives the same returns and weights.
+#[test]
+fn resume_is_exact_in_and_across_modes() {
+    let tmp = tempfile::tempdir().unwrap();
+    for c in [
+        config("cartpole", "actor-critic", "flex", 64, 12),
+        config("cat-monsters", "reinforce", "ndarray", 32, 12),
+    ] {
+        let straight = tmp.path().join("straight");
+        let expected = train(&straight, &c, true);
+        for (first, then) in [(true, true), (true, false), (false, true)] {
+            let dir = tmp.path().join(format!("{first}-{then}"));
+            let mut part = c.clone();
+            part.batched = Some(first);
+            create_experiment(&dir, &part, true).unwrap();
+            let half = TrainOptions {
+                target_episodes: Some(6),
+                ..options(1)
+            };
+            run_experiment(&dir, &part, &half).unwrap();
+            part.batched = Some(then);
+            run_experiment(&dir, &part, &options(1)).unwrap();
+            assert_eq!(
+                returns(&dir, c.runs),
+                expected,
+                "{} {first}->{then}",
+                c.name
+            );
+            for k in 0..c.runs {
+                assert_eq!(
+                    bits(&dir, k),
+                    bits(&straight, k),
+                    "{} {first}->{then} run {k}",
+                    c.name
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn batched_with_an_entropy_bonus_is_a_one_line_error() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut c = common::tiny_config("actor-critic");
+    c["entropy_coef"] = 0.01.into();
+    let cfg = write_config(tmp.path(), "c.json", &c);
+    let out = pgrl()
+        .args(["train", "-q", "--batched", "true", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(tmp.path().join("e"))
+        .assert()
+        .failure()
+        .get_output()
+        .stderr
+        .clone();
+    let err = String::from_utf8(out).unwrap();
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(
+        err.contains("batched training does not support an entropy bonus"),
+        "{err}"
+    );
+}
+
+/// Ctrl-C during a batched run: every run of the batch stops after its current episode
+/// with a checkpoint, and `pgrl resume` (batched again) continues each one exactly.
+#[test]
+fn batched_resume_after_sigint_is_exact() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut c = common::tiny_config("actor-critic");
+    c["episodes"] = 400.into();
+    c["runs"] = 3.into();
+    c["checkpoint_every"] = 1000.into();
+    c["batched"] = true.into();
+    let cfg = write_config(tmp.path(), "c.json", &c);
+    let (straight, split) = (tmp.path().join("straight"), tmp.path().join("split"));
+    common::train_ok(&cfg, &straight, &["--jobs", "1"]);
+    let mut child = std::process::Command::new(assert_cmd::cargo::cargo_bin("pgrl"))
+        .args(["train", "-q", "--jobs", "1", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&split)
+        .spawn()
+        .unwrap();
+    let status = common::interrupt(&mut child, std::time::Duration::from_millis(700));
+    assert_eq!(status.code(), Some(130));
+    let done: Vec<usize> = (0..3)
+        .map(|k| common::returns_of(&split.join(format!("run-{k}"))).len())
+        .collect();
+    assert!(
+        done.iter().all(|&d| d > 0 && d < 400),
+        "stopped mid-run: {done:?}"
+    );
+    pgrl()
+        .args(["resume", "-q", "--jobs", "1"])
+        .arg(&split)
+        .assert()
+        .success();
+    assert_eq!(returns(&straight, 3), returns(&split, 3));
+    for k in 0..3 {
+        assert_eq!(bits(&straight, k), bits(&split, k), "run {k}");
+    }
+}
