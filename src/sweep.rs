@@ -309,8 +309,11 @@ pub struct SweepOutcome {
     pub stopped: bool,
 }
 
-/// Trains the points of `shard` one after the other (each point's runs in parallel),
-/// skipping finished ones and continuing unfinished ones from their checkpoints.
+/// Trains the points of `shard` together — runs of points that share network shapes share
+/// batched programs ([`train::run_experiments_batched`]; each run's results are those of its
+/// point trained alone) — skipping finished points and continuing unfinished ones from their
+/// checkpoints. Since the points train at the same time, each is charged the wall time of
+/// the whole session.
 pub fn run(
     dir: &Path,
     sweep: &Sweep,
@@ -318,35 +321,27 @@ pub fn run(
     options: &TrainOptions,
     mut on_point: impl FnMut(&Point, &ExperimentOutcome),
 ) -> Result<SweepOutcome> {
-    let mut trained = Vec::new();
-    for point in sweep.shard_points(shard) {
-        if train::STOP.load(std::sync::atomic::Ordering::SeqCst) {
-            return Ok(SweepOutcome {
-                trained,
-                stopped: true,
-            });
-        }
+    let points = sweep.shard_points(shard);
+    let mut experiments = Vec::with_capacity(points.len());
+    for point in &points {
         let pdir = dir.join(&point.name);
         ensure_experiment(&pdir, &point.config)?;
-        let start = Instant::now();
-        let outcome = train::run_experiment(&pdir, &point.config, options)?;
+        experiments.push((point.config.clone(), pdir));
+    }
+    let start = Instant::now();
+    let outcomes = train::run_experiments_batched(&experiments, options)?;
+    let elapsed = start.elapsed().as_secs_f64();
+    let mut trained = Vec::with_capacity(points.len());
+    let mut stopped = false;
+    for ((point, (_, pdir)), outcome) in points.iter().zip(&experiments).zip(outcomes) {
         if !outcome.all_already_done() {
-            add_wall_time(&pdir, start.elapsed().as_secs_f64())?;
+            add_wall_time(pdir, elapsed)?;
         }
         on_point(point, &outcome);
-        let stopped = outcome.stopped();
+        stopped |= outcome.stopped();
         trained.push((point.name.clone(), outcome));
-        if stopped {
-            return Ok(SweepOutcome {
-                trained,
-                stopped: true,
-            });
-        }
     }
-    Ok(SweepOutcome {
-        trained,
-        stopped: false,
-    })
+    Ok(SweepOutcome { trained, stopped })
 }
 
 #[derive(Debug, Default, Serialize, Deserialize)]
@@ -479,7 +474,7 @@ impl SweepReport {
             out.push_str(&format!("{}\n\n", self.description));
         }
         out.push_str(
-            "Final = mean over runs of each run's mean return over its last 100 episodes (± population std over runs); AUC = mean over all episodes of the mean learning curve.\n\n",
+            "Final = mean over runs of each run's mean return over its last 100 episodes (± population std over runs); AUC = mean over all episodes of the mean learning curve; wall = the sweep sessions that trained the point (points train together and share it).\n\n",
         );
         out.push_str("| rank | point | settings | final mean ± std | AUC | wall s | status |\n");
         out.push_str("|---:|---|---|---:|---:|---:|---|\n");

@@ -185,9 +185,13 @@ fn interrupted_sweep_resumes_exactly() {
     };
     assert_eq!(status.code(), Some(130));
     let names = point_names(&split);
+    let done: Vec<usize> = names
+        .iter()
+        .map(|n| returns_of(&split.join(n).join("run-0")).len())
+        .collect();
     assert!(
-        !split.join(&names[1]).join("summary.json").exists(),
-        "stopped before the last point finished"
+        done.iter().any(|&d| d < 300),
+        "stopped before every point finished: {done:?}"
     );
     // `pgrl resume DIR` continues a sweep directory.
     pgrl().args(["resume", "-q"]).arg(&split).assert().success();
