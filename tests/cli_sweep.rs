@@ -7,7 +7,7 @@ mod common;
 use common::{pgrl, read_json, returns_of, snapshot, tiny_config, write_config};
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// A base config and a sweep file over it in `dir`; the grid is a union with one repeated
 /// point (so 2×2 + 2 − 1 = 5 points).
@@ -167,22 +167,7 @@ fn interrupted_sweep_resumes_exactly() {
         .arg(&split)
         .spawn()
         .unwrap();
-    std::thread::sleep(Duration::from_millis(700));
-    assert!(
-        std::process::Command::new("kill")
-            .args(["-INT", &child.id().to_string()])
-            .status()
-            .unwrap()
-            .success()
-    );
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let status = loop {
-        if let Some(s) = child.try_wait().unwrap() {
-            break s;
-        }
-        assert!(Instant::now() < deadline, "pgrl did not stop after SIGINT");
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let status = common::interrupt(&mut child, Duration::from_millis(700));
     assert_eq!(status.code(), Some(130));
     let names = point_names(&split);
     let done: Vec<usize> = names
