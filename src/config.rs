@@ -114,6 +114,28 @@ pub struct OptimizerConfig {
     /// Adam's ε, PyTorch-compatible default 1e-8 (ignored by SGD).
     #[serde(default = "default_epsilon")]
     pub epsilon: f64,
+    /// Anneal the learning rate linearly from `lr` to `lr_end` over this many episodes
+    /// (CleanRL's `anneal_lr`, per episode): big steps while learning, small ones once the
+    /// policy is good, so that late noisy updates cannot undo it; unset = constant.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lr_decay_episodes: Option<usize>,
+    /// The learning rate reached after `lr_decay_episodes` (default 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lr_end: Option<f64>,
+}
+
+impl OptimizerConfig {
+    /// The learning rate of the episode that follows `episodes_done` episodes.
+    pub fn lr_at(&self, episodes_done: usize) -> f64 {
+        match self.lr_decay_episodes {
+            Some(n) => {
+                let end = self.lr_end.unwrap_or(0.0);
+                let progress = (episodes_done as f64 / n as f64).min(1.0);
+                self.lr * (1.0 - progress) + end * progress
+            }
+            None => self.lr,
+        }
+    }
 }
 
 /// The textbook factors the reference study dropped (both off by default).
@@ -280,6 +302,16 @@ impl Config {
             if !(opt.epsilon.is_finite() && opt.epsilon > 0.0) {
                 bail!("{name}.epsilon: {} must be finite and > 0", opt.epsilon);
             }
+            if opt.lr_decay_episodes == Some(0) {
+                bail!("{name}.lr_decay_episodes: must be at least 1");
+            }
+            match (opt.lr_end, opt.lr_decay_episodes) {
+                (Some(end), _) if !(end.is_finite() && end >= 0.0) => {
+                    bail!("{name}.lr_end: {end} must be finite and >= 0")
+                }
+                (Some(_), None) => bail!("{name}.lr_end: needs {name}.lr_decay_episodes"),
+                _ => {}
+            }
         }
         Ok(())
     }
@@ -346,6 +378,42 @@ mod tests {
             .with_overrides(&["entropy_decay_episodes=0".into()])
             .unwrap_err();
         assert!(format!("{err:#}").contains("entropy_decay_episodes"));
+    }
+
+    #[test]
+    fn learning_rates_anneal_linearly_to_their_end() {
+        let c = Config::from_json_str(MINIMAL).unwrap();
+        assert_eq!(
+            c.actor_optimizer.lr_at(10_000),
+            1e-3,
+            "constant without a decay"
+        );
+        let c = c
+            .with_overrides(&[
+                "actor_optimizer.lr_decay_episodes=100".into(),
+                "critic_optimizer.lr_decay_episodes=10".into(),
+                "critic_optimizer.lr_end=1e-3".into(),
+            ])
+            .unwrap();
+        let (a, v) = (&c.actor_optimizer, &c.critic_optimizer);
+        assert_eq!(a.lr_at(0), 1e-3);
+        assert!((a.lr_at(25) - 0.75e-3).abs() < 1e-15);
+        assert_eq!(a.lr_at(100), 0.0, "to 0 by default");
+        assert_eq!(a.lr_at(500), 0.0);
+        assert!((v.lr_at(5) - 5.5e-3).abs() < 1e-15);
+        assert_eq!(v.lr_at(10), 1e-3);
+        for (bad, what) in [
+            ("actor_optimizer.lr_decay_episodes=0", "lr_decay_episodes"),
+            ("actor_optimizer.lr_end=-1", "lr_end"),
+        ] {
+            let err = c.with_overrides(&[bad.into()]).unwrap_err();
+            assert!(format!("{err:#}").contains(what), "{err:#}");
+        }
+        let err = Config::from_json_str(MINIMAL)
+            .unwrap()
+            .with_overrides(&["actor_optimizer.lr_end=1e-4".into()])
+            .unwrap_err();
+        assert!(format!("{err:#}").contains("needs actor_optimizer.lr_decay_episodes"));
     }
 
     #[test]

@@ -27,3 +27,4 @@ pub mod solve;
 pub mod sweep;
 pub mod train;
 pub mod util;
+pub mod worker;

@@ -1,28 +1,126 @@
 //! Progress of runs: an indicatif bar per run on a terminal; when stderr is not a terminal
-//! (CI logs, `nohup`), a plain line per run every few seconds instead.
+//! (CI logs, `nohup`), a plain line per run every few seconds instead. In a worker process
+//! (`worker.rs`) the board forwards [`ProgressEvent`]s to the parent, which draws them.
 
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
 use std::io::IsTerminal;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 /// How often a plain progress line is printed when stderr is not a terminal.
 const PLAIN_INTERVAL: Duration = Duration::from_secs(10);
 
+/// How often a worker process forwards a run's progress.
+const FORWARD_INTERVAL: Duration = Duration::from_millis(200);
+
+/// What a worker process's board tells the parent's board.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub enum ProgressEvent {
+    Open {
+        id: usize,
+        label: String,
+        done: usize,
+        total: usize,
+    },
+    Update {
+        id: usize,
+        done: usize,
+        last100: f64,
+        steps_per_second: f64,
+    },
+    Finish {
+        id: usize,
+    },
+    Line(String),
+}
+
+/// Where a forwarding board sends its events.
+pub type ProgressSink = Arc<dyn Fn(ProgressEvent) + Send + Sync>;
+
 /// Shared by the runs of one experiment.
 pub struct ProgressBoard {
     multi: Option<MultiProgress>,
     quiet: bool,
+    /// Set in a worker process: events go to the parent instead of the terminal.
+    forward: Option<ProgressSink>,
+    next_id: AtomicUsize,
 }
 
 impl ProgressBoard {
     pub fn new(quiet: bool) -> Self {
         let multi = (!quiet && std::io::stderr().is_terminal())
             .then(|| MultiProgress::with_draw_target(ProgressDrawTarget::stderr_with_hz(8)));
-        Self { multi, quiet }
+        Self {
+            multi,
+            quiet,
+            forward: None,
+            next_id: AtomicUsize::new(0),
+        }
+    }
+
+    /// A board that sends every event to `sink` (a worker process's; see `worker.rs`).
+    pub fn forwarding(sink: ProgressSink) -> Self {
+        Self {
+            multi: None,
+            quiet: false,
+            forward: Some(sink),
+            next_id: AtomicUsize::new(0),
+        }
+    }
+
+    /// Draws an event forwarded by a worker; `bars` holds that worker's open runs.
+    pub fn replay(&self, event: ProgressEvent, bars: &mut HashMap<usize, RunProgress>) {
+        match event {
+            ProgressEvent::Open {
+                id,
+                label,
+                done,
+                total,
+            } => {
+                bars.insert(id, self.run(label, done, total));
+            }
+            ProgressEvent::Update {
+                id,
+                done,
+                last100,
+                steps_per_second,
+            } => {
+                if let Some(bar) = bars.get_mut(&id) {
+                    bar.update(done, last100, steps_per_second);
+                }
+            }
+            ProgressEvent::Finish { id } => {
+                if let Some(bar) = bars.remove(&id) {
+                    bar.finish();
+                }
+            }
+            ProgressEvent::Line(line) => self.println(&line),
+        }
     }
 
     /// A progress handle for one run that has `done` of `total` episodes.
     pub fn run(&self, label: String, done: usize, total: usize) -> RunProgress {
+        if let Some(sink) = &self.forward {
+            let id = self.next_id.fetch_add(1, Ordering::SeqCst);
+            sink(ProgressEvent::Open {
+                id,
+                label: label.clone(),
+                done,
+                total,
+            });
+            return RunProgress {
+                bar: None,
+                plain: false,
+                label,
+                total,
+                last_line: Instant::now(),
+                forward: Some((id, sink.clone())),
+                unsent: None,
+            };
+        }
         let bar = self.multi.as_ref().map(|m| {
             let bar = m.add(ProgressBar::new(total as u64));
             bar.set_style(
@@ -42,16 +140,19 @@ impl ProgressBoard {
             label,
             total,
             last_line: Instant::now(),
+            forward: None,
+            unsent: None,
         }
     }
 
     /// Prints a line above the bars (or plainly).
     pub fn println(&self, line: &str) {
-        match &self.multi {
-            Some(m) => {
+        match (&self.forward, &self.multi) {
+            (Some(sink), _) => sink(ProgressEvent::Line(line.to_string())),
+            (None, Some(m)) => {
                 let _ = m.println(line);
             }
-            None => eprintln!("{line}"),
+            (None, None) => eprintln!("{line}"),
         }
     }
 }
@@ -63,11 +164,30 @@ pub struct RunProgress {
     label: String,
     total: usize,
     last_line: Instant,
+    /// In a worker process: the run's id and where its events go.
+    forward: Option<(usize, ProgressSink)>,
+    /// In a worker process: the last update not yet forwarded (sent by `finish`).
+    unsent: Option<(usize, f64, f64)>,
 }
 
 impl RunProgress {
     /// Reports `done` episodes, the mean of the last 100 returns and the env-step rate.
     pub fn update(&mut self, done: usize, last100: f64, steps_per_second: f64) {
+        if let Some((id, sink)) = &self.forward {
+            if self.last_line.elapsed() >= FORWARD_INTERVAL || done == self.total {
+                self.last_line = Instant::now();
+                self.unsent = None;
+                sink(ProgressEvent::Update {
+                    id: *id,
+                    done,
+                    last100,
+                    steps_per_second,
+                });
+            } else {
+                self.unsent = Some((done, last100, steps_per_second));
+            }
+            return;
+        }
         let msg = format!(
             "last-100 mean {last100:>8.2}  {:>7.0} steps/s",
             steps_per_second
@@ -82,6 +202,17 @@ impl RunProgress {
     }
 
     pub fn finish(&self) {
+        if let Some((id, sink)) = &self.forward {
+            if let Some((done, last100, steps_per_second)) = self.unsent {
+                sink(ProgressEvent::Update {
+                    id: *id,
+                    done,
+                    last100,
+                    steps_per_second,
+                });
+            }
+            sink(ProgressEvent::Finish { id: *id });
+        }
         if let Some(bar) = &self.bar {
             bar.finish();
         }

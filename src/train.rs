@@ -4,7 +4,7 @@
 //! metrics depend only on its config and its seed — checkpointing as it goes; then writes
 //! `summary.json`.
 
-use crate::algo::{Agent, EpisodeResult};
+use crate::algo::{Agent, AgentSettings, EpisodeResult};
 use crate::checkpoint::{self, CHECKPOINT_FILE, RunState};
 use crate::config::{Algorithm, Config};
 use crate::env::{self, Env};
@@ -13,6 +13,7 @@ use crate::progress::{ProgressBoard, RunProgress};
 use crate::rng::RunRngs;
 use crate::util::{tail_mean, write_json_atomic};
 use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -36,6 +37,21 @@ pub struct TrainOptions {
     pub target_episodes: Option<usize>,
     /// Train only this run (the others are left as they are).
     pub only_run: Option<usize>,
+    /// Run parallel jobs as child processes of this `pgrl` binary (`worker.rs`: Burn's
+    /// autodiff serialises threads of one process); `None`: as threads of this process.
+    pub worker_exe: Option<PathBuf>,
+}
+
+impl TrainOptions {
+    /// The options of a `pgrl` subcommand: jobs as worker processes of the running binary.
+    pub fn for_cli(jobs: Option<usize>, quiet: bool) -> Self {
+        Self {
+            jobs: jobs.unwrap_or_else(default_jobs),
+            quiet,
+            worker_exe: std::env::current_exe().ok(),
+            ..Self::default()
+        }
+    }
 }
 
 impl Default for TrainOptions {
@@ -45,6 +61,7 @@ impl Default for TrainOptions {
             quiet: true,
             target_episodes: None,
             only_run: None,
+            worker_exe: None,
         }
     }
 }
@@ -55,7 +72,7 @@ pub fn default_jobs() -> usize {
 }
 
 /// What became of one run.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub enum RunOutcome {
     /// Reached the target.
     Finished(RunMetrics),
@@ -201,6 +218,12 @@ pub fn run_experiments_batched(
             .map(|(c, _)| vec![None; c.runs])
             .collect(),
     );
+    // One process trains one task at a time without contention; several at once only
+    // scale in separate processes (`worker.rs`).
+    let processes = options
+        .worker_exe
+        .as_ref()
+        .filter(|_| jobs > 1 && tasks.len() > 1);
     std::thread::scope(|scope| {
         for _ in 0..jobs.min(tasks.len()) {
             scope.spawn(|| {
@@ -211,7 +234,20 @@ pub fn run_experiments_batched(
                         board: &board,
                         labelled,
                     };
-                    for (m, outcome) in trainer.train(task) {
+                    let trained = match processes {
+                        Some(exe) => crate::worker::train_in_process(
+                            exe,
+                            &WorkerJob {
+                                experiments: experiments.to_vec(),
+                                target_episodes: options.target_episodes,
+                                labelled,
+                                task: task.clone(),
+                            },
+                            &board,
+                        ),
+                        None => trainer.train(task),
+                    };
+                    for (m, outcome) in trained {
                         if let RunOutcome::Failed { message, .. } = &outcome
                             && !options.quiet
                         {
@@ -231,17 +267,56 @@ pub fn run_experiments_batched(
 }
 
 /// Run `run` of experiment `exp`.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Member {
-    exp: usize,
-    run: usize,
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Member {
+    pub exp: usize,
+    pub run: usize,
 }
 
-/// What one worker thread trains at a time.
-#[derive(Debug)]
-enum Task {
+/// What one worker trains at a time.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub enum Task {
     Alone(Member),
     Batch(Vec<Member>),
+}
+
+impl Task {
+    pub fn members(&self) -> Vec<Member> {
+        match self {
+            Task::Alone(m) => vec![*m],
+            Task::Batch(members) => members.clone(),
+        }
+    }
+}
+
+/// One task for a worker process: what it trains and how.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct WorkerJob {
+    pub experiments: Vec<(Config, PathBuf)>,
+    pub target_episodes: Option<usize>,
+    /// Progress labels name the experiment.
+    pub labelled: bool,
+    pub task: Task,
+}
+
+impl WorkerJob {
+    /// Trains the job's task in this process, reporting progress on `board`.
+    pub fn train(&self, board: &ProgressBoard) -> Vec<(Member, RunOutcome)> {
+        let options = TrainOptions {
+            jobs: 1,
+            quiet: false,
+            target_episodes: self.target_episodes,
+            only_run: None,
+            worker_exe: None,
+        };
+        Trainer {
+            experiments: &self.experiments,
+            options: &options,
+            board,
+            labelled: self.labelled,
+        }
+        .train(&self.task)
+    }
 }
 
 /// Groups the runs into tasks: the batchable runs of each shape into `jobs` batches (as
@@ -311,7 +386,14 @@ impl BatchKey {
         }
         for opt in ["actor_optimizer", "critic_optimizer"] {
             if let Some(o) = obj.get_mut(opt).and_then(|o| o.as_object_mut()) {
-                for field in ["lr", "beta1", "beta2", "epsilon"] {
+                for field in [
+                    "lr",
+                    "beta1",
+                    "beta2",
+                    "epsilon",
+                    "lr_decay_episodes",
+                    "lr_end",
+                ] {
                     o.remove(field);
                 }
             }
@@ -395,7 +477,7 @@ impl Trainer<'_> {
             Opened::Train(t) => t,
         };
         while tracker.wants_episode() {
-            agent.settings.entropy_coef = config.entropy_coef_at(tracker.state.episodes_done);
+            agent.settings = AgentSettings::for_episode(config, tracker.state.episodes_done);
             let episode = agent
                 .train_episode(env.as_mut(), &mut tracker.state.rngs)
                 .map_err(|e| tracker.diverged(e))?;
@@ -416,6 +498,7 @@ impl Trainer<'_> {
                     agents.push(agent);
                     slots.push(Slot {
                         member: m,
+                        config: self.config(m).clone(),
                         tracker,
                         env,
                         failed: None,
@@ -456,6 +539,8 @@ impl Trainer<'_> {
 /// A run of a batch, as the batched algorithms see it.
 struct Slot {
     member: Member,
+    /// The run's config (for its learning-rate schedules).
+    config: Config,
     tracker: Box<RunTracker>,
     env: Box<dyn Env>,
     /// Why the run wants no more episodes before its target.
@@ -471,6 +556,13 @@ impl crate::batched::BatchRun for Slot {
 
     fn wants_episode(&self) -> bool {
         self.failed.is_none() && self.outcome.is_none() && self.tracker.wants_episode()
+    }
+
+    fn next_episode_settings(&self) -> Option<AgentSettings> {
+        Some(AgentSettings::for_episode(
+            &self.config,
+            self.tracker.state.episodes_done,
+        ))
     }
 
     fn episode_done(

@@ -79,6 +79,37 @@ fn batched_runs_are_bit_identical_to_runs_alone() {
     }
 }
 
+/// Learning-rate annealing follows each run's own episode count in both modes: batched
+/// equals alone bit for bit, and once the rates reach 0 the weights stop moving.
+#[test]
+fn learning_rate_schedules_apply_in_both_modes() {
+    let tmp = tempfile::tempdir().unwrap();
+    for algorithm in ["actor-critic", "reinforce"] {
+        let c = config("cat-monsters", algorithm, "ndarray", 16, 6)
+            .with_overrides(&[
+                "actor_optimizer.lr_decay_episodes=3".into(),
+                "critic_optimizer.lr_decay_episodes=3".into(),
+            ])
+            .unwrap();
+        let (a, b) = (tmp.path().join("batched"), tmp.path().join("alone"));
+        assert_eq!(train(&a, &c, true), train(&b, &c, false), "{algorithm}");
+        let short = Config {
+            episodes: 3,
+            ..c.clone()
+        };
+        let s = tmp.path().join("short");
+        train(&s, &short, false);
+        for k in 0..c.runs {
+            assert_eq!(bits(&a, k), bits(&b, k), "{algorithm} run {k}: weights");
+            assert_eq!(
+                bits(&a, k),
+                bits(&s, k),
+                "{algorithm} run {k}: lr 0 after 3"
+            );
+        }
+    }
+}
+
 /// On flex, a batched REINFORCE update pads the episodes and flex's matmul rounds some
 /// rows differently for another row count: the runs agree to rounding, not bit for bit.
 #[test]

@@ -3,7 +3,7 @@
 
 mod common;
 use common::*;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 #[test]
 fn train_writes_the_documented_files() {
@@ -128,56 +128,56 @@ fn resume_is_exact_actor_critic() {
 
 #[test]
 fn resume_after_sigint_is_exact() {
+    // 3 runs on 2 jobs: two worker processes, which only hear of the signal from the
+    // parent (it is sent to the parent alone).
     let tmp = tempfile::tempdir().unwrap();
     let mut c = tiny_config("actor-critic");
     c["episodes"] = 400.into();
-    c["runs"] = 1.into();
+    c["runs"] = 3.into();
     c["checkpoint_every"] = 1000.into();
     let cfg = write_config(tmp.path(), "c.json", &c);
     let straight = tmp.path().join("straight");
     let split = tmp.path().join("split");
-    train_ok(&cfg, &straight, &[]);
+    train_ok(&cfg, &straight, &["--jobs", "1"]);
 
     let bin = assert_cmd::cargo::cargo_bin("pgrl");
     let mut child = std::process::Command::new(bin)
-        .args(["train", "-q", "--config"])
+        .args(["train", "-q", "--jobs", "2", "--config"])
         .arg(&cfg)
         .arg("--out")
         .arg(&split)
         .spawn()
         .unwrap();
-    std::thread::sleep(Duration::from_millis(700));
-    assert!(
-        std::process::Command::new("kill")
-            .args(["-INT", &child.id().to_string()])
-            .status()
-            .unwrap()
-            .success()
-    );
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let status = loop {
-        if let Some(s) = child.try_wait().unwrap() {
-            break s;
-        }
-        assert!(Instant::now() < deadline, "pgrl did not stop after SIGINT");
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let status = common::interrupt(&mut child, Duration::from_millis(1000));
     assert_eq!(
         status.code(),
         Some(130),
         "interrupted training exits with 130"
     );
-    let done = returns_of(&split.join("run-0")).len();
-    assert!(
-        done > 0 && done < 400,
-        "stopped mid-run, after {done} episodes"
-    );
-    pgrl().args(["resume", "-q"]).arg(&split).assert().success();
-    assert_eq!(
-        returns_of(&straight.join("run-0")),
-        returns_of(&split.join("run-0"))
-    );
-    assert_eq!(saved_weights(&straight, 0), saved_weights(&split, 0));
+    for k in 0..3 {
+        let done = returns_of(&split.join(format!("run-{k}"))).len();
+        assert!(
+            done > 0 && done < 400,
+            "run {k} stopped mid-run, after {done} episodes"
+        );
+    }
+    pgrl()
+        .args(["resume", "-q", "--jobs", "2"])
+        .arg(&split)
+        .assert()
+        .success();
+    for k in 0..3 {
+        assert_eq!(
+            returns_of(&straight.join(format!("run-{k}"))),
+            returns_of(&split.join(format!("run-{k}"))),
+            "run {k}"
+        );
+        assert_eq!(
+            saved_weights(&straight, k),
+            saved_weights(&split, k),
+            "run {k}"
+        );
+    }
 }
 
 #[test]

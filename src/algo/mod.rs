@@ -38,6 +38,21 @@ pub struct AgentSettings {
     pub entropy_coef: f64,
 }
 
+impl AgentSettings {
+    /// The settings of the episode that follows `episodes_done` episodes (learning rates
+    /// and entropy bonus follow their schedules).
+    pub fn for_episode(config: &Config, episodes_done: usize) -> Self {
+        Self {
+            algorithm: config.algorithm,
+            gamma: config.gamma,
+            actor_lr: config.actor_optimizer.lr_at(episodes_done),
+            critic_lr: config.critic_optimizer.lr_at(episodes_done),
+            textbook: config.textbook,
+            entropy_coef: config.entropy_coef_at(episodes_done),
+        }
+    }
+}
+
 /// The learner: policy π(a|s,θ) and value v̂(s,w), each with its own optimiser.
 pub struct Agent {
     pub policy: PolicyNet,
@@ -78,14 +93,7 @@ impl Agent {
             value,
             actor_opt: NetOptimizer::new(vec![optimizer_rule(&config.actor_optimizer)]),
             critic_opt: NetOptimizer::new(vec![optimizer_rule(&config.critic_optimizer)]),
-            settings: AgentSettings {
-                algorithm: config.algorithm,
-                gamma: config.gamma,
-                actor_lr: config.actor_optimizer.lr,
-                critic_lr: config.critic_optimizer.lr,
-                textbook: config.textbook,
-                entropy_coef: config.entropy_coef,
-            },
+            settings: AgentSettings::for_episode(config, 0),
             device,
             obs_dim,
             num_actions,

@@ -36,6 +36,9 @@ pub fn train(batch: &mut Batch, runs: &mut [impl BatchRun]) -> Result<()> {
         for (k, &r) in positions.iter().enumerate() {
             let run = &mut runs[r];
             if playing[k].is_none() && run.wants_episode() {
+                if let Some(settings) = run.next_episode_settings() {
+                    batch.settings[k] = settings;
+                }
                 let (env, rngs) = run.env_rngs();
                 let obs = env.reset(&mut rngs.env);
                 playing[k] = Some(Playing {

@@ -54,6 +54,11 @@ pub trait BatchRun {
     fn env_rngs(&mut self) -> (&mut dyn Env, &mut RunRngs);
     /// Whether the run should play another episode (else it leaves the batch).
     fn wants_episode(&self) -> bool;
+    /// The run's settings for the episode it starts next, where they follow a schedule
+    /// (learning-rate annealing); `None` keeps them as they are.
+    fn next_episode_settings(&self) -> Option<AgentSettings> {
+        None
+    }
     /// Records a finished episode; run `index` of `batch` holds its networks (to
     /// checkpoint; a run that cannot save leaves the batch).
     fn episode_done(&mut self, episode: EpisodeResult, batch: &Batch, index: usize);

@@ -33,9 +33,13 @@ pub fn train(batch: &mut Batch, runs: &mut [impl BatchRun]) -> Result<()> {
     loop {
         let mut playing: Vec<Option<Playing>> = positions
             .iter()
-            .map(|&r| {
+            .enumerate()
+            .map(|(k, &r)| {
                 let run = &mut runs[r];
                 run.wants_episode().then(|| {
+                    if let Some(settings) = run.next_episode_settings() {
+                        batch.settings[k] = settings;
+                    }
                     let (env, rngs) = run.env_rngs();
                     Playing {
                         obs: env.reset(&mut rngs.env),

@@ -36,6 +36,10 @@ struct EvalReport {
     mean_length: f64,
     #[serde(skip_serializing_if = "Option::is_none")]
     optimal_cells_agreeing: Option<Vec<usize>>,
+    /// Cat-vs-Monsters, per run: the cells the optimal policy reaches from the start where
+    /// the greedy action is not optimal (ties allowed) — the report's "cells off".
+    #[serde(skip_serializing_if = "Option::is_none")]
+    reachable_cells_off: Option<Vec<Vec<(usize, usize)>>>,
 }
 
 pub fn run(args: EvalArgs) -> Result<i32> {
@@ -75,12 +79,23 @@ pub fn run(args: EvalArgs) -> Result<i32> {
             })
             .collect::<Vec<_>>()
     });
+    let cells_off = solution.as_ref().map(|sol| {
+        results
+            .iter()
+            .map(|r| {
+                r.grid_policy
+                    .as_ref()
+                    .map_or_else(|| sol.reachable_cells(), |p| sol.mismatched_cells(p))
+            })
+            .collect::<Vec<_>>()
+    });
     let report = EvalReport {
         runs: results,
         mean_return,
         std_of_run_means,
         mean_length,
         optimal_cells_agreeing: agreeing,
+        reachable_cells_off: cells_off,
     };
     if run_dirs.len() > 1 {
         write_json_atomic(&exp_dir.join("eval.json"), &report)?;
@@ -121,14 +136,30 @@ pub fn run(args: EvalArgs) -> Result<i32> {
         std_of_run_means,
         mean_length
     );
-    if let (Some(sol), Some(agree)) = (&solution, &report.optimal_cells_agreeing) {
+    if let (Some(sol), Some(agree), Some(off)) = (
+        &solution,
+        &report.optimal_cells_agreeing,
+        &report.reachable_cells_off,
+    ) {
         let optimal = GridSolution::policy_grid(&sol.policy);
         let cells = sol.policy.iter().filter(|p| p.is_some()).count();
-        for (r, n) in report.runs.iter().zip(agree) {
+        let reachable = sol.reachable_cells().len();
+        for ((r, n), off) in report.runs.iter().zip(agree).zip(off) {
             let learned = GridSolution::policy_grid(r.grid_policy.as_deref().unwrap_or(&[]));
+            let listed: Vec<String> = off
+                .iter()
+                .map(|(row, col)| format!("({row},{col})"))
+                .collect();
             println!(
-                "\nrun {}: greedy policy vs optimal ({n}/{cells} cells agree)",
-                r.run
+                "\nrun {}: greedy policy vs optimal ({n}/{cells} cells agree; optimal in {}/{reachable} \
+                 cells the optimal policy reaches{})",
+                r.run,
+                reachable - off.len(),
+                if off.is_empty() {
+                    String::new()
+                } else {
+                    format!(", not in {}", listed.join(" "))
+                }
             );
             println!("{:<12}   optimal", "learned");
             for (a, b) in learned.iter().zip(&optimal) {

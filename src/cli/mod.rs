@@ -41,6 +41,9 @@ pub enum Command {
     Sweep(sweep::SweepArgs),
     /// Train the reference study's six configs (and the tuned ones) and write REPORT.md.
     Reproduce(reproduce::ReproduceArgs),
+    /// A parallel job's worker process (started by the other subcommands; `worker.rs`).
+    #[command(hide = true)]
+    Worker,
 }
 
 /// Runs a parsed command; `Ok(code)` is the exit status.
@@ -54,6 +57,7 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
         Command::Sweep(args) => sweep::run(args),
         Command::Reproduce(args) => reproduce::run(args),
         Command::Plot(args) => plot::run(args),
+        Command::Worker => crate::worker::serve(),
     }
 }
 
@@ -63,14 +67,19 @@ pub const EXIT_INTERRUPTED: i32 = 130;
 /// Installs the Ctrl-C / SIGTERM handler: the first signal asks the runs to stop after
 /// their current episode; a second one exits at once (the last checkpoint stays valid,
 /// since checkpoints are written atomically).
-pub fn install_signal_handler() {
-    let _ = ctrlc::set_handler(|| {
+/// `verbose`: say so on stderr (a worker process leaves that to its parent).
+pub fn install_signal_handler(verbose: bool) {
+    let _ = ctrlc::set_handler(move || {
         if crate::train::STOP.swap(true, std::sync::atomic::Ordering::SeqCst) {
-            eprintln!("pgrl: second interrupt, exiting now");
+            if verbose {
+                eprintln!("pgrl: second interrupt, exiting now");
+            }
             std::process::exit(EXIT_INTERRUPTED);
         }
-        eprintln!(
-            "pgrl: interrupt: finishing the current episodes and writing checkpoints (interrupt again to exit now)"
-        );
+        if verbose {
+            eprintln!(
+                "pgrl: interrupt: finishing the current episodes and writing checkpoints (interrupt again to exit now)"
+            );
+        }
     });
 }

@@ -2,7 +2,7 @@
 
 use crate::device::DeviceKind;
 use crate::report::{ReproduceOptions, Variant, reproduce};
-use crate::train::{TrainOptions, default_jobs};
+use crate::train::TrainOptions;
 use anyhow::{Result, bail};
 use clap::Args;
 use std::path::PathBuf;
@@ -91,12 +91,7 @@ pub fn run(args: ReproduceArgs) -> Result<i32> {
         out: args.out,
         variants,
         overrides,
-        train: TrainOptions {
-            jobs: args.jobs.unwrap_or_else(default_jobs),
-            quiet: args.quiet,
-            target_episodes: None,
-            only_run: None,
-        },
+        train: TrainOptions::for_cli(args.jobs, args.quiet),
         smooth: args.smooth.unwrap_or((episodes_hint / 50).max(1)),
         report_only: args.report_only,
         eval_episodes: args.eval_episodes.unwrap_or(if args.quick {
@@ -105,7 +100,7 @@ pub fn run(args: ReproduceArgs) -> Result<i32> {
             crate::report::EVAL_EPISODES
         }),
     };
-    super::install_signal_handler();
+    super::install_signal_handler(true);
     let report = reproduce(&options)?;
     print!("{}", report.markdown(&options));
     println!(

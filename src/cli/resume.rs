@@ -1,8 +1,6 @@
 //! `pgrl resume`: continue an experiment's (or one run's) unfinished runs exactly.
 
-use crate::train::{
-    CONFIG_FILE, TrainOptions, default_jobs, load_experiment_config, run_experiment,
-};
+use crate::train::{CONFIG_FILE, TrainOptions, load_experiment_config, run_experiment};
 use anyhow::{Result, bail};
 use clap::Args;
 use std::path::PathBuf;
@@ -55,12 +53,11 @@ pub fn run(args: ResumeArgs) -> Result<i32> {
     {
         bail!("{} has runs 0..{}, not run {k}", dir.display(), config.runs);
     }
-    super::install_signal_handler();
+    super::install_signal_handler(true);
     let options = TrainOptions {
-        jobs: args.jobs.unwrap_or_else(default_jobs),
-        quiet: args.quiet,
         target_episodes: args.episodes,
         only_run,
+        ..TrainOptions::for_cli(args.jobs, args.quiet)
     };
     let start = std::time::Instant::now();
     let outcome = run_experiment(&dir, &config, &options)?;

@@ -2,7 +2,7 @@
 //! of it, or merge the shards' results into one ranked table.
 
 use crate::sweep::{self, Shard, Sweep};
-use crate::train::{TrainOptions, default_jobs};
+use crate::train::TrainOptions;
 use anyhow::{Result, bail};
 use clap::Args;
 use std::path::{Path, PathBuf};
@@ -79,14 +79,9 @@ pub fn run(args: SweepArgs) -> Result<i32> {
         return write_report(&dir, &sweep, None);
     }
     sweep::prepare(&dir, &sweep)?;
-    super::install_signal_handler();
+    super::install_signal_handler(true);
     let shard = args.shard.unwrap_or(Shard::ALL);
-    let options = TrainOptions {
-        jobs: args.jobs.unwrap_or_else(default_jobs),
-        quiet: args.quiet,
-        target_episodes: None,
-        only_run: None,
-    };
+    let options = TrainOptions::for_cli(args.jobs, args.quiet);
     let mine = sweep.shard_points(shard).len();
     if !args.quiet {
         eprintln!(

@@ -2,9 +2,7 @@
 
 use crate::config::Config;
 use crate::device::DeviceKind;
-use crate::train::{
-    ExperimentOutcome, TrainOptions, create_experiment, default_jobs, run_experiment,
-};
+use crate::train::{ExperimentOutcome, TrainOptions, create_experiment, run_experiment};
 use anyhow::Result;
 use clap::Args;
 use std::path::{Path, PathBuf};
@@ -78,13 +76,8 @@ pub fn run(args: TrainArgs) -> Result<i32> {
         .clone()
         .unwrap_or_else(|| Path::new("checkpoints").join(&config.name));
     create_experiment(&dir, &config, args.force)?;
-    super::install_signal_handler();
-    let options = TrainOptions {
-        jobs: args.jobs.unwrap_or_else(default_jobs),
-        quiet: args.quiet,
-        target_episodes: None,
-        only_run: None,
-    };
+    super::install_signal_handler(true);
+    let options = TrainOptions::for_cli(args.jobs, args.quiet);
     if !args.quiet {
         eprintln!(
             "training {} ({} on {}, {} runs x {} episodes, device {}, {} jobs) -> {}",
