@@ -160,6 +160,28 @@ impl GridSolution {
         (0..q.len()).filter(|&a| q[a] >= best - 1e-9).collect()
     }
 
+    /// How much the best action's Q* exceeds the best non-optimal one's in `cell` (in
+    /// discounted return): how hard the cell's greedy action is to learn from samples.
+    pub fn action_gap(&self, cell: (usize, usize)) -> f64 {
+        let optimal = self.optimal_actions(cell);
+        let q = |a: usize| q_value(&self.values, cell, GridAction::ALL[a], self.gamma);
+        let best = q(optimal[0]);
+        let second = (0..GridAction::ALL.len())
+            .filter(|a| !optimal.contains(a))
+            .map(q)
+            .fold(f64::NEG_INFINITY, f64::max);
+        best - second
+    }
+
+    /// Expected visits to `cell` in one episode of the optimal policy from the start: how
+    /// often a learner that acts near-optimally gets to update its action there.
+    pub fn expected_visits(&self, cell: (usize, usize)) -> f64 {
+        let states = non_terminal_states();
+        let entries = evaluate_policy_undiscounted(&self.policy, |next| f64::from(next == cell));
+        let start = states.iter().position(|&c| c == START).expect("start");
+        entries[start] + f64::from(cell == START)
+    }
+
     /// The cells the optimal policy visits with non-zero probability from the start
     /// (the Food excluded), in row-major order.
     pub fn reachable_cells(&self) -> Vec<(usize, usize)> {
@@ -265,6 +287,19 @@ impl GridSolution {
             if best.len() > 1 {
                 out.push_str(&format!("tie in {cell:?}: actions {best:?}\n"));
             }
+        }
+        out.push_str(
+            "\nper reached cell: expected visits per episode of the optimal policy, and the \
+             action gap Q*(best) - Q*(best non-optimal action):\n",
+        );
+        for cell in self.reachable_cells() {
+            out.push_str(&format!(
+                "  ({},{})  visits {:>7.4}  gap {:>7.4}\n",
+                cell.0,
+                cell.1,
+                self.expected_visits(cell),
+                self.action_gap(cell)
+            ));
         }
         out
     }

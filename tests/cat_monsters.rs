@@ -79,11 +79,13 @@ fn solver_figures_match_monte_carlo_rollouts() {
     let mut rng = stream(42, 0);
     let episodes = 40_000;
     let (mut sum, mut sum_sq, mut len_sum, mut disc_sum) = (0.0, 0.0, 0.0, 0.0);
+    let mut visits = [0.0f64; 25];
     for _ in 0..episodes {
         env.reset(&mut rng);
         let (mut ret, mut disc, mut g) = (0.0, 0.0, 1.0);
         loop {
             let [r, c] = env.state();
+            visits[GridModel::index((r as usize, c as usize))] += 1.0;
             let a = sol.policy[GridModel::index((r as usize, c as usize))].unwrap();
             let step = env.step(a).unwrap();
             ret += step.reward;
@@ -118,6 +120,21 @@ fn solver_figures_match_monte_carlo_rollouts() {
         disc_sum / n,
         sol.start_value
     );
+    // Expected visits per cell (what `pgrl solve` prints beside each cell's action gap).
+    let mut total = 0.0;
+    for cell in sol.reachable_cells() {
+        let (mc, exact) = (
+            visits[GridModel::index(cell)] / n,
+            sol.expected_visits(cell),
+        );
+        total += exact;
+        assert!(
+            (mc - exact).abs() < 0.02 + 0.02 * exact,
+            "{cell:?}: {mc} visits vs {exact}"
+        );
+        assert!(sol.action_gap(cell) > 0.0, "{cell:?}");
+    }
+    assert!((total - sol.start_expected_length).abs() < 1e-9);
 }
 
 #[test]
