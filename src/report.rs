@@ -4,7 +4,7 @@
 //! figures beside the study's and the known optima.
 
 use crate::config::{Config, EnvName};
-use crate::eval::{evaluate_run, run_dirs_with_checkpoints};
+use crate::eval::{evaluate_runs, run_dirs_with_checkpoints};
 use crate::metrics::Summary;
 use crate::plot::{self, PlotOptions};
 use crate::solve::{GridSolution, solve_cat_monsters};
@@ -168,6 +168,7 @@ pub fn reproduce(options: &ReproduceOptions) -> Result<Report> {
                 *study,
                 &solution,
                 options.eval_episodes,
+                options.train.jobs,
             )?);
         }
     }
@@ -201,12 +202,13 @@ fn row(
     study: Option<f64>,
     solution: &GridSolution,
     eval_episodes: usize,
+    jobs: usize,
 ) -> Result<Row> {
     let summary: Summary = read_json(&dir.join(SUMMARY_FILE))?;
     let mut greedy = Vec::new();
     let mut cells_off = Vec::new();
-    for run_dir in run_dirs_with_checkpoints(dir)? {
-        let eval = evaluate_run(config, &run_dir, eval_episodes, true, EVAL_SEED)?;
+    let run_dirs = run_dirs_with_checkpoints(dir)?;
+    for eval in evaluate_runs(config, &run_dirs, eval_episodes, true, EVAL_SEED, jobs)? {
         greedy.push(eval.mean_return);
         if let Some(policy) = &eval.grid_policy {
             cells_off.push(solution.mismatched_cells(policy).len());

@@ -1,9 +1,9 @@
 //! `pgrl eval`: evaluate saved policies without learning.
 
 use crate::config::EnvName;
-use crate::eval::{EvalResult, evaluate_run, run_dirs_with_checkpoints};
+use crate::eval::{EvalResult, evaluate_runs, run_dirs_with_checkpoints};
 use crate::solve::{GridSolution, solve_cat_monsters};
-use crate::train::{CONFIG_FILE, load_experiment_config};
+use crate::train::{CONFIG_FILE, default_jobs, load_experiment_config};
 use crate::util::{mean_std, write_json_atomic};
 use anyhow::{Result, bail};
 use clap::Args;
@@ -26,6 +26,9 @@ pub struct EvalArgs {
     /// Print the results as JSON on stdout.
     #[arg(long)]
     pub json: bool,
+    /// Runs evaluated at the same time (default: the number of cores).
+    #[arg(short, long)]
+    pub jobs: Option<usize>,
 }
 
 #[derive(Debug, Serialize)]
@@ -56,11 +59,17 @@ pub fn run(args: EvalArgs) -> Result<i32> {
     if run_dirs.is_empty() {
         bail!("{} has no run with a checkpoint", exp_dir.display());
     }
-    let mut results = Vec::new();
-    for dir in &run_dirs {
-        let result = evaluate_run(&config, dir, args.episodes, args.greedy, args.seed)?;
-        write_json_atomic(&dir.join("eval.json"), &result)?;
-        results.push(result);
+    let jobs = args.jobs.unwrap_or_else(default_jobs);
+    let results = evaluate_runs(
+        &config,
+        &run_dirs,
+        args.episodes,
+        args.greedy,
+        args.seed,
+        jobs,
+    )?;
+    for (dir, result) in run_dirs.iter().zip(&results) {
+        write_json_atomic(&dir.join("eval.json"), result)?;
     }
     let means: Vec<f64> = results.iter().map(|r| r.mean_return).collect();
     let (mean_return, std_of_run_means) = mean_std(&means);
