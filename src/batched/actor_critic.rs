@@ -7,7 +7,7 @@
 //! step, or leaves the batch when it wants no more episodes (or failed). A run that fails
 //! mid-step is masked for that step (zero rows and gradients, skipped by the optimiser).
 
-use super::{Batch, BatchRun, drop_idle, tensor3};
+use super::{Batch, BatchRun, all_positions, drop_idle, tensor3};
 use crate::algo::actor_critic::output_gradients;
 use crate::algo::{EpisodeResult, sample_action, to_host};
 use anyhow::Result;
@@ -22,15 +22,9 @@ struct Playing {
 
 /// Trains every run until none wants another episode.
 pub fn train(batch: &mut Batch, runs: &mut [impl BatchRun]) -> Result<()> {
-    assert_eq!(
-        runs.len(),
-        batch.runs(),
-        "one BatchRun per run of the batch"
-    );
     let (obs_dim, actions) = (batch.obs_dim, batch.num_actions);
     let device = batch.device.clone();
-    // `runs[positions[k]]` is the batch's run k; runs that leave are dropped from both.
-    let mut positions: Vec<usize> = (0..runs.len()).collect();
+    let mut positions = all_positions(batch, runs);
     let mut playing: Vec<Option<Playing>> = positions.iter().map(|_| None).collect();
     loop {
         for (k, &r) in positions.iter().enumerate() {

@@ -69,6 +69,17 @@ pub trait BatchRun {
     fn leave(&mut self, batch: &Batch, index: usize);
 }
 
+/// `runs[positions[k]]` is the batch's run k; runs that leave are dropped from both. At the
+/// start every run of `runs` is in the batch, in order.
+pub fn all_positions(batch: &Batch, runs: &[impl BatchRun]) -> Vec<usize> {
+    assert_eq!(
+        runs.len(),
+        batch.runs(),
+        "one BatchRun per run of the batch"
+    );
+    (0..runs.len()).collect()
+}
+
 /// Hands the runs that want no more episodes (`idle`) their final networks and removes
 /// them from the batch, since a run that stays in it still costs its share of every
 /// batched op. `positions[i]` is the index in `runs` of the batch's run `i`; `playing`

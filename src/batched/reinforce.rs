@@ -4,7 +4,7 @@
 //! once: the episodes are padded to the longest, the padding rows get zero gradient, and
 //! each run's gradient is the one-run algorithm's ([`output_gradients`]) on its own rows.
 
-use super::{Batch, BatchRun, drop_idle, tensor3};
+use super::{Batch, BatchRun, all_positions, drop_idle, tensor3};
 use crate::algo::reinforce::{EpisodeBatch, Rollout, check_loss, output_gradients};
 use crate::algo::{EpisodeResult, sample_action, to_host};
 use anyhow::Result;
@@ -20,16 +20,10 @@ struct Playing {
 
 /// Trains every run until none wants another episode.
 pub fn train(batch: &mut Batch, runs: &mut [impl BatchRun]) -> Result<()> {
-    assert_eq!(
-        runs.len(),
-        batch.runs(),
-        "one BatchRun per run of the batch"
-    );
     let (obs_dim, actions) = (batch.obs_dim, batch.num_actions);
     let device = batch.device.clone();
     let plain = device.clone().without_autodiff();
-    // `runs[positions[k]]` is the batch's run k; runs that leave are dropped from both.
-    let mut positions: Vec<usize> = (0..runs.len()).collect();
+    let mut positions = all_positions(batch, runs);
     loop {
         let mut playing: Vec<Option<Playing>> = positions
             .iter()
