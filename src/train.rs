@@ -44,11 +44,19 @@ pub struct TrainOptions {
 
 impl TrainOptions {
     /// The options of a `pgrl` subcommand: jobs as worker processes of the running binary.
+    /// On Linux that is `/proc/self/exe`, which stays the running executable even when its
+    /// file is rebuilt or deleted during a long sweep (workers never mix two builds).
     pub fn for_cli(jobs: Option<usize>, quiet: bool) -> Self {
+        let proc_self = Path::new("/proc/self/exe");
+        let worker_exe = if proc_self.exists() {
+            Some(proc_self.to_path_buf())
+        } else {
+            std::env::current_exe().ok()
+        };
         Self {
             jobs: jobs.unwrap_or_else(default_jobs),
             quiet,
-            worker_exe: std::env::current_exe().ok(),
+            worker_exe,
             ..Self::default()
         }
     }
