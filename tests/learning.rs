@@ -77,18 +77,25 @@ fn cat_monsters_reinforce_learns_near_the_optimum() {
 
 #[test]
 fn cat_monsters_actor_critic_learns_near_the_optimum() {
-    // The tuned recipe (I ← γI factor, α_θ = 3e-3, entropy bonus 0.3 annealed to 0), cut to
-    // 2 runs × 800 episodes with the annealing over 400.
+    // The tuned recipe (I ← γI factor, α_θ = 3e-3 and α_w = 1e-2 annealed to 0, entropy
+    // bonus 0.3 annealed to 0), cut to 2 runs × 800 episodes with the schedules scaled.
     let s = train(
         "tuned/cat-monsters-actor-critic.json",
-        &["runs=2", "episodes=800", "entropy_decay_episodes=400"],
+        &[
+            "runs=2",
+            "episodes=800",
+            "entropy_decay_episodes=400",
+            "actor_optimizer.lr_decay_episodes=800",
+            "critic_optimizer.lr_decay_episodes=800",
+        ],
     );
     let per_run: Vec<f64> = s.runs.iter().map(|r| r.final_mean).collect();
     eprintln!(
         "Cat-vs-Monsters actor-critic: final mean {} ± {} per run {per_run:?} (random {CAT_RANDOM})",
         s.final_mean, s.final_std
     );
-    // Measured here: 7.18, 6.94 (optimum 7.68).
+    // Measured here: 7.12, 7.54 (optimum 7.68). With the entropy annealed over 480
+    // episodes instead, run 1 hides (−10.08): the recipe needs its exploration phase.
     assert_every_run_above(&s, 5.5);
     assert!(s.final_mean > 6.5, "mean {}", s.final_mean);
 }
