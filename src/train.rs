@@ -363,9 +363,15 @@ fn plan_tasks(
             tasks.extend(group.into_iter().map(Task::Alone));
             continue;
         }
+        // Round-robin, not in chunks: the runs of one grid point tend to last alike (a
+        // learning rate that learns makes long episodes), and a batch costs the sum over
+        // its steps of its current size, so each batch should get its share of long runs.
         let batches = jobs.min(group.len());
-        let size = group.len().div_ceil(batches);
-        tasks.extend(group.chunks(size).map(|c| Task::Batch(c.to_vec())));
+        let mut split = vec![Vec::new(); batches];
+        for (i, m) in group.into_iter().enumerate() {
+            split[i % batches].push(m);
+        }
+        tasks.extend(split.into_iter().map(Task::Batch));
     }
     tasks.extend(alone);
     tasks
