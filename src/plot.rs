@@ -481,6 +481,61 @@ fn padded(lo: f64, hi: f64, pad: f64) -> (f64, f64) {
     (lo - m, hi + m)
 }
 
+/// Where the legend covers the least: of nine places (corners, edge middles, centre), the
+/// one whose box (about the legend's size: 36 % of the plot's width, 24 % of its height)
+/// holds the fewest points of the curves, their bands' edges, the reference lines and their
+/// labels; ties go to the first in the list (lower right first).
+fn legend_position(
+    series: &[(Vec<f64>, Vec<f64>)],
+    refs: &[Reference],
+    (x0, x1): (f64, f64),
+    (y0, y1): (f64, f64),
+) -> SeriesLabelPosition {
+    use SeriesLabelPosition::*;
+    let (w, h) = (0.36, 0.24);
+    let fx = |x: f64| (x - x0) / (x1 - x0).max(f64::EPSILON);
+    let fy = |y: f64| (y - y0) / (y1 - y0).max(f64::EPSILON);
+    let mut points: Vec<(f64, f64)> = Vec::new();
+    for (m, s) in series {
+        for (e, (m, s)) in m.iter().zip(s).enumerate() {
+            let x = fx((e + 1) as f64);
+            points.extend([(x, fy(*m)), (x, fy(m + s)), (x, fy(m - s))]);
+        }
+    }
+    for r in refs {
+        let v = fy(r.value);
+        points.extend((0..=100).map(|i| (i as f64 / 100.0, v)));
+        // The label sits above the line's left end: never cover it.
+        points.extend((0..=20).flat_map(|i| [(i as f64 / 100.0, v + 0.04); 50]));
+    }
+    // (place, left edge, bottom edge) in plot fractions.
+    let (left, centre, right) = (0.0, 0.5 - w / 2.0, 1.0 - w);
+    let (bottom, middle, top) = (0.0, 0.5 - h / 2.0, 1.0 - h);
+    let places = [
+        (LowerRight, right, bottom),
+        (UpperRight, right, top),
+        (UpperLeft, left, top),
+        (LowerLeft, left, bottom),
+        (MiddleRight, right, middle),
+        (MiddleLeft, left, middle),
+        (UpperMiddle, centre, top),
+        (LowerMiddle, centre, bottom),
+        (MiddleMiddle, centre, middle),
+    ];
+    places
+        .into_iter()
+        .map(|(place, u, v)| {
+            let inside = points
+                .iter()
+                .filter(|&&(x, y)| x >= u && x <= u + w && y >= v && y <= v + h)
+                .count();
+            (place, inside)
+        })
+        .min_by_key(|&(_, n)| n)
+        .map(|(place, _)| place)
+        .expect("nine places")
+}
+
 fn draw<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     curves: &[Curve],
@@ -619,9 +674,10 @@ fn draw<DB: DrawingBackend>(
             .legend(|(x, y)| EmptyElement::at((x, y)));
     }
 
+    let place = legend_position(&series, &refs, (x0, x1), (y0, y1));
     chart
         .configure_series_labels()
-        .position(SeriesLabelPosition::LowerRight)
+        .position(place)
         .margin(14)
         .label_font((FAMILY, 16))
         .background_style(WHITE.mix(0.9))
@@ -634,6 +690,33 @@ fn draw<DB: DrawingBackend>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn legend_goes_where_the_curves_are_not() {
+        let flat = |y: f64| (vec![y; 100], vec![0.0; 100]);
+        let range = ((1.0, 100.0), (0.0, 10.0));
+        // A curve along the top leaves the preferred lower right free.
+        let top = legend_position(&[flat(9.5)], &[], range.0, range.1);
+        assert!(matches!(top, SeriesLabelPosition::LowerRight));
+        // Along the bottom: the next preference, upper right.
+        let bottom = legend_position(&[flat(0.5)], &[], range.0, range.1);
+        assert!(matches!(bottom, SeriesLabelPosition::UpperRight));
+        // Along the bottom with a reference line at the top: a middle place.
+        let reference = Reference {
+            value: 9.5,
+            label: "optimum".into(),
+        };
+        let both = legend_position(&[flat(0.5)], &[reference], range.0, range.1);
+        assert!(
+            matches!(
+                both,
+                SeriesLabelPosition::MiddleRight
+                    | SeriesLabelPosition::MiddleLeft
+                    | SeriesLabelPosition::MiddleMiddle
+            ),
+            "{both:?}"
+        );
+    }
 
     #[test]
     fn smooth_is_a_trailing_mean() {
