@@ -303,10 +303,13 @@ impl Report {
         out.push_str(&format!(
             "Command: `pgrl reproduce --out {}{}{}` — total wall time {:.0} s ({:.1} min), {} jobs.\n\n",
             options.out.display(),
-            if options.variants.contains(&Variant::Tuned) {
-                " --tuned"
-            } else {
-                ""
+            match (
+                options.variants.contains(&Variant::Study),
+                options.variants.contains(&Variant::Tuned),
+            ) {
+                (true, true) => " --tuned",
+                (false, true) => " --tuned-only",
+                _ => "",
             },
             options
                 .overrides

@@ -77,7 +77,7 @@ fn reproduce_tuned_runs_every_shipped_tuned_config() {
                 .is_some_and(|x| x == "json")
         })
         .count();
-    assert!(shipped >= 1);
+    assert_eq!(shipped, 6, "a tuned config for every env x algorithm pair");
     let report = read_json(&out.join("report.json"));
     let rows = report["rows"].as_array().unwrap();
     assert_eq!(rows.len(), shipped);
@@ -86,9 +86,11 @@ fn reproduce_tuned_runs_every_shipped_tuned_config() {
         assert!(row["config"].as_str().unwrap().ends_with("-tuned"));
     }
     let md = std::fs::read_to_string(out.join("REPORT.md")).unwrap();
-    if shipped < 6 {
-        assert!(md.contains("No tuned config shipped (yet) for:"));
-    }
+    assert!(!md.contains("No tuned config shipped (yet) for:"));
+    assert!(
+        md.contains("pgrl reproduce --out") && md.contains(" --tuned-only"),
+        "the report names the command that made it"
+    );
 }
 
 #[test]
