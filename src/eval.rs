@@ -129,31 +129,11 @@ pub fn evaluate_runs(
     seed: u64,
     jobs: usize,
 ) -> Result<Vec<EvalResult>> {
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let results: Vec<std::sync::Mutex<Option<Result<EvalResult>>>> = run_dirs
-        .iter()
-        .map(|_| std::sync::Mutex::new(None))
-        .collect();
-    std::thread::scope(|scope| {
-        for _ in 0..jobs.clamp(1, run_dirs.len().max(1)) {
-            scope.spawn(|| {
-                loop {
-                    let i = next.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
-                    let Some(dir) = run_dirs.get(i) else { break };
-                    let result = evaluate_run(config, dir, episodes, greedy, seed);
-                    *results[i].lock().expect("no poisoned lock") = Some(result);
-                }
-            });
-        }
-    });
-    results
-        .into_iter()
-        .map(|r| {
-            r.into_inner()
-                .expect("no poisoned lock")
-                .expect("every run evaluated")
-        })
-        .collect()
+    crate::util::parallel_map(run_dirs, jobs, |dir| {
+        evaluate_run(config, dir, episodes, greedy, seed)
+    })
+    .into_iter()
+    .collect()
 }
 
 /// The run directories (`run-<k>`, in order of k) of an experiment that have a checkpoint.

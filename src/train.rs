@@ -15,8 +15,7 @@ use crate::util::{tail_mean, write_json_atomic};
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 pub const CONFIG_FILE: &str = "config.json";
@@ -219,57 +218,51 @@ pub fn run_experiments_batched(
     let tasks = plan_tasks(experiments, &members, jobs, options.only_run.is_some());
     let board = ProgressBoard::new(options.quiet);
     let labelled = experiments.len() > 1;
-    let next = AtomicUsize::new(0);
-    let outcomes: Mutex<Vec<Vec<Option<RunOutcome>>>> = Mutex::new(
-        experiments
-            .iter()
-            .map(|(c, _)| vec![None; c.runs])
-            .collect(),
-    );
     // One process trains one task at a time without contention; several at once only
     // scale in separate processes (`worker.rs`).
     let processes = options
         .worker_exe
         .as_ref()
         .filter(|_| jobs > 1 && tasks.len() > 1);
-    std::thread::scope(|scope| {
-        for _ in 0..jobs.min(tasks.len()) {
-            scope.spawn(|| {
-                while let Some(task) = tasks.get(next.fetch_add(1, Ordering::SeqCst)) {
-                    let trainer = Trainer {
-                        experiments,
-                        options,
-                        board: &board,
-                        labelled,
-                    };
-                    let trained = match processes {
-                        Some(exe) => crate::worker::train_in_process(
-                            exe,
-                            &WorkerJob {
-                                experiments: experiments.to_vec(),
-                                target_episodes: options.target_episodes,
-                                labelled,
-                                task: task.clone(),
-                            },
-                            &board,
-                        ),
-                        None => trainer.train(task),
-                    };
-                    for (m, outcome) in trained {
-                        if let RunOutcome::Failed { message, .. } = &outcome
-                            && !options.quiet
-                        {
-                            board.println(&format!("{} failed: {message}", trainer.label(m)));
-                        }
-                        outcomes.lock().expect("no poisoned lock")[m.exp][m.run] = Some(outcome);
-                    }
-                }
-            });
+    let trainer = Trainer {
+        experiments,
+        options,
+        board: &board,
+        labelled,
+    };
+    let trained = crate::util::parallel_map(&tasks, jobs, |task| {
+        let trained = match processes {
+            Some(exe) => crate::worker::train_in_process(
+                exe,
+                &WorkerJob {
+                    experiments: experiments.to_vec(),
+                    target_episodes: options.target_episodes,
+                    labelled,
+                    task: task.clone(),
+                },
+                &board,
+            ),
+            None => trainer.train(task),
+        };
+        for (m, outcome) in &trained {
+            if let RunOutcome::Failed { message, .. } = outcome
+                && !options.quiet
+            {
+                board.println(&format!("{} failed: {message}", trainer.label(*m)));
+            }
         }
+        trained
     });
+    let mut outcomes: Vec<Vec<Option<RunOutcome>>> = experiments
+        .iter()
+        .map(|(c, _)| vec![None; c.runs])
+        .collect();
+    for (m, outcome) in trained.into_iter().flatten() {
+        outcomes[m.exp][m.run] = Some(outcome);
+    }
     experiments
         .iter()
-        .zip(outcomes.into_inner().expect("no poisoned lock"))
+        .zip(outcomes)
         .map(|((config, dir), runs)| summarize(dir, config, runs))
         .collect()
 }

@@ -61,3 +61,35 @@ pub fn tail_mean(values: &[f64], window: usize) -> f64 {
     let start = values.len().saturating_sub(window);
     mean_std(&values[start..]).0
 }
+
+/// `f` of every item, `jobs` items at a time on scoped threads (each thread takes the next
+/// item when it is free, so long items do not hold up short ones), results in item order.
+pub fn parallel_map<T: Sync, R: Send>(
+    items: &[T],
+    jobs: usize,
+    f: impl Fn(&T) -> R + Sync,
+) -> Vec<R> {
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let results: Vec<std::sync::Mutex<Option<R>>> =
+        items.iter().map(|_| std::sync::Mutex::new(None)).collect();
+    std::thread::scope(|scope| {
+        for _ in 0..jobs.clamp(1, items.len().max(1)) {
+            scope.spawn(|| {
+                loop {
+                    let i = next.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                    let Some(item) = items.get(i) else { break };
+                    let result = f(item);
+                    *results[i].lock().expect("no poisoned lock") = Some(result);
+                }
+            });
+        }
+    });
+    results
+        .into_iter()
+        .map(|r| {
+            r.into_inner()
+                .expect("no poisoned lock")
+                .expect("every item mapped")
+        })
+        .collect()
+}
