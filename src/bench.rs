@@ -1,7 +1,7 @@
 //! `pgrl bench`: single-threaded throughput of the environments, of policy rollouts and of
 //! training, per env × algorithm at the shipped configs' network sizes.
 
-use crate::algo::{Agent, EpisodeResult, policy_logits, sample_action};
+use crate::algo::{Agent, Cohort, CohortRun, EpisodeResult, policy_logits, sample_action};
 use crate::config::Config;
 use crate::device::DeviceKind;
 use crate::env::{self, EnvOptions};
@@ -34,13 +34,13 @@ pub fn bench_config(config: &Config, device: DeviceKind, budget_steps: u64) -> R
     let options = EnvOptions {
         max_episode_steps: config.env.max_episode_steps,
     };
-    let mut env = env::make(config.env.name.as_str(), options)?;
+    let mut env = env::make(&config.env.name, options)?;
     let mut rng = stream(1, 0);
 
     let start = Instant::now();
     let mut steps = 0u64;
     while steps < budget_steps * 20 {
-        env.reset(&mut rng);
+        env.reset(&mut rng)?;
         loop {
             let a = rng.random_range(0..env.num_actions());
             let s = env.step(a)?;
@@ -52,13 +52,13 @@ pub fn bench_config(config: &Config, device: DeviceKind, budget_steps: u64) -> R
     }
     let env_rate = steps as f64 / start.elapsed().as_secs_f64();
 
-    let mut agent = Agent::new(&config, env.observation_dim(), env.num_actions(), 0);
+    let agent = Agent::new(&config, env.observation_dim(), env.num_actions(), 0);
     let policy = agent.inference_policy();
     let plain = device.device();
     let start = Instant::now();
     let mut steps = 0u64;
     while steps < budget_steps {
-        let mut obs = env.reset(&mut rng);
+        let mut obs = env.reset(&mut rng)?;
         loop {
             let a = sample_action(&policy_logits(&policy, &obs, &plain), &mut rng)?;
             let s = env.step(a)?;
@@ -71,9 +71,24 @@ pub fn bench_config(config: &Config, device: DeviceKind, budget_steps: u64) -> R
     }
     let rollout_rate = steps as f64 / start.elapsed().as_secs_f64();
 
+    // Training: a cohort of one run, as `pgrl train` trains a run alone.
+    let mut cohort = Cohort::from_agents(&[&agent])?;
+    let mut runs = [BenchRun {
+        env,
+        rngs: crate::rng::RunRngs::new(0),
+        steps: 0,
+        episodes: 0,
+        budget: budget_steps,
+        error: None,
+    }];
     let start = Instant::now();
-    let (steps, episodes) = train_for(&mut agent, env.as_mut(), budget_steps)?;
+    train_for(&mut cohort, &mut runs)?;
     let elapsed = start.elapsed().as_secs_f64();
+    let [run] = runs;
+    if let Some(e) = run.error {
+        return Err(e);
+    }
+    let (steps, episodes) = (run.steps, run.episodes);
     let train_rate = steps as f64 / elapsed;
     let updates = match config.algorithm {
         crate::config::Algorithm::Reinforce => episodes,
@@ -92,73 +107,64 @@ pub fn bench_config(config: &Config, device: DeviceKind, budget_steps: u64) -> R
     })
 }
 
-/// Trains from seed 0 for at least `budget_steps` env steps; returns (steps, episodes).
-/// Not inlined, so that a profiler can single it out
+/// Trains the cohort's runs until each has done its budget of env steps. Not inlined, so
+/// that a profiler can single it out
 /// (`valgrind --tool=callgrind --toggle-collect=pgrl::bench::train_for ...`).
 #[inline(never)]
-pub fn train_for(
-    agent: &mut Agent,
-    env: &mut dyn crate::env::Env,
-    budget_steps: u64,
-) -> Result<(u64, u64)> {
-    let mut rngs = crate::rng::RunRngs::new(0);
-    let (mut steps, mut episodes) = (0u64, 0u64);
-    while steps < budget_steps {
-        let ep = agent.train_episode(env, &mut rngs)?;
-        steps += ep.length as u64;
-        episodes += 1;
-    }
-    Ok((steps, episodes))
+pub fn train_for(cohort: &mut Cohort, runs: &mut [BenchRun]) -> Result<()> {
+    crate::algo::train(cohort, runs)
 }
 
-/// Batched training throughput: `runs` runs (seeds 0, 1, …) of `config` as one batch on one
-/// thread, each run training at least `budget_steps` env steps.
+/// Training throughput of a cohort: `runs` runs (seeds 0, 1, …) of `config` trained
+/// together on one thread, each run training at least `budget_steps` env steps.
 #[derive(Debug, Clone, Serialize)]
-pub struct BatchBenchRow {
+pub struct CohortBenchRow {
     pub config: String,
     pub device: String,
     pub runs: usize,
     /// Env steps of all runs together per second.
     pub train_steps_per_second: f64,
-    /// Wall time per lockstep step (actor-critic) or per round of episodes (REINFORCE),
-    /// divided by the number of steps of the longest run's episodes: µs per batched step.
-    pub us_per_batched_step: f64,
+    /// Wall time divided by the env steps of the longest run: µs per lockstep step.
+    pub us_per_cohort_step: f64,
 }
 
-/// A bench run of a batch: trains until it has done `budget` env steps.
-struct BenchRun {
+/// A bench run of a cohort: trains until it has done `budget` env steps.
+pub struct BenchRun {
     env: Box<dyn crate::env::Env>,
     rngs: crate::rng::RunRngs,
     steps: u64,
+    episodes: u64,
     budget: u64,
+    error: Option<anyhow::Error>,
 }
 
-impl crate::batched::BatchRun for BenchRun {
+impl CohortRun for BenchRun {
     fn env_rngs(&mut self) -> (&mut dyn crate::env::Env, &mut crate::rng::RunRngs) {
         (self.env.as_mut(), &mut self.rngs)
     }
     fn wants_episode(&self) -> bool {
-        self.steps < self.budget
+        self.steps < self.budget && self.error.is_none()
     }
-    fn episode_done(&mut self, episode: EpisodeResult, _: &crate::batched::Batch, _: usize) {
+    fn episode_done(&mut self, episode: EpisodeResult, _: &Cohort, _: usize) {
         self.steps += episode.length as u64;
+        self.episodes += 1;
     }
-    fn diverged(&mut self, _: anyhow::Error) {
-        self.budget = 0;
+    fn failed(&mut self, error: anyhow::Error) {
+        self.error = Some(error);
     }
-    fn leave(&mut self, _: &crate::batched::Batch, _: usize) {}
+    fn leave(&mut self, _: &Cohort, _: usize) {}
 }
 
-/// Measures `runs` runs of `config` trained as one batch (see [`BatchBenchRow`]).
-pub fn bench_batched(
+/// Measures `runs` runs of `config` trained as one cohort (see [`CohortBenchRow`]).
+pub fn bench_cohort(
     config: &Config,
     device: DeviceKind,
     runs: usize,
     budget_steps: u64,
-) -> Result<BatchBenchRow> {
+) -> Result<CohortBenchRow> {
     let mut config = config.clone();
     config.device = device;
-    let make = || env::make(config.env.name.as_str(), config.env.options());
+    let make = || config.env.make();
     let probe = make()?;
     let agents: Vec<Agent> = (0..runs)
         .map(|k| {
@@ -170,40 +176,32 @@ pub fn bench_batched(
             )
         })
         .collect();
-    let mut batch = crate::batched::Batch::from_agents(&agents.iter().collect::<Vec<_>>())?;
+    let mut cohort = Cohort::from_agents(&agents.iter().collect::<Vec<_>>())?;
     let mut bench_runs = (0..runs)
         .map(|k| {
             Ok(BenchRun {
                 env: make()?,
                 rngs: crate::rng::RunRngs::new(k as u64),
                 steps: 0,
+                episodes: 0,
                 budget: budget_steps,
+                error: None,
             })
         })
         .collect::<Result<Vec<_>>>()?;
     let start = Instant::now();
-    train_batch_for(&mut batch, &mut bench_runs, config.algorithm)?;
+    train_for(&mut cohort, &mut bench_runs)?;
+    if let Some(e) = bench_runs.iter_mut().find_map(|r| r.error.take()) {
+        return Err(e);
+    }
     let elapsed = start.elapsed().as_secs_f64();
     let total: u64 = bench_runs.iter().map(|r| r.steps).sum();
     let longest = bench_runs.iter().map(|r| r.steps).max().unwrap_or(1);
-    Ok(BatchBenchRow {
+    Ok(CohortBenchRow {
         config: config.name.clone(),
         device: device.name().to_string(),
         runs,
         train_steps_per_second: total as f64 / elapsed,
-        us_per_batched_step: elapsed * 1e6 / longest as f64,
+        us_per_cohort_step: elapsed * 1e6 / longest as f64,
     })
-}
-
-/// Not inlined, so that a profiler can single it out (as [`train_for`]).
-#[inline(never)]
-fn train_batch_for(
-    batch: &mut crate::batched::Batch,
-    runs: &mut [BenchRun],
-    algorithm: crate::config::Algorithm,
-) -> Result<()> {
-    match algorithm {
-        crate::config::Algorithm::ActorCritic => crate::batched::actor_critic::train(batch, runs),
-        crate::config::Algorithm::Reinforce => crate::batched::reinforce::train(batch, runs),
-    }
 }

@@ -19,7 +19,6 @@ use burn::tensor::Bytes;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
-pub const CHECKPOINT_FILE: &str = "checkpoint.pgrl";
 const MAGIC: &[u8; 8] = b"PGRLCKPT";
 const VERSION: u32 = 1;
 const SECTIONS: usize = 5;
@@ -40,6 +39,12 @@ pub struct RunState {
     /// Network shapes, to explain a checkpoint that does not fit the config.
     pub policy_hidden: Vec<usize>,
     pub value_hidden: Vec<usize>,
+    /// The env and algorithm the run trained with (absent in checkpoints written before
+    /// they were recorded), checked against the config on every load.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub env: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub algorithm: Option<String>,
 }
 
 fn fnv1a(bytes: &[u8]) -> u64 {

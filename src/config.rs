@@ -2,18 +2,19 @@
 //! overridable from the command line with dotted `key.path=value` assignments.
 
 use crate::device::DeviceKind;
-use crate::env::EnvOptions;
+use crate::env::{Env, EnvOptions, Reference};
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use std::path::Path;
 
-/// Which environment, by name, with its options.
+/// Which environment, with its options: a registered env by name (`env::registry`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EnvConfig {
-    pub name: EnvName,
-    /// Step cap (truncation). Default: 500 for CartPole/Acrobot, 1000 for Cat-vs-Monsters.
+    pub name: String,
+    /// Step cap (truncation). Default: the env's own (500 for CartPole/Acrobot, 1000 for
+    /// Cat-vs-Monsters).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_episode_steps: Option<usize>,
 }
@@ -24,23 +25,30 @@ impl EnvConfig {
             max_episode_steps: self.max_episode_steps,
         }
     }
-}
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum EnvName {
-    Cartpole,
-    Acrobot,
-    CatMonsters,
-}
+    /// Builds the env.
+    pub fn make(&self) -> Result<Box<dyn Env>> {
+        crate::env::make(&self.name, self.options())
+    }
 
-impl EnvName {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            EnvName::Cartpole => "cartpole",
-            EnvName::Acrobot => "acrobot",
-            EnvName::CatMonsters => "cat-monsters",
-        }
+    /// The env's name as summaries and reports show it.
+    pub fn label(&self) -> String {
+        self.name.clone()
+    }
+
+    /// The env's usual name, for titles.
+    pub fn title(&self) -> String {
+        crate::env::registry()
+            .get(&self.name)
+            .map_or_else(|| self.name.clone(), |s| s.title.clone())
+    }
+
+    /// The reference lines of plots and reports.
+    pub fn references(&self) -> Vec<Reference> {
+        crate::env::registry()
+            .get(&self.name)
+            .map(|s| (s.references)(self.options()))
+            .unwrap_or_default()
     }
 }
 
@@ -150,6 +158,13 @@ pub struct TextbookConfig {
     pub actor_critic_discount_i: bool,
 }
 
+/// Limits that turn an absurd count into a one-line error instead of an allocation abort.
+pub const MAX_EPISODES: usize = 100_000_000;
+pub const MAX_RUNS: usize = 10_000;
+pub const MAX_EPISODE_STEPS: usize = 100_000_000;
+pub const MAX_LAYER_UNITS: usize = 65_536;
+pub const MAX_HIDDEN_WEIGHTS: usize = 100_000_000;
+
 fn default_runs() -> usize {
     5
 }
@@ -208,7 +223,9 @@ impl Config {
     /// Parses and validates a config from JSON text.
     pub fn from_json_str(text: &str) -> Result<Self> {
         let de = &mut serde_json::Deserializer::from_str(text);
-        let config: Config = serde_path_to_error::deserialize(de).map_err(describe)?;
+        let config: Config = serde_path_to_error::deserialize(&mut *de).map_err(describe)?;
+        de.end()
+            .context("trailing data after the config's JSON object")?;
         config.validate()?;
         Ok(config)
     }
@@ -232,8 +249,13 @@ impl Config {
             let (key, raw) = assignment
                 .split_once('=')
                 .with_context(|| format!("--set {assignment}: expected KEY=VALUE"))?;
-            let parsed =
-                serde_json::from_str(raw).unwrap_or_else(|_| Value::String(raw.to_string()));
+            let parsed = match serde_json::from_str(raw) {
+                Ok(v) => v,
+                Err(e) if e.to_string().contains("number out of range") => {
+                    bail!("--set {assignment}: {raw} is out of range for f64")
+                }
+                Err(_) => Value::String(raw.to_string()),
+            };
             set_path(&mut value, key, parsed).with_context(|| format!("--set {assignment}"))?;
         }
         Self::from_value(value)
@@ -247,8 +269,45 @@ impl Config {
         }
     }
 
+    /// The seed of run `run`: `seed + run`, refused where that overflows.
+    pub fn run_seed(&self, run: usize) -> Result<u64> {
+        self.seed
+            .checked_add(run as u64)
+            .with_context(|| format!("seed: {} + run {run} overflows a u64", self.seed))
+    }
+
     /// Checks value ranges that the types alone do not express.
     pub fn validate(&self) -> Result<()> {
+        if crate::env::registry().get(&self.env.name).is_none() {
+            bail!(
+                "env.name: unknown environment \"{}\" (valid: {})",
+                self.env.name,
+                crate::env::registry().names().join(", ")
+            );
+        }
+        if self.episodes > MAX_EPISODES {
+            bail!(
+                "episodes: {} is above the limit {MAX_EPISODES}",
+                self.episodes
+            );
+        }
+        if self.runs > MAX_RUNS {
+            bail!("runs: {} is above the limit {MAX_RUNS}", self.runs);
+        }
+        let last_run = self.runs.max(1) as u64 - 1;
+        if self.seed.checked_add(last_run).is_none() {
+            bail!(
+                "seed: {} + {} runs overflows a u64 (use a seed of at most {})",
+                self.seed,
+                self.runs,
+                u64::MAX - last_run
+            );
+        }
+        if let Some(cap) = self.env.max_episode_steps
+            && cap > MAX_EPISODE_STEPS
+        {
+            bail!("env.max_episode_steps: {cap} is above the limit {MAX_EPISODE_STEPS}");
+        }
         if self.name.trim().is_empty() {
             bail!("name: must not be empty");
         }
@@ -285,6 +344,18 @@ impl Config {
             }
             if let Some(i) = net.hidden.iter().position(|&h| h == 0) {
                 bail!("{name}.hidden[{i}]: a layer needs at least one unit");
+            }
+            if let Some(i) = net.hidden.iter().position(|&h| h > MAX_LAYER_UNITS) {
+                bail!(
+                    "{name}.hidden[{i}]: {} units is above the limit {MAX_LAYER_UNITS}",
+                    net.hidden[i]
+                );
+            }
+            let weights: usize = net.hidden.windows(2).map(|w| w[0] * w[1]).sum();
+            if weights > MAX_HIDDEN_WEIGHTS {
+                bail!(
+                    "{name}.hidden: {weights} weights between hidden layers is above the limit {MAX_HIDDEN_WEIGHTS}"
+                );
             }
         }
         for (name, opt) in [

@@ -1,12 +1,12 @@
 //! Evaluation of saved policies: N episodes without learning, sampling from π or greedy.
 
 use crate::algo::{Agent, greedy_action, policy_logits, sample_action};
-use crate::checkpoint::{self, CHECKPOINT_FILE};
-use crate::config::{Config, EnvName};
+use crate::checkpoint;
+use crate::config::Config;
 use crate::env::GridModel;
 use crate::env::cat_monsters::NUM_CELLS;
+use crate::experiment::CHECKPOINT_FILE;
 use crate::rng::stream;
-use crate::train::make_env;
 use crate::util::mean_std;
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
@@ -38,7 +38,7 @@ pub struct EvalResult {
 
 /// Loads the policy of a run directory's checkpoint into an agent built from `config`.
 pub fn load_agent(config: &Config, run_dir: &Path) -> Result<(Agent, usize, usize)> {
-    let env = make_env(config)?;
+    let env = config.env.make()?;
     // Any seed: the checkpoint replaces the initial weights.
     let mut agent = Agent::new(config, env.observation_dim(), env.num_actions(), 0);
     let path = run_dir.join(CHECKPOINT_FILE);
@@ -63,13 +63,13 @@ pub fn evaluate_run(
     let (agent, run, trained) = load_agent(config, run_dir)?;
     let policy = agent.inference_policy();
     let device = agent.device.clone().without_autodiff();
-    let mut env = make_env(config)?;
+    let mut env = config.env.make()?;
     let mut env_rng = stream(seed, STREAM_EVAL_ENV);
     let mut action_rng = stream(seed, STREAM_EVAL_ACTIONS);
     let mut returns = Vec::with_capacity(episodes);
     let mut lengths = Vec::with_capacity(episodes);
     for _ in 0..episodes {
-        let mut obs = env.reset(&mut env_rng);
+        let mut obs = env.reset(&mut env_rng)?;
         let (mut ret, mut len) = (0.0, 0usize);
         loop {
             let logits = policy_logits(&policy, &obs, &device);
@@ -90,7 +90,7 @@ pub fn evaluate_run(
         lengths.push(len as f64);
     }
     let (mean_return, std_return) = mean_std(&returns);
-    let grid_policy = (config.env.name == EnvName::CatMonsters).then(|| {
+    let grid_policy = (config.env.name == "cat-monsters").then(|| {
         (0..NUM_CELLS)
             .map(|i| {
                 let cell = GridModel::cell(i);

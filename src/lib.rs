@@ -8,7 +8,6 @@
 // is the default the users asked for; the allowance lives in `device.rs` only.
 
 pub mod algo;
-pub mod batched;
 pub mod bench;
 pub mod checkpoint;
 pub mod cli;
@@ -16,15 +15,20 @@ pub mod config;
 pub mod device;
 pub mod env;
 pub mod eval;
+pub mod experiment;
+pub mod jobs;
 pub mod metrics;
 pub mod nets;
 pub mod optim;
 pub mod plot;
 pub mod progress;
+pub mod render;
 pub mod report;
 pub mod rng;
+pub mod signal;
 pub mod solve;
 pub mod sweep;
+pub mod tensorboard;
 pub mod train;
 pub mod util;
 pub mod worker;

@@ -1,6 +1,8 @@
 //! `metrics.json` (one run) and `summary.json` (all runs of an experiment).
 
 use crate::checkpoint::RunState;
+use crate::config::Config;
+use crate::jobs::{RunFailure, RunOutcome};
 use crate::util::{mean_std, tail_mean};
 use serde::{Deserialize, Serialize};
 
@@ -19,11 +21,17 @@ pub struct RunMetrics {
     pub episodes: usize,
     pub env_steps: u64,
     pub wall_seconds: f64,
-    /// Mean return of the last 100 episodes.
-    pub final_mean: f64,
+    /// Mean return of the last 100 episodes (none before the first episode).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_mean: Option<f64>,
     /// Set when the run stopped on an error (e.g. the networks diverged).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error: Option<String>,
+}
+
+/// The mean of the last [`FINAL_WINDOW`] returns, `None` without any.
+pub fn final_mean(returns: &[f64]) -> Option<f64> {
+    (!returns.is_empty()).then(|| tail_mean(returns, FINAL_WINDOW))
 }
 
 impl RunMetrics {
@@ -36,7 +44,7 @@ impl RunMetrics {
             episodes: state.episodes_done,
             env_steps: state.env_steps,
             wall_seconds: state.wall_seconds,
-            final_mean: tail_mean(&state.returns, FINAL_WINDOW),
+            final_mean: final_mean(&state.returns),
             error,
         }
     }
@@ -52,7 +60,9 @@ pub struct RunSummary {
     pub run: usize,
     pub seed: u64,
     pub episodes: usize,
-    pub final_mean: f64,
+    /// Mean return of the run's last 100 episodes (none without episodes).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_mean: Option<f64>,
     pub env_steps: u64,
     pub wall_seconds: f64,
     pub steps_per_second: f64,
@@ -71,16 +81,50 @@ pub struct Summary {
     pub mean_returns: Vec<f64>,
     /// Per-episode population standard deviation across runs.
     pub std_returns: Vec<f64>,
-    /// Mean over runs of each run's mean return over its last 100 episodes.
-    pub final_mean: f64,
+    /// Mean over the runs that did not fail (and have episodes) of each run's mean return
+    /// over its last 100 episodes; `final_runs` says how many runs that is. None: no such
+    /// run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_mean: Option<f64>,
     /// Population standard deviation of those per-run figures.
-    pub final_std: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_std: Option<f64>,
+    /// The number of runs `final_mean` is over.
+    #[serde(default)]
+    pub final_runs: usize,
+    /// Runs that failed: which episode, and why. They are in `runs` and the curves up to
+    /// their failure, but not in `final_mean`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub failed_runs: Vec<RunFailure>,
     /// Total wall time of the runs (summed) and env steps per second overall.
     pub wall_seconds: f64,
     pub env_steps: u64,
 }
 
 impl Summary {
+    /// The summary of an experiment's run outcomes (runs without metrics are left out).
+    pub fn from_outcomes(config: &Config, outcomes: &[RunOutcome]) -> Self {
+        let runs: Vec<RunMetrics> = outcomes
+            .iter()
+            .filter_map(|o| o.metrics().cloned())
+            .collect();
+        let mut summary = Self::from_runs(
+            &config.name,
+            &config.env.label(),
+            config.algorithm.as_str(),
+            &runs,
+        );
+        summary.failed_runs = outcomes
+            .iter()
+            .filter_map(|o| match o {
+                RunOutcome::Failed { failure, .. } => Some(failure.clone()),
+                _ => None,
+            })
+            .collect();
+        summary
+    }
+
+    /// The summary of runs' metrics; `final_mean` is over the runs without an error.
     pub fn from_runs(name: &str, env: &str, algorithm: &str, runs: &[RunMetrics]) -> Self {
         let longest = runs.iter().map(|r| r.returns.len()).max().unwrap_or(0);
         let mut mean_returns = Vec::with_capacity(longest);
@@ -94,8 +138,17 @@ impl Summary {
             mean_returns.push(m);
             std_returns.push(s);
         }
-        let finals: Vec<f64> = runs.iter().map(|r| r.final_mean).collect();
-        let (final_mean, final_std) = mean_std(&finals);
+        let finals: Vec<f64> = runs
+            .iter()
+            .filter(|r| r.error.is_none())
+            .filter_map(|r| r.final_mean)
+            .collect();
+        let (final_mean, final_std) = if finals.is_empty() {
+            (None, None)
+        } else {
+            let (m, s) = mean_std(&finals);
+            (Some(m), Some(s))
+        };
         Self {
             name: name.to_string(),
             env: env.to_string(),
@@ -117,6 +170,17 @@ impl Summary {
             std_returns,
             final_mean,
             final_std,
+            final_runs: finals.len(),
+            failed_runs: runs
+                .iter()
+                .filter_map(|r| {
+                    Some(RunFailure {
+                        run: r.run,
+                        episode: r.episodes + 1,
+                        error: r.error.clone()?,
+                    })
+                })
+                .collect(),
             wall_seconds: runs.iter().map(|r| r.wall_seconds).sum(),
             env_steps: runs.iter().map(|r| r.env_steps).sum(),
         }

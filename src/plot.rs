@@ -12,8 +12,8 @@
 //! upstream 2.37 release as packaged on npm as `dejavu-fonts-ttf`; Bitstream Vera / Arev
 //! licence beside it), so plotting needs no system fonts.
 
-use crate::solve::solve_cat_monsters;
-use crate::train::SUMMARY_FILE;
+use crate::env::Reference;
+use crate::experiment::SUMMARY_FILE;
 use crate::util::{read_json, write_atomic};
 use ab_glyph::{Font, FontRef, PxScale, ScaleFont, point};
 use anyhow::{Context, Result, anyhow, bail};
@@ -59,6 +59,10 @@ pub struct Curve {
     /// Env name as in the config ("cat-monsters", "cartpole", "acrobot").
     pub env: String,
     pub algorithm: String,
+    /// The env's usual name, for titles.
+    pub title: String,
+    /// The env's reference lines (from the experiment's config).
+    pub references: Vec<Reference>,
     /// Number of runs behind the mean.
     pub runs: usize,
     /// Per-episode mean return over runs.
@@ -109,7 +113,13 @@ pub fn load_curve(dir: &Path) -> Result<Curve> {
             e + 1
         );
     }
+    // The reference lines and title follow the experiment's own env (and its options).
+    let config = crate::experiment::load_experiment_config(dir).ok();
     Ok(Curve {
+        title: config
+            .as_ref()
+            .map_or_else(|| env_title(&s.env), |c| c.env.title()),
+        references: config.map(|c| c.env.references()).unwrap_or_default(),
         label: s.name,
         env: s.env,
         algorithm: s.algorithm,
@@ -175,30 +185,12 @@ pub struct PlotOptions {
     pub height: u32,
 }
 
-/// A horizontal dashed line with its label.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Reference {
-    pub value: f64,
-    pub label: String,
-}
-
-/// The known reference returns of the envs present (each env once, in order of appearance).
+/// The reference lines of the envs present (each once, in order of appearance).
 pub fn references(curves: &[Curve]) -> Vec<Reference> {
-    let mut out = Vec::new();
-    for env in distinct_envs(curves) {
-        match env.as_str() {
-            "cat-monsters" => {
-                let v = solve_cat_monsters(1e-12).start_undiscounted_return;
-                out.push(Reference {
-                    value: v,
-                    label: format!("optimum (solver) {v:.2}"),
-                });
-            }
-            "cartpole" => out.push(Reference {
-                value: 500.0,
-                label: "max return 500".to_string(),
-            }),
-            _ => {}
+    let mut out: Vec<Reference> = Vec::new();
+    for r in curves.iter().flat_map(|c| &c.references) {
+        if !out.contains(r) {
+            out.push(r.clone());
         }
     }
     out
@@ -214,21 +206,23 @@ fn distinct_envs(curves: &[Curve]) -> Vec<String> {
     envs
 }
 
-/// The env's usual name ("Cat-vs-Monsters", "CartPole-v1", "Acrobot-v1").
-pub fn env_title(env: &str) -> &str {
-    match env {
-        "cat-monsters" => "Cat-vs-Monsters",
-        "cartpole" => "CartPole-v1",
-        "acrobot" => "Acrobot-v1",
-        other => other,
-    }
+/// The env's usual name ("Cat-vs-Monsters", "CartPole-v1"), from the registry.
+pub fn env_title(env: &str) -> String {
+    crate::env::registry()
+        .get(env)
+        .map_or_else(|| env.to_string(), |s| s.title.clone())
 }
 
 /// The default title: the env name(s).
 pub fn default_title(curves: &[Curve]) -> String {
     let names: Vec<String> = distinct_envs(curves)
         .iter()
-        .map(|e| env_title(e).to_string())
+        .map(|e| {
+            curves
+                .iter()
+                .find(|c| c.env == *e)
+                .map_or_else(|| env_title(e), |c| c.title.clone())
+        })
         .collect();
     format!("{}: learning curves", names.join(", "))
 }

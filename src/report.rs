@@ -3,13 +3,14 @@
 //! (`REPORT.md`, `report.json`, one learning-curve figure per env) that sets pgrl's
 //! figures beside the study's and the known optima.
 
-use crate::config::{Config, EnvName};
+use crate::config::Config;
 use crate::eval::{evaluate_runs, run_dirs_with_checkpoints};
+use crate::experiment::SUMMARY_FILE;
+use crate::experiment::{add_wall_time, ensure_experiment, wall_time};
 use crate::metrics::Summary;
 use crate::plot::{self, PlotOptions};
 use crate::solve::{GridSolution, solve_cat_monsters};
-use crate::sweep::{add_wall_time, ensure_experiment, wall_time};
-use crate::train::{self, SUMMARY_FILE, TrainOptions};
+use crate::train::{self, TrainOptions};
 use crate::util::{mean_std, read_json, write_atomic, write_json_atomic};
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
@@ -79,8 +80,9 @@ pub struct Row {
     pub study: Option<f64>,
     pub runs: usize,
     pub episodes: usize,
-    pub final_mean: f64,
-    pub final_std: f64,
+    /// Over the runs that did not fail; `None` if every run failed.
+    pub final_mean: Option<f64>,
+    pub final_std: Option<f64>,
     /// Mean over runs of the greedy policy's mean return over `eval_episodes` episodes.
     pub greedy_mean: f64,
     pub greedy_std: f64,
@@ -215,14 +217,10 @@ fn row(
         }
     }
     let (greedy_mean, greedy_std) = mean_std(&greedy);
-    let is_cat = config.env.name == EnvName::CatMonsters;
-    let optimum = match config.env.name {
-        EnvName::CatMonsters => Some(solution.start_undiscounted_return),
-        EnvName::Cartpole => Some(config.env.max_episode_steps.unwrap_or(500) as f64),
-        EnvName::Acrobot => None,
-    };
+    let is_cat = config.env.name == "cat-monsters";
+    let optimum = config.env.references().first().map(|r| r.value);
     Ok(Row {
-        env: config.env.name.as_str().to_string(),
+        env: config.env.label(),
         algorithm: config.algorithm.as_str().to_string(),
         variant,
         config: config.name.clone(),
@@ -240,9 +238,9 @@ fn row(
         env_steps: summary.env_steps,
         steps_per_second: summary.env_steps as f64 / summary.wall_seconds.max(1e-9),
         errors: summary
-            .runs
+            .failed_runs
             .iter()
-            .filter_map(|r| r.error.as_ref().map(|e| format!("run {}: {e}", r.run)))
+            .map(|f| format!("run {} (episode {}): {}", f.run, f.episode, f.error))
             .collect(),
     })
 }
@@ -258,7 +256,7 @@ fn draw_figures(
         let mut curves = Vec::new();
         for (variant, config, _) in configs {
             let dir = out.join(&config.name);
-            if config.env.name.as_str() == env && dir.join(SUMMARY_FILE).exists() {
+            if config.env.name == env && dir.join(SUMMARY_FILE).exists() {
                 let mut curve = plot::load_curve(&dir)?;
                 curve.label = match variant {
                     Variant::Study => format!("{} (study config)", config.algorithm.as_str()),
@@ -332,13 +330,22 @@ impl Report {
         out.push_str("|---|---|---|---:|---:|---:|---:|---:|---|---:|---:|\n");
         for r in &self.rows {
             out.push_str(&format!(
-                "| {} | {} | {} | {} | {:.2} ± {:.2} | {:.2} ± {:.2} | {} | {} | {} × {} | {:.0} | {:.0} |\n",
+                "| {} | {} | {} | {} | {} | {:.2} ± {:.2} | {} | {} | {} × {} | {:.0} | {:.0} |\n",
                 plot::env_title(&r.env),
                 r.algorithm,
                 r.config,
-                r.study.map_or("not reported".to_string(), |s| format!("{s:.2}")),
-                r.final_mean,
-                r.final_std,
+                r.study
+                    .map_or("not reported".to_string(), |s| format!("{s:.2}")),
+                match (r.final_mean, r.final_std) {
+                    (Some(m), Some(s)) if r.errors.is_empty() => format!("{m:.2} ± {s:.2}"),
+                    (Some(m), Some(s)) => format!(
+                        "{m:.2} ± {s:.2} over {} of {} runs ({} failed)",
+                        r.runs - r.errors.len(),
+                        r.runs,
+                        r.errors.len()
+                    ),
+                    _ => "all runs failed".to_string(),
+                },
                 r.greedy_mean,
                 r.greedy_std,
                 opt(r.optimum, 2),

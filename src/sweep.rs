@@ -10,10 +10,8 @@
 //! them the same value at once.
 
 use crate::config::Config;
-use crate::metrics::Summary;
-use crate::train::{
-    self, CONFIG_FILE, ExperimentOutcome, SUMMARY_FILE, TrainOptions, load_experiment_config,
-};
+use crate::experiment::{DirLock, add_wall_time, ensure_experiment, existing_runs, wall_time};
+use crate::train::{self, ExperimentOutcome, TrainOptions};
 use crate::util::{mean_std, read_json, write_atomic, write_json_atomic};
 use anyhow::{Context, Result, bail};
 use serde::de::{MapAccess, Visitor};
@@ -28,8 +26,6 @@ pub const SPEC_FILE: &str = "sweep-spec.json";
 pub const RESULTS_FILE: &str = "sweep.json";
 /// The ranked results as a Markdown table.
 pub const TABLE_FILE: &str = "SWEEP.md";
-/// Per experiment: the wall time spent training it (accumulated over resumes).
-pub const WALL_FILE: &str = "wall.json";
 
 /// A sweep file as written by a user (`configs/sweeps/*.json`).
 #[derive(Debug, Clone, Deserialize, Serialize)]
@@ -277,29 +273,6 @@ pub fn is_sweep_dir(dir: &Path) -> bool {
     dir.join(SPEC_FILE).exists()
 }
 
-/// Creates the experiment directory of `config`, or checks that the existing one was made
-/// from the same config (then training continues from its checkpoints). A config that
-/// differs only by more episodes extends the experiment (`pgrl reproduce --episodes 500`,
-/// then `pgrl reproduce` continues every run to 2000).
-pub fn ensure_experiment(dir: &Path, config: &Config) -> Result<()> {
-    if dir.join(CONFIG_FILE).exists() {
-        let stored = load_experiment_config(dir)?;
-        let mut extended = stored.clone();
-        extended.episodes = config.episodes;
-        if extended == *config && config.episodes > stored.episodes {
-            return write_json_atomic(&dir.join(CONFIG_FILE), config);
-        }
-        if stored != *config {
-            bail!(
-                "{} holds an experiment with a different config; move it away or use another --out",
-                dir.display()
-            );
-        }
-        return Ok(());
-    }
-    train::create_experiment(dir, config, false)
-}
-
 /// What happened to the points this machine trained.
 #[derive(Debug)]
 pub struct SweepOutcome {
@@ -310,10 +283,11 @@ pub struct SweepOutcome {
 }
 
 /// Trains the points of `shard` together — runs of points that share network shapes share
-/// batched programs ([`train::run_experiments_batched`]; each run's results are those of its
-/// point trained alone) — skipping finished points and continuing unfinished ones from their
-/// checkpoints. Since the points train at the same time, each is charged the wall time of
-/// the whole session.
+/// cohorts ([`train::run_experiments`]; each run's results are those of its point trained
+/// alone) — skipping finished points and continuing unfinished ones from their checkpoints.
+/// Each point's directory is locked while it trains (shards on other machines train other
+/// points). Since the points train at the same time, each is charged the wall time of the
+/// whole session.
 pub fn run(
     dir: &Path,
     sweep: &Sweep,
@@ -323,13 +297,15 @@ pub fn run(
 ) -> Result<SweepOutcome> {
     let points = sweep.shard_points(shard);
     let mut experiments = Vec::with_capacity(points.len());
+    let mut locks = Vec::with_capacity(points.len());
     for point in &points {
         let pdir = dir.join(&point.name);
+        locks.push(DirLock::acquire(&pdir)?);
         ensure_experiment(&pdir, &point.config)?;
         experiments.push((point.config.clone(), pdir));
     }
     let start = Instant::now();
-    let outcomes = train::run_experiments_batched(&experiments, options)?;
+    let outcomes = train::run_experiments(&experiments, options)?;
     let elapsed = start.elapsed().as_secs_f64();
     let mut trained = Vec::with_capacity(points.len());
     let mut stopped = false;
@@ -344,40 +320,16 @@ pub fn run(
     Ok(SweepOutcome { trained, stopped })
 }
 
-#[derive(Debug, Default, Serialize, Deserialize)]
-struct WallTime {
-    wall_seconds: f64,
-}
-
-/// Adds `seconds` to the wall time recorded in the experiment directory `dir`.
-pub fn add_wall_time(dir: &Path, seconds: f64) -> Result<()> {
-    let path = dir.join(WALL_FILE);
-    let mut time: WallTime = if path.exists() {
-        read_json(&path)?
-    } else {
-        WallTime::default()
-    };
-    time.wall_seconds += seconds;
-    write_json_atomic(&path, &time)
-}
-
-/// The wall time recorded in `dir` (all training sessions together), if any.
-pub fn wall_time(dir: &Path) -> Result<Option<f64>> {
-    let path = dir.join(WALL_FILE);
-    if !path.exists() {
-        return Ok(None);
-    }
-    Ok(Some(read_json::<WallTime>(&path)?.wall_seconds))
-}
-
 /// How far a point has got.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum PointStatus {
     /// Every run finished its episodes without error.
     Done,
-    /// Some runs are unfinished or failed.
+    /// Some runs are unfinished.
     Partial,
+    /// Some runs failed.
+    Failed,
     /// No summary yet (not trained here, or on another shard not merged yet).
     NotRun,
 }
@@ -440,27 +392,30 @@ fn point_result(pdir: &Path, point: &Point) -> Result<PointResult> {
         wall_seconds: None,
         errors: Vec::new(),
     };
-    let summary_path = pdir.join(SUMMARY_FILE);
-    if !summary_path.exists() {
+    if existing_runs(pdir)?.is_empty() {
         return Ok(row);
     }
-    let summary: Summary = read_json(&summary_path)?;
+    // From the runs' own files (the summary is rebuilt where it is missing or stale).
     let config = &point.config;
+    let Some(summary) = train::summary_from_files(pdir, config)? else {
+        return Ok(row);
+    };
     row.errors = summary
-        .runs
+        .failed_runs
         .iter()
-        .filter_map(|r| r.error.as_ref().map(|e| format!("run {}: {e}", r.run)))
+        .map(|f| format!("run {} (episode {}): {}", f.run, f.episode, f.error))
         .collect();
     let complete = summary.runs.len() == config.runs
-        && summary.runs.iter().all(|r| r.episodes >= config.episodes)
-        && row.errors.is_empty();
-    row.status = if complete {
+        && summary.runs.iter().all(|r| r.episodes >= config.episodes);
+    row.status = if !row.errors.is_empty() {
+        PointStatus::Failed
+    } else if complete {
         PointStatus::Done
     } else {
         PointStatus::Partial
     };
-    row.final_mean = Some(summary.final_mean);
-    row.final_std = Some(summary.final_std);
+    row.final_mean = summary.final_mean;
+    row.final_std = summary.final_std;
     row.auc = Some(mean_std(&summary.mean_returns).0);
     row.wall_seconds = wall_time(pdir)?;
     Ok(row)
@@ -481,9 +436,7 @@ impl SweepReport {
         for (rank, row) in self.points.iter().enumerate() {
             let status = match row.status {
                 PointStatus::Done => "done".to_string(),
-                PointStatus::Partial if !row.errors.is_empty() => {
-                    format!("failed: {}", row.errors.join("; "))
-                }
+                PointStatus::Failed => format!("failed: {}", row.errors.join("; ")),
                 PointStatus::Partial => "unfinished".to_string(),
                 PointStatus::NotRun => "not run".to_string(),
             };

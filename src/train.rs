@@ -1,34 +1,28 @@
-//! The trainer: runs the seeded runs of an experiment on worker threads — each run alone
-//! with its own env, agent and RNGs, or several runs as one batched program (`batched`),
-//! where each run still has its own env, RNGs, optimiser state and files, so that its
-//! metrics depend only on its config and its seed — checkpointing as it goes; then writes
-//! `summary.json`.
+//! The trainer: trains the seeded runs of one or more experiments, grouped into tasks (runs
+//! of one shape trained together as a cohort, see `algo`), on worker processes or threads,
+//! checkpointing as it goes; then writes each experiment's `summary.json`. Each run has its
+//! own env, RNG streams, optimiser state and files, so that its metrics depend only on its
+//! config and seed, not on the tasks or the number of jobs.
 
-use crate::algo::{Agent, AgentSettings, EpisodeResult};
-use crate::checkpoint::{self, CHECKPOINT_FILE, RunState};
+use crate::algo::{self, Agent, AgentSettings, Cohort, CohortRun, EpisodeResult};
+use crate::checkpoint::{self, RunState};
 use crate::config::{Algorithm, Config};
-use crate::env::{self, Env};
+use crate::env::Env;
+use crate::experiment::{CHECKPOINT_FILE, METRICS_FILE, SUMMARY_FILE, run_dir};
+use crate::jobs::{Member, RunFailure, RunOutcome, Task, WorkerJob};
 use crate::metrics::{FINAL_WINDOW, RunMetrics, Summary};
 use crate::progress::{ProgressBoard, RunProgress};
 use crate::rng::RunRngs;
-use crate::util::{tail_mean, write_json_atomic};
+use crate::signal;
+use crate::util::{read_json, tail_mean, write_json_atomic};
 use anyhow::{Context, Result, bail};
-use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
-
-pub const CONFIG_FILE: &str = "config.json";
-pub const SUMMARY_FILE: &str = "summary.json";
-pub const METRICS_FILE: &str = "metrics.json";
-
-/// Set by the first Ctrl-C / SIGTERM: runs stop after their current episode.
-pub static STOP: AtomicBool = AtomicBool::new(false);
 
 /// How an experiment is executed.
 #[derive(Debug, Clone)]
 pub struct TrainOptions {
-    /// Runs trained at the same time (threads).
+    /// Tasks trained at the same time.
     pub jobs: usize,
     /// No progress output.
     pub quiet: bool,
@@ -78,37 +72,28 @@ pub fn default_jobs() -> usize {
     std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
-/// What became of one run.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub enum RunOutcome {
-    /// Reached the target.
-    Finished(RunMetrics),
-    /// Stopped by a signal after a complete episode (checkpoint written).
-    Stopped(RunMetrics),
-    /// Was already at the target: nothing changed.
-    AlreadyDone(RunMetrics),
-    /// Failed (e.g. diverged); its last good checkpoint is kept.
-    Failed { run: usize, message: String },
-}
-
-/// The result of [`run_experiment`].
+/// The result of training one experiment.
 #[derive(Debug, Clone)]
 pub struct ExperimentOutcome {
     pub runs: Vec<RunOutcome>,
     pub summary: Option<Summary>,
+    /// `summary.json` was missing, unreadable or older than the runs, and was rebuilt
+    /// although no run trained.
+    pub summary_repaired: bool,
 }
 
 impl ExperimentOutcome {
+    /// A signal stopped runs (checkpointed) or kept them from starting.
     pub fn stopped(&self) -> bool {
         self.runs
             .iter()
-            .any(|r| matches!(r, RunOutcome::Stopped(_)))
+            .any(|r| matches!(r, RunOutcome::Stopped(_) | RunOutcome::NotStarted { .. }))
     }
-    pub fn failures(&self) -> Vec<(usize, &str)> {
+    pub fn failures(&self) -> Vec<&RunFailure> {
         self.runs
             .iter()
             .filter_map(|r| match r {
-                RunOutcome::Failed { run, message } => Some((*run, message.as_str())),
+                RunOutcome::Failed { failure, .. } => Some(failure),
                 _ => None,
             })
             .collect()
@@ -120,94 +105,29 @@ impl ExperimentOutcome {
     }
 }
 
-pub fn run_dir(dir: &Path, run: usize) -> PathBuf {
-    dir.join(format!("run-{run}"))
-}
-
-/// Prepares a new experiment directory: refuses to overwrite an existing experiment unless
-/// `force` (then its old runs and summary are removed), and writes the resolved config.
-pub fn create_experiment(dir: &Path, config: &Config, force: bool) -> Result<()> {
-    if dir.join(CONFIG_FILE).exists() {
-        if !force {
-            bail!(
-                "{} already holds an experiment (use --force to overwrite it, or `pgrl resume {}` to continue it)",
-                dir.display(),
-                dir.display()
-            );
-        }
-        for entry in
-            std::fs::read_dir(dir).with_context(|| format!("cannot list {}", dir.display()))?
-        {
-            let path = entry?.path();
-            let name = path
-                .file_name()
-                .map(|n| n.to_string_lossy().to_string())
-                .unwrap_or_default();
-            if name.starts_with("run-") && path.is_dir() {
-                std::fs::remove_dir_all(&path)
-                    .with_context(|| format!("cannot remove {}", path.display()))?;
-            } else if [
-                SUMMARY_FILE,
-                CONFIG_FILE,
-                "eval.json",
-                crate::sweep::WALL_FILE,
-            ]
-            .contains(&name.as_str())
-            {
-                std::fs::remove_file(&path)
-                    .with_context(|| format!("cannot remove {}", path.display()))?;
-            }
-        }
-    }
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    write_json_atomic(&dir.join(CONFIG_FILE), config)
-}
-
-/// Reads the config of an experiment directory.
-pub fn load_experiment_config(dir: &Path) -> Result<Config> {
-    let path = dir.join(CONFIG_FILE);
-    if !path.exists() {
-        bail!(
-            "{} is not a pgrl experiment (no {CONFIG_FILE})",
-            dir.display()
-        );
-    }
-    Config::load(&path)
-}
-
-/// Trains every run of the experiment in `dir` (created with [`create_experiment`]) up to
-/// the target, resuming each from its checkpoint if it has one: as one batched program per
-/// job where the config allows it (see [`run_experiments_batched`]), else each run alone.
+/// Trains every run of the experiment in `dir` (created with
+/// [`create_experiment`](crate::experiment::create_experiment)) up to the target, resuming
+/// each from its checkpoint if it has one.
 pub fn run_experiment(
     dir: &Path,
     config: &Config,
     options: &TrainOptions,
 ) -> Result<ExperimentOutcome> {
-    let mut outcomes = run_experiments_batched(&[(config.clone(), dir.to_path_buf())], options)?;
+    let mut outcomes = run_experiments(&[(config.clone(), dir.to_path_buf())], options)?;
     Ok(outcomes.remove(0))
 }
 
-/// Trains several experiments (each created with [`create_experiment`]), e.g. the points of
-/// a sweep: the runs of experiments that differ only in what each run may set for itself
-/// (learning rates, seeds, γ, Adam's β/ε, textbook switches, run and episode counts) share
-/// batches — one batched Burn program per job, see `batched` — and every other run trains
-/// alone. Whether a config's runs are batched follows its `batched` field (unset: batched
-/// when that is faster, i.e. more runs than jobs, and bit-identical to training them alone).
-/// Returns each experiment's outcome, in order; every run's results are those it gets when
-/// its own experiment is trained by itself.
-pub fn run_experiments_batched(
+/// Trains several experiments (e.g. the points of a sweep) at once: runs that may share a
+/// cohort (see [`plan_tasks`]) share one, across experiments. Returns each experiment's
+/// outcome, in order; every run's results are those it gets when its own experiment is
+/// trained by itself. After a stop signal no new task starts.
+pub fn run_experiments(
     experiments: &[(Config, PathBuf)],
     options: &TrainOptions,
 ) -> Result<Vec<ExperimentOutcome>> {
     let mut members = Vec::new();
     for (exp, (config, dir)) in experiments.iter().enumerate() {
         preflight(dir, config)?;
-        if let Some(why) = (config.batched == Some(true))
-            .then(|| crate::batched::unsupported(config))
-            .flatten()
-        {
-            bail!("{}: batched training does not support {why}", config.name);
-        }
         let runs = match options.only_run {
             Some(k) => vec![k],
             None => (0..config.runs).collect(),
@@ -226,11 +146,18 @@ pub fn run_experiments_batched(
         .filter(|_| jobs > 1 && tasks.len() > 1);
     let trainer = Trainer {
         experiments,
-        options,
+        target_episodes: options.target_episodes,
         board: &board,
         labelled,
     };
     let trained = crate::util::parallel_map(&tasks, jobs, |task| {
+        if signal::stop_requested() {
+            return task
+                .members
+                .iter()
+                .map(|m| (*m, RunOutcome::NotStarted { run: m.run }))
+                .collect();
+        }
         let trained = match processes {
             Some(exe) => crate::worker::train_in_process(
                 exe,
@@ -245,10 +172,15 @@ pub fn run_experiments_batched(
             None => trainer.train(task),
         };
         for (m, outcome) in &trained {
-            if let RunOutcome::Failed { message, .. } = outcome
+            if let RunOutcome::Failed { failure, .. } = outcome
                 && !options.quiet
             {
-                board.println(&format!("{} failed: {message}", trainer.label(*m)));
+                let label = trainer.label(*m);
+                let line = failure.describe();
+                let line = line
+                    .strip_prefix(&format!("run {}", m.run))
+                    .unwrap_or(&line);
+                board.println(&format!("{label}{line}"));
             }
         }
         trained
@@ -267,78 +199,41 @@ pub fn run_experiments_batched(
         .collect()
 }
 
-/// Run `run` of experiment `exp`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct Member {
-    pub exp: usize,
-    pub run: usize,
-}
-
-/// What one worker trains at a time.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub enum Task {
-    Alone(Member),
-    Batch(Vec<Member>),
-}
-
-impl Task {
-    pub fn members(&self) -> Vec<Member> {
-        match self {
-            Task::Alone(m) => vec![*m],
-            Task::Batch(members) => members.clone(),
-        }
+/// Trains a worker process's job in this process, reporting progress on `board`.
+pub fn train_job(job: &WorkerJob, board: &ProgressBoard) -> Vec<(Member, RunOutcome)> {
+    Trainer {
+        experiments: &job.experiments,
+        target_episodes: job.target_episodes,
+        board,
+        labelled: job.labelled,
     }
+    .train(&job.task)
 }
 
-/// One task for a worker process: what it trains and how.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct WorkerJob {
-    pub experiments: Vec<(Config, PathBuf)>,
-    pub target_episodes: Option<usize>,
-    /// Progress labels name the experiment.
-    pub labelled: bool,
-    pub task: Task,
-}
-
-impl WorkerJob {
-    /// Trains the job's task in this process, reporting progress on `board`.
-    pub fn train(&self, board: &ProgressBoard) -> Vec<(Member, RunOutcome)> {
-        let options = TrainOptions {
-            jobs: 1,
-            quiet: false,
-            target_episodes: self.target_episodes,
-            only_run: None,
-            worker_exe: None,
-        };
-        Trainer {
-            experiments: &self.experiments,
-            options: &options,
-            board,
-            labelled: self.labelled,
-        }
-        .train(&self.task)
-    }
-}
-
-/// Groups the runs into tasks: the batchable runs of each shape into `jobs` batches (as
-/// even as possible), every other run alone. Batches come first (the longer tasks).
-fn plan_tasks(
+/// Groups the runs into tasks. Runs share a cohort where that is both faster and exactly
+/// what each computes alone: one-step actor-critic (an update per step, so per-op overhead
+/// dominates and a cohort shares it), more runs than jobs, same shapes — split into `jobs`
+/// cohorts as even as possible. REINFORCE's update is one larger product per episode whose
+/// cost grows with the runs and the padding, so its runs train as cohorts of one unless the
+/// config says `batched: true` (on flex a padded update rounds differently, so a cohort's
+/// REINFORCE runs then depend on each other's episode lengths; BENCHMARKS.md). `batched:
+/// false` keeps every run alone. Cohorts come first (the longer tasks).
+pub fn plan_tasks(
     experiments: &[(Config, PathBuf)],
     members: &[Member],
     jobs: usize,
     one_run: bool,
 ) -> Vec<Task> {
     let config = |m: &Member| &experiments[m.exp].0;
-    let mut groups: Vec<(BatchKey, Vec<Member>)> = Vec::new();
-    let mut alone = Vec::new();
+    let alone = |m: Member| Task { members: vec![m] };
+    let mut groups: Vec<(CohortKey, Vec<Member>)> = Vec::new();
+    let mut singles = Vec::new();
     for m in members {
-        let c = config(m);
-        let wanted = c.batched != Some(false) && crate::batched::unsupported(c).is_none();
-        if !wanted || one_run {
-            alone.push(Task::Alone(*m));
+        if config(m).batched == Some(false) || one_run {
+            singles.push(alone(*m));
             continue;
         }
-        let key = BatchKey::of(c);
+        let key = CohortKey::of(config(m));
         match groups.iter_mut().find(|(k, _)| *k == key) {
             Some((_, group)) => group.push(*m),
             None => groups.push((key, vec![*m])),
@@ -346,35 +241,33 @@ fn plan_tasks(
     }
     let mut tasks = Vec::new();
     for (_, group) in groups {
-        // Unset `batched` batches only where that is faster (more runs than jobs, an
-        // algorithm that gains) and exactly the same computation.
-        let auto = group.iter().all(|m| config(m).batched.is_none());
+        let forced = group.iter().all(|m| config(m).batched == Some(true));
         let gains = group
             .iter()
-            .all(|m| crate::batched::auto_batches(config(m)));
-        if auto && (group.len() <= jobs || !gains) {
-            tasks.extend(group.into_iter().map(Task::Alone));
+            .all(|m| config(m).algorithm == Algorithm::ActorCritic);
+        if !forced && (group.len() <= jobs || !gains) {
+            tasks.extend(group.into_iter().map(alone));
             continue;
         }
         // Round-robin, not in chunks: the runs of one grid point tend to last alike (a
-        // learning rate that learns makes long episodes), and a batch costs the sum over
-        // its steps of its current size, so each batch should get its share of long runs.
-        let batches = jobs.min(group.len());
-        let mut split = vec![Vec::new(); batches];
+        // learning rate that learns makes long episodes), and a cohort costs the sum over
+        // its steps of its current size, so each cohort should get its share of long runs.
+        let cohorts = jobs.min(group.len());
+        let mut split = vec![Vec::new(); cohorts];
         for (i, m) in group.into_iter().enumerate() {
-            split[i % batches].push(m);
+            split[i % cohorts].push(m);
         }
-        tasks.extend(split.into_iter().map(Task::Batch));
+        tasks.extend(split.into_iter().map(|members| Task { members }));
     }
-    tasks.extend(alone);
+    tasks.extend(singles);
     tasks
 }
 
-/// What runs must share to be trained in one batch: everything but the per-run settings.
+/// What runs must share to be trained in one cohort: everything but the per-run settings.
 #[derive(Debug, Clone, PartialEq)]
-struct BatchKey(serde_json::Value);
+struct CohortKey(serde_json::Value);
 
-impl BatchKey {
+impl CohortKey {
     fn of(config: &Config) -> Self {
         let mut v = config.to_value();
         let obj = v.as_object_mut().expect("a config is an object");
@@ -388,6 +281,8 @@ impl BatchKey {
             "textbook",
             "checkpoint_every",
             "batched",
+            "entropy_coef",
+            "entropy_decay_episodes",
         ] {
             obj.remove(per_run);
         }
@@ -412,7 +307,7 @@ impl BatchKey {
 /// Trains tasks; shared by the worker threads.
 struct Trainer<'a> {
     experiments: &'a [(Config, PathBuf)],
-    options: &'a TrainOptions,
+    target_episodes: Option<usize>,
     board: &'a ProgressBoard,
     /// Progress labels name the experiment (several experiments at once).
     labelled: bool,
@@ -432,35 +327,14 @@ impl Trainer<'_> {
     }
 
     fn target(&self, m: Member) -> usize {
-        self.options
-            .target_episodes
-            .unwrap_or(self.config(m).episodes)
-    }
-
-    fn failed(m: Member, e: anyhow::Error) -> RunOutcome {
-        RunOutcome::Failed {
-            run: m.run,
-            message: format!("{e:#}"),
-        }
-    }
-
-    fn train(&self, task: &Task) -> Vec<(Member, RunOutcome)> {
-        match task {
-            Task::Alone(m) => {
-                vec![(
-                    *m,
-                    self.train_alone(*m).unwrap_or_else(|e| Self::failed(*m, e)),
-                )]
-            }
-            Task::Batch(members) => self.train_batch(members),
-        }
+        self.target_episodes.unwrap_or(self.config(m).episodes)
     }
 
     /// Opens a run: a fresh agent for its config, restored from its checkpoint if any.
     fn open(&self, m: Member) -> Result<(Agent, Box<dyn Env>, Opened)> {
         let config = self.config(m);
-        let env = make_env(config)?;
-        let seed = config.seed.wrapping_add(m.run as u64);
+        let env = config.env.make()?;
+        let seed = config.run_seed(m.run)?;
         let mut agent = Agent::new(config, env.observation_dim(), env.num_actions(), seed);
         let dir = &self.experiments[m.exp].1;
         let opened = RunTracker::open(
@@ -475,31 +349,11 @@ impl Trainer<'_> {
         Ok((agent, env, opened))
     }
 
-    /// Trains one run alone up to its target, from its checkpoint if there is one.
-    fn train_alone(&self, m: Member) -> Result<RunOutcome> {
-        let config = self.config(m);
-        let (mut agent, mut env, opened) = self.open(m)?;
-        let mut tracker = match opened {
-            Opened::Done(outcome) => return Ok(outcome),
-            Opened::Train(t) => t,
-        };
-        while tracker.wants_episode() {
-            agent.settings = AgentSettings::for_episode(config, tracker.state.episodes_done);
-            let episode = agent
-                .train_episode(env.as_mut(), &mut tracker.state.rngs)
-                .map_err(|e| tracker.diverged(e))?;
-            if tracker.record(episode) {
-                tracker.save(&agent)?;
-            }
-        }
-        tracker.finish(&agent)
-    }
-
-    /// Trains runs of one shape as one batched program, each up to its own target.
-    fn train_batch(&self, members: &[Member]) -> Vec<(Member, RunOutcome)> {
+    /// Trains the runs of a task as one cohort, each up to its own target.
+    fn train(&self, task: &Task) -> Vec<(Member, RunOutcome)> {
         let mut outcomes = Vec::new();
         let (mut agents, mut slots) = (Vec::new(), Vec::new());
-        for &m in members {
+        for &m in &task.members {
             match self.open(m) {
                 Ok((agent, env, Opened::Train(tracker))) => {
                     agents.push(agent);
@@ -508,61 +362,63 @@ impl Trainer<'_> {
                         config: self.config(m).clone(),
                         tracker,
                         env,
-                        failed: None,
+                        failure: None,
                         outcome: None,
                     });
                 }
                 Ok((_, _, Opened::Done(outcome))) => outcomes.push((m, outcome)),
-                Err(e) => outcomes.push((m, Self::failed(m, e))),
+                Err(e) => outcomes.push((
+                    m,
+                    RunOutcome::Failed {
+                        failure: RunFailure {
+                            run: m.run,
+                            episode: 0,
+                            error: format!("{e:#}"),
+                        },
+                        metrics: None,
+                    },
+                )),
             }
         }
         if slots.is_empty() {
             return outcomes;
         }
-        let algorithm = self.config(slots[0].member).algorithm;
-        let batch = crate::batched::Batch::from_agents(&agents.iter().collect::<Vec<_>>());
+        let cohort = Cohort::from_agents(&agents.iter().collect::<Vec<_>>());
         drop(agents);
-        let trained = batch.and_then(|mut batch| match algorithm {
-            Algorithm::ActorCritic => crate::batched::actor_critic::train(&mut batch, &mut slots),
-            Algorithm::Reinforce => crate::batched::reinforce::train(&mut batch, &mut slots),
-        });
+        let trained = cohort.and_then(|mut cohort| algo::train(&mut cohort, &mut slots));
         let error = trained.err().map(|e| format!("{e:#}"));
-        for slot in slots {
-            let m = slot.member;
-            let outcome = match (slot.outcome, &error) {
+        for mut slot in slots {
+            let outcome = match (slot.outcome.take(), &error) {
                 (Some(outcome), _) => outcome,
-                (None, Some(message)) => RunOutcome::Failed {
-                    run: m.run,
-                    message: message.clone(),
-                },
-                (None, None) => unreachable!("every run leaves the batch before it ends"),
+                (None, Some(message)) => slot.tracker.failed_outcome(message.clone()),
+                (None, None) => unreachable!("every run leaves the cohort before it ends"),
             };
-            outcomes.push((m, outcome));
+            outcomes.push((slot.member, outcome));
         }
         outcomes
     }
 }
 
-/// A run of a batch, as the batched algorithms see it.
+/// A run of a cohort, as the algorithms see it.
 struct Slot {
     member: Member,
-    /// The run's config (for its learning-rate schedules).
+    /// The run's config (for its schedules).
     config: Config,
     tracker: Box<RunTracker>,
     env: Box<dyn Env>,
     /// Why the run wants no more episodes before its target.
-    failed: Option<String>,
-    /// Set when the run has left the batch.
+    failure: Option<String>,
+    /// Set when the run has left the cohort.
     outcome: Option<RunOutcome>,
 }
 
-impl crate::batched::BatchRun for Slot {
+impl CohortRun for Slot {
     fn env_rngs(&mut self) -> (&mut dyn Env, &mut RunRngs) {
         (self.env.as_mut(), &mut self.tracker.state.rngs)
     }
 
     fn wants_episode(&self) -> bool {
-        self.failed.is_none() && self.outcome.is_none() && self.tracker.wants_episode()
+        self.failure.is_none() && self.outcome.is_none() && self.tracker.wants_episode()
     }
 
     fn next_episode_settings(&self) -> Option<AgentSettings> {
@@ -572,109 +428,183 @@ impl crate::batched::BatchRun for Slot {
         ))
     }
 
-    fn episode_done(
-        &mut self,
-        episode: EpisodeResult,
-        batch: &crate::batched::Batch,
-        index: usize,
-    ) {
+    fn episode_done(&mut self, episode: EpisodeResult, cohort: &Cohort, index: usize) {
         if self.tracker.record(episode)
-            && let Err(e) = self.tracker.save(&batch.agent(index))
+            && let Err(e) = self.tracker.save(&cohort.agent(index))
         {
-            self.failed = Some(format!("{e:#}"));
+            self.failure = Some(format!("{e:#}"));
         }
     }
 
-    fn diverged(&mut self, error: anyhow::Error) {
-        self.failed = Some(format!("{:#}", self.tracker.diverged(error)));
+    fn failed(&mut self, error: anyhow::Error) {
+        self.failure = Some(format!("{error:#}"));
     }
 
-    fn leave(&mut self, batch: &crate::batched::Batch, index: usize) {
-        let run = self.member.run;
-        self.outcome = Some(match self.failed.take() {
-            Some(message) => RunOutcome::Failed { run, message },
+    fn leave(&mut self, cohort: &Cohort, index: usize) {
+        self.outcome = Some(match self.failure.take() {
+            Some(message) => self.tracker.failed_outcome(message),
             None => self
                 .tracker
-                .finish(&batch.agent(index))
-                .unwrap_or_else(|e| RunOutcome::Failed {
-                    run,
-                    message: format!("{e:#}"),
-                }),
+                .finish(&cohort.agent(index))
+                .unwrap_or_else(|e| self.tracker.failed_outcome(format!("{e:#}"))),
         });
     }
 }
 
-/// The summary of an experiment's runs (`None`: a run left alone by a one-run resume,
-/// whose saved metrics still belong in the summary); writes `summary.json` if any run
-/// trained.
+/// The summary of an experiment's runs, written to `summary.json` when any run trained or
+/// the file is missing, unreadable or older than the runs (so that it heals). `None` in
+/// `outcomes`: a run not trained now (left alone by a one-run resume), whose saved metrics
+/// still belong in the summary.
 fn summarize(
     dir: &Path,
     config: &Config,
     outcomes: Vec<Option<RunOutcome>>,
 ) -> Result<ExperimentOutcome> {
     let mut runs: Vec<RunOutcome> = Vec::with_capacity(config.runs);
+    // What the summary is made of: a run that did not start now (a stop came first) is
+    // there with what its files hold.
+    let mut summarized: Vec<RunOutcome> = Vec::with_capacity(config.runs);
     for (run, outcome) in outcomes.into_iter().enumerate() {
         match outcome {
-            Some(o) => runs.push(o),
+            Some(RunOutcome::NotStarted { run }) => {
+                summarized.extend(saved_outcome(dir, run)?);
+                runs.push(RunOutcome::NotStarted { run });
+            }
+            Some(o) => {
+                summarized.push(o.clone());
+                runs.push(o);
+            }
             None => {
-                let ckpt = run_dir(dir, run).join(CHECKPOINT_FILE);
-                if ckpt.exists() {
-                    let state = checkpoint::load_state(&ckpt)?;
-                    runs.push(RunOutcome::AlreadyDone(RunMetrics::from_state(
-                        &state, None,
-                    )));
+                if let Some(o) = saved_outcome(dir, run)? {
+                    summarized.push(o.clone());
+                    runs.push(o);
                 }
             }
         }
     }
-    let metrics: Vec<RunMetrics> = runs
-        .iter()
-        .filter_map(|r| match r {
-            RunOutcome::Finished(m) | RunOutcome::Stopped(m) | RunOutcome::AlreadyDone(m) => {
-                Some(m.clone())
-            }
-            RunOutcome::Failed { .. } => None,
-        })
-        .collect();
-    let summary = if metrics.is_empty() {
-        None
+    let summary = Summary::from_outcomes(config, &summarized);
+    let trained = !runs.iter().all(|r| matches!(r, RunOutcome::AlreadyDone(_)));
+    let repaired = !trained && summary_is_stale(dir);
+    if (trained || repaired) && !summarized.is_empty() {
+        write_json_atomic(&dir.join(SUMMARY_FILE), &summary)?;
+    }
+    Ok(ExperimentOutcome {
+        runs,
+        summary: (!summarized.is_empty()).then_some(summary),
+        summary_repaired: repaired && !summarized.is_empty(),
+    })
+}
+
+/// The summary of an experiment from its runs' files (`None`: no run has any), rebuilding
+/// `summary.json` where it is missing, unreadable or older than the runs.
+pub fn summary_from_files(dir: &Path, config: &Config) -> Result<Option<Summary>> {
+    Ok(summarize(dir, config, vec![None; config.runs])?.summary)
+}
+
+/// A run's outcome as its files tell it: its metrics (with the error of a run that failed),
+/// or its checkpoint's state; `None` if it has neither.
+fn saved_outcome(dir: &Path, run: usize) -> Result<Option<RunOutcome>> {
+    let rdir = run_dir(dir, run);
+    let metrics_path = rdir.join(METRICS_FILE);
+    let ckpt = rdir.join(CHECKPOINT_FILE);
+    let metrics: Option<RunMetrics> = if metrics_path.exists() {
+        read_json(&metrics_path).ok()
     } else {
-        let summary = Summary::from_runs(
-            &config.name,
-            config.env.name.as_str(),
-            config.algorithm.as_str(),
-            &metrics,
-        );
-        if !runs.iter().all(|r| matches!(r, RunOutcome::AlreadyDone(_))) {
-            write_json_atomic(&dir.join(SUMMARY_FILE), &summary)?;
-        }
-        Some(summary)
+        None
     };
-    Ok(ExperimentOutcome { runs, summary })
+    let metrics = match metrics {
+        Some(m) => m,
+        None if ckpt.exists() => RunMetrics::from_state(&checkpoint::load_state(&ckpt)?, None),
+        None => return Ok(None),
+    };
+    Ok(Some(match &metrics.error {
+        Some(error) => RunOutcome::Failed {
+            failure: RunFailure {
+                run,
+                episode: metrics.episodes + 1,
+                error: error.clone(),
+            },
+            metrics: Some(metrics),
+        },
+        None => RunOutcome::AlreadyDone(metrics),
+    }))
+}
+
+/// Whether `summary.json` is missing, unreadable, or older than one of the runs' metrics.
+fn summary_is_stale(dir: &Path) -> bool {
+    let path = dir.join(SUMMARY_FILE);
+    let Ok(written) = std::fs::metadata(&path).and_then(|m| m.modified()) else {
+        return true;
+    };
+    if read_json::<Summary>(&path).is_err() {
+        return true;
+    }
+    crate::experiment::existing_runs(dir)
+        .unwrap_or_default()
+        .iter()
+        .any(|(_, rdir)| {
+            std::fs::metadata(rdir.join(METRICS_FILE))
+                .and_then(|m| m.modified())
+                .is_ok_and(|t| t > written)
+        })
 }
 
 /// Loads every existing checkpoint of the experiment once before any training starts, so
 /// that a corrupt checkpoint or one that does not fit the config is one clear error and
 /// nothing is touched.
 fn preflight(dir: &Path, config: &Config) -> Result<()> {
-    let env = make_env(config)?;
+    let env = config.env.make()?;
     for run in 0..config.runs {
-        let ckpt = run_dir(dir, run).join(CHECKPOINT_FILE);
+        let rdir = run_dir(dir, run);
+        let ckpt = rdir.join(CHECKPOINT_FILE);
         if ckpt.exists() {
             let mut agent = Agent::new(config, env.observation_dim(), env.num_actions(), 0);
-            checkpoint::load_into(&ckpt, &mut agent)?;
+            let state = checkpoint::load_into(&ckpt, &mut agent)?;
+            check_fits(&ckpt, &state, config, run)?;
+        } else if rdir.join(METRICS_FILE).exists() {
+            bail!(
+                "{} has metrics but no {CHECKPOINT_FILE}: it cannot be continued (restore the checkpoint, or start over with --force)",
+                rdir.display()
+            );
         }
     }
     Ok(())
 }
 
-/// Builds the env of a config.
-pub fn make_env(config: &Config) -> Result<Box<dyn Env>> {
-    Ok(env::make(config.env.name.as_str(), config.env.options())?)
+/// Refuses a checkpoint that the config does not vouch for: another run's seed, env or
+/// algorithm (the network shapes are checked when it loads).
+fn check_fits(ckpt: &Path, state: &RunState, config: &Config, run: usize) -> Result<()> {
+    let seed = config.run_seed(run)?;
+    if state.seed != seed || state.run != run {
+        bail!(
+            "checkpoint {} belongs to run {} (seed {}), not run {run} (seed {seed}) of this config",
+            ckpt.display(),
+            state.run,
+            state.seed
+        );
+    }
+    if let Some(env) = &state.env
+        && *env != config.env.label()
+    {
+        bail!(
+            "checkpoint {} was trained on env {env}, not {}",
+            ckpt.display(),
+            config.env.label()
+        );
+    }
+    if let Some(algorithm) = &state.algorithm
+        && algorithm != config.algorithm.as_str()
+    {
+        bail!(
+            "checkpoint {} was trained with {algorithm}, not {}",
+            ckpt.display(),
+            config.algorithm.as_str()
+        );
+    }
+    Ok(())
 }
 
-/// One run being trained: its state, checkpoint and metrics files and progress bar —
-/// the bookkeeping the one-run and the batched trainers share.
+/// One run being trained: its state, checkpoint and metrics files and progress bar.
 pub struct RunTracker {
     pub state: RunState,
     target: usize,
@@ -709,7 +639,7 @@ impl RunTracker {
         label: String,
         agent: &mut Agent,
     ) -> Result<Opened> {
-        let seed = config.seed.wrapping_add(run as u64);
+        let seed = config.run_seed(run)?;
         let rdir = run_dir(dir, run);
         std::fs::create_dir_all(&rdir)
             .with_context(|| format!("cannot create {}", rdir.display()))?;
@@ -717,14 +647,7 @@ impl RunTracker {
         let resumed = ckpt.exists();
         let state = if resumed {
             let state = checkpoint::load_into(&ckpt, agent)?;
-            if state.seed != seed || state.run != run {
-                bail!(
-                    "checkpoint {} belongs to run {} (seed {}), not run {run} (seed {seed})",
-                    ckpt.display(),
-                    state.run,
-                    state.seed
-                );
-            }
+            check_fits(&ckpt, &state, config, run)?;
             state
         } else {
             RunState {
@@ -738,6 +661,8 @@ impl RunTracker {
                 lengths: Vec::new(),
                 policy_hidden: config.policy.hidden.clone(),
                 value_hidden: config.value.hidden.clone(),
+                env: Some(config.env.label()),
+                algorithm: Some(config.algorithm.as_str().to_string()),
             }
         };
         if state.episodes_done >= target {
@@ -765,7 +690,7 @@ impl RunTracker {
 
     /// Whether the run should play another episode: below its target, and no stop signal.
     pub fn wants_episode(&self) -> bool {
-        self.state.episodes_done < self.target && !STOP.load(Ordering::SeqCst)
+        self.state.episodes_done < self.target && !signal::stop_requested()
     }
 
     /// Records a finished episode; true if a checkpoint is due now.
@@ -798,13 +723,26 @@ impl RunTracker {
         Ok(())
     }
 
-    /// The error of a run whose next episode failed (the networks diverged).
-    pub fn diverged(&self, error: anyhow::Error) -> anyhow::Error {
-        error.context(format!(
-            "diverged in episode {} (last good checkpoint kept: episode {})",
-            self.state.episodes_done + 1,
-            self.saved_at
-        ))
+    /// The outcome of a run whose next episode failed: its metrics so far, with the error,
+    /// go to its `metrics.json` (its last good checkpoint stays as it is).
+    pub fn failed_outcome(&mut self, error: String) -> RunOutcome {
+        self.progress.finish();
+        let episode = self.state.episodes_done + 1;
+        let error = format!("{error} (last good checkpoint: episode {})", self.saved_at);
+        self.state.wall_seconds = self.wall_before + self.started.elapsed().as_secs_f64();
+        let metrics = RunMetrics::from_state(&self.state, Some(error.clone()));
+        let error = match write_json_atomic(&self.rdir.join(METRICS_FILE), &metrics) {
+            Ok(()) => error,
+            Err(e) => format!("{error}; and {e:#}"),
+        };
+        RunOutcome::Failed {
+            failure: RunFailure {
+                run: self.state.run,
+                episode,
+                error,
+            },
+            metrics: Some(metrics),
+        }
     }
 
     /// Ends the run: at its target, or stopped by a signal (checkpointed first).

@@ -1,9 +1,28 @@
-//! Small file helpers shared by the writers of checkpoints, metrics and reports.
+//! Small helpers shared by the writers of checkpoints, metrics and reports.
 
 use anyhow::{Context, Result};
 use serde::Serialize;
+use std::fmt;
 use std::io::Write;
 use std::path::Path;
+
+/// An error that is the user's input or situation, not a failure: a bad config or file, a
+/// directory held by another writer. The CLI exits with status 2 for it (1 otherwise).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Refused(pub String);
+
+impl fmt::Display for Refused {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for Refused {}
+
+/// The test hook of the fault-injection tests: with `PGRL_FAULT_ABORT_BEFORE_RENAME=NAME`
+/// set, the process aborts after writing the temp file of a file called NAME and before
+/// renaming it, as a kill at the worst moment would.
+const FAULT_ABORT_BEFORE_RENAME: &str = "PGRL_FAULT_ABORT_BEFORE_RENAME";
 
 /// Writes `bytes` to `path` atomically: a temporary file in the same directory, flushed to
 /// disk, then renamed over the target. A crash leaves the old file or the new one, never a
@@ -22,6 +41,9 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
         let mut file = std::fs::File::create(&tmp)?;
         file.write_all(bytes)?;
         file.sync_all()?;
+        if std::env::var_os(FAULT_ABORT_BEFORE_RENAME).is_some_and(|n| n == name) {
+            std::process::abort();
+        }
         std::fs::rename(&tmp, path)?;
         Ok(())
     })();

@@ -15,10 +15,10 @@
 //! on stdin — or stdin closing, should the parent die — asks it to stop after the current
 //! episodes, as a first Ctrl-C does.
 
-use crate::progress::{ProgressBoard, ProgressEvent};
-use crate::train::{Member, RunOutcome, STOP, WorkerJob};
+use crate::jobs::{Member, RunFailure, RunOutcome, WorkerJob, WorkerMessage};
+use crate::progress::ProgressBoard;
+use crate::signal;
 use anyhow::{Context, Result, bail};
-use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::io::{BufRead, BufReader, Write};
 use std::path::Path;
@@ -27,15 +27,12 @@ use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-/// A line a worker writes on stdout.
-#[derive(Debug, Serialize, Deserialize)]
-pub enum WorkerMessage {
-    Progress(ProgressEvent),
-    Outcomes(Vec<(Member, RunOutcome)>),
-}
-
-/// The hidden subcommand that runs as the worker: reads the job, trains, reports.
-pub fn serve() -> Result<i32> {
+/// The hidden subcommand that runs as the worker: reads the job, trains it with `train`
+/// (`train::train_job`: passed in, so that this module needs nothing of the trainer),
+/// reports.
+pub fn serve(
+    train: impl FnOnce(&WorkerJob, &ProgressBoard) -> Vec<(Member, RunOutcome)>,
+) -> Result<i32> {
     let mut stdin = BufReader::new(std::io::stdin());
     let mut line = String::new();
     stdin
@@ -43,7 +40,7 @@ pub fn serve() -> Result<i32> {
         .context("worker: cannot read its job")?;
     let job: WorkerJob = serde_json::from_str(&line).context("worker: bad job")?;
     // Ctrl-C on a terminal reaches the whole process group: stop like the parent does.
-    crate::cli::install_signal_handler(false);
+    signal::install_handler(false);
     std::thread::spawn(move || {
         let mut line = String::new();
         loop {
@@ -54,7 +51,7 @@ pub fn serve() -> Result<i32> {
                 Ok(_) => {}
             }
         }
-        STOP.store(true, Ordering::SeqCst);
+        signal::request_stop();
     });
     let stdout = Arc::new(Mutex::new(std::io::stdout()));
     let send = move |message: &WorkerMessage| {
@@ -70,7 +67,7 @@ pub fn serve() -> Result<i32> {
     let board = ProgressBoard::forwarding(Arc::new(move |event| {
         progress(&WorkerMessage::Progress(event))
     }));
-    let outcomes = job.train(&board);
+    let outcomes = train(&job, &board);
     send(&WorkerMessage::Outcomes(outcomes));
     Ok(0)
 }
@@ -84,12 +81,16 @@ pub fn train_in_process(
 ) -> Vec<(Member, RunOutcome)> {
     run_worker(exe, job, board).unwrap_or_else(|e| {
         job.task
-            .members()
-            .into_iter()
-            .map(|m| {
+            .members
+            .iter()
+            .map(|&m| {
                 let outcome = RunOutcome::Failed {
-                    run: m.run,
-                    message: format!("{e:#}"),
+                    failure: RunFailure {
+                        run: m.run,
+                        episode: 0,
+                        error: format!("{e:#}"),
+                    },
+                    metrics: None,
                 };
                 (m, outcome)
             })
@@ -117,7 +118,7 @@ fn run_worker(
     let outcomes = std::thread::scope(|scope| {
         scope.spawn(|| {
             while !done.load(Ordering::SeqCst) {
-                if STOP.load(Ordering::SeqCst) {
+                if signal::stop_requested() {
                     let _ = writeln!(stdin, "stop");
                     let _ = stdin.flush();
                     break;
@@ -129,10 +130,13 @@ fn run_worker(
         let mut outcomes = None;
         for line in BufReader::new(stdout).lines() {
             let Ok(line) = line else { break };
+            // Only the worker's messages come on this pipe (its stderr is the terminal's).
             match serde_json::from_str(&line) {
                 Ok(WorkerMessage::Progress(event)) => board.replay(event, &mut bars),
                 Ok(WorkerMessage::Outcomes(o)) => outcomes = Some(o),
-                Err(_) => board.println(&line),
+                Err(e) => board.println(&format!(
+                    "pgrl: unreadable message from a worker process: {e}"
+                )),
             }
         }
         done.store(true, Ordering::SeqCst);
@@ -141,6 +145,8 @@ fn run_worker(
     let status = child.wait().context("worker process")?;
     match outcomes {
         Some(outcomes) => Ok(outcomes),
-        None => bail!("worker process ended ({status}) before reporting its runs"),
+        None => bail!(
+            "its worker process ended ({status}) before reporting (killed?); its last checkpoint is kept"
+        ),
     }
 }

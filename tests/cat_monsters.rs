@@ -81,7 +81,7 @@ fn solver_figures_match_monte_carlo_rollouts() {
     let (mut sum, mut sum_sq, mut len_sum, mut disc_sum) = (0.0, 0.0, 0.0, 0.0);
     let mut visits = [0.0f64; 25];
     for _ in 0..episodes {
-        env.reset(&mut rng);
+        env.reset(&mut rng).unwrap();
         let (mut ret, mut disc, mut g) = (0.0, 0.0, 1.0);
         loop {
             let [r, c] = env.state();
@@ -104,13 +104,13 @@ fn solver_figures_match_monte_carlo_rollouts() {
     let mean = sum / n;
     let se = ((sum_sq / n - mean * mean) / n).sqrt();
     assert!(
-        (mean - sol.start_undiscounted_return).abs() < 4.0 * se,
-        "MC {mean} ± {se} vs exact {}",
+        (mean - sol.start_undiscounted_return.unwrap()).abs() < 4.0 * se,
+        "MC {mean} ± {se} vs exact {:?}",
         sol.start_undiscounted_return
     );
     assert!(
-        (len_sum / n - sol.start_expected_length).abs() < 0.1,
-        "length {} vs {}",
+        (len_sum / n - sol.start_expected_length.unwrap()).abs() < 0.1,
+        "length {} vs {:?}",
         len_sum / n,
         sol.start_expected_length
     );
@@ -134,7 +134,7 @@ fn solver_figures_match_monte_carlo_rollouts() {
         );
         assert!(sol.action_gap(cell) > 0.0, "{cell:?}");
     }
-    assert!((total - sol.start_expected_length).abs() < 1e-9);
+    assert!((total - sol.start_expected_length.unwrap()).abs() < 1e-9);
 }
 
 #[test]
@@ -143,7 +143,7 @@ fn food_is_absorbing_and_the_cap_truncates() {
     let step = env.step(0).unwrap();
     assert_eq!((step.reward, step.terminated), (0.0, true));
     let mut env = CatMonsters::new().with_max_episode_steps(3);
-    env.reset(&mut stream(1, 0));
+    env.reset(&mut stream(1, 0)).unwrap();
     let flags: Vec<bool> = (0..3).map(|_| env.step(0).unwrap().truncated).collect();
     assert_eq!(flags, [false, false, true]);
     assert!(env.step(4).is_err());

@@ -2,7 +2,7 @@
 //! 2 for usage errors and 1 otherwise, no panic or backtrace, and no file changed.
 
 mod common;
-use assert_cmd::assert::Assert;
+use common::Assert;
 use common::*;
 use serde_json::json;
 use std::path::Path;
@@ -39,7 +39,7 @@ fn train(cfg: &Path, out: &Path) -> Assert {
 
 #[test]
 fn config_errors() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = common::tempdir();
     let out = tmp.path().join("never");
     fails_cleanly(
         train(&tmp.path().join("missing.json"), &out),
@@ -164,12 +164,12 @@ fn trained(tmp: &Path) -> std::path::PathBuf {
 
 #[test]
 fn refuses_to_overwrite_an_experiment_unless_forced() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = common::tempdir();
     let out = trained(tmp.path());
     let before = snapshot(&out);
     fails_cleanly(
         train(&tmp.path().join("c.json"), &out),
-        1,
+        2,
         &["already holds an experiment", "--force"],
     );
     assert_eq!(before, snapshot(&out));
@@ -184,7 +184,7 @@ fn refuses_to_overwrite_an_experiment_unless_forced() {
 
 #[test]
 fn checkpoint_errors_leave_files_untouched() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = common::tempdir();
     let out = trained(tmp.path());
     let ckpt = out.join("run-0/checkpoint.pgrl");
     let good = std::fs::read(&ckpt).unwrap();
@@ -257,7 +257,7 @@ fn checkpoint_errors_leave_files_untouched() {
             .arg(tmp.path().join("nowhere"))
             .assert(),
         1,
-        &["nowhere", "not a pgrl experiment"],
+        &["nowhere", "does not exist"],
     );
     fails_cleanly(
         pgrl().args(["eval"]).arg(tmp.path()).assert(),
@@ -268,7 +268,7 @@ fn checkpoint_errors_leave_files_untouched() {
 
 #[test]
 fn divergence_stops_the_run_with_a_clear_error_and_keeps_its_checkpoint() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = common::tempdir();
     let mut c = tiny_config("actor-critic");
     c["actor_optimizer"] = json!({"kind": "sgd", "lr": 1e30});
     c["critic_optimizer"] = json!({"kind": "sgd", "lr": 1e30});
@@ -279,7 +279,7 @@ fn divergence_stops_the_run_with_a_clear_error_and_keeps_its_checkpoint() {
     fails_cleanly(
         train(&cfg, &out),
         1,
-        &["run 0", "diverged in episode", "non-finite"],
+        &["run 0", "failed in episode", "non-finite"],
     );
     let m = read_json(&out.join("run-0/metrics.json"));
     let done = m["episodes"].as_u64().unwrap();

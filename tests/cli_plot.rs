@@ -36,7 +36,7 @@ fn assert_one_line_error(output: &std::process::Output, needle: &str) {
 
 #[test]
 fn plots_png_and_svg_and_rejects_bad_input() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = common::tempdir();
     let exp = train_tiny(tmp.path(), "reinforce");
 
     // Default output: <DIR>/curves.png, 1024x640.

@@ -7,7 +7,7 @@ use common::{pgrl, read_json, snapshot};
 
 #[test]
 fn reproduce_quick_writes_the_report_and_figures() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = common::tempdir();
     let out = tmp.path().join("report");
     let run = || {
         pgrl()
@@ -60,7 +60,7 @@ fn reproduce_quick_writes_the_report_and_figures() {
 
 #[test]
 fn reproduce_tuned_runs_every_shipped_tuned_config() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = common::tempdir();
     let out = tmp.path().join("tuned");
     pgrl()
         .args(["reproduce", "--quick", "--tuned-only", "-q", "--out"])
@@ -95,7 +95,7 @@ fn reproduce_tuned_runs_every_shipped_tuned_config() {
 
 #[test]
 fn reproduce_with_more_episodes_extends_the_experiments() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = common::tempdir();
     let out = tmp.path().join("r");
     let run = |episodes: &str| {
         pgrl()
@@ -145,7 +145,7 @@ fn reproduce_rejects_conflicting_options() {
         stderr.starts_with("error:") && stderr.contains("--quick"),
         "{stderr}"
     );
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = common::tempdir();
     let output = pgrl()
         .args(["reproduce", "--quick", "--configs"])
         .arg(tmp.path())

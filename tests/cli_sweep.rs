@@ -57,7 +57,7 @@ fn ranked_finals(dir: &Path) -> Vec<(String, f64)> {
 
 #[test]
 fn sweep_trains_every_point_ranks_them_and_points_match_training_alone() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = common::tempdir();
     let file = tiny_sweep(tmp.path(), &tiny_config("reinforce"));
     let out = tmp.path().join("out");
     let (f, o) = (file.to_str().unwrap(), out.to_str().unwrap());
@@ -111,7 +111,7 @@ fn sweep_trains_every_point_ranks_them_and_points_match_training_alone() {
 
 #[test]
 fn shards_merge_into_the_table_of_the_whole_sweep() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = common::tempdir();
     let mut base = tiny_config("actor-critic");
     base["runs"] = 1.into();
     let file = tiny_sweep(tmp.path(), &base);
@@ -143,7 +143,7 @@ fn shards_merge_into_the_table_of_the_whole_sweep() {
 
 #[test]
 fn interrupted_sweep_resumes_exactly() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = common::tempdir();
     let mut base = tiny_config("actor-critic");
     base["runs"] = 1.into();
     base["checkpoint_every"] = 1000.into();
@@ -159,7 +159,7 @@ fn interrupted_sweep_resumes_exactly() {
     let split = tmp.path().join("split");
     sweep_ok(&[file.to_str().unwrap(), "--out", straight.to_str().unwrap()]);
 
-    let bin = assert_cmd::cargo::cargo_bin("pgrl");
+    let bin = common::bin();
     let mut child = std::process::Command::new(bin)
         .args(["sweep", "-q"])
         .arg(&file)
@@ -204,7 +204,7 @@ fn sweep_fails(args: &[&str], needle: &str) {
 
 #[test]
 fn bad_sweeps_are_clear_errors() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = common::tempdir();
     let file = tiny_sweep(tmp.path(), &tiny_config("reinforce"));
     let f = file.to_str().unwrap();
     let bad = |name: &str, sweep: Value| {

@@ -7,7 +7,7 @@ use std::time::Duration;
 
 #[test]
 fn train_writes_the_documented_files() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = common::tempdir();
     let cfg = write_config(tmp.path(), "c.json", &tiny_config("reinforce"));
     let out = tmp.path().join("exp");
     pgrl()
@@ -46,7 +46,7 @@ fn train_writes_the_documented_files() {
 
 #[test]
 fn metrics_do_not_depend_on_jobs_or_on_other_runs() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = common::tempdir();
     for algo in ["reinforce", "actor-critic"] {
         let mut c = tiny_config(algo);
         c["runs"] = 3.into();
@@ -81,7 +81,7 @@ fn metrics_do_not_depend_on_jobs_or_on_other_runs() {
 
 /// Trains E straight and E/2 + resume to E; returns and final weights must be identical.
 fn check_exact_resume(algo: &str) {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = common::tempdir();
     let cfg = write_config(tmp.path(), "c.json", &tiny_config(algo));
     let straight = tmp.path().join("straight");
     let split = tmp.path().join("split");
@@ -112,7 +112,7 @@ fn check_exact_resume(algo: &str) {
         .arg(&split)
         .assert()
         .success()
-        .stdout(predicates::str::contains("nothing to do"));
+        .stdout_contains("nothing to do");
     assert_eq!(before, snapshot(&split));
 }
 
@@ -130,7 +130,7 @@ fn resume_is_exact_actor_critic() {
 fn resume_after_sigint_is_exact() {
     // 3 runs on 2 jobs: two worker processes, which only hear of the signal from the
     // parent (it is sent to the parent alone).
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = common::tempdir();
     let mut c = tiny_config("actor-critic");
     c["episodes"] = 400.into();
     c["runs"] = 3.into();
@@ -140,7 +140,7 @@ fn resume_after_sigint_is_exact() {
     let split = tmp.path().join("split");
     train_ok(&cfg, &straight, &["--jobs", "1"]);
 
-    let bin = assert_cmd::cargo::cargo_bin("pgrl");
+    let bin = common::bin();
     let mut child = std::process::Command::new(bin)
         .args(["train", "-q", "--jobs", "2", "--config"])
         .arg(&cfg)
@@ -182,7 +182,7 @@ fn resume_after_sigint_is_exact() {
 
 #[test]
 fn resume_one_run_directory_continues_only_that_run() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = common::tempdir();
     let cfg = write_config(tmp.path(), "c.json", &tiny_config("reinforce"));
     let straight = tmp.path().join("straight");
     let split = tmp.path().join("split");

@@ -4,7 +4,7 @@
 use burn::module::{Module, Param};
 use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor, TensorData};
-use pgrl::algo::reinforce::{EpisodeBatch, losses as reinforce_losses};
+use pgrl::algo::reinforce::{Trajectory, losses as reinforce_losses};
 use pgrl::algo::{actor_critic, tensor2, to_host};
 use pgrl::config::Activation;
 use pgrl::device::DeviceKind;
@@ -104,8 +104,8 @@ fn scalar(t: Tensor<1>) -> f64 {
     to_host(t)[0] as f64
 }
 
-fn batch() -> EpisodeBatch {
-    EpisodeBatch {
+fn batch() -> Trajectory {
+    Trajectory {
         states: vec![
             0.1, -0.4, 0.7, 0.9, 0.2, -0.3, -0.5, 0.5, 0.05, 0.3, 0.3, -0.8,
         ],

@@ -2,11 +2,12 @@
 //! backpropagated by Burn from a surrogate) give the same parameter gradients **bit for
 //! bit** as backpropagating the loss graphs of `losses` (which tests/gradients.rs checks
 //! against finite differences): on both devices, for 2, 3 and 4 actions (every pgrl env),
-//! with textbook weights ≠ 1, for REINFORCE and one-step actor-critic.
+//! with textbook weights ≠ 1, with and without an entropy bonus, for REINFORCE and
+//! one-step actor-critic.
 
 use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor};
-use pgrl::algo::reinforce::{self, EpisodeBatch};
+use pgrl::algo::reinforce::{self, Trajectory};
 use pgrl::algo::{actor_critic, tensor1, tensor2, to_host};
 use pgrl::device::DeviceKind;
 use pgrl::nets::{PolicyNet, PolicyNetConfig, ValueNet, ValueNetConfig};
@@ -55,9 +56,16 @@ fn actor_critic_lean_gradients_equal_the_loss_graph() {
         let dev = kind.autodiff();
         for actions in [2, 3, 4] {
             let (p, v) = nets(actions, &dev);
-            for (case, (bootstrap, weight)) in [(0.99, 1.0), (0.0, 1.0), (0.925, 0.6)]
-                .into_iter()
-                .enumerate()
+            for (case, (bootstrap, weight, beta)) in [
+                (0.99, 1.0, 0.0),
+                (0.0, 1.0, 0.0),
+                (0.925, 0.6, 0.0),
+                (0.99, 1.0, 0.01),
+                (0.0, 0.6, 0.3),
+                (0.925, 1.0, 0.003),
+            ]
+            .into_iter()
+            .enumerate()
             {
                 let s = random_states(2, case as u64 + 10 * actions as u64);
                 let action = case % actions;
@@ -70,7 +78,7 @@ fn actor_critic_lean_gradients_equal_the_loss_graph() {
                     reward,
                     bootstrap,
                     weight,
-                    0.0,
+                    beta,
                 );
                 let reference = grad_bits(critic + actor, &p, &v);
 
@@ -84,13 +92,14 @@ fn actor_critic_lean_gradients_equal_the_loss_graph() {
                     reward,
                     bootstrap,
                     weight,
+                    beta,
                 );
                 let surrogate = (logits * tensor2(g_logits, 1, actions, &dev)).sum()
                     + (values * tensor1(g_values.to_vec(), &dev)).sum();
                 assert_eq!(
                     grad_bits(surrogate, &p, &v),
                     reference,
-                    "{kind:?}, {actions} actions, case {case}"
+                    "{kind:?}, {actions} actions, case {case} (entropy {beta})"
                 );
             }
         }
@@ -101,34 +110,43 @@ fn actor_critic_lean_gradients_equal_the_loss_graph() {
 fn reinforce_lean_gradients_equal_the_loss_graph() {
     for kind in [DeviceKind::Ndarray, DeviceKind::Flex] {
         let dev = kind.autodiff();
-        for actions in [2, 3, 4] {
+        for (actions, beta) in [
+            (2, 0.0),
+            (3, 0.0),
+            (4, 0.0),
+            (2, 0.01),
+            (3, 0.3),
+            (4, 0.003),
+        ] {
             let (p, v) = nets(actions, &dev);
             let t_len = 13;
             let mut rng = stream(actions as u64, 6);
-            let batch = EpisodeBatch {
+            let batch = Trajectory {
                 states: random_states(t_len, actions as u64),
                 actions: (0..t_len).map(|t| (t * 7 + 1) % actions).collect(),
                 returns: (0..t_len).map(|_| rng.random_range(-5.0f32..5.0)).collect(),
                 actor_weights: (0..t_len).map(|t| 0.9f32.powi(t as i32)).collect(),
             };
-            let (critic, actor) = reinforce::losses(&p, &v, &batch, 0.0, &dev);
+            let (critic, actor) = reinforce::losses(&p, &v, &batch, beta, &dev);
             let loss_graph = critic + actor;
             let graph_value = to_host(loss_graph.clone())[0];
             let reference = grad_bits(loss_graph, &p, &v);
 
             let logits = logits_of(&p, &batch.states, &dev);
             let values = v.values(tensor2(batch.states.clone(), t_len, OBS, &dev));
-            let (g_logits, g_values, loss_value) = reinforce::output_gradients(
+            let g = reinforce::output_gradients(
                 &to_host(logits.clone()),
                 &to_host(values.clone()),
                 &batch,
+                beta,
             );
-            let surrogate = (logits * tensor2(g_logits, t_len, actions, &dev)).sum()
-                + (values * tensor1(g_values, &dev)).sum();
+            let loss_value = g.loss;
+            let surrogate = (logits * tensor2(g.logits, t_len, actions, &dev)).sum()
+                + (values * tensor1(g.values, &dev)).sum();
             assert_eq!(
                 grad_bits(surrogate, &p, &v),
                 reference,
-                "{kind:?}, {actions} actions"
+                "{kind:?}, {actions} actions, entropy {beta}"
             );
             // The host loss (used only to detect divergence) is the graph's to rounding.
             assert!(

@@ -1,7 +1,10 @@
 //! Short learning runs (seconds, release build) that must clear real thresholds.
 
+mod common;
+
 use pgrl::config::Config;
-use pgrl::train::{TrainOptions, create_experiment, run_experiment};
+use pgrl::experiment::create_experiment;
+use pgrl::train::{TrainOptions, run_experiment};
 
 fn train(config_file: &str, overrides: &[&str]) -> pgrl::metrics::Summary {
     let path = format!("{}/configs/{config_file}", env!("CARGO_MANIFEST_DIR"));
@@ -9,7 +12,7 @@ fn train(config_file: &str, overrides: &[&str]) -> pgrl::metrics::Summary {
         .unwrap()
         .with_overrides(&overrides.iter().map(|s| s.to_string()).collect::<Vec<_>>())
         .unwrap();
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = common::tempdir();
     create_experiment(tmp.path(), &config, false).unwrap();
     let outcome = run_experiment(tmp.path(), &config, &TrainOptions::default()).unwrap();
     assert!(outcome.failures().is_empty());
@@ -19,10 +22,10 @@ fn train(config_file: &str, overrides: &[&str]) -> pgrl::metrics::Summary {
 fn assert_every_run_above(s: &pgrl::metrics::Summary, bound: f64) {
     for r in &s.runs {
         assert!(
-            r.final_mean > bound,
+            r.final_mean.unwrap() > bound,
             "run {} final mean {} <= {bound}",
             r.run,
-            r.final_mean
+            r.final_mean.unwrap()
         );
     }
 }
@@ -33,14 +36,15 @@ fn cartpole_reinforce_learns_in_300_episodes() {
     let s = train("cartpole-reinforce.json", &["runs=2", "episodes=300"]);
     eprintln!(
         "CartPole REINFORCE, 300 episodes: final mean {} ± {}",
-        s.final_mean, s.final_std
+        s.final_mean.unwrap(),
+        s.final_std.unwrap()
     );
     for r in &s.runs {
         assert!(
-            r.final_mean > 150.0,
+            r.final_mean.unwrap() > 150.0,
             "run {} final mean {}",
             r.run,
-            r.final_mean
+            r.final_mean.unwrap()
         );
     }
 }
@@ -59,19 +63,22 @@ fn cat_monsters_reinforce_learns_near_the_optimum() {
         "tuned/cat-monsters-reinforce.json",
         &["runs=3", "episodes=1000", "entropy_decay_episodes=500"],
     );
-    let optimum = pgrl::solve::solve_cat_monsters(1e-12).start_undiscounted_return;
-    let per_run: Vec<f64> = s.runs.iter().map(|r| r.final_mean).collect();
+    let optimum = pgrl::solve::solve_cat_monsters(1e-12)
+        .start_undiscounted_return
+        .unwrap();
+    let per_run: Vec<f64> = s.runs.iter().map(|r| r.final_mean.unwrap()).collect();
     eprintln!(
         "Cat-vs-Monsters REINFORCE: final mean {} ± {} per run {per_run:?} (random {CAT_RANDOM}, optimum {optimum})",
-        s.final_mean, s.final_std
+        s.final_mean.unwrap(),
+        s.final_std.unwrap()
     );
     // Measured here: 7.38, 6.24, 8.23 (mean 7.28). The last-100-episode mean of a
     // near-optimal policy still has a standard error of ~0.4 (monster hits cost 8).
     assert_every_run_above(&s, 5.5);
     assert!(
-        s.final_mean > 6.8,
+        s.final_mean.unwrap() > 6.8,
         "mean {} vs optimum {optimum}",
-        s.final_mean
+        s.final_mean.unwrap()
     );
 }
 
@@ -89,13 +96,18 @@ fn cat_monsters_actor_critic_learns_near_the_optimum() {
             "critic_optimizer.lr_decay_episodes=800",
         ],
     );
-    let per_run: Vec<f64> = s.runs.iter().map(|r| r.final_mean).collect();
+    let per_run: Vec<f64> = s.runs.iter().map(|r| r.final_mean.unwrap()).collect();
     eprintln!(
         "Cat-vs-Monsters actor-critic: final mean {} ± {} per run {per_run:?} (random {CAT_RANDOM})",
-        s.final_mean, s.final_std
+        s.final_mean.unwrap(),
+        s.final_std.unwrap()
     );
     // Measured here: 7.12, 7.54 (optimum 7.68). With the entropy annealed over 480
     // episodes instead, run 1 hides (−10.08): the recipe needs its exploration phase.
     assert_every_run_above(&s, 5.5);
-    assert!(s.final_mean > 6.5, "mean {}", s.final_mean);
+    assert!(
+        s.final_mean.unwrap() > 6.5,
+        "mean {}",
+        s.final_mean.unwrap()
+    );
 }

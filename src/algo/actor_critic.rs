@@ -1,99 +1,170 @@
-//! One-step actor-critic (Sutton & Barto 2nd ed., §13.5).
+//! One-step actor-critic (Sutton & Barto 2nd ed., §13.5), over the R runs of a cohort.
 //!
 //! At every step: δ = R + γ v̂(S′) − v̂(S), with v̂(S′) = 0 only when the step **terminated**
 //! (on truncation by the time limit S′ is not terminal, so the critic bootstraps from it).
 //! Critic: one step on ½δ² (a semi-gradient: v̂(S′) is a constant); actor: one step on
-//! −δ ln π(A|S) with δ held constant (scaled by I, I ← γI, if the textbook switch is on).
-//! Both losses share one backward pass.
+//! −δ ln π(A|S) − β H(π(·|S)) with δ held constant (scaled by I, I ← γI, if the textbook
+//! switch is on). Both losses share one backward pass.
 //!
-//! The lean update: the losses' gradient with respect to the two networks' outputs (the
-//! logits of S, and v̂(S), v̂(S′)) is a handful of floats, computed on the host by
-//! [`output_gradients`]; Burn then backpropagates it through the networks from the
-//! surrogate Σ logits·g_π + Σ values·g_v. That replaces ~20 small autodiff ops per step
-//! (log-softmax, slicing, the two losses) and their backward steps by 5, with the same
-//! gradients bit for bit (tests/lean_update.rs). With an entropy bonus the losses are
-//! built as a graph by [`losses`] instead.
+//! Over R runs, in lockstep: each step is one stacked forward of π over the runs' states,
+//! one env step per run, one stacked forward of v̂ over each run's (S, S′), the host-side
+//! output gradients of each run ([`output_gradients`]), one backward and one update of
+//! every playing run. The losses' gradient with respect to the networks' outputs (the
+//! logits of S, and v̂(S), v̂(S′)) is a handful of floats computed on the host; Burn
+//! backpropagates it from the surrogate Σ logits·g_π + Σ values·g_v — the gradients of the
+//! loss graph [`losses`] bit for bit (tests/lean_update.rs), with a fraction of its ops.
+//!
+//! Runs keep their own episodes: a run whose episode ended starts the next one at the next
+//! step, or leaves the cohort when it wants no more episodes (or failed). A run that fails
+//! mid-step is masked for that step (zero rows and gradients, skipped by the optimiser).
 
 use super::{
-    Agent, EpisodeResult, entropy, log_softmax_backward, sample_action, tensor1, tensor2, to_host,
+    Cohort, CohortRun, EpisodeResult, all_positions, drop_idle, entropy, entropy_upstream,
+    log_softmax_backward, log_softmax_host, sample_action, tensor3, to_host,
 };
-use crate::env::Env;
-use crate::rng::RunRngs;
 use anyhow::Result;
 use burn::tensor::Tensor;
 use burn::tensor::activation::log_softmax;
 
-pub fn train_episode(
-    agent: &mut Agent,
-    env: &mut dyn Env,
-    rngs: &mut RunRngs,
-) -> Result<EpisodeResult> {
-    let s = agent.settings;
-    let (obs_dim, device) = (agent.obs_dim, agent.device.clone());
-    let mut obs = env.reset(&mut rngs.env);
-    let mut episode = EpisodeResult {
-        ret: 0.0,
-        length: 0,
-    };
-    let mut i_factor = 1.0f64;
+/// A run's episode in progress.
+struct Playing {
+    obs: Vec<f32>,
+    episode: EpisodeResult,
+    /// The textbook factor I (γ^t).
+    i_factor: f64,
+}
+
+/// Trains every run of the cohort until none wants another episode.
+pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
+    let (obs_dim, actions) = (cohort.obs_dim, cohort.num_actions);
+    let device = cohort.device.clone();
+    let mut positions = all_positions(cohort, runs);
+    let mut playing: Vec<Option<Playing>> = positions.iter().map(|_| None).collect();
     loop {
-        // A ~ π(·|S, θ): the forward pass that samples is the one the actor loss uses.
-        let logits = agent
-            .policy
-            .logits(tensor2(obs.clone(), 1, obs_dim, &device));
-        let host_logits = to_host(logits.clone());
-        let a = sample_action(&host_logits, &mut rngs.actions)?;
-        let step = env.step(a)?;
-        episode.ret += step.reward;
-        episode.length += 1;
-
-        // v̂(S) and v̂(S′) in one forward pass over the two stacked states.
-        let mut pair = obs;
-        pair.extend_from_slice(&step.observation);
-        let values = agent.value.values(tensor2(pair, 2, obs_dim, &device));
-        let bootstrap = if step.terminated { 0.0 } else { s.gamma };
-        let actor_weight = if s.textbook.actor_critic_discount_i {
-            i_factor
-        } else {
-            1.0
-        };
-        let loss = if s.entropy_coef > 0.0 {
-            let (critic_loss, actor_loss) = losses(
-                logits,
-                values,
-                a,
-                step.reward,
-                bootstrap,
-                actor_weight,
-                s.entropy_coef,
-            );
-            critic_loss + actor_loss
-        } else {
-            let host_values = to_host(values.clone());
-            let (g_logits, g_values) = output_gradients(
-                &host_logits,
-                [host_values[0], host_values[1]],
-                a,
-                step.reward,
-                bootstrap,
-                actor_weight,
-            );
-            let g_logits = tensor2(g_logits, 1, agent.num_actions, &device);
-            (logits * g_logits).sum() + (values * tensor1(g_values.to_vec(), &device)).sum()
-        };
-        agent.step_networks(loss);
-
-        i_factor *= s.gamma;
-        if step.terminated || step.truncated {
-            return Ok(episode);
+        for (k, &r) in positions.iter().enumerate() {
+            let run = &mut runs[r];
+            if playing[k].is_none() && run.wants_episode() {
+                if let Some(settings) = run.next_episode_settings() {
+                    cohort.settings[k] = settings;
+                }
+                let (env, rngs) = run.env_rngs();
+                match env.reset(&mut rngs.env) {
+                    Ok(obs) => {
+                        playing[k] = Some(Playing {
+                            obs,
+                            episode: EpisodeResult {
+                                ret: 0.0,
+                                length: 0,
+                            },
+                            i_factor: 1.0,
+                        })
+                    }
+                    Err(e) => run.failed(e),
+                }
+            }
         }
-        obs = step.observation;
+        if !drop_idle(cohort, runs, &mut positions, &mut playing)? {
+            return Ok(());
+        }
+        let r_len = positions.len();
+
+        // A ~ π(·|S): one forward for all runs; the forward that samples is the one the
+        // actor loss uses.
+        let mut states = vec![0.0f32; r_len * obs_dim];
+        for (k, p) in playing.iter().enumerate() {
+            if let Some(p) = p {
+                states[k * obs_dim..(k + 1) * obs_dim].copy_from_slice(&p.obs);
+            }
+        }
+        let logits = cohort
+            .policy
+            .forward(tensor3(states, r_len, 1, obs_dim, &device));
+        let host_logits = to_host(logits.clone());
+        let mut steps = Vec::with_capacity(r_len);
+        for (k, &r) in positions.iter().enumerate() {
+            let run = &mut runs[r];
+            let step = playing[k].as_ref().map(|_| {
+                let row = &host_logits[k * actions..(k + 1) * actions];
+                let (env, rngs) = run.env_rngs();
+                let a = sample_action(row, &mut rngs.actions)?;
+                Ok::<_, anyhow::Error>((a, env.step(a)?))
+            });
+            steps.push(match step {
+                Some(Err(e)) => {
+                    run.failed(e);
+                    playing[k] = None;
+                    None
+                }
+                Some(Ok(s)) => Some(s),
+                None => None,
+            });
+        }
+
+        // v̂(S) and v̂(S′) of every run in one forward over the stacked pairs.
+        let mut pairs = vec![0.0f32; r_len * 2 * obs_dim];
+        for (k, step) in steps.iter().enumerate() {
+            if let (Some(p), Some((_, s))) = (&playing[k], step) {
+                let at = k * 2 * obs_dim;
+                pairs[at..at + obs_dim].copy_from_slice(&p.obs);
+                pairs[at + obs_dim..at + 2 * obs_dim].copy_from_slice(&s.observation);
+            }
+        }
+        let values = cohort
+            .value
+            .forward(tensor3(pairs, r_len, 2, obs_dim, &device));
+        let host_values = to_host(values.clone());
+
+        let mut g_logits = vec![0.0f32; r_len * actions];
+        let mut g_values = vec![0.0f32; r_len * 2];
+        let stepping: Vec<bool> = steps.iter().map(Option::is_some).collect();
+        for (k, step) in steps.iter().enumerate() {
+            let (Some(p), Some((a, s))) = (&playing[k], step) else {
+                continue;
+            };
+            let settings = &cohort.settings[k];
+            let bootstrap = if s.terminated { 0.0 } else { settings.gamma };
+            let actor_weight = if settings.textbook.actor_critic_discount_i {
+                p.i_factor
+            } else {
+                1.0
+            };
+            let (gl, gv) = output_gradients(
+                &host_logits[k * actions..(k + 1) * actions],
+                [host_values[2 * k], host_values[2 * k + 1]],
+                *a,
+                s.reward,
+                bootstrap,
+                actor_weight,
+                settings.entropy_coef,
+            );
+            g_logits[k * actions..(k + 1) * actions].copy_from_slice(&gl);
+            g_values[2 * k..2 * k + 2].copy_from_slice(&gv);
+        }
+        let loss = (logits * tensor3(g_logits, r_len, 1, actions, &device)).sum()
+            + (values * tensor3(g_values, r_len, 2, 1, &device)).sum();
+        cohort.step_networks(loss, &stepping);
+
+        for (k, step) in steps.into_iter().enumerate() {
+            let (Some(mut p), Some((_, s))) = (playing[k].take(), step) else {
+                continue;
+            };
+            p.episode.ret += s.reward;
+            p.episode.length += 1;
+            p.i_factor *= cohort.settings[k].gamma;
+            if s.terminated || s.truncated {
+                runs[positions[k]].episode_done(p.episode, cohort, k);
+            } else {
+                p.obs = s.observation;
+                playing[k] = Some(p);
+            }
+        }
     }
 }
 
 /// The critic loss ½δ² and the actor loss −I·δ·ln π(A|S) − β·H(π(·|S)) of one transition,
 /// with δ = R + γ′ v̂(S′) − v̂(S): `values` holds `[v̂(S), v̂(S′)]`, `bootstrap` is γ′ (γ, or 0
-/// after a termination); v̂(S′) is a constant and δ is a constant in the actor loss.
+/// after a termination); v̂(S′) is a constant and δ is a constant in the actor loss. The
+/// loss graph, the reference the host-side [`output_gradients`] is checked against.
 pub fn losses(
     logits: Tensor<2>,
     values: Tensor<1>,
@@ -126,13 +197,13 @@ pub fn losses(
     (critic_loss, actor_loss)
 }
 
-/// The gradient of [`losses`] (without entropy bonus) with respect to the logits of S
-/// `[1, actions]` and to `[v̂(S), v̂(S′)]`, computed on the host with the f32 operations
-/// Burn's autodiff performs for it, in the same order, so that the result is the same bit
-/// for bit:
+/// The gradient of [`losses`] with respect to the logits of S `[1, actions]` and to
+/// `[v̂(S), v̂(S′)]`, computed on the host with the f32 operations Burn's autodiff performs
+/// for it, in the same order, so that the result is the same bit for bit:
 /// - critic: ∂(½δ²)/∂v̂(S) = −δ, with δ = (v̂(S′)·γ′ + R) − v̂(S); v̂(S′) is a constant (0);
-/// - actor: ln π(A|S) has upstream gradient q = −I·δ, which [`log_softmax_backward`] takes
-///   back to the logits.
+/// - actor: ln π(A|S) has upstream gradient q = −I·δ, plus the entropy bonus's
+///   ([`entropy_upstream`]) where β > 0, which [`log_softmax_backward`] takes back to the
+///   logits.
 pub fn output_gradients(
     logits: &[f32],
     values: [f32; 2],
@@ -140,11 +211,17 @@ pub fn output_gradients(
     reward: f64,
     bootstrap: f64,
     actor_weight: f64,
+    entropy_coef: f64,
 ) -> (Vec<f32>, [f32; 2]) {
     let [v_s, v_next] = values;
     let delta = (v_next * bootstrap as f32 + reward as f32) - v_s;
     let mut upstream = vec![0.0f32; logits.len()];
     upstream[action] = (-actor_weight) as f32 * delta;
+    if entropy_coef > 0.0 {
+        let mut log_probs = Vec::with_capacity(logits.len());
+        log_softmax_host(logits, &mut log_probs);
+        entropy_upstream(&log_probs, entropy_coef as f32, &mut upstream);
+    }
     let mut g_logits = Vec::with_capacity(logits.len());
     log_softmax_backward(logits, &upstream, &mut g_logits);
     (g_logits, [-delta, 0.0])

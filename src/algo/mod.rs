@@ -1,18 +1,29 @@
-//! What both algorithms share: the agent (two Burn networks, each with its own optimiser and
-//! learning rate), host-side action sampling, and the per-episode result.
+//! What both algorithms share: the learner of R runs trained in lockstep (a [`Cohort`]; one
+//! run is a cohort of one), the one-run form of a run's learner ([`Agent`]: what a
+//! checkpoint holds and evaluation loads), host-side action sampling, and the host-side
+//! gradient of the log-softmax and the entropy bonus.
 //!
-//! The algorithms themselves live in [`reinforce`] and [`actor_critic`], each readable top
-//! to bottom in one function.
+//! The algorithms themselves live in [`reinforce`] and [`actor_critic`], each written once
+//! over R runs (as CleanRL writes PPO once over `num_envs`) and readable top to bottom.
+//!
+//! Why R runs at once: on networks this small an update costs per-op overhead, not
+//! arithmetic, so one op over R runs costs little more than one op over one run. Every
+//! parameter gets a leading run dimension ([`StackedMlp`]) and the optimisers keep per-run
+//! learning rates, step counts and moments (`optim.rs`). Each run keeps its own env, RNG
+//! streams, episode counter, settings and files, and is at every moment exactly a one-run
+//! [`Agent`] ([`Cohort::agent`]): a run's results depend only on its config and seed, not
+//! on which runs share its cohort (tests/cohort.rs says how exactly on each device).
 
 pub mod actor_critic;
 pub mod reinforce;
 
 use crate::config::{Algorithm, Config, OptimizerConfig, OptimizerKind, TextbookConfig};
 use crate::env::Env;
-use crate::nets::{InferenceMlp, Mlp, PolicyNet, PolicyNetConfig, ValueNet, ValueNetConfig};
+use crate::nets::{InferenceMlp, PolicyNet, PolicyNetConfig, StackedMlp, ValueNet, ValueNetConfig};
 use crate::optim::{AdamHyper, NetOptimizer, Rule};
 use crate::rng::{PgrlRng, RunRngs, init_rng};
 use anyhow::{Result, bail};
+use burn::module::Module;
 use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::RngExt;
@@ -53,7 +64,9 @@ impl AgentSettings {
     }
 }
 
-/// The learner: policy π(a|s,θ) and value v̂(s,w), each with its own optimiser.
+/// One run's learner: policy π(a|s,θ) and value v̂(s,w), each with its own optimiser. This
+/// is what a checkpoint stores and evaluation loads; training stacks agents into a
+/// [`Cohort`].
 pub struct Agent {
     pub policy: PolicyNet,
     pub value: ValueNet,
@@ -100,47 +113,247 @@ impl Agent {
         }
     }
 
-    /// One training episode with the configured algorithm.
-    pub fn train_episode(
-        &mut self,
-        env: &mut dyn Env,
-        rngs: &mut RunRngs,
-    ) -> Result<EpisodeResult> {
-        match self.settings.algorithm {
-            Algorithm::Reinforce => reinforce::train_episode(self, env, rngs),
-            Algorithm::ActorCritic => actor_critic::train_episode(self, env, rngs),
-        }
-    }
-
-    /// One backward pass through the sum of the critic and actor losses (they share no
-    /// parameters, so each network gets exactly its own loss's gradient), then one step of
-    /// each network's own optimiser with its own learning rate.
-    pub fn step_networks(&mut self, loss: Tensor<1>) {
-        let mut grads = loss.backward();
-        let mut actor_grads = GradientsParams::from_module(&mut grads, &self.policy);
-        let mut critic_grads = GradientsParams::from_module(&mut grads, &self.value);
-        let s = self.settings;
-        // By value, not cloned: see `Mlp::placeholder`.
-        let placeholder = || Mlp::placeholder();
-        let policy = std::mem::replace(&mut self.policy, PolicyNet { mlp: placeholder() });
-        self.policy = self
-            .actor_opt
-            .step(&[s.actor_lr], &[true], policy, &mut actor_grads);
-        let value = std::mem::replace(&mut self.value, ValueNet { mlp: placeholder() });
-        self.value = self
-            .critic_opt
-            .step(&[s.critic_lr], &[true], value, &mut critic_grads);
-    }
-
-    /// The policy without autodiff, for rollouts and evaluation (no graph is built).
+    /// The policy without autodiff, for evaluation (no graph is built).
     pub fn inference_policy(&self) -> InferenceMlp {
         InferenceMlp::new(&self.policy.mlp)
     }
 }
 
-/// Total entropy Σ_rows H(π(·|s)) of a batch of log-probabilities `[batch, actions]`.
+/// R runs' agents as one learner: stacked networks and optimisers, and each run's settings.
+pub struct Cohort {
+    pub policy: StackedMlp,
+    pub value: StackedMlp,
+    pub actor_opt: NetOptimizer,
+    pub critic_opt: NetOptimizer,
+    /// Per run (learning rates, γ, textbook switches, entropy bonus may differ).
+    pub settings: Vec<AgentSettings>,
+    /// The autodiff device.
+    pub device: Device,
+    pub obs_dim: usize,
+    pub num_actions: usize,
+}
+
+/// A run of a cohort as the algorithms see it; the trainer (and the benchmark) implement it.
+pub trait CohortRun {
+    /// The run's env and random streams.
+    fn env_rngs(&mut self) -> (&mut dyn Env, &mut RunRngs);
+    /// Whether the run should play another episode (else it leaves the cohort).
+    fn wants_episode(&self) -> bool;
+    /// The run's settings for the episode it starts next, where they follow a schedule;
+    /// `None` keeps them as they are.
+    fn next_episode_settings(&self) -> Option<AgentSettings> {
+        None
+    }
+    /// Records a finished episode; run `index` of `cohort` holds its networks (to
+    /// checkpoint; a run that cannot save leaves the cohort).
+    fn episode_done(&mut self, episode: EpisodeResult, cohort: &Cohort, index: usize);
+    /// The run failed (its networks diverged, or its env failed): it wants no more
+    /// episodes.
+    fn failed(&mut self, error: anyhow::Error);
+    /// The run leaves the cohort for good (done, stopped or failed); run `index` of
+    /// `cohort` holds its final networks (to checkpoint).
+    fn leave(&mut self, cohort: &Cohort, index: usize);
+}
+
+/// Trains every run until none wants another episode, with the runs' algorithm.
+pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
+    match cohort.settings[0].algorithm {
+        Algorithm::Reinforce => reinforce::train(cohort, runs),
+        Algorithm::ActorCritic => actor_critic::train(cohort, runs),
+    }
+}
+
+impl Cohort {
+    /// Stacks one-run agents (same env, algorithm and network shapes) into one cohort.
+    pub fn from_agents(agents: &[&Agent]) -> Result<Self> {
+        let first = agents.first().expect("a cohort has at least one run");
+        for a in agents {
+            if a.policy.mlp.hidden_sizes() != first.policy.mlp.hidden_sizes()
+                || a.value.mlp.hidden_sizes() != first.value.mlp.hidden_sizes()
+                || (a.obs_dim, a.num_actions) != (first.obs_dim, first.num_actions)
+            {
+                bail!("runs of one cohort must have the same network shapes");
+            }
+            if a.settings.algorithm != first.settings.algorithm {
+                bail!("runs of one cohort must use the same algorithm");
+            }
+        }
+        let device = first.device.clone();
+        let policies: Vec<_> = agents.iter().map(|a| &a.policy.mlp).collect();
+        let values: Vec<_> = agents.iter().map(|a| &a.value.mlp).collect();
+        let actor_opts: Vec<_> = agents.iter().map(|a| &a.actor_opt).collect();
+        let critic_opts: Vec<_> = agents.iter().map(|a| &a.critic_opt).collect();
+        Ok(Self {
+            policy: StackedMlp::stack(&policies, &device),
+            value: StackedMlp::stack(&values, &device),
+            actor_opt: NetOptimizer::stack(&actor_opts)?,
+            critic_opt: NetOptimizer::stack(&critic_opts)?,
+            settings: agents.iter().map(|a| a.settings).collect(),
+            obs_dim: first.obs_dim,
+            num_actions: first.num_actions,
+            device,
+        })
+    }
+
+    pub fn runs(&self) -> usize {
+        self.settings.len()
+    }
+
+    /// Run `run` as a one-run agent (a copy: for checkpoints and evaluation).
+    pub fn agent(&self, run: usize) -> Agent {
+        Agent {
+            policy: PolicyNet {
+                mlp: self.policy.unstack(run, &self.device),
+            },
+            value: ValueNet {
+                mlp: self.value.unstack(run, &self.device),
+            },
+            actor_opt: self.actor_opt.run_optimizer(run),
+            critic_opt: self.critic_opt.run_optimizer(run),
+            settings: self.settings[run],
+            device: self.device.clone(),
+            obs_dim: self.obs_dim,
+            num_actions: self.num_actions,
+        }
+    }
+
+    /// The policies without autodiff, for rollouts (no graph is built): a cohort of one
+    /// run takes the one-run network's ops (`InferenceMlp`), which cost fewer instructions
+    /// per forward than the stacked ones; the values are the same.
+    pub fn inference_policy(&self) -> CohortInference {
+        if self.runs() == 1 {
+            CohortInference::One(InferenceMlp::new(&self.policy.unstack(0, &self.device)))
+        } else {
+            CohortInference::Many(self.policy.valid())
+        }
+    }
+
+    /// Keeps only the runs marked in `keep`, in order (each exactly as it was).
+    pub fn retain(&mut self, keep: &[bool]) -> Result<()> {
+        let agents: Vec<Agent> = (0..self.runs())
+            .filter(|&k| keep[k])
+            .map(|k| self.agent(k))
+            .collect();
+        *self = Cohort::from_agents(&agents.iter().collect::<Vec<_>>())?;
+        Ok(())
+    }
+
+    /// One backward pass through the sum of all runs' losses (no parameter is shared, so
+    /// each run's slice gets exactly its own loss's gradient), then one optimiser step of
+    /// each run marked in `stepping`, with its own learning rates.
+    pub fn step_networks(&mut self, loss: Tensor<1>, stepping: &[bool]) {
+        let mut grads = loss.backward();
+        let mut actor_grads = GradientsParams::from_module(&mut grads, &self.policy);
+        let mut critic_grads = GradientsParams::from_module(&mut grads, &self.value);
+        let actor_lrs: Vec<f64> = self.settings.iter().map(|s| s.actor_lr).collect();
+        let critic_lrs: Vec<f64> = self.settings.iter().map(|s| s.critic_lr).collect();
+        // By value, not cloned: see `Mlp::placeholder`.
+        let policy = std::mem::replace(&mut self.policy, StackedMlp::placeholder());
+        self.policy = self
+            .actor_opt
+            .step(&actor_lrs, stepping, policy, &mut actor_grads);
+        let value = std::mem::replace(&mut self.value, StackedMlp::placeholder());
+        self.value = self
+            .critic_opt
+            .step(&critic_lrs, stepping, value, &mut critic_grads);
+    }
+}
+
+/// A cohort's policies for rollouts (see [`Cohort::inference_policy`]).
+pub enum CohortInference {
+    One(InferenceMlp),
+    Many(StackedMlp),
+}
+
+impl CohortInference {
+    /// The logits `[runs, actions]` of one state per run (`states`: `[runs, obs_dim]`).
+    pub fn logits(
+        &self,
+        states: Vec<f32>,
+        runs: usize,
+        obs_dim: usize,
+        device: &Device,
+    ) -> Vec<f32> {
+        match self {
+            CohortInference::One(policy) => {
+                to_host(policy.forward(tensor2(states, 1, obs_dim, device)))
+            }
+            CohortInference::Many(policy) => {
+                to_host(policy.forward(tensor3(states, runs, 1, obs_dim, device)))
+            }
+        }
+    }
+}
+
+/// `runs[positions[k]]` is the cohort's run k; runs that leave are dropped from both. At
+/// the start every run of `runs` is in the cohort, in order.
+fn all_positions(cohort: &Cohort, runs: &[impl CohortRun]) -> Vec<usize> {
+    assert_eq!(
+        runs.len(),
+        cohort.runs(),
+        "one CohortRun per run of the cohort"
+    );
+    (0..runs.len()).collect()
+}
+
+/// Hands the runs that want no more episodes (`idle`) their final networks and removes
+/// them from the cohort, since a run that stays in it still costs its share of every
+/// stacked op. `positions[i]` is the index in `runs` of the cohort's run `i`; `playing`
+/// holds one entry per cohort run. Returns false once no run is left.
+fn drop_idle<R: CohortRun, P>(
+    cohort: &mut Cohort,
+    runs: &mut [R],
+    positions: &mut Vec<usize>,
+    playing: &mut Vec<Option<P>>,
+) -> Result<bool> {
+    let keep: Vec<bool> = playing.iter().map(Option::is_some).collect();
+    if keep.iter().all(|&k| k) {
+        return Ok(true);
+    }
+    for (i, &k) in positions.iter().enumerate() {
+        if !keep[i] {
+            runs[k].leave(cohort, i);
+        }
+    }
+    let mut i = 0;
+    positions.retain(|_| (keep[i], i += 1).0);
+    playing.retain(Option::is_some);
+    if positions.is_empty() {
+        return Ok(false);
+    }
+    cohort.retain(&keep)?;
+    Ok(true)
+}
+
+/// Total entropy Σ_rows H(π(·|s)) of a batch of log-probabilities `[rows, actions]` (the
+/// loss graph's form, the reference for [`entropy_upstream`]).
 pub fn entropy(log_probs: Tensor<2>) -> Tensor<1> {
     (log_probs.clone().exp() * log_probs).sum().neg()
+}
+
+/// log π(·|s) of one row of logits, with the f32 operations of Burn's log-softmax in its
+/// order (`x − max`, `exp`, row sum in index order, `log`, subtraction).
+pub fn log_softmax_host(logits: &[f32], out: &mut Vec<f32>) {
+    let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let total = logits.iter().fold(0.0f32, |acc, &l| acc + (l - max).exp());
+    let log_total = total.ln();
+    out.extend(logits.iter().map(|&l| (l - max) - log_total));
+}
+
+/// Adds to `upstream` (the gradient of the loss with respect to one row of log-probabilities
+/// `log_probs`) the gradient of the entropy bonus −β·H(π), H = −Σ_i π_i ln π_i, and returns
+/// H. It replays the f32 backward of [`entropy`]'s graph (`exp(lp)·lp`, summed, negated,
+/// scaled by β, subtracted) in Burn's order: the product's two branches first — β·e_i, then
+/// (β·lp_i)·e_i from the `exp` — then the policy-gradient term already in `upstream`:
+/// ∂(−βH)/∂lp_i = β·e_i + β·lp_i·e_i, i.e. ∂/∂z_i = β π_i (ln π_i + H) after the softmax.
+pub fn entropy_upstream(log_probs: &[f32], beta: f32, upstream: &mut [f32]) -> f32 {
+    let mut h = 0.0f32;
+    for (u, &lp) in upstream.iter_mut().zip(log_probs) {
+        let e = lp.exp();
+        *u += beta * e + (beta * lp) * e;
+        h += e * lp;
+    }
+    -h
 }
 
 /// The gradient with respect to one row of logits of a loss that depends on them only
@@ -169,6 +382,17 @@ pub fn log_softmax_backward(logits: &[f32], upstream: &[f32], out: &mut Vec<f32>
 /// A `[rows, cols]` float tensor from host data.
 pub fn tensor2(data: Vec<f32>, rows: usize, cols: usize, device: &Device) -> Tensor<2> {
     Tensor::from_data(TensorData::new(data, [rows, cols]), device)
+}
+
+/// A `[runs, rows, cols]` float tensor from host data.
+pub fn tensor3(
+    data: Vec<f32>,
+    runs: usize,
+    rows: usize,
+    cols: usize,
+    device: &Device,
+) -> Tensor<3> {
+    Tensor::from_data(TensorData::new(data, [runs, rows, cols]), device)
 }
 
 /// A `[n]` float tensor from host data.

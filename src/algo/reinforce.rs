@@ -1,4 +1,4 @@
-//! REINFORCE with baseline (Sutton & Barto 2nd ed., §13.4).
+//! REINFORCE with baseline (Sutton & Barto 2nd ed., §13.4), over the R runs of a cohort.
 //!
 //! The book's pseudocode updates w and θ once per step t of the finished episode. pgrl takes
 //! the whole episode as one batch and makes one optimiser step per network on the **sum** of
@@ -9,21 +9,29 @@
 //!
 //! If the time limit truncated the episode, the return is bootstrapped from v̂(S_T) (that
 //! state is not terminal); after a termination it is not.
+//!
+//! Over R runs it goes in rounds: every run that wants an episode plays one, all in
+//! lockstep (one stacked inference forward per step; a run whose episode is over waits with
+//! zero rows), then all of them update at once: the episodes are padded to the longest,
+//! the padding rows get zero gradient, and each run's gradient is [`output_gradients`] on
+//! its own rows. The losses' gradient with respect to the networks' outputs is computed on
+//! the host and backpropagated by Burn from the surrogate Σ logits·g_π + Σ values·g_v:
+//! the gradients of the loss graph [`losses`] bit for bit (tests/lean_update.rs), with a
+//! fraction of its ops.
 
 use super::{
-    Agent, AgentSettings, EpisodeResult, entropy, log_softmax_backward, policy_logits,
-    sample_action, tensor1, tensor2, to_host,
+    Cohort, CohortRun, EpisodeResult, all_positions, drop_idle, entropy, entropy_upstream,
+    log_softmax_backward, log_softmax_host, sample_action, tensor1, tensor2, tensor3, to_host,
 };
-use crate::env::Env;
+use crate::algo::AgentSettings;
 use crate::nets::{PolicyNet, ValueNet};
-use crate::rng::RunRngs;
 use anyhow::{Result, bail};
 use burn::module::Module;
 use burn::tensor::activation::log_softmax;
 use burn::tensor::{Device, Tensor};
 
 /// One finished episode, as the update needs it.
-pub struct EpisodeBatch {
+pub struct Trajectory {
     /// S_0 … S_{T-1}, row-major `[T, obs_dim]`.
     pub states: Vec<f32>,
     pub actions: Vec<usize>,
@@ -48,10 +56,10 @@ impl Rollout {
         self.rewards.push(reward);
     }
 
-    /// The update's batch — G_t = R_{t+1} + γ G_{t+1} backwards from G_T = `bootstrap`
+    /// The update's trajectory — G_t = R_{t+1} + γ G_{t+1} backwards from G_T = `bootstrap`
     /// (0 after a termination, v̂(S_T) after a truncation), actor weights γ^t or 1 — and
     /// the episode's result.
-    pub fn finish(self, bootstrap: f64, s: &AgentSettings) -> (EpisodeBatch, EpisodeResult) {
+    pub fn finish(self, bootstrap: f64, s: &AgentSettings) -> (Trajectory, EpisodeResult) {
         let episode = EpisodeResult {
             ret: self.rewards.iter().sum(),
             length: self.actions.len(),
@@ -71,83 +79,181 @@ impl Rollout {
                 }
             })
             .collect();
-        let batch = EpisodeBatch {
+        let trajectory = Trajectory {
             states: self.states,
             actions: self.actions,
             returns,
             actor_weights,
         };
-        (batch, episode)
+        (trajectory, episode)
     }
 }
 
-pub fn train_episode(
-    agent: &mut Agent,
-    env: &mut dyn Env,
-    rngs: &mut RunRngs,
-) -> Result<EpisodeResult> {
-    let s = agent.settings;
+/// A run's episode in the current round.
+struct Playing {
+    obs: Vec<f32>,
+    rollout: Rollout,
+    /// `None` while the episode goes on; then whether the time limit truncated it.
+    ended: Option<bool>,
+}
 
-    // 1. Generate an episode S0, A0, R1, …, S_{T-1}, A_{T-1}, R_T following π(·|·, θ),
-    //    with the inference copy of the policy (no autodiff graph).
-    let policy = agent.inference_policy();
-    let plain = agent.device.clone().without_autodiff();
-    let mut rollout = Rollout::default();
-    let mut obs = env.reset(&mut rngs.env);
-    let truncated_at = loop {
-        let a = sample_action(&policy_logits(&policy, &obs, &plain), &mut rngs.actions)?;
-        let step = env.step(a)?;
-        rollout.push(&obs, a, step.reward);
-        obs = step.observation;
-        if step.terminated {
-            break None;
+/// Trains every run of the cohort until none wants another episode.
+pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
+    let (obs_dim, actions) = (cohort.obs_dim, cohort.num_actions);
+    let device = cohort.device.clone();
+    let plain = device.clone().without_autodiff();
+    let mut positions = all_positions(cohort, runs);
+    loop {
+        let mut playing: Vec<Option<Playing>> = Vec::with_capacity(positions.len());
+        for (k, &r) in positions.iter().enumerate() {
+            let run = &mut runs[r];
+            let mut start = || -> Result<Option<Playing>> {
+                if !run.wants_episode() {
+                    return Ok(None);
+                }
+                if let Some(settings) = run.next_episode_settings() {
+                    cohort.settings[k] = settings;
+                }
+                let (env, rngs) = run.env_rngs();
+                Ok(Some(Playing {
+                    obs: env.reset(&mut rngs.env)?,
+                    rollout: Rollout::default(),
+                    ended: None,
+                }))
+            };
+            let p = start().unwrap_or_else(|e| {
+                run.failed(e);
+                None
+            });
+            playing.push(p);
         }
-        if step.truncated {
-            break Some(obs);
+        if !drop_idle(cohort, runs, &mut positions, &mut playing)? {
+            return Ok(());
         }
-    };
+        let r_len = positions.len();
 
-    // 2. The returns, bootstrapped from v̂(S_T) if the time limit truncated the episode.
-    let bootstrap = match truncated_at {
-        Some(last) => to_host(
-            agent
-                .value
-                .valid()
-                .values(tensor2(last, 1, agent.obs_dim, &plain)),
-        )[0] as f64,
-        None => 0.0,
-    };
-    let (batch, episode) = rollout.finish(bootstrap, &s);
+        // 1. Generate an episode S0, A0, R1, …, S_{T-1}, A_{T-1}, R_T following π(·|·, θ)
+        //    in every playing run, with the inference copy of the policy (no graph).
+        let policy = cohort.inference_policy();
+        while playing.iter().flatten().any(|p| p.ended.is_none()) {
+            let mut states = vec![0.0f32; r_len * obs_dim];
+            for (k, p) in playing.iter().enumerate() {
+                if let Some(p) = p.as_ref().filter(|p| p.ended.is_none()) {
+                    states[k * obs_dim..(k + 1) * obs_dim].copy_from_slice(&p.obs);
+                }
+            }
+            let logits = policy.logits(states, r_len, obs_dim, &plain);
+            for (k, &r) in positions.iter().enumerate() {
+                let run = &mut runs[r];
+                let Some(p) = playing[k].as_mut().filter(|p| p.ended.is_none()) else {
+                    continue;
+                };
+                let row = &logits[k * actions..(k + 1) * actions];
+                let (env, rngs) = run.env_rngs();
+                let step =
+                    sample_action(row, &mut rngs.actions).and_then(|a| Ok((a, env.step(a)?)));
+                match step {
+                    Ok((a, step)) => {
+                        p.rollout.push(&p.obs, a, step.reward);
+                        p.obs = step.observation;
+                        if step.terminated || step.truncated {
+                            p.ended = Some(!step.terminated);
+                        }
+                    }
+                    Err(e) => {
+                        run.failed(e);
+                        playing[k] = None;
+                    }
+                }
+            }
+        }
 
-    // 3. Both losses, one backward (they share no parameters), one step per optimiser.
-    //    Without entropy bonus, the losses' gradient with respect to the networks' outputs
-    //    is computed on the host and backpropagated from the surrogate Σ logits·g_π +
-    //    Σ values·g_v: the same gradients bit for bit as the graph `losses` builds, with a
-    //    fraction of its ops (see actor_critic.rs).
-    let loss = if s.entropy_coef > 0.0 {
-        let (critic_loss, actor_loss) = losses(
-            &agent.policy,
-            &agent.value,
-            &batch,
-            s.entropy_coef,
-            &agent.device,
-        );
-        let loss = critic_loss + actor_loss;
-        check_loss(to_host(loss.clone())[0])?;
-        loss
-    } else {
-        let t_len = batch.actions.len();
-        let states = tensor2(batch.states.clone(), t_len, agent.obs_dim, &agent.device);
-        let logits = agent.policy.logits(states.clone());
-        let values = agent.value.values(states);
-        let (g_logits, g_values, loss_value) =
-            output_gradients(&to_host(logits.clone()), &to_host(values.clone()), &batch);
-        check_loss(loss_value)?;
-        let g_logits = tensor2(g_logits, t_len, agent.num_actions, &agent.device);
-        (logits * g_logits).sum() + (values * tensor1(g_values, &agent.device)).sum()
-    };
-    agent.step_networks(loss);
-    Ok(episode)
+        // 2. The returns, bootstrapped from v̂(S_T) where the time limit truncated the
+        //    episode (one forward for all runs).
+        let mut last = vec![0.0f32; r_len * obs_dim];
+        for (k, p) in playing.iter().enumerate() {
+            if let Some(p) = p.as_ref().filter(|p| p.ended == Some(true)) {
+                last[k * obs_dim..(k + 1) * obs_dim].copy_from_slice(&p.obs);
+            }
+        }
+        let bootstraps = if playing.iter().flatten().any(|p| p.ended == Some(true)) {
+            let value = cohort.value.valid();
+            to_host(value.forward(tensor3(last, r_len, 1, obs_dim, &plain)))
+        } else {
+            vec![0.0; r_len]
+        };
+        let mut episodes: Vec<Option<(Trajectory, EpisodeResult)>> = playing
+            .into_iter()
+            .enumerate()
+            .map(|(k, p)| {
+                p.map(|p| {
+                    let bootstrap = if p.ended == Some(true) {
+                        bootstraps[k] as f64
+                    } else {
+                        0.0
+                    };
+                    p.rollout.finish(bootstrap, &cohort.settings[k])
+                })
+            })
+            .collect();
+
+        // 3. Both losses of every run, one backward (no parameter is shared), one step per
+        //    optimiser: the episodes padded to the longest, the padding with zero gradient.
+        let t_max = episodes
+            .iter()
+            .flatten()
+            .map(|(t, _)| t.actions.len())
+            .max()
+            .unwrap_or(0);
+        if t_max == 0 {
+            continue; // every playing run failed
+        }
+        let mut states = vec![0.0f32; r_len * t_max * obs_dim];
+        for (k, (t, _)) in episodes
+            .iter()
+            .enumerate()
+            .filter_map(|(k, e)| Some((k, e.as_ref()?)))
+        {
+            let at = k * t_max * obs_dim;
+            states[at..at + t.states.len()].copy_from_slice(&t.states);
+        }
+        let states = tensor3(states, r_len, t_max, obs_dim, &device);
+        let logits = cohort.policy.forward(states.clone());
+        let values = cohort.value.forward(states);
+        let (host_logits, host_values) = (to_host(logits.clone()), to_host(values.clone()));
+        let mut g_logits = vec![0.0f32; r_len * t_max * actions];
+        let mut g_values = vec![0.0f32; r_len * t_max];
+        for (k, &r) in positions.iter().enumerate() {
+            let Some((t, _)) = &episodes[k] else {
+                continue;
+            };
+            let t_len = t.actions.len();
+            let (rows, vals) = (k * t_max * actions, k * t_max);
+            let g = output_gradients(
+                &host_logits[rows..rows + t_len * actions],
+                &host_values[vals..vals + t_len],
+                t,
+                cohort.settings[k].entropy_coef,
+            );
+            if let Err(e) = check_loss(g.loss) {
+                runs[r].failed(e);
+                episodes[k] = None;
+                continue;
+            }
+            g_logits[rows..rows + t_len * actions].copy_from_slice(&g.logits);
+            g_values[vals..vals + t_len].copy_from_slice(&g.values);
+        }
+        let stepping: Vec<bool> = episodes.iter().map(Option::is_some).collect();
+        let loss = (logits * tensor3(g_logits, r_len, t_max, actions, &device)).sum()
+            + (values * tensor3(g_values, r_len, t_max, 1, &device)).sum();
+        cohort.step_networks(loss, &stepping);
+
+        for (k, episode) in episodes.into_iter().enumerate() {
+            if let Some((_, result)) = episode {
+                runs[positions[k]].episode_done(result, cohort, k);
+            }
+        }
+    }
 }
 
 /// A non-finite loss means the networks diverged: stop the run rather than train on NaN.
@@ -158,67 +264,86 @@ pub fn check_loss(loss: f32) -> Result<()> {
     Ok(())
 }
 
-/// The gradient of [`losses`] (without entropy bonus) with respect to the logits `[T,
-/// actions]` and the values `[T]` of the episode's states, computed on the host with the
-/// f32 operations Burn's autodiff performs for it, in the same order (so the same bits):
+/// The gradient of an update's losses with respect to the networks' outputs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OutputGradients {
+    /// With respect to the logits, `[T, actions]`.
+    pub logits: Vec<f32>,
+    /// With respect to v̂(S_t), `[T]`.
+    pub values: Vec<f32>,
+    /// The loss itself (f32, summed in order), for the divergence check.
+    pub loss: f32,
+}
+
+/// The gradient of [`losses`] with respect to the logits `[T, actions]` and the values `[T]`
+/// of the episode's states, computed on the host with the f32 operations Burn's autodiff
+/// performs for it, in the same order (so the same bits):
 /// - critic: ∂(½Σδ_t²)/∂v̂(S_t) = −δ_t, with δ_t = G_t − v̂(S_t);
-/// - actor: ln π(·|S_t) has upstream gradient (−δ_t)·w_t·[a = A_t], which
-///   [`log_softmax_backward`] takes back to the logits.
-///
-/// Also returns the loss itself (in f32, summed in order), for the divergence check.
+/// - actor: ln π(·|S_t) has upstream gradient (−δ_t)·w_t·[a = A_t], plus the entropy
+///   bonus's ([`entropy_upstream`]) where β > 0, which [`log_softmax_backward`] takes back
+///   to the logits.
 pub fn output_gradients(
     logits: &[f32],
     values: &[f32],
-    batch: &EpisodeBatch,
-) -> (Vec<f32>, Vec<f32>, f32) {
+    trajectory: &Trajectory,
+    entropy_coef: f64,
+) -> OutputGradients {
     let num_actions = logits.len() / values.len();
+    let beta = entropy_coef as f32;
     let mut g_logits = Vec::with_capacity(logits.len());
     let mut g_values = Vec::with_capacity(values.len());
     let mut upstream = vec![0.0f32; num_actions];
-    let (mut critic, mut actor) = (0.0f32, 0.0f32);
+    let mut log_probs = Vec::with_capacity(num_actions);
+    let (mut critic, mut actor, mut entropy_total) = (0.0f32, 0.0f32, 0.0f32);
     for (t, row) in logits.chunks_exact(num_actions).enumerate() {
-        let delta = batch.returns[t] - values[t];
-        let action = batch.actions[t];
+        let delta = trajectory.returns[t] - values[t];
+        let action = trajectory.actions[t];
         for (a, u) in upstream.iter_mut().enumerate() {
             let w = if a == action {
-                batch.actor_weights[t]
+                trajectory.actor_weights[t]
             } else {
                 0.0
             };
             *u = -delta * w;
         }
+        log_probs.clear();
+        log_softmax_host(row, &mut log_probs);
+        if entropy_coef > 0.0 {
+            entropy_total += entropy_upstream(&log_probs, beta, &mut upstream);
+        }
         log_softmax_backward(row, &upstream, &mut g_logits);
         g_values.push(-delta);
-
-        let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-        let log_total = row.iter().map(|&l| (l - max).exp()).sum::<f32>().ln();
-        let log_prob = (row[action] - max) - log_total;
         critic += delta * delta;
-        actor += delta * (log_prob * batch.actor_weights[t]);
+        actor += delta * (log_probs[action] * trajectory.actor_weights[t]);
     }
-    (g_logits, g_values, critic * 0.5 - actor)
+    OutputGradients {
+        logits: g_logits,
+        values: g_values,
+        loss: critic * 0.5 - actor - beta * entropy_total,
+    }
 }
 
 /// The critic loss Σ_t ½δ_t² and the actor loss −Σ_t w_t δ_t ln π(A_t|S_t) − β Σ_t H(π(·|S_t)),
-/// with δ_t = G_t − v̂(S_t) held constant in the actor loss.
+/// with δ_t = G_t − v̂(S_t) held constant in the actor loss: the loss graph, the reference
+/// the host-side [`output_gradients`] is checked against.
 pub fn losses(
     policy: &PolicyNet,
     value: &ValueNet,
-    batch: &EpisodeBatch,
+    trajectory: &Trajectory,
     entropy_coef: f64,
     device: &Device,
 ) -> (Tensor<1>, Tensor<1>) {
-    let t_len = batch.actions.len();
-    let obs_dim = batch.states.len() / t_len;
-    let states = tensor2(batch.states.clone(), t_len, obs_dim, device);
-    let delta = tensor1(batch.returns.clone(), device) - value.values(states.clone());
+    let t_len = trajectory.actions.len();
+    let obs_dim = trajectory.states.len() / t_len;
+    let states = tensor2(trajectory.states.clone(), t_len, obs_dim, device);
+    let delta = tensor1(trajectory.returns.clone(), device) - value.values(states.clone());
     let critic_loss = delta.clone().square().sum().mul_scalar(0.5);
 
     let log_probs = log_softmax(policy.logits(states), 1);
     let num_actions = log_probs.dims()[1];
     let mut weighted_onehot = vec![0.0f32; t_len * num_actions];
-    for (t, &a) in batch.actions.iter().enumerate() {
-        weighted_onehot[t * num_actions + a] = batch.actor_weights[t];
+    for (t, &a) in trajectory.actions.iter().enumerate() {
+        weighted_onehot[t * num_actions + a] = trajectory.actor_weights[t];
     }
     let log_prob_taken = (log_probs.clone() * tensor2(weighted_onehot, t_len, num_actions, device))
         .sum_dim(1)

@@ -1,6 +1,6 @@
 //! `pgrl bench`: throughput table for the shipped configs (single-threaded).
 
-use crate::bench::{BatchBenchRow, BenchRow, bench_batched, bench_config};
+use crate::bench::{BenchRow, CohortBenchRow, bench_cohort, bench_config};
 use crate::config::Config;
 use crate::device::DeviceKind;
 use crate::util::write_json_atomic;
@@ -26,9 +26,10 @@ pub struct BenchArgs {
     /// Print the results as JSON instead of a table.
     #[arg(long)]
     pub json: bool,
-    /// Also measure batched training with these numbers of runs per batch (e.g. 1,5,23).
-    #[arg(long, value_delimiter = ',')]
-    pub batch_runs: Vec<usize>,
+    /// Also measure training cohorts of these numbers of runs trained together (e.g.
+    /// 1,5,23).
+    #[arg(long, value_delimiter = ',', alias = "batch-runs")]
+    pub cohort_runs: Vec<usize>,
 }
 
 /// What `pgrl bench` writes.
@@ -36,7 +37,7 @@ pub struct BenchArgs {
 struct BenchReport {
     rows: Vec<BenchRow>,
     #[serde(skip_serializing_if = "Vec::is_empty")]
-    batched: Vec<BatchBenchRow>,
+    cohorts: Vec<CohortBenchRow>,
 }
 
 const SHIPPED: [&str; 6] = [
@@ -88,21 +89,21 @@ pub fn run(args: BenchArgs) -> Result<i32> {
             rows.push(row);
         }
     }
-    let mut batched = Vec::new();
-    if !args.batch_runs.is_empty() && !args.json {
+    let mut cohorts = Vec::new();
+    if !args.cohort_runs.is_empty() && !args.json {
         println!(
             "\n{:<28} {:>8} {:>6} {:>12} {:>14}",
-            "batched config", "device", "runs", "train st/s", "µs/batch step"
+            "cohort config", "device", "runs", "train st/s", "µs/step"
         );
     }
-    for path in configs.iter().filter(|_| !args.batch_runs.is_empty()) {
+    for path in configs.iter().filter(|_| !args.cohort_runs.is_empty()) {
         let config = Config::load(path)?;
         for &device in &devices {
-            for &runs in &args.batch_runs {
+            for &runs in &args.cohort_runs {
                 if runs == 0 {
-                    anyhow::bail!("--batch-runs: a batch needs at least one run");
+                    anyhow::bail!("--cohort-runs: a cohort needs at least one run");
                 }
-                let row = bench_batched(&config, device, runs, args.steps)?;
+                let row = bench_cohort(&config, device, runs, args.steps)?;
                 if !args.json {
                     println!(
                         "{:<28} {:>8} {:>6} {:>12.0} {:>14.1}",
@@ -110,14 +111,14 @@ pub fn run(args: BenchArgs) -> Result<i32> {
                         row.device,
                         row.runs,
                         row.train_steps_per_second,
-                        row.us_per_batched_step
+                        row.us_per_cohort_step
                     );
                 }
-                batched.push(row);
+                cohorts.push(row);
             }
         }
     }
-    let report = BenchReport { rows, batched };
+    let report = BenchReport { rows, cohorts };
     write_json_atomic(&args.out, &report)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);

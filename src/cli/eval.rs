@@ -1,14 +1,17 @@
 //! `pgrl eval`: evaluate saved policies without learning.
 
-use crate::config::EnvName;
 use crate::eval::{EvalResult, evaluate_runs, run_dirs_with_checkpoints};
-use crate::solve::{GridSolution, solve_cat_monsters};
-use crate::train::{CONFIG_FILE, default_jobs, load_experiment_config};
+use crate::experiment::{CONFIG_FILE, DirLock, EVAL_FILE, load_experiment_config};
+use crate::solve::solve_cat_monsters;
+use crate::train::default_jobs;
 use crate::util::{mean_std, write_json_atomic};
 use anyhow::{Result, bail};
 use clap::Args;
 use serde::Serialize;
 use std::path::PathBuf;
+
+/// Episodes per run an evaluation may ask for (each episode's return is kept).
+const MAX_EVAL_EPISODES: usize = 100_000_000;
 
 #[derive(Debug, Args)]
 pub struct EvalArgs {
@@ -49,6 +52,12 @@ pub fn run(args: EvalArgs) -> Result<i32> {
     if args.episodes == 0 {
         bail!("--episodes: must be at least 1");
     }
+    if args.episodes > MAX_EVAL_EPISODES {
+        bail!(
+            "--episodes: {} is above the limit {MAX_EVAL_EPISODES}",
+            args.episodes
+        );
+    }
     let (exp_dir, run_dirs) = if args.dir.join(CONFIG_FILE).exists() {
         (args.dir.clone(), run_dirs_with_checkpoints(&args.dir)?)
     } else {
@@ -68,13 +77,22 @@ pub fn run(args: EvalArgs) -> Result<i32> {
         args.seed,
         jobs,
     )?;
+    // eval.json files are written under the experiment's lock; an experiment another
+    // process is training, or a read-only one, still gets its results printed.
+    let writable = match DirLock::acquire(&exp_dir) {
+        Ok(lock) => Some(lock),
+        Err(e) => {
+            eprintln!("note: {} not written: {e:#}", EVAL_FILE);
+            None
+        }
+    };
     for (dir, result) in run_dirs.iter().zip(&results) {
-        write_json_atomic(&dir.join("eval.json"), result)?;
+        write_if(writable.is_some(), &dir.join(EVAL_FILE), result);
     }
     let means: Vec<f64> = results.iter().map(|r| r.mean_return).collect();
     let (mean_return, std_of_run_means) = mean_std(&means);
     let mean_length = mean_std(&results.iter().map(|r| r.mean_length).collect::<Vec<_>>()).0;
-    let solution = (config.env.name == EnvName::CatMonsters).then(|| solve_cat_monsters(1e-12));
+    let solution = (config.env.name == "cat-monsters").then(|| solve_cat_monsters(1e-12));
     let agreeing = solution.as_ref().map(|sol| {
         results
             .iter()
@@ -107,8 +125,9 @@ pub fn run(args: EvalArgs) -> Result<i32> {
         reachable_cells_off: cells_off,
     };
     if run_dirs.len() > 1 {
-        write_json_atomic(&exp_dir.join("eval.json"), &report)?;
+        write_if(writable.is_some(), &exp_dir.join(EVAL_FILE), &report);
     }
+    drop(writable);
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
         return Ok(0);
@@ -150,11 +169,11 @@ pub fn run(args: EvalArgs) -> Result<i32> {
         &report.optimal_cells_agreeing,
         &report.reachable_cells_off,
     ) {
-        let optimal = GridSolution::policy_grid(&sol.policy);
+        let optimal = sol.policy_grid(&sol.policy);
         let cells = sol.policy.iter().filter(|p| p.is_some()).count();
         let reachable = sol.reachable_cells().len();
         for ((r, n), off) in report.runs.iter().zip(agree).zip(off) {
-            let learned = GridSolution::policy_grid(r.grid_policy.as_deref().unwrap_or(&[]));
+            let learned = sol.policy_grid(r.grid_policy.as_deref().unwrap_or(&[]));
             let listed: Vec<String> = off
                 .iter()
                 .map(|(row, col)| format!("({row},{col})"))
@@ -177,4 +196,12 @@ pub fn run(args: EvalArgs) -> Result<i32> {
         }
     }
     Ok(0)
+}
+
+/// Writes `value` to `path` if `writable`; a failure is a note, not an error (the results
+/// are printed either way).
+fn write_if(writable: bool, path: &std::path::Path, value: &impl serde::Serialize) {
+    if writable && let Err(e) = write_json_atomic(path, value) {
+        eprintln!("note: {e:#}");
+    }
 }

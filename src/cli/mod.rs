@@ -57,29 +57,30 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
         Command::Sweep(args) => sweep::run(args),
         Command::Reproduce(args) => reproduce::run(args),
         Command::Plot(args) => plot::run(args),
-        Command::Worker => crate::worker::serve(),
+        Command::Worker => crate::worker::serve(crate::train::train_job),
     }
 }
 
-/// Exit status when a signal stopped training (checkpoints written).
-pub const EXIT_INTERRUPTED: i32 = 130;
-
-/// Installs the Ctrl-C / SIGTERM handler: the first signal asks the runs to stop after
-/// their current episode; a second one exits at once (the last checkpoint stays valid,
-/// since checkpoints are written atomically).
-/// `verbose`: say so on stderr (a worker process leaves that to its parent).
-pub fn install_signal_handler(verbose: bool) {
-    let _ = ctrlc::set_handler(move || {
-        if crate::train::STOP.swap(true, std::sync::atomic::Ordering::SeqCst) {
-            if verbose {
-                eprintln!("pgrl: second interrupt, exiting now");
-            }
-            std::process::exit(EXIT_INTERRUPTED);
+/// The whole `pgrl` command line for a program that adds its own environments: parses the
+/// arguments, runs the command with `registry` (e.g. `Registry::builtin().with(...)`), and
+/// exits with one line on error (status 2 for bad input, 1 otherwise). `pgrl`'s own `main`
+/// is `main_with(Registry::builtin())`.
+pub fn main_with(registry: crate::env::Registry) -> ! {
+    // A bug must still end in one readable line, not a backtrace.
+    std::panic::set_hook(Box::new(|info| {
+        eprintln!("pgrl: internal error: {info}");
+    }));
+    if let Err(e) = crate::env::install_registry(registry) {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(code) => std::process::exit(code),
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            let refused = e.chain().any(|c| c.is::<crate::util::Refused>());
+            std::process::exit(if refused { 2 } else { 1 });
         }
-        if verbose {
-            eprintln!(
-                "pgrl: interrupt: finishing the current episodes and writing checkpoints (interrupt again to exit now)"
-            );
-        }
-    });
+    }
 }

@@ -100,7 +100,7 @@ pub fn run(args: ReproduceArgs) -> Result<i32> {
             crate::report::EVAL_EPISODES
         }),
     };
-    super::install_signal_handler(true);
+    crate::signal::install_handler(true);
     let report = reproduce(&options)?;
     print!("{}", report.markdown(&options));
     println!(
@@ -109,7 +109,7 @@ pub fn run(args: ReproduceArgs) -> Result<i32> {
     );
     if report.interrupted {
         eprintln!("interrupted: checkpoints written; run the same command again to continue");
-        return Ok(super::EXIT_INTERRUPTED);
+        return Ok(crate::signal::exit_status());
     }
     Ok(0)
 }

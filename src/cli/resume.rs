@@ -1,6 +1,8 @@
 //! `pgrl resume`: continue an experiment's (or one run's) unfinished runs exactly.
 
-use crate::train::{CONFIG_FILE, TrainOptions, load_experiment_config, run_experiment};
+use crate::experiment::{CONFIG_FILE, DirLock, add_wall_time, load_experiment_config};
+use crate::signal;
+use crate::train::{TrainOptions, run_experiment};
 use anyhow::{Result, bail};
 use clap::Args;
 use std::path::PathBuf;
@@ -48,12 +50,21 @@ pub fn run(args: ResumeArgs) -> Result<i32> {
     if args.episodes == Some(0) {
         bail!("--episodes: must be at least 1");
     }
+    if let Some(n) = args.episodes
+        && n > crate::config::MAX_EPISODES
+    {
+        bail!(
+            "--episodes: {n} is above the limit {}",
+            crate::config::MAX_EPISODES
+        );
+    }
     if let Some(k) = only_run
         && k >= config.runs
     {
         bail!("{} has runs 0..{}, not run {k}", dir.display(), config.runs);
     }
-    super::install_signal_handler(true);
+    let _lock = DirLock::acquire(&dir)?;
+    signal::install_handler(true);
     let options = TrainOptions {
         target_episodes: args.episodes,
         only_run,
@@ -63,10 +74,16 @@ pub fn run(args: ResumeArgs) -> Result<i32> {
     let outcome = run_experiment(&dir, &config, &options)?;
     if !outcome.all_already_done() {
         // Wall time over all sessions (wall.json), for reports.
-        crate::sweep::add_wall_time(&dir, start.elapsed().as_secs_f64())?;
+        add_wall_time(&dir, start.elapsed().as_secs_f64())?;
     }
     // Runs left alone by a one-run resume count as already done, so this covers both cases.
-    if outcome.all_already_done() {
+    if outcome.all_already_done() && outcome.failures().is_empty() {
+        if outcome.summary_repaired {
+            println!(
+                "{}: summary.json was missing, unreadable or older than the runs: rebuilt from the runs' files",
+                dir.display()
+            );
+        }
         println!(
             "{}: all {} runs have finished {} episodes; nothing to do (pass --episodes N to train further)",
             dir.display(),

@@ -1,26 +1,41 @@
-//! `pgrl solve cat-monsters`: the exact solution, the yardstick for learning curves.
+//! `pgrl solve TASK`: the exact solution of a gridworld, the yardstick for learning curves.
+//! TASK is a built-in (`cat-monsters`) or a gridworld file (`configs/envs/*.json`).
 
-use crate::solve::solve_cat_monsters;
-use clap::{Args, ValueEnum};
+use crate::env::GridWorld;
+use crate::env::cat_monsters::GridModel;
+use crate::solve::solve;
+use anyhow::{Result, bail};
+use clap::Args;
+use std::path::Path;
 
-#[derive(Debug, Clone, Copy, ValueEnum)]
-pub enum Tabular {
-    CatMonsters,
-}
+/// Built-in tabular tasks `pgrl solve` accepts by name.
+pub const BUILT_IN: [&str; 1] = ["cat-monsters"];
 
 #[derive(Debug, Args)]
 pub struct SolveArgs {
-    /// The tabular task to solve.
-    pub task: Tabular,
+    /// A built-in tabular task (cat-monsters) or a gridworld file (e.g.
+    /// configs/envs/frozenlake-8x8.json).
+    pub task: String,
     /// Print the solution as JSON.
     #[arg(long)]
     pub json: bool,
 }
 
-pub fn run(args: SolveArgs) -> anyhow::Result<i32> {
-    let solution = match args.task {
-        Tabular::CatMonsters => solve_cat_monsters(1e-12),
-    };
+/// The world `task` names: a built-in name first, else a file path.
+pub fn load_task(task: &str) -> Result<GridWorld> {
+    match task {
+        "cat-monsters" => Ok(GridModel::world().clone()),
+        path if Path::new(path).exists() => GridWorld::from_file(path),
+        other => bail!(
+            "\"{other}\" is neither a built-in tabular task ({}) nor a gridworld file",
+            BUILT_IN.join(", ")
+        ),
+    }
+}
+
+pub fn run(args: SolveArgs) -> Result<i32> {
+    let world = load_task(&args.task)?;
+    let solution = solve(&world, 1e-12)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&solution)?);
     } else {

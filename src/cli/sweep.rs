@@ -79,7 +79,7 @@ pub fn run(args: SweepArgs) -> Result<i32> {
         return write_report(&dir, &sweep, None);
     }
     sweep::prepare(&dir, &sweep)?;
-    super::install_signal_handler(true);
+    crate::signal::install_handler(true);
     let shard = args.shard.unwrap_or(Shard::ALL);
     let options = TrainOptions::for_cli(args.jobs, args.quiet);
     let mine = sweep.shard_points(shard).len();
@@ -100,16 +100,15 @@ pub fn run(args: SweepArgs) -> Result<i32> {
         let figure = outcome
             .summary
             .as_ref()
-            .map_or("no finished run".into(), |s| {
-                format!("final {:.2} ± {:.2}", s.final_mean, s.final_std)
-            });
+            .and_then(|s| Some(format!("final {:.2} ± {:.2}", s.final_mean?, s.final_std?)))
+            .unwrap_or_else(|| "no finished run".into());
         eprintln!(
             "[{done}/{mine}] {} {}: {figure}",
             point.name,
             sweep::describe(&point.settings)
         );
-        for (run, message) in outcome.failures() {
-            eprintln!("  run {run} failed: {message}");
+        for f in outcome.failures() {
+            eprintln!("  {}", f.describe());
         }
     })?;
     if outcome.stopped {
@@ -117,7 +116,7 @@ pub fn run(args: SweepArgs) -> Result<i32> {
             "interrupted: checkpoints written; continue with `pgrl sweep {}`",
             dir.display()
         );
-        return Ok(super::EXIT_INTERRUPTED);
+        return Ok(crate::signal::exit_status());
     }
     if shard.is_all() {
         write_report(&dir, &sweep, None)

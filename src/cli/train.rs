@@ -2,7 +2,9 @@
 
 use crate::config::Config;
 use crate::device::DeviceKind;
-use crate::train::{ExperimentOutcome, TrainOptions, create_experiment, run_experiment};
+use crate::experiment::{DirLock, add_wall_time, create_experiment};
+use crate::signal;
+use crate::train::{ExperimentOutcome, TrainOptions, run_experiment};
 use anyhow::Result;
 use clap::Args;
 use std::path::{Path, PathBuf};
@@ -75,15 +77,16 @@ pub fn run(args: TrainArgs) -> Result<i32> {
         .out
         .clone()
         .unwrap_or_else(|| Path::new("checkpoints").join(&config.name));
+    let _lock = DirLock::acquire(&dir)?;
     create_experiment(&dir, &config, args.force)?;
-    super::install_signal_handler(true);
+    signal::install_handler(true);
     let options = TrainOptions::for_cli(args.jobs, args.quiet);
     if !args.quiet {
         eprintln!(
             "training {} ({} on {}, {} runs x {} episodes, device {}, {} jobs) -> {}",
             config.name,
             config.algorithm.as_str(),
-            config.env.name.as_str(),
+            config.env.label(),
             config.runs,
             config.episodes,
             config.device.name(),
@@ -95,42 +98,58 @@ pub fn run(args: TrainArgs) -> Result<i32> {
     let outcome = run_experiment(&dir, &config, &options)?;
     if !outcome.all_already_done() {
         // Wall time over all sessions (wall.json), for reports.
-        crate::sweep::add_wall_time(&dir, start.elapsed().as_secs_f64())?;
+        add_wall_time(&dir, start.elapsed().as_secs_f64())?;
     }
     Ok(report(&dir, &outcome, args.quiet))
 }
 
-/// Prints the end-of-training table and returns the exit status.
+/// Prints the end-of-training table and returns the exit status: 130 / 143 when a signal
+/// stopped runs, 1 when a run failed (the others still finished), else 0.
 pub fn report(dir: &Path, outcome: &ExperimentOutcome, quiet: bool) -> i32 {
+    let number = |v: Option<f64>| v.map_or_else(|| "-".to_string(), |v| format!("{v:.3}"));
     if !quiet && let Some(summary) = &outcome.summary {
         println!(
             "{:>5} {:>6} {:>9} {:>12} {:>10} {:>11}",
             "run", "seed", "episodes", "final mean", "wall s", "steps/s"
         );
         for r in &summary.runs {
+            let status = if r.error.is_some() { "  failed" } else { "" };
             println!(
-                "{:>5} {:>6} {:>9} {:>12.3} {:>10.1} {:>11.0}",
-                r.run, r.seed, r.episodes, r.final_mean, r.wall_seconds, r.steps_per_second
+                "{:>5} {:>6} {:>9} {:>12} {:>10.1} {:>11.0}{status}",
+                r.run,
+                r.seed,
+                r.episodes,
+                number(r.final_mean),
+                r.wall_seconds,
+                r.steps_per_second
             );
         }
-        println!(
-            "final mean (last 100 episodes) over {} runs: {:.3} ± {:.3}; {} env steps in {:.1} s of run time",
-            summary.runs.len(),
-            summary.final_mean,
-            summary.final_std,
-            summary.env_steps,
-            summary.wall_seconds
-        );
+        let over = if summary.failed_runs.is_empty() {
+            format!("{} runs", summary.final_runs)
+        } else {
+            format!(
+                "the {} runs that did not fail ({} failed)",
+                summary.final_runs,
+                summary.failed_runs.len()
+            )
+        };
+        match (summary.final_mean, summary.final_std) {
+            (Some(m), Some(s)) => println!(
+                "final mean (last 100 episodes) over {over}: {m:.3} ± {s:.3}; {} env steps in {:.1} s of run time",
+                summary.env_steps, summary.wall_seconds
+            ),
+            _ => println!("no final mean: no run finished an episode without failing"),
+        }
     }
-    for (run, message) in outcome.failures() {
-        eprintln!("error: run {run}: {message}");
+    for f in outcome.failures() {
+        eprintln!("error: {}", f.describe());
     }
     if outcome.stopped() {
         eprintln!(
-            "interrupted: checkpoints written; continue with `pgrl resume {}`",
+            "stopped: checkpoints written; continue with `pgrl resume {}`",
             dir.display()
         );
-        return super::EXIT_INTERRUPTED;
+        return signal::exit_status();
     }
     if !outcome.failures().is_empty() {
         return 1;

@@ -7,7 +7,7 @@
 //! [`sq`] calls `pow` too (through `black_box`, which stops LLVM from folding it into a
 //! multiplication in release builds).
 
-use super::{Env, InvalidAction, Step, TimeLimit, check_action};
+use super::{Env, EnvSpec, Step, TimeLimit, check_action};
 use rand::{Rng, RngExt};
 use std::f64::consts::PI;
 
@@ -165,16 +165,16 @@ impl Env for Acrobot {
     /// Gymnasium draws the state uniformly in ±0.1 and casts it to float32; after reset the
     /// observation is computed in float32 (numpy keeps the dtype), from the first step on
     /// in float64.
-    fn reset(&mut self, rng: &mut dyn Rng) -> Vec<f32> {
+    fn reset(&mut self, rng: &mut dyn Rng) -> anyhow::Result<Vec<f32>> {
         let drawn: [f32; 4] =
             std::array::from_fn(|_| rng.random_range(-RESET_BOUND..RESET_BOUND) as f32);
         self.state = drawn.map(f64::from);
         self.time.elapsed = 0;
         let [t1, t2, dt1, dt2] = drawn;
-        vec![t1.cos(), t1.sin(), t2.cos(), t2.sin(), dt1, dt2]
+        Ok(vec![t1.cos(), t1.sin(), t2.cos(), t2.sin(), dt1, dt2])
     }
 
-    fn step(&mut self, action: usize) -> Result<Step, InvalidAction> {
+    fn step(&mut self, action: usize) -> anyhow::Result<Step> {
         check_action(action, 3)?;
         let mut ns = rk4(self.state, AVAIL_TORQUE[action]);
         ns[0] = wrap(ns[0], -PI, PI);
@@ -191,6 +191,16 @@ impl Env for Acrobot {
             truncated,
         })
     }
+}
+
+/// The registry entry (`env::Registry::builtin`).
+pub fn spec() -> EnvSpec {
+    EnvSpec::new("acrobot", "Acrobot-v1", |options| {
+        let cap = options
+            .max_episode_steps
+            .unwrap_or(Acrobot::MAX_EPISODE_STEPS);
+        Ok(Box::new(Acrobot::new().with_max_episode_steps(cap)))
+    })
 }
 
 #[cfg(test)]

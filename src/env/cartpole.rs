@@ -5,7 +5,7 @@
 //! evaluation, `np.square` as an exact `x * x`, constants derived the same way), so that a
 //! replay of Gymnasium's trajectories is bit-exact; `tests/envs_vs_gymnasium.rs` checks it.
 
-use super::{Env, InvalidAction, Step, TimeLimit, check_action};
+use super::{Env, EnvSpec, Reference, Step, TimeLimit, check_action};
 use rand::{Rng, RngExt};
 
 const GRAVITY: f64 = 9.8;
@@ -88,16 +88,16 @@ impl Env for CartPole {
         self.time.max
     }
 
-    fn reset(&mut self, rng: &mut dyn Rng) -> Vec<f32> {
+    fn reset(&mut self, rng: &mut dyn Rng) -> anyhow::Result<Vec<f32>> {
         for v in &mut self.state {
             *v = rng.random_range(-RESET_BOUND..RESET_BOUND);
         }
         self.steps_beyond_terminated = None;
         self.time.elapsed = 0;
-        self.observation()
+        Ok(self.observation())
     }
 
-    fn step(&mut self, action: usize) -> Result<Step, InvalidAction> {
+    fn step(&mut self, action: usize) -> anyhow::Result<Step> {
         check_action(action, 2)?;
         let [mut x, mut x_dot, mut theta, mut theta_dot] = self.state;
         let force = if action == 1 { FORCE_MAG } else { -FORCE_MAG };
@@ -141,9 +141,29 @@ impl Env for CartPole {
     }
 }
 
+/// The registry entry (`env::Registry::builtin`).
+pub fn spec() -> EnvSpec {
+    EnvSpec::new("cartpole", "CartPole-v1", |options| {
+        let cap = options
+            .max_episode_steps
+            .unwrap_or(CartPole::MAX_EPISODE_STEPS);
+        Ok(Box::new(CartPole::new().with_max_episode_steps(cap)))
+    })
+    .with_references(|options| {
+        let cap = options
+            .max_episode_steps
+            .unwrap_or(CartPole::MAX_EPISODE_STEPS);
+        vec![Reference {
+            value: cap as f64,
+            label: format!("max return {cap}"),
+        }]
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::env::InvalidAction;
 
     #[test]
     fn theta_threshold_matches_python_expression() {
@@ -154,9 +174,10 @@ mod tests {
     #[test]
     fn invalid_action_is_an_error_and_changes_nothing() {
         let mut env = CartPole::with_state([0.1, 0.2, 0.03, 0.04]);
+        let err = env.step(2).unwrap_err();
         assert_eq!(
-            env.step(2),
-            Err(InvalidAction {
+            err.downcast_ref::<InvalidAction>(),
+            Some(&InvalidAction {
                 action: 2,
                 num_actions: 2
             })

@@ -7,12 +7,16 @@
 //! The paper task has no time limit; a step cap (default 1000) truncates, so that a bad
 //! policy cannot hang training.
 //!
-//! [`GridModel`] is the exact transition model; the environment samples from the very same
-//! outcome table, so the solver and the sampled env cannot drift apart.
+//! The world is `configs/envs/cat-monsters.json`, embedded: [`CatMonsters`] is a
+//! [`GridWorld`] built from it, and [`GridModel`] reads the same world, so the solver, the
+//! built-in env and a config naming the file cannot drift apart. The constants below
+//! describe the file (a unit test checks them against it).
 
-use super::{Env, InvalidAction, Step, TimeLimit, check_action};
-use rand::{Rng, RngExt, SeedableRng};
-use rand_chacha::ChaCha8Rng;
+pub use super::gridworld::GridAction;
+use super::gridworld::GridWorld;
+use super::{Env, EnvSpec, Reference, Step};
+use rand::Rng;
+use std::sync::LazyLock;
 
 pub const ROWS: usize = 5;
 pub const COLS: usize = 5;
@@ -29,62 +33,24 @@ pub const GAMMA: f64 = 0.925;
 /// Probabilities of (intended, veer right, veer left, stay).
 pub const OUTCOME_PROBS: [f64; 4] = [0.70, 0.12, 0.12, 0.06];
 
-/// The four actions, numbered as in the environment.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum GridAction {
-    Up = 0,
-    Down = 1,
-    Left = 2,
-    Right = 3,
-}
+/// The gridworld file the built-in env is made from.
+pub const FILE: &str = include_str!("../../configs/envs/cat-monsters.json");
 
-impl GridAction {
-    pub const ALL: [GridAction; 4] = [Self::Up, Self::Down, Self::Left, Self::Right];
+static WORLD: LazyLock<GridWorld> = LazyLock::new(|| {
+    GridWorld::from_json_str(FILE, "configs/envs/cat-monsters.json (built in)")
+        .expect("the embedded Cat-vs-Monsters file is valid")
+});
 
-    pub fn from_index(i: usize) -> Option<Self> {
-        Self::ALL.get(i).copied()
-    }
-
-    /// The direction 90° clockwise (right of Up is Right, of Right is Down, ...).
-    pub fn right_of(self) -> Self {
-        match self {
-            Self::Up => Self::Right,
-            Self::Right => Self::Down,
-            Self::Down => Self::Left,
-            Self::Left => Self::Up,
-        }
-    }
-
-    /// The direction 90° anticlockwise.
-    pub fn left_of(self) -> Self {
-        self.right_of().right_of().right_of()
-    }
-
-    /// An arrow for printing policies.
-    pub fn arrow(self) -> char {
-        match self {
-            Self::Up => '↑',
-            Self::Down => '↓',
-            Self::Left => '←',
-            Self::Right => '→',
-        }
-    }
-
-    fn delta(self) -> (isize, isize) {
-        match self {
-            Self::Up => (-1, 0),
-            Self::Down => (1, 0),
-            Self::Left => (0, -1),
-            Self::Right => (0, 1),
-        }
-    }
-}
-
-/// The exact transition model of the gridworld.
+/// The exact transition model of the gridworld (cells as `(row, col)`).
 #[derive(Debug, Clone, Copy, Default)]
 pub struct GridModel;
 
 impl GridModel {
+    /// The embedded world, as a [`GridWorld`] at the start cell.
+    pub fn world() -> &'static GridWorld {
+        &WORLD
+    }
+
     pub fn index(cell: (usize, usize)) -> usize {
         cell.0 * COLS + cell.1
     }
@@ -94,7 +60,7 @@ impl GridModel {
     }
 
     pub fn is_furniture(cell: (usize, usize)) -> bool {
-        FURNITURE.contains(&cell)
+        WORLD.cell_type(Self::index(cell)).blocked
     }
 
     pub fn is_monster(cell: (usize, usize)) -> bool {
@@ -102,7 +68,7 @@ impl GridModel {
     }
 
     pub fn is_terminal(cell: (usize, usize)) -> bool {
-        cell == FOOD
+        WORLD.cell_type(Self::index(cell)).terminal
     }
 
     /// Cells the cat can occupy (all but the furniture), in index order.
@@ -114,36 +80,28 @@ impl GridModel {
 
     /// The reward of a transition into `next`.
     pub fn reward(next: (usize, usize)) -> f64 {
-        if Self::is_terminal(next) {
-            REWARD_FOOD
-        } else if Self::is_monster(next) {
-            REWARD_MONSTER
-        } else {
-            REWARD_STEP
-        }
+        WORLD.reward_of(Self::index(next))
     }
 
     /// Where a move in `direction` from `cell` ends: a wall or furniture leaves it in place.
     pub fn moved(cell: (usize, usize), direction: GridAction) -> (usize, usize) {
-        let (dr, dc) = direction.delta();
-        let r = cell.0 as isize + dr;
-        let c = cell.1 as isize + dc;
-        if r < 0 || c < 0 || r >= ROWS as isize || c >= COLS as isize {
-            return cell;
-        }
-        let next = (r as usize, c as usize);
-        if Self::is_furniture(next) { cell } else { next }
+        Self::cell(WORLD.moved(Self::index(cell), direction))
     }
 
     /// The four outcomes of `action` in `cell` (intended, right, left, stay), each with its
     /// probability, in the order of [`OUTCOME_PROBS`]. Outcomes may share a next cell.
     pub fn outcomes(cell: (usize, usize), action: GridAction) -> [((usize, usize), f64); 4] {
-        [
-            (Self::moved(cell, action), OUTCOME_PROBS[0]),
-            (Self::moved(cell, action.right_of()), OUTCOME_PROBS[1]),
-            (Self::moved(cell, action.left_of()), OUTCOME_PROBS[2]),
-            (cell, OUTCOME_PROBS[3]),
-        ]
+        let mut out = [(cell, 0.0); 4];
+        let mut n = 0;
+        for (slot, (next, p)) in out
+            .iter_mut()
+            .zip(WORLD.move_outcomes(Self::index(cell), action))
+        {
+            *slot = (Self::cell(next), p);
+            n += 1;
+        }
+        debug_assert_eq!(n, 4);
+        out
     }
 }
 
@@ -155,9 +113,7 @@ impl GridModel {
 /// `terminated = true` (the absorbing state s∞ of the study).
 #[derive(Debug, Clone)]
 pub struct CatMonsters {
-    cell: (usize, usize),
-    noise: ChaCha8Rng,
-    time: TimeLimit,
+    world: GridWorld,
 }
 
 impl Default for CatMonsters {
@@ -190,98 +146,118 @@ impl CatMonsters {
             "Cat-vs-Monsters: {state:?} is not a cell the cat can occupy"
         );
         Self {
-            cell,
-            noise: ChaCha8Rng::seed_from_u64(0),
-            time: TimeLimit::new(Self::MAX_EPISODE_STEPS),
+            world: WORLD
+                .clone()
+                .with_cell(cell)
+                .with_noise_seed(0)
+                .with_max_episode_steps(Self::MAX_EPISODE_STEPS),
         }
     }
 
     /// Reseeds the transition noise.
     pub fn with_noise_seed(mut self, seed: u64) -> Self {
-        self.noise = ChaCha8Rng::seed_from_u64(seed);
+        self.world = self.world.with_noise_seed(seed);
         self
     }
 
     /// Continues the transition-noise stream of `other` (for sampling many one-step
     /// transitions from fresh start states without reseeding).
     pub fn with_noise_seed_from(mut self, other: &mut CatMonsters) -> Self {
-        self.noise = other.noise.clone();
+        self.world = self.world.with_noise_from(&other.world);
         self
     }
 
     /// Replaces the step cap (1000 by default).
     pub fn with_max_episode_steps(mut self, max: usize) -> Self {
-        self.time.max = max;
+        self.world = self.world.with_max_episode_steps(max);
         self
     }
 
     /// The current cell as `[row, col]`.
     pub fn state(&self) -> [f64; 2] {
-        [self.cell.0 as f64, self.cell.1 as f64]
+        let (r, c) = GridModel::cell(self.world.cell());
+        [r as f64, c as f64]
     }
 
-    fn observation(&self) -> Vec<f32> {
-        let mut obs = vec![0.0; NUM_CELLS];
-        obs[GridModel::index(self.cell)] = 1.0;
-        obs
+    /// The underlying gridworld.
+    pub fn world(&self) -> &GridWorld {
+        &self.world
     }
 }
 
 impl Env for CatMonsters {
     fn observation_dim(&self) -> usize {
-        NUM_CELLS
+        self.world.observation_dim()
     }
 
     fn num_actions(&self) -> usize {
-        4
+        self.world.num_actions()
     }
 
     fn max_episode_steps(&self) -> usize {
-        self.time.max
+        self.world.max_episode_steps()
     }
 
-    fn reset(&mut self, rng: &mut dyn Rng) -> Vec<f32> {
-        self.cell = START;
-        self.noise = ChaCha8Rng::seed_from_u64(rng.next_u64());
-        self.time.elapsed = 0;
-        self.observation()
+    fn reset(&mut self, rng: &mut dyn Rng) -> anyhow::Result<Vec<f32>> {
+        self.world.reset(rng)
     }
 
-    fn step(&mut self, action: usize) -> Result<Step, InvalidAction> {
-        check_action(action, 4)?;
-        let truncated = self.time.tick();
-        if GridModel::is_terminal(self.cell) {
-            return Ok(Step {
-                observation: self.observation(),
-                reward: 0.0,
-                terminated: true,
-                truncated,
-            });
-        }
-        let action = GridAction::ALL[action];
-        let u: f64 = self.noise.random();
-        let mut next = self.cell;
-        let mut cumulative = 0.0;
-        for (cell, p) in GridModel::outcomes(self.cell, action) {
-            cumulative += p;
-            next = cell;
-            if u < cumulative {
-                break;
-            }
-        }
-        self.cell = next;
-        Ok(Step {
-            observation: self.observation(),
-            reward: GridModel::reward(next),
-            terminated: GridModel::is_terminal(next),
-            truncated,
-        })
+    fn step(&mut self, action: usize) -> anyhow::Result<Step> {
+        self.world.step(action)
     }
+}
+
+/// The registry entry (`env::Registry::builtin`), with the solver's optimum as reference.
+pub fn spec() -> EnvSpec {
+    EnvSpec::new("cat-monsters", "Cat-vs-Monsters", |options| {
+        let cap = options
+            .max_episode_steps
+            .unwrap_or(CatMonsters::MAX_EPISODE_STEPS);
+        Ok(Box::new(CatMonsters::new().with_max_episode_steps(cap)))
+    })
+    .with_references(|_| {
+        let v = crate::solve::solve_cat_monsters(1e-12)
+            .start_undiscounted_return
+            .expect("the Cat-vs-Monsters optimum ends every episode");
+        vec![Reference {
+            value: v,
+            label: format!("optimum (solver) {v:.2}"),
+        }]
+    })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_embedded_file_matches_the_constants() {
+        let w = GridModel::world();
+        assert_eq!((w.rows(), w.cols(), w.num_cells()), (ROWS, COLS, NUM_CELLS));
+        assert_eq!(w.start_cells(), &[GridModel::index(START)]);
+        assert_eq!(w.gamma(), GAMMA);
+        assert_eq!(w.max_steps(), Some(CatMonsters::MAX_EPISODE_STEPS));
+        assert_eq!(w.step_reward(), REWARD_STEP);
+        let m = w.moves();
+        assert_eq!([m.forward, m.right, m.left, m.stay], OUTCOME_PROBS);
+        assert_eq!(m.back, 0.0);
+        for i in 0..NUM_CELLS {
+            let cell = GridModel::cell(i);
+            let t = w.cell_type(i);
+            assert_eq!(t.blocked, FURNITURE.contains(&cell), "{cell:?}");
+            assert_eq!(t.terminal, cell == FOOD, "{cell:?}");
+            assert_eq!(t.start, cell == START, "{cell:?}");
+            assert!(!t.to_start);
+            let reward = if cell == FOOD {
+                REWARD_FOOD
+            } else if MONSTERS.contains(&cell) {
+                REWARD_MONSTER
+            } else {
+                REWARD_STEP
+            };
+            assert_eq!(w.reward_of(i), reward, "{cell:?}");
+        }
+    }
 
     #[test]
     fn outcome_probabilities_sum_to_one() {
@@ -291,6 +267,20 @@ mod tests {
                 assert!((total - 1.0).abs() < 1e-15);
             }
         }
+    }
+
+    #[test]
+    fn outcomes_are_intended_right_left_stay() {
+        let out = GridModel::outcomes((1, 1), GridAction::Up);
+        assert_eq!(
+            out,
+            [
+                ((0, 1), 0.70),
+                ((1, 2), 0.12),
+                ((1, 0), 0.12),
+                ((1, 1), 0.06)
+            ]
+        );
     }
 
     #[test]
@@ -312,6 +302,7 @@ mod tests {
         assert_eq!(GridAction::Down.right_of(), GridAction::Left);
         assert_eq!(GridAction::Left.right_of(), GridAction::Up);
         assert_eq!(GridAction::Up.left_of(), GridAction::Left);
+        assert_eq!(GridAction::Up.back_of(), GridAction::Down);
     }
 
     #[test]

@@ -5,16 +5,20 @@
 //! independent of `terminated`, which marks a terminal state of the MDP. The learners
 //! bootstrap on truncation and not on termination.
 
-mod acrobot;
-mod cartpole;
+pub mod acrobot;
+pub mod cartpole;
 pub mod cat_monsters;
+pub mod gridworld;
+pub mod gymnasium;
 
 pub use acrobot::Acrobot;
 pub use cartpole::CartPole;
 pub use cat_monsters::{CatMonsters, GridAction, GridModel};
+pub use gridworld::GridWorld;
 
 use rand::Rng;
 use std::fmt;
+use std::sync::{Arc, OnceLock};
 
 /// What one call to [`Env::step`] returns.
 #[derive(Debug, Clone, PartialEq)]
@@ -60,10 +64,13 @@ pub trait Env: Send {
     /// Number of discrete actions.
     fn num_actions(&self) -> usize;
     /// Starts a new episode (step counter back to 0) and returns its first observation.
-    fn reset(&mut self, rng: &mut dyn Rng) -> Vec<f32>;
+    /// Everything random about the episode must come from `rng` (the run's env stream,
+    /// saved in its checkpoints): that is what makes a resumed run continue exactly. An
+    /// error (an env in another process that died, say) fails the run.
+    fn reset(&mut self, rng: &mut dyn Rng) -> anyhow::Result<Vec<f32>>;
     /// Applies `action`; an action outside `0..num_actions()` is an [`InvalidAction`] error
-    /// and leaves the environment unchanged.
-    fn step(&mut self, action: usize) -> Result<Step, InvalidAction>;
+    /// and leaves the environment unchanged; any other error fails the run.
+    fn step(&mut self, action: usize) -> anyhow::Result<Step>;
     /// The step cap after which episodes are truncated.
     fn max_episode_steps(&self) -> usize;
 }
@@ -71,46 +78,145 @@ pub trait Env: Send {
 /// Options an environment can be built with (from a config's `env` section).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct EnvOptions {
-    /// Override of the step cap (CartPole/Acrobot: 500, Cat-vs-Monsters: 1000).
+    /// Override of the step cap (each env has its own default).
     pub max_episode_steps: Option<usize>,
 }
 
-/// Names accepted by [`make`], in the order they are listed in error messages.
-pub const ENV_NAMES: [&str; 3] = ["cartpole", "acrobot", "cat-monsters"];
+/// A line plots and reports draw for an env: a return that is known to be reachable.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Reference {
+    pub value: f64,
+    pub label: String,
+}
+
+/// Builds an env with its options.
+pub type MakeEnv = Arc<dyn Fn(EnvOptions) -> anyhow::Result<Box<dyn Env>> + Send + Sync>;
+
+/// One registered environment: everything the trainer, plots and reports need to know.
+#[derive(Clone)]
+pub struct EnvSpec {
+    /// The name configs use (`"env": {"name": …}`).
+    pub name: String,
+    /// The usual name, for titles ("CartPole-v1").
+    pub title: String,
+    pub make: MakeEnv,
+    /// The reference lines of plots and reports (e.g. the exact optimum), given the env's
+    /// options.
+    pub references: Arc<dyn Fn(EnvOptions) -> Vec<Reference> + Send + Sync>,
+}
+
+impl fmt::Debug for EnvSpec {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("EnvSpec")
+            .field("name", &self.name)
+            .field("title", &self.title)
+            .finish_non_exhaustive()
+    }
+}
+
+impl EnvSpec {
+    /// A spec without reference lines.
+    pub fn new(
+        name: &str,
+        title: &str,
+        make: impl Fn(EnvOptions) -> anyhow::Result<Box<dyn Env>> + Send + Sync + 'static,
+    ) -> Self {
+        Self {
+            name: name.to_string(),
+            title: title.to_string(),
+            make: Arc::new(make),
+            references: Arc::new(|_| Vec::new()),
+        }
+    }
+
+    /// The same spec with reference lines.
+    pub fn with_references(
+        mut self,
+        references: impl Fn(EnvOptions) -> Vec<Reference> + Send + Sync + 'static,
+    ) -> Self {
+        self.references = Arc::new(references);
+        self
+    }
+}
+
+/// The environments configs can name: the built-in ones, and those a program built on
+/// pgrl adds (`pgrl::cli::main_with`).
+#[derive(Debug, Clone)]
+pub struct Registry {
+    specs: Vec<EnvSpec>,
+}
+
+impl Registry {
+    /// The built-in environments, each declared in its own file.
+    pub fn builtin() -> Self {
+        Self {
+            specs: vec![cartpole::spec(), acrobot::spec(), cat_monsters::spec()],
+        }
+    }
+
+    /// The registry with one more env (replacing a built-in of the same name).
+    pub fn with(mut self, spec: EnvSpec) -> Self {
+        self.specs.retain(|s| s.name != spec.name);
+        self.specs.push(spec);
+        self
+    }
+
+    pub fn get(&self, name: &str) -> Option<&EnvSpec> {
+        self.specs.iter().find(|s| s.name == name)
+    }
+
+    /// The names, in registration order.
+    pub fn names(&self) -> Vec<&str> {
+        self.specs.iter().map(|s| s.name.as_str()).collect()
+    }
+
+    /// Builds the env `name` with `options`.
+    pub fn make(&self, name: &str, options: EnvOptions) -> anyhow::Result<Box<dyn Env>> {
+        let spec = self.get(name).ok_or_else(|| UnknownEnv {
+            name: name.to_string(),
+            valid: self.names().join(", "),
+        })?;
+        (spec.make)(options)
+    }
+}
+
+static REGISTRY: OnceLock<Registry> = OnceLock::new();
+
+/// The registry of this process: the built-in one unless [`install_registry`] set another.
+pub fn registry() -> &'static Registry {
+    REGISTRY.get_or_init(Registry::builtin)
+}
+
+/// Sets the registry of this process (once, before anything reads it).
+pub fn install_registry(registry: Registry) -> anyhow::Result<()> {
+    REGISTRY
+        .set(registry)
+        .map_err(|_| anyhow::anyhow!("the environment registry is already in use"))
+}
 
 /// An unknown environment name.
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub struct UnknownEnv(pub String);
+pub struct UnknownEnv {
+    pub name: String,
+    /// The valid names, comma-separated.
+    pub valid: String,
+}
 
 impl fmt::Display for UnknownEnv {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(
             f,
             "unknown environment \"{}\" (valid: {})",
-            self.0,
-            ENV_NAMES.join(", ")
+            self.name, self.valid
         )
     }
 }
 
 impl std::error::Error for UnknownEnv {}
 
-/// Builds an environment by name: `"cartpole"`, `"acrobot"` or `"cat-monsters"`.
-pub fn make(name: &str, options: EnvOptions) -> Result<Box<dyn Env>, UnknownEnv> {
-    let cap = options.max_episode_steps;
-    Ok(match name {
-        "cartpole" => Box::new(
-            CartPole::new().with_max_episode_steps(cap.unwrap_or(CartPole::MAX_EPISODE_STEPS)),
-        ),
-        "acrobot" => Box::new(
-            Acrobot::new().with_max_episode_steps(cap.unwrap_or(Acrobot::MAX_EPISODE_STEPS)),
-        ),
-        "cat-monsters" => Box::new(
-            CatMonsters::new()
-                .with_max_episode_steps(cap.unwrap_or(CatMonsters::MAX_EPISODE_STEPS)),
-        ),
-        other => return Err(UnknownEnv(other.to_string())),
-    })
+/// Builds a registered environment by name, e.g. `"cartpole"`.
+pub fn make(name: &str, options: EnvOptions) -> anyhow::Result<Box<dyn Env>> {
+    registry().make(name, options)
 }
 
 /// Gymnasium's `TimeLimit`: counts steps since reset and reports truncation from the cap on.

@@ -1,13 +1,144 @@
-//! Helpers shared by the CLI tests.
+//! Helpers shared by the CLI tests: running the real binary, temp dirs, configs.
+//!
+//! The binary runner and the temp dir are written here instead of taken from assert_cmd
+//! and tempfile: those dev-dependencies turn on features of crates Burn shares
+//! (`getrandom`, `bitflags`, ...), so the test build and the normal build compiled Burn
+//! twice on a fresh machine.
 #![allow(dead_code)]
 
-use assert_cmd::Command;
 use serde_json::{Value, json};
 use std::collections::BTreeMap;
+use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
+use std::process::Output;
 
-pub fn pgrl() -> Command {
-    Command::cargo_bin("pgrl").unwrap()
+/// The `pgrl` binary this test run built.
+pub fn bin() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_pgrl"))
+}
+
+pub fn pgrl() -> Cmd {
+    Cmd(std::process::Command::new(bin()))
+}
+
+/// A command to run once and check (`assert_cmd`'s shape: `.args(..).assert().success()`).
+pub struct Cmd(pub std::process::Command);
+
+impl Cmd {
+    pub fn arg(mut self, arg: impl AsRef<OsStr>) -> Self {
+        self.0.arg(arg);
+        self
+    }
+    pub fn args<I, S>(mut self, args: I) -> Self
+    where
+        I: IntoIterator<Item = S>,
+        S: AsRef<OsStr>,
+    {
+        self.0.args(args);
+        self
+    }
+    pub fn env(mut self, key: impl AsRef<OsStr>, value: impl AsRef<OsStr>) -> Self {
+        self.0.env(key, value);
+        self
+    }
+    pub fn current_dir(mut self, dir: impl AsRef<Path>) -> Self {
+        self.0.current_dir(dir);
+        self
+    }
+    /// Runs it (stdin closed) and returns its output.
+    pub fn output(mut self) -> std::io::Result<Output> {
+        self.0.stdin(std::process::Stdio::null()).output()
+    }
+    /// Runs it (stdin closed) and keeps its output.
+    pub fn assert(mut self) -> Assert {
+        let output = self
+            .0
+            .stdin(std::process::Stdio::null())
+            .output()
+            .expect("the pgrl binary runs");
+        Assert(output)
+    }
+}
+
+/// A finished command's output, checked step by step.
+pub struct Assert(pub Output);
+
+impl Assert {
+    fn describe(&self) -> String {
+        format!(
+            "status {:?}\nstdout:\n{}\nstderr:\n{}",
+            self.0.status,
+            String::from_utf8_lossy(&self.0.stdout),
+            String::from_utf8_lossy(&self.0.stderr)
+        )
+    }
+    pub fn success(self) -> Self {
+        assert!(
+            self.0.status.success(),
+            "expected success: {}",
+            self.describe()
+        );
+        self
+    }
+    pub fn failure(self) -> Self {
+        assert!(
+            !self.0.status.success(),
+            "expected failure: {}",
+            self.describe()
+        );
+        self
+    }
+    pub fn code(self, code: i32) -> Self {
+        assert_eq!(self.0.status.code(), Some(code), "{}", self.describe());
+        self
+    }
+    pub fn get_output(&self) -> &Output {
+        &self.0
+    }
+    /// Asserts that stdout contains `needle`.
+    pub fn stdout_contains(self, needle: &str) -> Self {
+        let out = String::from_utf8_lossy(&self.0.stdout).to_string();
+        assert!(
+            out.contains(needle),
+            "stdout lacks {needle:?}: {}",
+            self.describe()
+        );
+        self
+    }
+}
+
+/// A temporary directory, removed when dropped (`tempfile::tempdir`'s shape).
+pub struct TempDir(PathBuf);
+
+impl TempDir {
+    pub fn path(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// A fresh temporary directory under the build's temp dir.
+pub fn tempdir() -> TempDir {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    static NEXT: AtomicUsize = AtomicUsize::new(0);
+    let root = PathBuf::from(env!("CARGO_TARGET_TMPDIR"));
+    loop {
+        let path = root.join(format!(
+            "t-{}-{}",
+            std::process::id(),
+            NEXT.fetch_add(1, Ordering::SeqCst)
+        ));
+        match std::fs::create_dir_all(&root).and_then(|_| std::fs::create_dir(&path)) {
+            Ok(()) => return TempDir(path),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+            Err(e) => panic!("cannot create a temp dir under {}: {e}", root.display()),
+        }
+    }
 }
 
 /// A small, fast config (Cat-vs-Monsters, short episodes, small networks).
@@ -55,12 +186,16 @@ pub fn returns_of(run_dir: &Path) -> Vec<f64> {
     serde_json::from_value(read_json(&run_dir.join("metrics.json"))["returns"].clone()).unwrap()
 }
 
-/// Every file under `dir` with its bytes (to check that nothing changed).
+/// Every file under `dir` with its bytes (to check that nothing changed), except the
+/// writers' lock file (it holds the pid of the last writer).
 pub fn snapshot(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
     let mut out = BTreeMap::new();
     if dir.is_dir() {
         for entry in std::fs::read_dir(dir).unwrap() {
             let path = entry.unwrap().path();
+            if path.file_name().is_some_and(|n| n == ".pgrl.lock") {
+                continue;
+            }
             if path.is_dir() {
                 out.extend(snapshot(&path));
             } else {
@@ -73,7 +208,7 @@ pub fn snapshot(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
 
 /// All parameters of a run's saved networks, as host vectors.
 pub fn saved_weights(exp_dir: &Path, run: usize) -> Vec<Vec<f32>> {
-    let config = pgrl::train::load_experiment_config(exp_dir).unwrap();
+    let config = pgrl::experiment::load_experiment_config(exp_dir).unwrap();
     let (agent, _, _) =
         pgrl::eval::load_agent(&config, &exp_dir.join(format!("run-{run}"))).unwrap();
     let mut out = Vec::new();

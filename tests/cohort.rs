@@ -1,13 +1,15 @@
-//! Batched training (R runs as one Burn program) against training each run alone: the same
-//! returns and the same weights bit for bit where the batched computation is exact (one-step
-//! actor-critic on both devices, REINFORCE on ndarray), to float rounding for REINFORCE on
-//! flex; no coupling between runs (learning rates, episode targets); exact resume in both
-//! modes and across them.
+//! Cohorts (R runs trained together as one Burn program) against training each run alone (a
+//! cohort of one): the same returns and the same weights bit for bit where the stacked
+//! computation is exact (one-step actor-critic on both devices, REINFORCE on ndarray, with
+//! and without an entropy bonus), to float rounding for REINFORCE on flex; no coupling
+//! between runs (learning rates, episode targets); exact resume in both modes and across
+//! them.
 
 mod common;
 use common::{pgrl, saved_weights, write_config};
 use pgrl::config::Config;
-use pgrl::train::{TrainOptions, create_experiment, run_experiment, run_experiments_batched};
+use pgrl::experiment::create_experiment;
+use pgrl::train::{TrainOptions, run_experiment, run_experiments};
 use serde_json::json;
 use std::path::{Path, PathBuf};
 
@@ -63,13 +65,22 @@ fn bits(dir: &Path, run: usize) -> Vec<Vec<u32>> {
 
 #[test]
 fn batched_runs_are_bit_identical_to_runs_alone() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = common::tempdir();
     for c in [
         config("cartpole", "actor-critic", "flex", 256, 10),
         config("acrobot", "actor-critic", "ndarray", 32, 2),
         config("cat-monsters", "actor-critic", "flex", 32, 6),
         config("cat-monsters", "reinforce", "ndarray", 32, 16),
         config("cartpole", "reinforce", "ndarray", 256, 16),
+        config("acrobot", "actor-critic", "flex", 32, 2)
+            .with_overrides(&["entropy_coef=0.01".into()])
+            .unwrap(),
+        config("cat-monsters", "reinforce", "ndarray", 32, 12)
+            .with_overrides(&["entropy_coef=0.3".into(), "entropy_decay_episodes=8".into()])
+            .unwrap(),
+        config("cat-monsters", "actor-critic", "ndarray", 32, 6)
+            .with_overrides(&["entropy_coef=0.3".into()])
+            .unwrap(),
     ] {
         let (a, b) = (tmp.path().join("batched"), tmp.path().join("alone"));
         assert_eq!(train(&a, &c, true), train(&b, &c, false), "{}", c.name);
@@ -83,7 +94,7 @@ fn batched_runs_are_bit_identical_to_runs_alone() {
 /// equals alone bit for bit, and once the rates reach 0 the weights stop moving.
 #[test]
 fn learning_rate_schedules_apply_in_both_modes() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = common::tempdir();
     for algorithm in ["actor-critic", "reinforce"] {
         let c = config("cat-monsters", algorithm, "ndarray", 16, 6)
             .with_overrides(&[
@@ -114,7 +125,7 @@ fn learning_rate_schedules_apply_in_both_modes() {
 /// rows differently for another row count: the runs agree to rounding, not bit for bit.
 #[test]
 fn batched_reinforce_on_flex_matches_to_rounding() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = common::tempdir();
     let c = config("cartpole", "reinforce", "flex", 256, 6);
     let (a, b) = (tmp.path().join("batched"), tmp.path().join("alone"));
     assert_eq!(train(&a, &c, true), train(&b, &c, false), "same episodes");
@@ -134,7 +145,7 @@ fn batched_reinforce_on_flex_matches_to_rounding() {
 /// count changes nothing in the others, and each equals its experiment trained alone.
 #[test]
 fn runs_in_a_batch_do_not_couple() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = common::tempdir();
     for base in [
         config("cartpole", "actor-critic", "flex", 64, 8),
         config("cat-monsters", "reinforce", "ndarray", 32, 12),
@@ -158,7 +169,7 @@ fn runs_in_a_batch_do_not_couple() {
                     (c, dir)
                 })
                 .collect();
-            let outcomes = run_experiments_batched(&experiments, &options(1)).unwrap();
+            let outcomes = run_experiments(&experiments, &options(1)).unwrap();
             assert!(outcomes.iter().all(|o| o.failures().is_empty()));
             experiments.iter().map(|(_, d)| returns(d, 1)).collect()
         };
@@ -213,7 +224,7 @@ fn runs_in_a_batch_do_not_couple() {
 /// batched then alone, or alone then batched — gives the same returns and weights.
 #[test]
 fn resume_is_exact_in_and_across_modes() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = common::tempdir();
     for c in [
         config("cartpole", "actor-critic", "flex", 64, 12),
         config("cat-monsters", "reinforce", "ndarray", 32, 12),
@@ -250,35 +261,11 @@ fn resume_is_exact_in_and_across_modes() {
     }
 }
 
-#[test]
-fn batched_with_an_entropy_bonus_is_a_one_line_error() {
-    let tmp = tempfile::tempdir().unwrap();
-    let mut c = common::tiny_config("actor-critic");
-    c["entropy_coef"] = 0.01.into();
-    let cfg = write_config(tmp.path(), "c.json", &c);
-    let out = pgrl()
-        .args(["train", "-q", "--batched", "true", "--config"])
-        .arg(&cfg)
-        .arg("--out")
-        .arg(tmp.path().join("e"))
-        .assert()
-        .failure()
-        .get_output()
-        .stderr
-        .clone();
-    let err = String::from_utf8(out).unwrap();
-    assert_eq!(err.lines().count(), 1, "{err}");
-    assert!(
-        err.contains("batched training does not support an entropy bonus"),
-        "{err}"
-    );
-}
-
 /// Ctrl-C during a batched run: every run of the batch stops after its current episode
 /// with a checkpoint, and `pgrl resume` (batched again) continues each one exactly.
 #[test]
 fn batched_resume_after_sigint_is_exact() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = common::tempdir();
     let mut c = common::tiny_config("actor-critic");
     c["episodes"] = 400.into();
     c["runs"] = 3.into();
@@ -287,7 +274,7 @@ fn batched_resume_after_sigint_is_exact() {
     let cfg = write_config(tmp.path(), "c.json", &c);
     let (straight, split) = (tmp.path().join("straight"), tmp.path().join("split"));
     common::train_ok(&cfg, &straight, &["--jobs", "1"]);
-    let mut child = std::process::Command::new(assert_cmd::cargo::cargo_bin("pgrl"))
+    let mut child = std::process::Command::new(common::bin())
         .args(["train", "-q", "--jobs", "1", "--config"])
         .arg(&cfg)
         .arg("--out")

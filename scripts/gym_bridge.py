@@ -1,0 +1,140 @@
+"""pgrl's Gymnasium bridge: runs one Gymnasium env in this process for pgrl.
+
+pgrl starts it as `python -c <this file> ENV_ID KWARGS_JSON` (or with `--probe` as the
+only argument, which only checks that gymnasium imports) and talks over stdin/stdout.
+Everything else this process or the env prints goes to stderr, never into the protocol.
+
+Handshake: one line of JSON on stdout, then the binary loop below.
+  {"ok": true, "obs_dim": N, "num_actions": A, "max_episode_steps": M or null,
+   "gymnasium": VERSION}
+  {"ok": false, "kind": "no_gymnasium" | "unknown_id" | "make_failed" | "action_space"
+   | "observation_space", "message": "...", "python": sys.executable}
+
+Requests (9 bytes each, little-endian): one command byte, then a u64.
+  b"r" + seed     reset(seed=seed) -> b"k" + obs
+  b"s" + action   step(action)     -> b"k" + obs + reward f64 + terminated u8 + truncated u8
+  obs is N float32 values: a Box observation flattened (C order), a Discrete one one-hot.
+  An exception in the env replies b"e" + u32 length + UTF-8 message; the env stays up.
+EOF on stdin ends the process.
+"""
+
+import json
+import os
+import signal
+import struct
+import sys
+import warnings
+
+# Ctrl-C (and SIGTERM from `timeout` or systemd) reaches the whole process group: pgrl
+# handles it by finishing the episode and checkpointing, which needs this child alive. The
+# child's life is tied to its stdin instead: it exits when pgrl closes the pipe or dies.
+signal.signal(signal.SIGINT, signal.SIG_IGN)
+signal.signal(signal.SIGTERM, signal.SIG_IGN)
+# `-c` puts the working directory first on sys.path: a stray gymnasium.py there must not
+# shadow the real package.
+if sys.path and sys.path[0] in ("", os.getcwd()):
+    del sys.path[0]
+
+# The protocol gets a private copy of stdout; fd 1 (print, C extensions) goes to stderr.
+out = os.fdopen(os.dup(1), "wb")
+os.dup2(2, 1)
+sys.stdout = sys.stderr
+# One line per warning (no source line), so that the last stderr line pgrl quotes says what.
+warnings.formatwarning = lambda message, category, *_: f"{category.__name__}: {message}\n"
+inp = sys.stdin.buffer
+
+
+def handshake(**fields):
+    out.write((json.dumps(fields) + "\n").encode())
+    out.flush()
+
+
+def fail(kind, message):
+    handshake(ok=False, kind=kind, message=message, python=sys.executable)
+    sys.exit(0)
+
+
+def one_line(exc):
+    text = " ".join(str(exc).split())[:1000]
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+try:
+    import numpy as np
+    import gymnasium as gym
+    from gymnasium import spaces
+except ImportError as e:
+    fail("no_gymnasium", one_line(e))
+
+if sys.argv[1:] == ["--probe"]:
+    handshake(ok=True, gymnasium=gym.__version__)
+    sys.exit(0)
+
+env_id, kwargs = sys.argv[1], json.loads(sys.argv[2])
+try:
+    env = gym.make(env_id, **kwargs)
+except (gym.error.UnregisteredEnv, gym.error.DeprecatedEnv) as e:
+    fail("unknown_id", one_line(e))
+except Exception as e:
+    fail("make_failed", one_line(e))
+
+act, obs_space = env.action_space, env.observation_space
+if not isinstance(act, spaces.Discrete):
+    fail("action_space", str(act))
+act_start = int(act.start)
+
+if isinstance(obs_space, spaces.Box):
+    obs_dim = int(np.prod(obs_space.shape))
+
+    def encode(obs):
+        return np.asarray(obs, dtype="<f4").tobytes()
+
+elif isinstance(obs_space, spaces.Discrete):
+    obs_dim, obs_start = int(obs_space.n), int(obs_space.start)
+
+    def encode(obs):
+        v = np.zeros(obs_dim, dtype="<f4")
+        v[int(obs) - obs_start] = 1.0
+        return v.tobytes()
+
+else:
+    fail("observation_space", str(obs_space))
+
+obs_bytes = 4 * obs_dim
+request = struct.Struct("<cQ")
+step_tail = struct.Struct("<dBB")
+handshake(
+    ok=True,
+    obs_dim=obs_dim,
+    num_actions=int(act.n),
+    max_episode_steps=env.spec.max_episode_steps if env.spec else None,
+    gymnasium=gym.__version__,
+)
+
+
+def checked(obs):
+    b = encode(obs)
+    if len(b) != obs_bytes:
+        raise ValueError(f"observation has {len(b) // 4} values, expected {obs_dim}")
+    return b
+
+
+while True:
+    msg = inp.read(9)
+    if len(msg) < 9:
+        break
+    cmd, arg = request.unpack(msg)
+    try:
+        if cmd == b"s":
+            obs, reward, terminated, truncated, _ = env.step(act_start + arg)
+            tail = step_tail.pack(float(reward), bool(terminated), bool(truncated))
+            reply = b"k" + checked(obs) + tail
+        elif cmd == b"r":
+            reply = b"k" + checked(env.reset(seed=arg)[0])
+        else:
+            raise ValueError(f"unknown command {cmd!r}")
+    except Exception as e:
+        text = one_line(e).encode()
+        reply = b"e" + struct.pack("<I", len(text)) + text
+    out.write(reply)
+    out.flush()

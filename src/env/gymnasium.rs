@@ -1,0 +1,482 @@
+//! Any Gymnasium environment with discrete actions, run in a Python child process.
+//!
+//! Each [`GymnasiumEnv`] starts its own Python (`$PGRL_PYTHON`, else `python3`) on the
+//! embedded `scripts/gym_bridge.py` and drives it over the child's stdin/stdout in a small
+//! binary protocol (specified at the top of the script): one round trip per `reset`/`step`.
+//! Every reset draws one `u64` from the caller's RNG and passes it unchanged as
+//! `env.reset(seed=…)`, so a seeded run is reproducible and resumes exactly.
+//!
+//! Nothing waits on a child that has died: a closed pipe turns into an error naming the
+//! exit status and the child's last stderr line, and every later call repeats it.
+
+use super::{Env, Step, check_action};
+use anyhow::{anyhow, bail};
+use rand::Rng;
+use serde::Deserialize;
+use std::ffi::{OsStr, OsString};
+use std::io::{self, BufRead, BufReader, Read, Write};
+use std::process::{Child, ChildStderr, ChildStdin, ChildStdout, Command, ExitStatus, Stdio};
+use std::sync::{Arc, Condvar, Mutex};
+use std::time::{Duration, Instant};
+
+/// The child's source, embedded so that an installed binary works from any directory.
+const SCRIPT: &str = include_str!("../../scripts/gym_bridge.py");
+
+/// What [`Env::max_episode_steps`] reports for an env registered without a time limit:
+/// large, yet far enough from `usize::MAX` that arithmetic on it cannot overflow.
+pub const NO_TIME_LIMIT: usize = u32::MAX as usize;
+
+/// How long a broken pipe waits for the child's exit status and last stderr line.
+const EXIT_GRACE: Duration = Duration::from_secs(2);
+
+/// The Python to run: `$PGRL_PYTHON` if set and non-empty, else `python3`.
+pub fn python_command() -> OsString {
+    std::env::var_os("PGRL_PYTHON")
+        .filter(|p| !p.is_empty())
+        .unwrap_or_else(|| "python3".into())
+}
+
+/// Checks that `python` runs and imports gymnasium; returns gymnasium's version, or the
+/// one-line reason why not (the same wording [`GymnasiumEnv::start`] would fail with).
+pub fn probe(python: impl AsRef<OsStr>) -> Result<String, String> {
+    let python = python.as_ref();
+    let output = Command::new(python)
+        .args(["-c", SCRIPT, "--probe"])
+        .stdin(Stdio::null())
+        .output()
+        .map_err(|e| spawn_error(python, &e))?;
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    match stdout.lines().next() {
+        Some(line) => parse_handshake(line, python).map(|h| h.gymnasium),
+        None => Err(format!(
+            "{} exited before the handshake ({}){}",
+            python.display(),
+            output.status,
+            stderr_suffix(last_line(&output.stderr))
+        )),
+    }
+}
+
+/// A Gymnasium env in its own Python child process; dropping it kills and reaps the child.
+pub struct GymnasiumEnv {
+    id: String,
+    child: Child,
+    stdin: ChildStdin,
+    stdout: BufReader<ChildStdout>,
+    stderr: Arc<StderrTail>,
+    observation_dim: usize,
+    num_actions: usize,
+    max_episode_steps: usize,
+    gymnasium_version: String,
+    /// Reply bytes after the status byte, reused across steps.
+    buf: Vec<u8>,
+    /// Set once the child is gone: the error every later call returns.
+    dead: Option<String>,
+}
+
+impl GymnasiumEnv {
+    /// `gym.make(id, **kwargs)` in a child running [`python_command`]. Fails with a one-line
+    /// message if Python or gymnasium is missing, the id is unknown, `gym.make` raises, or
+    /// the action space is not `Discrete` (or the observation space neither `Box` nor
+    /// `Discrete`).
+    pub fn start(id: &str, kwargs: &serde_json::Value) -> anyhow::Result<Self> {
+        Self::start_with_python(python_command(), id, kwargs)
+    }
+
+    /// [`start`](Self::start) with an explicit interpreter instead of `$PGRL_PYTHON`.
+    pub fn start_with_python(
+        python: impl AsRef<OsStr>,
+        id: &str,
+        kwargs: &serde_json::Value,
+    ) -> anyhow::Result<Self> {
+        let python = python.as_ref();
+        let prefix = || format!("gymnasium env \"{id}\"");
+        let kwargs = match kwargs {
+            serde_json::Value::Null => "{}".to_string(),
+            serde_json::Value::Object(_) => kwargs.to_string(),
+            other => bail!("{}: kwargs must be a JSON object, not {other}", prefix()),
+        };
+        let mut command = Command::new(python);
+        command
+            .arg("-c")
+            .arg(SCRIPT)
+            .arg(id)
+            .arg(&kwargs)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        // pgrl runs one child per run in parallel: numpy's thread pools in each would only
+        // oversubscribe the cores (unless the user chose otherwise).
+        for var in ["OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"] {
+            if std::env::var_os(var).is_none() {
+                command.env(var, "1");
+            }
+        }
+        let mut child = command
+            .spawn()
+            .map_err(|e| anyhow!("{}: {}", prefix(), spawn_error(python, &e)))?;
+        let stdin = child.stdin.take().expect("stdin is piped");
+        let mut stdout = BufReader::new(child.stdout.take().expect("stdout is piped"));
+        let stderr = match StderrTail::spawn(child.stderr.take().expect("stderr is piped")) {
+            Ok(tail) => tail,
+            Err(e) => {
+                kill_and_reap(&mut child);
+                bail!("{}: cannot start the stderr reader: {e}", prefix());
+            }
+        };
+        let mut line = String::new();
+        let handshake = match stdout.read_line(&mut line) {
+            Ok(n) if n > 0 => parse_handshake(&line, python),
+            _ => {
+                let status = wait_for_exit(&mut child, EXIT_GRACE)
+                    .map_or_else(|| "no exit status".to_string(), |s| s.to_string());
+                Err(format!(
+                    "{} exited before the handshake ({status}){}",
+                    python.display(),
+                    stderr_suffix(stderr.last_line(EXIT_GRACE))
+                ))
+            }
+        };
+        let handshake = match handshake {
+            Ok(h) => h,
+            Err(msg) => {
+                kill_and_reap(&mut child);
+                bail!("{}: {msg}", prefix());
+            }
+        };
+        if handshake.num_actions == 0 {
+            kill_and_reap(&mut child);
+            bail!("{}: the action space has no actions", prefix());
+        }
+        Ok(Self {
+            id: id.to_string(),
+            child,
+            stdin,
+            stdout,
+            stderr,
+            observation_dim: handshake.obs_dim,
+            num_actions: handshake.num_actions,
+            max_episode_steps: handshake.max_episode_steps.map_or(NO_TIME_LIMIT, |m| {
+                usize::try_from(m).unwrap_or(NO_TIME_LIMIT)
+            }),
+            gymnasium_version: handshake.gymnasium,
+            buf: Vec::new(),
+            dead: None,
+        })
+    }
+
+    /// The child's process id (for tests that kill it).
+    pub fn child_pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// The Gymnasium id this env was made from.
+    pub fn id(&self) -> &str {
+        &self.id
+    }
+
+    /// The version of gymnasium the child runs.
+    pub fn gymnasium_version(&self) -> &str {
+        &self.gymnasium_version
+    }
+
+    /// One request and its reply: the observation and `extra` bytes after it.
+    fn call(&mut self, cmd: u8, arg: u64, extra: usize, what: &str) -> anyhow::Result<Vec<f32>> {
+        if let Some(msg) = &self.dead {
+            bail!("{msg}");
+        }
+        let mut request = [0u8; 9];
+        request[0] = cmd;
+        request[1..].copy_from_slice(&arg.to_le_bytes());
+        let mut status = [0u8; 1];
+        let sent = self
+            .stdin
+            .write_all(&request)
+            .and_then(|()| self.stdout.read_exact(&mut status));
+        if let Err(e) = sent {
+            return Err(self.child_gone(what, &e));
+        }
+        match status[0] {
+            b'k' => {
+                let obs_bytes = 4 * self.observation_dim;
+                self.buf.resize(obs_bytes + extra, 0);
+                if let Err(e) = self.stdout.read_exact(&mut self.buf) {
+                    return Err(self.child_gone(what, &e));
+                }
+                Ok(self.buf[..obs_bytes]
+                    .chunks_exact(4)
+                    .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                    .collect())
+            }
+            b'e' => {
+                let mut len = [0u8; 4];
+                let mut text = Vec::new();
+                let read = self.stdout.read_exact(&mut len).and_then(|()| {
+                    let len = u32::from_le_bytes(len) as usize;
+                    if len > 1 << 20 {
+                        return Err(io::Error::other("a garbled error reply"));
+                    }
+                    text.resize(len, 0);
+                    self.stdout.read_exact(&mut text)
+                });
+                if let Err(e) = read {
+                    return Err(self.child_gone(what, &e));
+                }
+                bail!(
+                    "gymnasium env \"{}\": {what} raised {}",
+                    self.id,
+                    clean(&text)
+                )
+            }
+            other => {
+                kill_and_reap(&mut self.child);
+                let msg = format!(
+                    "gymnasium env \"{}\": protocol error during {what}: reply byte {other:#04x} \
+                     (the Python child was killed)",
+                    self.id
+                );
+                self.dead = Some(msg.clone());
+                Err(anyhow!(msg))
+            }
+        }
+    }
+
+    /// The pipe broke: collects the exit status and last stderr line into the error that
+    /// this and every later call returns.
+    fn child_gone(&mut self, what: &str, cause: &io::Error) -> anyhow::Error {
+        let how = match wait_for_exit(&mut self.child, EXIT_GRACE) {
+            Some(s) if s.code().is_some() => format!("exited ({s})"),
+            Some(s) => format!("was killed ({s})"),
+            None => {
+                kill_and_reap(&mut self.child);
+                format!("stopped answering ({cause}) and was killed")
+            }
+        };
+        let msg = format!(
+            "gymnasium env \"{}\": the Python child {how} during {what}{}",
+            self.id,
+            stderr_suffix(self.stderr.last_line(EXIT_GRACE))
+        );
+        self.dead = Some(msg.clone());
+        anyhow!(msg)
+    }
+}
+
+impl Env for GymnasiumEnv {
+    fn observation_dim(&self) -> usize {
+        self.observation_dim
+    }
+
+    fn num_actions(&self) -> usize {
+        self.num_actions
+    }
+
+    fn max_episode_steps(&self) -> usize {
+        self.max_episode_steps
+    }
+
+    fn reset(&mut self, rng: &mut dyn Rng) -> anyhow::Result<Vec<f32>> {
+        if let Some(msg) = &self.dead {
+            bail!("{msg}");
+        }
+        let seed = rng.next_u64();
+        self.call(b'r', seed, 0, "reset")
+    }
+
+    fn step(&mut self, action: usize) -> anyhow::Result<Step> {
+        check_action(action, self.num_actions)?;
+        let observation = self.call(b's', action as u64, 10, "step")?;
+        let tail = &self.buf[4 * self.observation_dim..];
+        let reward = f64::from_le_bytes(tail[..8].try_into().expect("8 bytes"));
+        Ok(Step {
+            observation,
+            reward,
+            terminated: tail[8] != 0,
+            truncated: tail[9] != 0,
+        })
+    }
+}
+
+impl Drop for GymnasiumEnv {
+    fn drop(&mut self) {
+        kill_and_reap(&mut self.child);
+    }
+}
+
+/// The fields of the child's handshake line (see the script).
+#[derive(Deserialize)]
+struct Handshake {
+    ok: bool,
+    #[serde(default)]
+    kind: String,
+    #[serde(default)]
+    message: String,
+    #[serde(default)]
+    python: String,
+    #[serde(default)]
+    obs_dim: usize,
+    #[serde(default)]
+    num_actions: usize,
+    #[serde(default)]
+    max_episode_steps: Option<u64>,
+    #[serde(default)]
+    gymnasium: String,
+}
+
+/// The handshake, or its failure as a one-line message.
+fn parse_handshake(line: &str, python: &OsStr) -> Result<Handshake, String> {
+    let h: Handshake = serde_json::from_str(line).map_err(|_| {
+        format!(
+            "{} answered {:?} instead of the handshake (is it Python 3?)",
+            python.display(),
+            clean(line.as_bytes())
+        )
+    })?;
+    if h.ok {
+        return Ok(h);
+    }
+    let exe = if h.python.is_empty() {
+        python.display().to_string()
+    } else {
+        h.python.clone()
+    };
+    let message = clean(h.message.as_bytes());
+    Err(match h.kind.as_str() {
+        "no_gymnasium" if message.contains("'gymnasium'") || message.contains("'numpy'") => {
+            format!("gymnasium is not installed for {exe} (pip install gymnasium)")
+        }
+        "no_gymnasium" => format!("cannot import gymnasium with {exe}: {message}"),
+        "unknown_id" => format!("unknown id ({message})"),
+        "make_failed" => format!("gym.make failed: {message}"),
+        "action_space" => {
+            format!("action space {message} is not Discrete (pgrl needs discrete actions)")
+        }
+        "observation_space" => {
+            format!("observation space {message} is neither Box nor Discrete")
+        }
+        _ => message,
+    })
+}
+
+fn spawn_error(python: &OsStr, e: &io::Error) -> String {
+    match e.kind() {
+        io::ErrorKind::NotFound if python == "python3" => {
+            "python3 not found (set PGRL_PYTHON)".to_string()
+        }
+        io::ErrorKind::NotFound => format!(
+            "Python interpreter {} not found (check PGRL_PYTHON)",
+            python.display()
+        ),
+        _ => format!("cannot run {}: {e}", python.display()),
+    }
+}
+
+fn stderr_suffix(line: Option<String>) -> String {
+    line.map_or_else(String::new, |l| format!("; last stderr line: {l}"))
+}
+
+/// The last non-empty line of `bytes`, cleaned.
+fn last_line(bytes: &[u8]) -> Option<String> {
+    bytes
+        .split(|&b| b == b'\n')
+        .map(clean)
+        .rfind(|l| !l.is_empty())
+}
+
+/// One printable line: ANSI colour codes (gymnasium's warnings) and control characters
+/// dropped, whitespace collapsed, long text cut.
+fn clean(bytes: &[u8]) -> String {
+    const MAX_CHARS: usize = 300;
+    let text = String::from_utf8_lossy(bytes);
+    let mut out = String::new();
+    let mut chars = text.chars();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' {
+            // CSI sequence: ESC [ parameters final-byte.
+            if chars.next() == Some('[') {
+                for c in chars.by_ref() {
+                    if ('@'..='~').contains(&c) {
+                        break;
+                    }
+                }
+            }
+        } else if c.is_whitespace() {
+            if !out.is_empty() && !out.ends_with(' ') {
+                out.push(' ');
+            }
+        } else if !c.is_control() {
+            out.push(c);
+        }
+    }
+    let out = out.trim_end();
+    match out.char_indices().nth(MAX_CHARS) {
+        Some((i, _)) => format!("{}…", &out[..i]),
+        None => out.to_string(),
+    }
+}
+
+fn wait_for_exit(child: &mut Child, timeout: Duration) -> Option<ExitStatus> {
+    let start = Instant::now();
+    loop {
+        match child.try_wait() {
+            Ok(Some(status)) => return Some(status),
+            Ok(None) if start.elapsed() < timeout => std::thread::sleep(Duration::from_millis(5)),
+            _ => return None,
+        }
+    }
+}
+
+fn kill_and_reap(child: &mut Child) {
+    let _ = child.kill();
+    let _ = child.wait();
+}
+
+/// Drains the child's stderr (so that a chatty env never blocks on a full pipe) and keeps
+/// its last line for error messages.
+struct StderrTail {
+    /// The last non-empty line, and whether the pipe has closed.
+    state: Mutex<(Option<String>, bool)>,
+    closed: Condvar,
+}
+
+impl StderrTail {
+    fn spawn(stderr: ChildStderr) -> io::Result<Arc<Self>> {
+        let tail = Arc::new(Self {
+            state: Mutex::new((None, false)),
+            closed: Condvar::new(),
+        });
+        let reader_tail = Arc::clone(&tail);
+        std::thread::Builder::new()
+            .name("gym-stderr".into())
+            .spawn(move || reader_tail.drain(stderr))?;
+        Ok(tail)
+    }
+
+    fn drain(&self, stderr: ChildStderr) {
+        let mut reader = BufReader::new(stderr);
+        let mut line = Vec::new();
+        while matches!(reader.read_until(b'\n', &mut line), Ok(n) if n > 0) {
+            let text = clean(&line);
+            if !text.is_empty() {
+                self.lock().0 = Some(text);
+            }
+            line.clear();
+        }
+        self.lock().1 = true;
+        self.closed.notify_all();
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, (Option<String>, bool)> {
+        self.state.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// The last line, once the pipe has closed or `timeout` has passed.
+    fn last_line(&self, timeout: Duration) -> Option<String> {
+        let guard = self.lock();
+        let (guard, _) = self
+            .closed
+            .wait_timeout_while(guard, timeout, |s| !s.1)
+            .unwrap_or_else(|e| e.into_inner());
+        guard.0.clone()
+    }
+}

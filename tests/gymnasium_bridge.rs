@@ -1,0 +1,530 @@
+//! Gymnasium envs through pgrl's Python bridge (`pgrl::env::gymnasium`).
+//!
+//! Self-contained on a machine with `python3` (venv + pip) and PyPI: the first test to run
+//! creates `target/tmp/gym-venv` with `scripts/requirements.txt` (the pinned gymnasium) and
+//! a bare venv without gymnasium, under a file lock so that concurrent test processes
+//! build them once; a marker holding the requirements' text says the venv is complete.
+
+use pgrl::env::gymnasium::{self, GymnasiumEnv, NO_TIME_LIMIT};
+use pgrl::env::{Env, InvalidAction, Step};
+use rand::{Rng, RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde_json::json;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+struct Pythons {
+    /// A venv with the pinned requirements.
+    gym: PathBuf,
+    /// A venv without gymnasium.
+    bare: PathBuf,
+}
+
+fn pythons() -> &'static Pythons {
+    // A failed setup is kept (not retried by every test) and reported by each.
+    static PYTHONS: OnceLock<Result<Pythons, String>> = OnceLock::new();
+    let setup = PYTHONS.get_or_init(|| {
+        std::panic::catch_unwind(|| {
+            let dir = Path::new(env!("CARGO_TARGET_TMPDIR"));
+            std::fs::create_dir_all(dir).unwrap();
+            let lock = std::fs::File::create(dir.join("gym-venv.lock")).unwrap();
+            lock.lock().unwrap();
+            let requirements =
+                Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/requirements.txt");
+            Pythons {
+                gym: ensure_venv(&dir.join("gym-venv"), Some(&requirements)),
+                bare: ensure_venv(&dir.join("gym-venv-bare"), None),
+            }
+        })
+        .map_err(|e| {
+            let msg = e.downcast_ref::<String>().map(String::as_str);
+            msg.or(e.downcast_ref::<&str>().copied())
+                .unwrap_or("panic")
+                .to_string()
+        })
+    });
+    setup
+        .as_ref()
+        .unwrap_or_else(|e| panic!("venv setup failed: {e}"))
+}
+
+/// The venv's python, after (re)creating the venv (with `requirements` installed, or
+/// without pip) unless its marker says it is complete.
+fn ensure_venv(venv: &Path, requirements: Option<&Path>) -> PathBuf {
+    let python = if cfg!(windows) {
+        venv.join("Scripts/python.exe")
+    } else {
+        venv.join("bin/python")
+    };
+    let marker = match requirements {
+        Some(path) => std::fs::read_to_string(path).unwrap(),
+        None => "no pip".to_string(),
+    };
+    let marker_file = venv.join("pgrl-marker.txt");
+    if std::fs::read_to_string(&marker_file).ok() == Some(marker.clone()) && python.exists() {
+        return python;
+    }
+    let start = Instant::now();
+    if venv.exists() {
+        std::fs::remove_dir_all(venv).unwrap();
+    }
+    let mut create = Command::new("python3");
+    create.args(["-m", "venv"]);
+    if requirements.is_none() {
+        create.arg("--without-pip");
+    }
+    run(create.arg(venv));
+    if let Some(path) = requirements {
+        run(Command::new(&python)
+            .args([
+                "-m",
+                "pip",
+                "install",
+                "--disable-pip-version-check",
+                "--no-input",
+            ])
+            .args(["--quiet", "-r"])
+            .arg(path));
+    }
+    std::fs::write(&marker_file, marker).unwrap();
+    eprintln!("{}: set up in {:.1?}", venv.display(), start.elapsed());
+    python
+}
+
+fn run(cmd: &mut Command) {
+    let out = cmd
+        .output()
+        .unwrap_or_else(|e| panic!("{cmd:?}: {e} (the tests need python3 with venv and pip)"));
+    assert!(
+        out.status.success(),
+        "{cmd:?}: {}\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+fn start(id: &str, kwargs: serde_json::Value) -> GymnasiumEnv {
+    GymnasiumEnv::start_with_python(&pythons().gym, id, &kwargs)
+        .unwrap_or_else(|e| panic!("{id}: {e:#}"))
+}
+
+/// The start error's message, required to be one line.
+fn start_error(python: &Path, id: &str, kwargs: serde_json::Value) -> String {
+    let msg = match GymnasiumEnv::start_with_python(python, id, &kwargs) {
+        Ok(_) => panic!("{id} started"),
+        Err(e) => format!("{e:#}"),
+    };
+    assert!(!msg.contains('\n'), "not one line: {msg}");
+    msg
+}
+
+/// A linear controller that keeps CartPole up for the whole 500 steps.
+fn balance(obs: &[f32]) -> usize {
+    usize::from(0.1 * obs[0] + 0.5 * obs[1] + 10.0 * obs[2] + 2.0 * obs[3] > 0.0)
+}
+
+fn one_hot_index(obs: &[f32]) -> usize {
+    assert_eq!(obs.iter().filter(|&&v| v == 1.0).count(), 1, "{obs:?}");
+    assert_eq!(
+        obs.iter().filter(|&&v| v == 0.0).count(),
+        obs.len() - 1,
+        "{obs:?}"
+    );
+    obs.iter().position(|&v| v == 1.0).unwrap()
+}
+
+#[test]
+fn spaces_and_time_limits_of_classic_control() {
+    for (id, obs_dim, actions, cap) in [
+        ("CartPole-v1", 4, 2, 500),
+        ("MountainCar-v0", 2, 3, 200),
+        ("Acrobot-v1", 6, 3, 500),
+    ] {
+        let env = start(id, json!({}));
+        assert_eq!(
+            (
+                env.observation_dim(),
+                env.num_actions(),
+                env.max_episode_steps()
+            ),
+            (obs_dim, actions, cap),
+            "{id}"
+        );
+        assert_eq!(env.gymnasium_version(), "1.4.0");
+    }
+    let env = start("CartPole-v1", json!({"max_episode_steps": -1}));
+    assert_eq!(env.max_episode_steps(), NO_TIME_LIMIT);
+    assert_eq!(gymnasium::probe(&pythons().gym).as_deref(), Ok("1.4.0"));
+}
+
+#[test]
+fn cartpole_truncates_at_500_and_terminates_when_it_falls() {
+    let mut env = start("CartPole-v1", json!({}));
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let mut obs = env.reset(&mut rng).unwrap();
+    for t in 1..=500 {
+        let s = env.step(balance(&obs)).unwrap();
+        assert!(!s.terminated, "fell at step {t}");
+        assert_eq!(s.truncated, t == 500, "step {t}");
+        assert_eq!(s.reward, 1.0);
+        obs = s.observation;
+    }
+    // Pushing one way only: the pole falls within a few dozen steps.
+    env.reset(&mut rng).unwrap();
+    let mut t = 0;
+    let last = loop {
+        t += 1;
+        let s = env.step(1).unwrap();
+        if s.terminated || s.truncated {
+            break s;
+        }
+    };
+    assert!(
+        last.terminated && !last.truncated && t < 100,
+        "{t} {last:?}"
+    );
+
+    let mut env = start("CartPole-v1", json!({"max_episode_steps": 10}));
+    assert_eq!(env.max_episode_steps(), 10);
+    let mut obs = env.reset(&mut rng).unwrap();
+    for t in 1..=10 {
+        let s = env.step(balance(&obs)).unwrap();
+        assert_eq!((s.terminated, s.truncated), (false, t == 10), "step {t}");
+        obs = s.observation;
+    }
+}
+
+/// Three episodes with random actions; the env RNG seeds the resets.
+fn trajectory(env: &mut dyn Env, env_rng: &mut dyn Rng) -> Vec<(Vec<f32>, Vec<Step>)> {
+    let mut actions = ChaCha8Rng::seed_from_u64(99);
+    (0..3)
+        .map(|_| {
+            let first = env.reset(env_rng).unwrap();
+            let mut steps = Vec::new();
+            loop {
+                let s = env
+                    .step(actions.random_range(0..env.num_actions()))
+                    .unwrap();
+                let done = s.terminated || s.truncated;
+                steps.push(s);
+                if done {
+                    break (first, steps);
+                }
+            }
+        })
+        .collect()
+}
+
+#[test]
+fn same_env_rng_gives_the_same_trajectories() {
+    for id in ["CartPole-v1", "FrozenLake-v1"] {
+        let a = trajectory(&mut start(id, json!({})), &mut ChaCha8Rng::seed_from_u64(5));
+        let b = trajectory(&mut start(id, json!({})), &mut ChaCha8Rng::seed_from_u64(5));
+        assert_eq!(a, b, "{id}");
+    }
+    // A resumed run: a fresh bridge continuing from the RNG's state reproduces the rest.
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let mut env = start("CartPole-v1", json!({}));
+    let whole: Vec<_> = (0..2)
+        .flat_map(|_| trajectory(&mut env, &mut rng))
+        .collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let first = trajectory(&mut env, &mut rng);
+    let second = trajectory(&mut start("CartPole-v1", json!({})), &mut rng);
+    assert_eq!(whole, [first, second].concat());
+
+    let mut firsts = |seed| {
+        trajectory(&mut env, &mut ChaCha8Rng::seed_from_u64(seed))[0]
+            .0
+            .clone()
+    };
+    assert_ne!(firsts(5), firsts(6));
+}
+
+#[test]
+fn reset_seed_and_observations_match_gymnasium_itself() {
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let seed = rng.clone().next_u64();
+    let actions = [0, 1, 1, 0, 1, 1, 1, 0];
+    let mut env = start("CartPole-v1", json!({}));
+    let mut ours = vec![env.reset(&mut rng).unwrap()];
+    for &a in &actions {
+        ours.push(env.step(a).unwrap().observation);
+    }
+    // The full u64 goes to reset(seed=...), and float32 observations come back unchanged.
+    let script = format!(
+        "import gymnasium as gym\n\
+         e = gym.make('CartPole-v1')\n\
+         o, _ = e.reset(seed={seed})\n\
+         assert o.dtype.name == 'float32'\n\
+         print(repr(o.tolist()))\n\
+         for a in {actions:?}:\n    print(repr(e.step(a)[0].tolist()))\n"
+    );
+    let out = Command::new(&pythons().gym)
+        .args(["-c", &script])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let theirs: Vec<Vec<f32>> = String::from_utf8(out.stdout)
+        .unwrap()
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<Vec<f64>>(l)
+                .unwrap()
+                .iter()
+                .map(|&v| v as f32)
+                .collect()
+        })
+        .collect();
+    assert_eq!(ours, theirs);
+}
+
+#[test]
+fn discrete_observations_are_one_hot() {
+    let mut env = start("FrozenLake-v1", json!({"is_slippery": false}));
+    assert_eq!(
+        (
+            env.observation_dim(),
+            env.num_actions(),
+            env.max_episode_steps()
+        ),
+        (16, 4, 100)
+    );
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    // Map "SFFF/FHFH/FFFH/HFFG"; actions 0 left, 1 down, 2 right, 3 up.
+    assert_eq!(one_hot_index(&env.reset(&mut rng).unwrap()), 0);
+    let s = env.step(2).unwrap();
+    assert_eq!(
+        (one_hot_index(&s.observation), s.reward, s.terminated),
+        (1, 0.0, false)
+    );
+    let s = env.step(1).unwrap();
+    assert_eq!(
+        (one_hot_index(&s.observation), s.terminated),
+        (5, true),
+        "a hole"
+    );
+
+    env.reset(&mut rng).unwrap();
+    let path: Vec<_> = [1, 1, 2, 1, 2, 2].map(|a| env.step(a).unwrap()).into();
+    let states: Vec<_> = path.iter().map(|s| one_hot_index(&s.observation)).collect();
+    assert_eq!(states, [4, 8, 9, 13, 14, 15]);
+    let last = path.last().unwrap();
+    assert_eq!(
+        (last.reward, last.terminated, last.truncated),
+        (1.0, true, false)
+    );
+
+    let mut slippery = start("FrozenLake-v1", json!({}));
+    for (first, steps) in trajectory(&mut slippery, &mut rng) {
+        one_hot_index(&first);
+        for s in &steps {
+            one_hot_index(&s.observation);
+        }
+    }
+}
+
+#[test]
+fn unknown_ids_continuous_actions_and_bad_kwargs_are_refused() {
+    let gym = &pythons().gym;
+    let msg = start_error(gym, "Foo-v9", json!({}));
+    assert!(
+        msg.starts_with("gymnasium env \"Foo-v9\": unknown id ("),
+        "{msg}"
+    );
+    let msg = start_error(gym, "CartPole-v9", json!({}));
+    assert!(msg.contains("unknown id") && msg.contains("v1"), "{msg}");
+    for id in ["Pendulum-v1", "MountainCarContinuous-v0"] {
+        let msg = start_error(gym, id, json!({}));
+        assert!(
+            msg.starts_with(&format!("gymnasium env \"{id}\": action space Box("))
+                && msg.ends_with("is not Discrete (pgrl needs discrete actions)"),
+            "{msg}"
+        );
+    }
+    let msg = start_error(gym, "CartPole-v1", json!({"no_such_option": 1}));
+    assert!(
+        msg.contains("gym.make failed: TypeError") && msg.contains("no_such_option"),
+        "{msg}"
+    );
+    let msg = start_error(gym, "CartPole-v1", json!([1]));
+    assert!(msg.contains("kwargs must be a JSON object"), "{msg}");
+}
+
+#[test]
+fn missing_python_or_gymnasium_is_refused() {
+    let bare = &pythons().bare;
+    let msg = start_error(bare, "CartPole-v1", json!({}));
+    assert!(
+        msg.starts_with("gymnasium env \"CartPole-v1\": gymnasium is not installed for ")
+            && msg.ends_with(" (pip install gymnasium)"),
+        "{msg}"
+    );
+    let probe = gymnasium::probe(bare).unwrap_err();
+    assert!(
+        probe.starts_with("gymnasium is not installed for "),
+        "{probe}"
+    );
+
+    let msg = start_error(Path::new("/nonexistent/python3"), "CartPole-v1", json!({}));
+    assert!(
+        msg.contains("/nonexistent/python3 not found (check PGRL_PYTHON)"),
+        "{msg}"
+    );
+    assert!(gymnasium::probe("/nonexistent/python3").is_err());
+}
+
+#[cfg(unix)]
+#[test]
+fn a_child_that_is_not_the_bridge_is_refused_with_its_stderr() {
+    let msg = start_error(Path::new("/bin/false"), "CartPole-v1", json!({}));
+    assert!(
+        msg.contains("exited before the handshake (exit status: 1)"),
+        "{msg}"
+    );
+
+    use std::os::unix::fs::PermissionsExt;
+    let fake = Path::new(env!("CARGO_TARGET_TMPDIR")).join("gym-fake-python.sh");
+    std::fs::write(&fake, "#!/bin/sh\necho 'Traceback (most recent call last):' >&2\necho 'SomeError: boom' >&2\nexit 3\n").unwrap();
+    std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let msg = start_error(&fake, "CartPole-v1", json!({}));
+    assert!(
+        msg.ends_with(
+            "exited before the handshake (exit status: 3); last stderr line: SomeError: boom"
+        ),
+        "{msg}"
+    );
+}
+
+/// Runs one of the tests below in a child test process with the given environment, since
+/// `PGRL_PYTHON` and `PATH` are process-wide.
+fn rerun_with(test: &str, vars: &[(&str, &std::ffi::OsStr)]) {
+    let mut cmd = Command::new(std::env::current_exe().unwrap());
+    cmd.args([test, "--exact", "--include-ignored", "--test-threads=1"])
+        .env_remove("PGRL_PYTHON")
+        .env("PGRL_GYM_TEST_CHILD", "1");
+    for (k, v) in vars {
+        cmd.env(k, v);
+    }
+    let out = cmd.output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success() && stdout.contains("1 passed"),
+        "{stdout}"
+    );
+}
+
+#[test]
+fn pgrl_python_selects_the_interpreter() {
+    let gym = pythons().gym.as_os_str();
+    rerun_with("pgrl_python_child", &[("PGRL_PYTHON", gym)]);
+    rerun_with(
+        "pgrl_python_child",
+        &[("PGRL_PYTHON", "/nonexistent/python3".as_ref())],
+    );
+    let empty = Path::new(env!("CARGO_TARGET_TMPDIR")).join("gym-empty-path");
+    std::fs::create_dir_all(&empty).unwrap();
+    rerun_with("pgrl_python_child", &[("PATH", empty.as_os_str())]);
+}
+
+#[test]
+#[ignore = "run by pgrl_python_selects_the_interpreter"]
+fn pgrl_python_child() {
+    if std::env::var_os("PGRL_GYM_TEST_CHILD").is_none() {
+        return;
+    }
+    let result = GymnasiumEnv::start("CartPole-v1", &json!({}));
+    match std::env::var("PGRL_PYTHON").ok().as_deref() {
+        Some("/nonexistent/python3") => {
+            let msg = format!("{:#}", result.err().unwrap());
+            assert_eq!(
+                msg,
+                "gymnasium env \"CartPole-v1\": Python interpreter /nonexistent/python3 \
+                 not found (check PGRL_PYTHON)"
+            );
+        }
+        Some(_) => assert_eq!(result.unwrap().observation_dim(), 4),
+        None => {
+            let msg = format!("{:#}", result.err().unwrap());
+            assert_eq!(
+                msg,
+                "gymnasium env \"CartPole-v1\": python3 not found (set PGRL_PYTHON)"
+            );
+        }
+    }
+}
+
+#[test]
+fn invalid_actions_and_env_exceptions_are_errors_and_the_env_survives() {
+    let mut env = start("CartPole-v1", json!({}));
+    let msg = format!("{:#}", env.step(0).unwrap_err());
+    assert!(
+        msg.starts_with("gymnasium env \"CartPole-v1\": step raised ResetNeeded"),
+        "{msg}"
+    );
+    let err = env.step(2).unwrap_err();
+    assert_eq!(
+        err.downcast_ref::<InvalidAction>(),
+        Some(&InvalidAction {
+            action: 2,
+            num_actions: 2
+        })
+    );
+    env.reset(&mut ChaCha8Rng::seed_from_u64(0)).unwrap();
+    assert_eq!(env.step(1).unwrap().observation.len(), 4);
+}
+
+#[cfg(unix)]
+#[test]
+fn a_killed_child_makes_the_next_call_fail_with_its_last_stderr_line() {
+    let mut env = start("CartPole-v1", json!({}));
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    env.reset(&mut rng).unwrap();
+    // Stepping past termination makes gymnasium warn on stderr.
+    while !env.step(1).unwrap().terminated {}
+    env.step(1).unwrap();
+    run(Command::new("kill").args(["-KILL", &env.child_pid().to_string()]));
+    let t0 = Instant::now();
+    let msg = format!("{:#}", env.step(0).unwrap_err());
+    assert!(t0.elapsed() < Duration::from_secs(5));
+    assert!(
+        msg.starts_with(
+            "gymnasium env \"CartPole-v1\": the Python child was killed (signal: 9 (SIGKILL)) \
+             during step; last stderr line: "
+        ) && msg.contains("terminated = True"),
+        "{msg}"
+    );
+    assert!(!msg.contains('\n') && !msg.contains('\u{1b}'), "{msg}");
+    let again = format!("{:#}", env.reset(&mut rng).unwrap_err());
+    assert_eq!(again, msg);
+}
+
+/// Ctrl-C and SIGTERM can reach the whole process group; pgrl then finishes the episode
+/// and checkpoints, so the child must survive them.
+#[cfg(unix)]
+#[test]
+fn the_child_ignores_sigint_and_sigterm() {
+    let mut env = start("CartPole-v1", json!({}));
+    env.reset(&mut ChaCha8Rng::seed_from_u64(4)).unwrap();
+    for signal in ["-INT", "-TERM"] {
+        run(Command::new("kill").args([signal, &env.child_pid().to_string()]));
+        std::thread::sleep(Duration::from_millis(100));
+        assert_eq!(env.step(0).unwrap().observation.len(), 4, "{signal}");
+    }
+}
+
+#[cfg(target_os = "linux")]
+#[test]
+fn drop_reaps_the_child() {
+    let env = start("CartPole-v1", json!({}));
+    let proc = PathBuf::from(format!("/proc/{}", env.child_pid()));
+    assert!(proc.exists());
+    drop(env);
+    assert!(!proc.exists(), "the child is still there (or a zombie)");
+}
