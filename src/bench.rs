@@ -4,7 +4,7 @@
 use crate::algo::{Agent, Cohort, CohortRun, EpisodeResult, policy_logits, sample_action};
 use crate::config::Config;
 use crate::device::DeviceKind;
-use crate::env::{self, EnvOptions};
+use crate::env::EnvOptions;
 use crate::rng::stream;
 use anyhow::Result;
 use rand::RngExt;
@@ -34,7 +34,7 @@ pub fn bench_config(config: &Config, device: DeviceKind, budget_steps: u64) -> R
     let options = EnvOptions {
         max_episode_steps: config.env.max_episode_steps,
     };
-    let mut env = env::make(&config.env.name, options)?;
+    let mut env = (config.env.spec()?.make)(options)?;
     let mut rng = stream(1, 0);
 
     let start = Instant::now();

@@ -2,54 +2,194 @@
 //! overridable from the command line with dotted `key.path=value` assignments.
 
 use crate::device::DeviceKind;
-use crate::env::{Env, EnvOptions, Reference};
+use crate::env::gymnasium::GymnasiumEnv;
+use crate::env::{Env, EnvOptions, EnvSpec, GridWorld, Reference};
+use crate::util::Refused;
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
-/// Which environment, with its options: a registered env by name (`env::registry`).
+/// Which environment, with its options: exactly one of a registered env by `name`
+/// (`env::registry`), a gridworld (`file`, read into `grid` when the config is loaded, so that
+/// an experiment's `config.json` holds the whole world; or `grid` written inline), or a
+/// Gymnasium env id run in a Python child process (`gymnasium`, with `kwargs`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EnvConfig {
-    pub name: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+    /// A gridworld file, relative to the config file's folder (as written).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub file: Option<PathBuf>,
+    /// The gridworld itself (the file's contents once loaded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grid: Option<Value>,
+    /// A Gymnasium id, e.g. "MountainCar-v0".
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gymnasium: Option<String>,
+    /// Keyword arguments of `gymnasium.make`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kwargs: Option<Value>,
     /// Step cap (truncation). Default: the env's own (500 for CartPole/Acrobot, 1000 for
-    /// Cat-vs-Monsters).
+    /// Cat-vs-Monsters, the file's `max_steps`, Gymnasium's registered limit).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_episode_steps: Option<usize>,
 }
 
 impl EnvConfig {
+    /// A registered env by name, with its own step cap.
+    pub fn named(name: &str) -> Self {
+        Self {
+            name: Some(name.to_string()),
+            file: None,
+            grid: None,
+            gymnasium: None,
+            kwargs: None,
+            max_episode_steps: None,
+        }
+    }
+
     pub fn options(&self) -> EnvOptions {
         EnvOptions {
             max_episode_steps: self.max_episode_steps,
         }
     }
 
+    /// The env's registry entry: a registered one, or one made for the config's gridworld or
+    /// Gymnasium id. Errors in a gridworld or with Python are the user's to fix (exit 2).
+    pub fn spec(&self) -> Result<EnvSpec> {
+        if let Some(name) = &self.name {
+            return crate::env::registry().get(name).cloned().with_context(|| {
+                format!(
+                    "env.name: unknown environment \"{name}\" (valid: {})",
+                    crate::env::registry().names().join(", ")
+                )
+            });
+        }
+        if let Some(grid) = &self.grid {
+            let origin = self
+                .file
+                .as_ref()
+                .map_or_else(|| "env.grid".to_string(), |f| f.display().to_string());
+            let world = GridWorld::from_json_str(&grid.to_string(), &origin)
+                .map_err(|e| Refused(format!("{e:#}")))?;
+            return Ok(world.spec());
+        }
+        if let Some(id) = &self.gymnasium {
+            let (name, id) = (id.clone(), id.clone());
+            let kwargs = self
+                .kwargs
+                .clone()
+                .unwrap_or_else(|| Value::Object(Default::default()));
+            return Ok(EnvSpec::new(&name, &name, move |options| {
+                let mut kwargs = kwargs.clone();
+                if let (Some(cap), Some(obj)) = (options.max_episode_steps, kwargs.as_object_mut())
+                {
+                    obj.insert("max_episode_steps".into(), cap.into());
+                }
+                let env =
+                    GymnasiumEnv::start(&id, &kwargs).map_err(|e| Refused(format!("{e:#}")))?;
+                Ok(Box::new(env) as Box<dyn Env>)
+            }));
+        }
+        bail!("env: needs one of \"name\", \"file\" (or \"grid\") and \"gymnasium\"")
+    }
+
     /// Builds the env.
     pub fn make(&self) -> Result<Box<dyn Env>> {
-        crate::env::make(&self.name, self.options())
+        (self.spec()?.make)(self.options())
     }
 
     /// The env's name as summaries and reports show it.
     pub fn label(&self) -> String {
-        self.name.clone()
+        match (&self.name, &self.gymnasium) {
+            (Some(name), _) => name.clone(),
+            (None, Some(id)) => id.clone(),
+            (None, None) => self.spec().map_or_else(|_| "gridworld".into(), |s| s.name),
+        }
     }
 
     /// The env's usual name, for titles.
     pub fn title(&self) -> String {
-        crate::env::registry()
-            .get(&self.name)
-            .map_or_else(|| self.name.clone(), |s| s.title.clone())
+        self.spec().map_or_else(|_| self.label(), |s| s.title)
     }
 
     /// The reference lines of plots and reports.
     pub fn references(&self) -> Vec<Reference> {
-        crate::env::registry()
-            .get(&self.name)
+        self.spec()
             .map(|s| (s.references)(self.options()))
             .unwrap_or_default()
     }
+
+    /// The gridworld the config trains on, if it is one (a built-in gridworld included).
+    pub fn grid_world(&self) -> Option<GridWorld> {
+        if let Some(grid) = &self.grid {
+            return GridWorld::from_json_str(&grid.to_string(), "env.grid").ok();
+        }
+        (self.name.as_deref() == Some("cat-monsters"))
+            .then(|| crate::env::GridModel::world().clone())
+    }
+
+    /// Checks that exactly one source is given and that it builds (a gridworld parses; a
+    /// Gymnasium id is checked when its env starts, before training).
+    fn validate(&self) -> Result<()> {
+        let given = [
+            self.name.is_some(),
+            self.file.is_some() || self.grid.is_some(),
+            self.gymnasium.is_some(),
+        ];
+        if given.iter().filter(|&&g| g).count() != 1 {
+            bail!("env: give exactly one of \"name\", \"file\" and \"gymnasium\"");
+        }
+        if self.file.is_some() && self.grid.is_none() {
+            bail!("env.file: the gridworld file was not read (load the config with Config::load)");
+        }
+        if self.kwargs.is_some() && self.gymnasium.is_none() {
+            bail!("env.kwargs: only for a \"gymnasium\" env");
+        }
+        if let Some(k) = &self.kwargs
+            && !k.is_object()
+        {
+            bail!("env.kwargs: must be an object");
+        }
+        if self.gymnasium.is_none() {
+            self.spec()?;
+        }
+        Ok(())
+    }
+}
+
+/// Reads the gridworld file a config's env names (relative to `base`, the config file's
+/// folder) into its `grid`, so that the config is self-contained from then on.
+fn resolve_env_file(value: &mut Value, base: &Path) -> Result<()> {
+    let Some(env) = value.get_mut("env").and_then(Value::as_object_mut) else {
+        return Ok(());
+    };
+    // A resolved config (an experiment's config.json) already holds the world.
+    if env.contains_key("grid") {
+        return Ok(());
+    }
+    let Some(file) = env.get("file").and_then(Value::as_str).map(PathBuf::from) else {
+        return Ok(());
+    };
+    let path = if file.is_relative() {
+        base.join(&file)
+    } else {
+        file.clone()
+    };
+    let text = std::fs::read_to_string(&path).map_err(|e| {
+        Refused(format!(
+            "env.file: cannot read gridworld file {}: {e}",
+            path.display()
+        ))
+    })?;
+    // Parsed here to name the file in errors; stored as JSON.
+    GridWorld::from_json_str(&text, &path.display().to_string())
+        .map_err(|e| Refused(format!("{e:#}")))?;
+    let grid: Value = serde_json::from_str(&text).context("gridworld JSON")?;
+    env.insert("grid".into(), grid);
+    Ok(())
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -213,21 +353,29 @@ pub struct Config {
 }
 
 impl Config {
-    /// Reads and validates a config file; errors name the file.
+    /// Reads and validates a config file; errors name the file. A gridworld `env.file` is
+    /// read relative to the config file's folder.
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("cannot read config {}", path.display()))?;
-        Self::from_json_str(&text).with_context(|| format!("invalid config {}", path.display()))
+        let base = path.parent().unwrap_or_else(|| Path::new("."));
+        Self::from_json_str_in(&text, base)
+            .with_context(|| format!("invalid config {}", path.display()))
     }
 
-    /// Parses and validates a config from JSON text.
+    /// Parses and validates a config from JSON text (a gridworld file relative to the
+    /// working directory).
     pub fn from_json_str(text: &str) -> Result<Self> {
+        Self::from_json_str_in(text, Path::new("."))
+    }
+
+    fn from_json_str_in(text: &str, base: &Path) -> Result<Self> {
         let de = &mut serde_json::Deserializer::from_str(text);
-        let config: Config = serde_path_to_error::deserialize(&mut *de).map_err(describe)?;
+        let mut value: Value = serde_path_to_error::deserialize(&mut *de).map_err(describe)?;
         de.end()
             .context("trailing data after the config's JSON object")?;
-        config.validate()?;
-        Ok(config)
+        resolve_env_file(&mut value, base)?;
+        Self::from_value(value)
     }
 
     /// Parses and validates a config from a JSON value.
@@ -278,13 +426,7 @@ impl Config {
 
     /// Checks value ranges that the types alone do not express.
     pub fn validate(&self) -> Result<()> {
-        if crate::env::registry().get(&self.env.name).is_none() {
-            bail!(
-                "env.name: unknown environment \"{}\" (valid: {})",
-                self.env.name,
-                crate::env::registry().names().join(", ")
-            );
-        }
+        self.env.validate()?;
         if self.episodes > MAX_EPISODES {
             bail!(
                 "episodes: {} is above the limit {MAX_EPISODES}",

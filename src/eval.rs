@@ -90,7 +90,7 @@ pub fn evaluate_run(
         lengths.push(len as f64);
     }
     let (mean_return, std_return) = mean_std(&returns);
-    let grid_policy = (config.env.name == "cat-monsters").then(|| {
+    let grid_policy = (config.env.name.as_deref() == Some("cat-monsters")).then(|| {
         (0..NUM_CELLS)
             .map(|i| {
                 let cell = GridModel::cell(i);

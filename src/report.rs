@@ -217,7 +217,7 @@ fn row(
         }
     }
     let (greedy_mean, greedy_std) = mean_std(&greedy);
-    let is_cat = config.env.name == "cat-monsters";
+    let is_cat = config.env.name.as_deref() == Some("cat-monsters");
     let optimum = config.env.references().first().map(|r| r.value);
     Ok(Row {
         env: config.env.label(),
@@ -256,7 +256,7 @@ fn draw_figures(
         let mut curves = Vec::new();
         for (variant, config, _) in configs {
             let dir = out.join(&config.name);
-            if config.env.name == env && dir.join(SUMMARY_FILE).exists() {
+            if config.env.label() == env && dir.join(SUMMARY_FILE).exists() {
                 let mut curve = plot::load_curve(&dir)?;
                 curve.label = match variant {
                     Variant::Study => format!("{} (study config)", config.algorithm.as_str()),

@@ -742,3 +742,91 @@ fn pgrl_solve_takes_a_file_or_a_built_in_name() {
     assert_eq!(stderr.lines().count(), 1, "{stderr}");
     assert!(stderr.contains("no-such-world.json"));
 }
+
+// ------------------------------------------------------- configs that name a file
+
+/// `"env": {"file": ...}` (relative to the config's folder) trains exactly as the built-in
+/// env does: Cat-vs-Monsters from configs/envs/cat-monsters.json gives the built-in's
+/// returns bit for bit; the experiment's config.json holds the world itself.
+#[test]
+fn a_gridworld_file_trains_as_the_built_in_env() {
+    let tmp = common::tempdir();
+    let manifest = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    std::fs::create_dir_all(tmp.path().join("envs")).unwrap();
+    std::fs::copy(
+        manifest.join("configs/envs/cat-monsters.json"),
+        tmp.path().join("envs/cat.json"),
+    )
+    .unwrap();
+    let mut c = common::tiny_config("actor-critic");
+    let built_in = common::write_config(tmp.path(), "built-in.json", &c);
+    c["env"] = serde_json::json!({"file": "envs/cat.json", "max_episode_steps": 60});
+    let from_file = common::write_config(tmp.path(), "file.json", &c);
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    common::train_ok(&built_in, &a, &[]);
+    // From another working directory: the file is found relative to the config.
+    common::pgrl()
+        .current_dir(std::env::temp_dir())
+        .args(["train", "-q", "--config"])
+        .arg(&from_file)
+        .arg("--out")
+        .arg(&b)
+        .assert()
+        .success();
+    for k in 0..2 {
+        assert_eq!(
+            common::returns_of(&a.join(format!("run-{k}"))),
+            common::returns_of(&b.join(format!("run-{k}"))),
+            "run {k}"
+        );
+    }
+    let stored = common::read_json(&b.join("config.json"));
+    assert!(stored["env"]["grid"]["map"].is_array(), "{stored}");
+    // The experiment no longer needs the file.
+    std::fs::remove_file(tmp.path().join("envs/cat.json")).unwrap();
+    common::pgrl()
+        .args(["resume", "-q", "--episodes", "35"])
+        .arg(&b)
+        .assert()
+        .success();
+}
+
+/// A bad gridworld file, or an env with two sources, is one line and exit 2 before any
+/// training.
+#[test]
+fn bad_env_sections_are_refused_before_training() {
+    let tmp = common::tempdir();
+    std::fs::write(
+        tmp.path().join("ragged.json"),
+        r#"{"map": ["S..", ".."], "cells": {"S": {"start": true}}, "moves": {"forward": 1.0}, "gamma": 0.9}"#,
+    )
+    .unwrap();
+    for (env, needle) in [
+        (serde_json::json!({"file": "ragged.json"}), "ragged.json"),
+        (serde_json::json!({"file": "missing.json"}), "missing.json"),
+        (
+            serde_json::json!({"name": "cartpole", "gymnasium": "CartPole-v1"}),
+            "exactly one of",
+        ),
+    ] {
+        let mut c = common::tiny_config("reinforce");
+        c["env"] = env;
+        let cfg = common::write_config(tmp.path(), "c.json", &c);
+        let out = tmp.path().join("e");
+        let assert = common::pgrl()
+            .args(["train", "-q", "--config"])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(&out)
+            .assert()
+            .failure();
+        let output = assert.get_output();
+        let err = String::from_utf8_lossy(&output.stderr).to_string();
+        assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+        assert!(err.contains(needle), "{needle:?} not in {err}");
+        assert!(!out.exists(), "nothing written for {needle}");
+        if needle != "exactly one of" {
+            assert_eq!(output.status.code(), Some(2), "{err}");
+        }
+    }
+}

@@ -5,6 +5,8 @@
 //! a bare venv without gymnasium, under a file lock so that concurrent test processes
 //! build them once; a marker holding the requirements' text says the venv is complete.
 
+mod common;
+
 use pgrl::env::gymnasium::{self, GymnasiumEnv, NO_TIME_LIMIT};
 use pgrl::env::{Env, InvalidAction, Step};
 use rand::{Rng, RngExt, SeedableRng};
@@ -527,4 +529,68 @@ fn drop_reaps_the_child() {
     assert!(proc.exists());
     drop(env);
     assert!(!proc.exists(), "the child is still there (or a zombie)");
+}
+
+/// A config with `"env": {"gymnasium": ...}` trains through `pgrl train` (on two worker
+/// processes, each run with its own Python child), resumes exactly, and an unknown id is
+/// refused in one line (exit 2) before any run starts.
+#[test]
+fn pgrl_trains_and_resumes_a_gymnasium_env_exactly() {
+    let python = &pythons().gym;
+    let tmp = common::tempdir();
+    let mut c = common::tiny_config("actor-critic");
+    c["env"] = json!({"gymnasium": "CartPole-v1", "max_episode_steps": 60});
+    c["episodes"] = 12.into();
+    c["checkpoint_every"] = 4.into();
+    let cfg = common::write_config(tmp.path(), "c.json", &c);
+    let (straight, split) = (tmp.path().join("straight"), tmp.path().join("split"));
+    let train = |out: &Path, extra: &[&str]| {
+        common::pgrl()
+            .env("PGRL_PYTHON", python)
+            .args(["train", "-q"])
+            .args(extra)
+            .arg("--config")
+            .arg(&cfg)
+            .arg("--out")
+            .arg(out)
+            .assert()
+            .success();
+    };
+    train(&straight, &["--jobs", "2"]);
+    train(&split, &["--jobs", "1", "--episodes", "5"]);
+    common::pgrl()
+        .env("PGRL_PYTHON", python)
+        .args(["resume", "-q", "--episodes", "12"])
+        .arg(&split)
+        .assert()
+        .success();
+    for k in 0..2 {
+        let a = common::returns_of(&straight.join(format!("run-{k}")));
+        assert_eq!(a.len(), 12);
+        assert!(a.iter().all(|&r| r <= 60.0), "capped at 60 steps: {a:?}");
+        assert_eq!(
+            a,
+            common::returns_of(&split.join(format!("run-{k}"))),
+            "run {k}"
+        );
+    }
+
+    c["env"] = json!({"gymnasium": "NoSuchEnv-v9"});
+    let cfg = common::write_config(tmp.path(), "bad.json", &c);
+    let out = tmp.path().join("bad");
+    let assert = common::pgrl()
+        .env("PGRL_PYTHON", python)
+        .args(["train", "-q", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&out)
+        .assert()
+        .code(2);
+    let err = String::from_utf8_lossy(&assert.get_output().stderr).to_string();
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    assert!(
+        err.contains("NoSuchEnv-v9") && err.contains("unknown id"),
+        "{err}"
+    );
+    assert!(!out.join("run-0").exists(), "nothing trained");
 }

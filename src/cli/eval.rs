@@ -92,7 +92,8 @@ pub fn run(args: EvalArgs) -> Result<i32> {
     let means: Vec<f64> = results.iter().map(|r| r.mean_return).collect();
     let (mean_return, std_of_run_means) = mean_std(&means);
     let mean_length = mean_std(&results.iter().map(|r| r.mean_length).collect::<Vec<_>>()).0;
-    let solution = (config.env.name == "cat-monsters").then(|| solve_cat_monsters(1e-12));
+    let solution =
+        (config.env.name.as_deref() == Some("cat-monsters")).then(|| solve_cat_monsters(1e-12));
     let agreeing = solution.as_ref().map(|sol| {
         results
             .iter()

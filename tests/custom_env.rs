@@ -1,0 +1,74 @@
+//! An environment written in Rust by a user crate (examples/custom_env.rs: `main_with` a
+//! registry with one more env) gets the whole command line: it trains (also on worker
+//! processes, which must know the env too) and resumes exactly.
+
+mod common;
+use common::{Cmd, read_json, returns_of};
+use std::path::PathBuf;
+
+/// The example's binary, built by `cargo test` beside the test binaries.
+fn example() -> Cmd {
+    let exe = std::env::current_exe().unwrap();
+    let dir = exe.parent().unwrap().parent().unwrap();
+    let path: PathBuf = dir.join("examples").join("custom_env");
+    assert!(path.exists(), "{} not built", path.display());
+    Cmd(std::process::Command::new(path))
+}
+
+fn config(dir: &std::path::Path) -> PathBuf {
+    let mut c =
+        read_json(&PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("examples/corridor.json"));
+    c["episodes"] = 40.into();
+    c["runs"] = 2.into();
+    c["checkpoint_every"] = 7.into();
+    common::write_config(dir, "corridor.json", &c)
+}
+
+#[test]
+fn a_rust_env_trains_and_resumes_exactly() {
+    let tmp = common::tempdir();
+    let cfg = config(tmp.path());
+    let (straight, split) = (tmp.path().join("straight"), tmp.path().join("split"));
+    example()
+        .args(["train", "-q", "--jobs", "2", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&straight)
+        .assert()
+        .success();
+    example()
+        .args(["train", "-q", "--jobs", "1", "--episodes", "17", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&split)
+        .assert()
+        .success();
+    example()
+        .args(["resume", "-q", "--episodes", "40"])
+        .arg(&split)
+        .assert()
+        .success();
+    for k in 0..2 {
+        let a = returns_of(&straight.join(format!("run-{k}")));
+        assert_eq!(a.len(), 40);
+        assert_eq!(a, returns_of(&split.join(format!("run-{k}"))), "run {k}");
+    }
+    let summary = read_json(&straight.join("summary.json"));
+    assert_eq!(summary["env"], "corridor");
+}
+
+#[test]
+fn the_plain_pgrl_binary_does_not_know_it() {
+    let tmp = common::tempdir();
+    let cfg = config(tmp.path());
+    let out = common::pgrl()
+        .args(["train", "-q", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(tmp.path().join("e"))
+        .assert()
+        .failure();
+    let err = String::from_utf8_lossy(&out.get_output().stderr).to_string();
+    assert!(err.contains("unknown environment \"corridor\""), "{err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+}
