@@ -170,8 +170,10 @@ def compare_csv(path, scalars, rtol, errors):
         if not header or header[0].strip() != "episode":
             errors.append("%s: header must start with 'episode', got %r" % (path, header))
             return
+        # pgrl's progress.csv has env_steps, which is not a TensorBoard tag.
         columns = [name.strip() for name in header[1:]]
-        expected = {tag_for_column(c): {} for c in columns}
+        skipped = {i for i, c in enumerate(columns) if c == "env_steps"}
+        expected = {tag_for_column(c): {} for i, c in enumerate(columns) if i not in skipped}
         for line, row in enumerate(reader, start=2):
             if not row:
                 continue
@@ -182,8 +184,8 @@ def compare_csv(path, scalars, rtol, errors):
                 continue
             try:
                 step = int(row[0])
-                for name, cell in zip(columns, row[1:]):
-                    if cell.strip():
+                for i, (name, cell) in enumerate(zip(columns, row[1:])):
+                    if i not in skipped and cell.strip():
                         points = expected[tag_for_column(name)]
                         if step in points:
                             errors.append("%s:%d: episode %d repeated" % (path, line, step))

@@ -10,6 +10,7 @@
 //! moment leaves the previous complete checkpoint or the new one.
 
 use crate::algo::Agent;
+use crate::diagnostics::DiagnosticSeries;
 use crate::rng::RunRngs;
 use crate::util::write_atomic;
 use anyhow::{Context, Result, bail};
@@ -45,6 +46,9 @@ pub struct RunState {
     pub env: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub algorithm: Option<String>,
+    /// Per-episode diagnostics (absent in checkpoints written before they were recorded).
+    #[serde(default)]
+    pub diagnostics: DiagnosticSeries,
 }
 
 fn fnv1a(bytes: &[u8]) -> u64 {

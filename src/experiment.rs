@@ -23,6 +23,10 @@ pub const EVAL_FILE: &str = "eval.json";
 /// The wall time spent training the experiment (accumulated over resumes).
 pub const WALL_FILE: &str = "wall.json";
 pub const LOCK_FILE: &str = ".pgrl.lock";
+/// A run's per-episode log as CSV (`logs.rs`).
+pub const PROGRESS_FILE: &str = "progress.csv";
+/// A run's TensorBoard event file (TensorBoard reads files whose name holds "tfevents").
+pub const TENSORBOARD_FILE: &str = "events.out.tfevents.pgrl";
 
 /// `dir/run-<run>`.
 pub fn run_dir(dir: &Path, run: usize) -> PathBuf {

@@ -2,9 +2,11 @@
 
 use crate::checkpoint::RunState;
 use crate::config::Config;
+use crate::diagnostics::{DiagnosticSeries, NAMES};
 use crate::jobs::{RunFailure, RunOutcome};
 use crate::util::{mean_std, tail_mean};
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 
 /// The window of the "final" figure: the mean return of the last 100 episodes.
 pub const FINAL_WINDOW: usize = 100;
@@ -27,6 +29,9 @@ pub struct RunMetrics {
     /// Set when the run stopped on an error (e.g. the networks diverged).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error: Option<String>,
+    /// Per-episode diagnostics, one array per name (`diagnostics.rs`).
+    #[serde(flatten)]
+    pub diagnostics: DiagnosticSeries,
 }
 
 /// The mean of the last [`FINAL_WINDOW`] returns, `None` without any.
@@ -46,6 +51,7 @@ impl RunMetrics {
             wall_seconds: state.wall_seconds,
             final_mean: final_mean(&state.returns),
             error,
+            diagnostics: state.diagnostics.clone(),
         }
     }
 
@@ -68,6 +74,13 @@ pub struct RunSummary {
     pub steps_per_second: f64,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error: Option<String>,
+}
+
+/// A curve's per-episode mean and population std across runs.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct MeanStd {
+    pub mean: Vec<f64>,
+    pub std: Vec<f64>,
 }
 
 /// `summary.json`: the mean learning curve over runs and the final figures.
@@ -96,6 +109,10 @@ pub struct Summary {
     /// their failure, but not in `final_mean`.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub failed_runs: Vec<RunFailure>,
+    /// Per diagnostic (`diagnostics::NAMES`): the per-episode mean and population std
+    /// across the runs that recorded that episode.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub diagnostics: BTreeMap<String, MeanStd>,
     /// Total wall time of the runs (summed) and env steps per second overall.
     pub wall_seconds: f64,
     pub env_steps: u64,
@@ -137,6 +154,31 @@ impl Summary {
             let (m, s) = mean_std(&at);
             mean_returns.push(m);
             std_returns.push(s);
+        }
+        let mut diagnostics = BTreeMap::new();
+        for name in NAMES {
+            let longest = runs
+                .iter()
+                .map(|r| r.diagnostics.first_episode + r.diagnostics.len())
+                .max()
+                .unwrap_or(0);
+            let mut curve = MeanStd::default();
+            for e in 0..longest {
+                let at: Vec<f64> = runs
+                    .iter()
+                    .filter_map(|r| r.diagnostics.at(name, e))
+                    .collect();
+                let (m, s) = if at.is_empty() {
+                    (0.0, 0.0)
+                } else {
+                    mean_std(&at)
+                };
+                curve.mean.push(m);
+                curve.std.push(s);
+            }
+            if longest > 0 {
+                diagnostics.insert(name.to_string(), curve);
+            }
         }
         let finals: Vec<f64> = runs
             .iter()
@@ -181,6 +223,7 @@ impl Summary {
                     })
                 })
                 .collect(),
+            diagnostics,
             wall_seconds: runs.iter().map(|r| r.wall_seconds).sum(),
             env_steps: runs.iter().map(|r| r.env_steps).sum(),
         }

@@ -159,6 +159,8 @@ pub struct NetOptimizer {
     rules: Vec<Rule>,
     /// Per parameter tensor, in module order (filled on the first step or load).
     params: Vec<ParamState>,
+    /// Per run: the squared L2 norm of the gradient of the last step (a diagnostic).
+    grad_sq_norms: Vec<f64>,
 }
 
 impl NetOptimizer {
@@ -171,10 +173,17 @@ impl NetOptimizer {
                 .all(|r| matches!(r, Rule::Sgd) == matches!(rules[0], Rule::Sgd)),
             "all runs of a batch use the same kind of optimiser"
         );
+        let runs = rules.len();
         Self {
             rules,
             params: Vec::new(),
+            grad_sq_norms: vec![0.0; runs],
         }
+    }
+
+    /// The L2 norm of the gradient run `run` received in the last step.
+    pub fn last_grad_norm(&self, run: usize) -> f64 {
+        self.grad_sq_norms[run].sqrt()
     }
 
     pub fn runs(&self) -> usize {
@@ -197,6 +206,7 @@ impl NetOptimizer {
         grads: &mut GradientsParams,
     ) -> M {
         assert!(lrs.len() == self.runs() && active.len() == self.runs());
+        self.grad_sq_norms.iter_mut().for_each(|n| *n = 0.0);
         module.map(&mut StepMapper {
             optimizer: self,
             lrs,
@@ -231,6 +241,7 @@ impl NetOptimizer {
         for run in (0..runs).filter(|&r| active[r]) {
             let span = run * chunk..(run + 1) * chunk;
             let (p, g) = (&mut values[span.clone()], &grad[span.clone()]);
+            self.grad_sq_norms[run] += g.iter().map(|&x| f64::from(x) * f64::from(x)).sum::<f64>();
             match &self.rules[run] {
                 Rule::Adam(hyper) => {
                     let (m, v) = (&mut state.m[span.clone()], &mut state.v[span]);
@@ -266,6 +277,7 @@ impl NetOptimizer {
         NetOptimizer {
             rules: vec![self.rules[run]],
             params,
+            grad_sq_norms: vec![self.grad_sq_norms[run]],
         }
     }
 
@@ -306,7 +318,12 @@ impl NetOptimizer {
             }
             params.push(p);
         }
-        Ok(NetOptimizer { rules, params })
+        let grad_sq_norms = runs.iter().map(|o| o.grad_sq_norms[0]).collect();
+        Ok(NetOptimizer {
+            rules,
+            params,
+            grad_sq_norms,
+        })
     }
 
     /// Run `run`'s state as the bytes of the optimiser record Burn's `Adam` (or `Sgd`)

@@ -80,10 +80,18 @@ struct SummaryCurves {
     runs: Vec<serde::de::IgnoredAny>,
     mean_returns: Vec<f64>,
     std_returns: Vec<f64>,
+    #[serde(default)]
+    diagnostics: std::collections::BTreeMap<String, crate::metrics::MeanStd>,
 }
 
-/// Loads an experiment's curve from `DIR/summary.json`; errors name the file.
+/// Loads an experiment's learning curve from `DIR/summary.json`; errors name the file.
 pub fn load_curve(dir: &Path) -> Result<Curve> {
+    load_metric_curve(dir, None)
+}
+
+/// Loads an experiment's curve of the return (`metric` `None`) or of a diagnostic
+/// (`diagnostics::NAMES`) from `DIR/summary.json`; errors name the file.
+pub fn load_metric_curve(dir: &Path, metric: Option<&str>) -> Result<Curve> {
     let path = dir.join(SUMMARY_FILE);
     if !dir.exists() {
         bail!(
@@ -92,7 +100,22 @@ pub fn load_curve(dir: &Path) -> Result<Curve> {
             dir.display()
         );
     }
-    let s: SummaryCurves = read_json(&path)?;
+    let mut s: SummaryCurves = read_json(&path)?;
+    if let Some(name) = metric {
+        if !crate::diagnostics::NAMES.contains(&name) {
+            bail!(
+                "--metric: unknown metric {name:?} (valid: return, {})",
+                crate::diagnostics::NAMES.join(", ")
+            );
+        }
+        let curve = s.diagnostics.remove(name).with_context(|| {
+            format!(
+                "{} has no {name} curve (trained before diagnostics were recorded?)",
+                path.display()
+            )
+        })?;
+        (s.mean_returns, s.std_returns) = (curve.mean, curve.std);
+    }
     if s.mean_returns.is_empty() {
         bail!("invalid {}: mean_returns is empty", path.display());
     }
@@ -113,13 +136,17 @@ pub fn load_curve(dir: &Path) -> Result<Curve> {
             e + 1
         );
     }
-    // The reference lines and title follow the experiment's own env (and its options).
+    // The reference lines and title follow the experiment's own env (and its options);
+    // reference returns do not apply to a diagnostic.
     let config = crate::experiment::load_experiment_config(dir).ok();
     Ok(Curve {
         title: config
             .as_ref()
             .map_or_else(|| env_title(&s.env), |c| c.env.title()),
-        references: config.map(|c| c.env.references()).unwrap_or_default(),
+        references: config
+            .filter(|_| metric.is_none())
+            .map(|c| c.env.references())
+            .unwrap_or_default(),
         label: s.name,
         env: s.env,
         algorithm: s.algorithm,
@@ -181,6 +208,8 @@ pub struct PlotOptions {
     pub smooth: usize,
     /// Title; `None` names the env(s).
     pub title: Option<String>,
+    /// The y axis: "return (undiscounted)" or a diagnostic's name.
+    pub y_label: String,
     pub width: u32,
     pub height: u32,
 }
@@ -555,6 +584,11 @@ fn draw<DB: DrawingBackend>(
         lo = lo.min(r.value);
         hi = hi.max(r.value);
     }
+    if !(lo.is_finite() && hi.is_finite()) {
+        bail!(
+            "cannot plot: the curves (mean ± std) reach {lo} .. {hi}, beyond the range of an f64 axis"
+        );
+    }
     let (y0, y1) = padded(lo, hi, 0.05);
     let (x0, x1) = if episodes <= 1 {
         (0.5, 1.5)
@@ -576,7 +610,7 @@ fn draw<DB: DrawingBackend>(
     chart
         .configure_mesh()
         .x_desc("episode")
-        .y_desc("return (undiscounted)")
+        .y_desc(opts.y_label.as_str())
         .axis_desc_style((FAMILY, 19))
         .label_style((FAMILY, 15))
         .x_label_formatter(&x_fmt)

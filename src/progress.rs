@@ -29,6 +29,9 @@ pub enum ProgressEvent {
         id: usize,
         done: usize,
         last100: f64,
+        /// Mean policy entropy of the last 100 episodes.
+        #[serde(default)]
+        entropy: f64,
         steps_per_second: f64,
     },
     Finish {
@@ -86,10 +89,11 @@ impl ProgressBoard {
                 id,
                 done,
                 last100,
+                entropy,
                 steps_per_second,
             } => {
                 if let Some(bar) = bars.get_mut(&id) {
-                    bar.update(done, last100, steps_per_second);
+                    bar.update(done, last100, entropy, steps_per_second);
                 }
             }
             ProgressEvent::Finish { id } => {
@@ -167,12 +171,13 @@ pub struct RunProgress {
     /// In a worker process: the run's id and where its events go.
     forward: Option<(usize, ProgressSink)>,
     /// In a worker process: the last update not yet forwarded (sent by `finish`).
-    unsent: Option<(usize, f64, f64)>,
+    unsent: Option<(usize, f64, f64, f64)>,
 }
 
 impl RunProgress {
-    /// Reports `done` episodes, the mean of the last 100 returns and the env-step rate.
-    pub fn update(&mut self, done: usize, last100: f64, steps_per_second: f64) {
+    /// Reports `done` episodes, the means of the last 100 returns and policy entropies,
+    /// and the env-step rate.
+    pub fn update(&mut self, done: usize, last100: f64, entropy: f64, steps_per_second: f64) {
         if let Some((id, sink)) = &self.forward {
             if self.last_line.elapsed() >= FORWARD_INTERVAL || done == self.total {
                 self.last_line = Instant::now();
@@ -181,15 +186,16 @@ impl RunProgress {
                     id: *id,
                     done,
                     last100,
+                    entropy,
                     steps_per_second,
                 });
             } else {
-                self.unsent = Some((done, last100, steps_per_second));
+                self.unsent = Some((done, last100, entropy, steps_per_second));
             }
             return;
         }
         let msg = format!(
-            "last-100 mean {last100:>8.2}  {:>7.0} steps/s",
+            "last-100 mean {last100:>8.2}  entropy {entropy:>5.3}  {:>7.0} steps/s",
             steps_per_second
         );
         if let Some(bar) = &self.bar {
@@ -203,11 +209,12 @@ impl RunProgress {
 
     pub fn finish(&self) {
         if let Some((id, sink)) = &self.forward {
-            if let Some((done, last100, steps_per_second)) = self.unsent {
+            if let Some((done, last100, entropy, steps_per_second)) = self.unsent {
                 sink(ProgressEvent::Update {
                     id: *id,
                     done,
                     last100,
+                    entropy,
                     steps_per_second,
                 });
             }

@@ -278,6 +278,7 @@ fn draw_figures(
                     "{}: mean return over runs (±1 std shaded, {smooth}-episode moving average)",
                     plot::env_title(env)
                 )),
+                y_label: "return (undiscounted)".to_string(),
                 width: 1024,
                 height: 640,
             },

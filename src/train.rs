@@ -366,7 +366,7 @@ impl Trainer<'_> {
                         outcome: None,
                     });
                 }
-                Ok((_, _, Opened::Done(outcome))) => outcomes.push((m, outcome)),
+                Ok((_, _, Opened::Done(outcome))) => outcomes.push((m, *outcome)),
                 Err(e) => outcomes.push((
                     m,
                     RunOutcome::Failed {
@@ -623,7 +623,7 @@ pub struct RunTracker {
 pub enum Opened {
     Train(Box<RunTracker>),
     /// Already at its target: nothing to do.
-    Done(RunOutcome),
+    Done(Box<RunOutcome>),
 }
 
 impl RunTracker {
@@ -646,8 +646,12 @@ impl RunTracker {
         let ckpt = rdir.join(CHECKPOINT_FILE);
         let resumed = ckpt.exists();
         let state = if resumed {
-            let state = checkpoint::load_into(&ckpt, agent)?;
+            let mut state = checkpoint::load_into(&ckpt, agent)?;
             check_fits(&ckpt, &state, config, run)?;
+            if state.diagnostics.is_empty() {
+                // A checkpoint from before diagnostics: they start where it left off.
+                state.diagnostics.first_episode = state.episodes_done;
+            }
             state
         } else {
             RunState {
@@ -663,12 +667,13 @@ impl RunTracker {
                 value_hidden: config.value.hidden.clone(),
                 env: Some(config.env.label()),
                 algorithm: Some(config.algorithm.as_str().to_string()),
+                diagnostics: Default::default(),
             }
         };
         if state.episodes_done >= target {
-            return Ok(Opened::Done(RunOutcome::AlreadyDone(
+            return Ok(Opened::Done(Box::new(RunOutcome::AlreadyDone(
                 RunMetrics::from_state(&state, None),
-            )));
+            ))));
         }
         let mut tracker = RunTracker {
             progress: board.run(label, state.episodes_done, target),
@@ -698,6 +703,7 @@ impl RunTracker {
         let state = &mut self.state;
         state.returns.push(episode.ret);
         state.lengths.push(episode.length);
+        state.diagnostics.push(&episode.diagnostics);
         state.episodes_done += 1;
         state.env_steps += episode.length as u64;
         let rate = (state.env_steps - self.steps_before) as f64
@@ -705,6 +711,7 @@ impl RunTracker {
         self.progress.update(
             state.episodes_done,
             tail_mean(&state.returns, FINAL_WINDOW),
+            tail_mean(&state.diagnostics.entropy, FINAL_WINDOW),
             rate,
         );
         state.episodes_done.is_multiple_of(self.checkpoint_every)
@@ -719,6 +726,7 @@ impl RunTracker {
             &self.rdir.join(METRICS_FILE),
             &RunMetrics::from_state(&self.state, None),
         )?;
+        crate::logs::write_run_logs(&self.rdir, &self.state)?;
         self.saved_at = self.state.episodes_done;
         Ok(())
     }

@@ -80,12 +80,14 @@ fn actor_critic_lean_gradients_equal_the_loss_graph() {
                     weight,
                     beta,
                 );
+                let (graph_critic, graph_actor) =
+                    (to_host(critic.clone())[0], to_host(actor.clone())[0]);
                 let reference = grad_bits(critic + actor, &p, &v);
 
                 let logits = logits_of(&p, &s[..OBS], &dev);
                 let values = v.values(tensor2(s.clone(), 2, OBS, &dev));
                 let host_values = to_host(values.clone());
-                let (g_logits, g_values) = actor_critic::output_gradients(
+                let (g_logits, g_values, sums) = actor_critic::output_gradients(
                     &to_host(logits.clone()),
                     [host_values[0], host_values[1]],
                     action,
@@ -100,6 +102,19 @@ fn actor_critic_lean_gradients_equal_the_loss_graph() {
                     grad_bits(surrogate, &p, &v),
                     reference,
                     "{kind:?}, {actions} actions, case {case} (entropy {beta})"
+                );
+                // The diagnostics are the graph's losses (in f64 from f32 parts).
+                let close =
+                    |a: f64, b: f32| (a - b as f64).abs() <= 1e-5 * (b.abs() as f64).max(1.0);
+                assert!(
+                    close(sums.critic_loss, graph_critic),
+                    "{} vs {graph_critic}",
+                    sums.critic_loss
+                );
+                assert!(
+                    close(sums.actor_loss, graph_actor),
+                    "{} vs {graph_actor}",
+                    sums.actor_loss
                 );
             }
         }

@@ -22,6 +22,7 @@ use super::{
     Cohort, CohortRun, EpisodeResult, all_positions, drop_idle, entropy, entropy_upstream,
     log_softmax_backward, log_softmax_host, sample_action, tensor3, to_host,
 };
+use crate::diagnostics::{EpisodeAccumulator, StepSums};
 use anyhow::Result;
 use burn::tensor::Tensor;
 use burn::tensor::activation::log_softmax;
@@ -32,6 +33,7 @@ struct Playing {
     episode: EpisodeResult,
     /// The textbook factor I (γ^t).
     i_factor: f64,
+    diagnostics: EpisodeAccumulator,
 }
 
 /// Trains every run of the cohort until none wants another episode.
@@ -52,11 +54,9 @@ pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
                     Ok(obs) => {
                         playing[k] = Some(Playing {
                             obs,
-                            episode: EpisodeResult {
-                                ret: 0.0,
-                                length: 0,
-                            },
+                            episode: EpisodeResult::default(),
                             i_factor: 1.0,
+                            diagnostics: EpisodeAccumulator::default(),
                         })
                     }
                     Err(e) => run.failed(e),
@@ -116,6 +116,7 @@ pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
 
         let mut g_logits = vec![0.0f32; r_len * actions];
         let mut g_values = vec![0.0f32; r_len * 2];
+        let mut sums = vec![StepSums::default(); r_len];
         let stepping: Vec<bool> = steps.iter().map(Option::is_some).collect();
         for (k, step) in steps.iter().enumerate() {
             let (Some(p), Some((a, s))) = (&playing[k], step) else {
@@ -128,7 +129,7 @@ pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
             } else {
                 1.0
             };
-            let (gl, gv) = output_gradients(
+            let (gl, gv, step_sums) = output_gradients(
                 &host_logits[k * actions..(k + 1) * actions],
                 [host_values[2 * k], host_values[2 * k + 1]],
                 *a,
@@ -139,6 +140,7 @@ pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
             );
             g_logits[k * actions..(k + 1) * actions].copy_from_slice(&gl);
             g_values[2 * k..2 * k + 2].copy_from_slice(&gv);
+            sums[k] = step_sums;
         }
         let loss = (logits * tensor3(g_logits, r_len, 1, actions, &device)).sum()
             + (values * tensor3(g_values, r_len, 2, 1, &device)).sum();
@@ -150,8 +152,19 @@ pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
             };
             p.episode.ret += s.reward;
             p.episode.length += 1;
-            p.i_factor *= cohort.settings[k].gamma;
+            let settings = &cohort.settings[k];
+            p.i_factor *= settings.gamma;
+            p.diagnostics.update(
+                &sums[k],
+                cohort.actor_opt.last_grad_norm(k),
+                cohort.critic_opt.last_grad_norm(k),
+            );
             if s.terminated || s.truncated {
+                p.episode.diagnostics = p.diagnostics.finish(
+                    settings.actor_lr,
+                    settings.critic_lr,
+                    settings.entropy_coef,
+                );
                 runs[positions[k]].episode_done(p.episode, cohort, k);
             } else {
                 p.obs = s.observation;
@@ -204,6 +217,8 @@ pub fn losses(
 /// - actor: ln π(A|S) has upstream gradient q = −I·δ, plus the entropy bonus's
 ///   ([`entropy_upstream`]) where β > 0, which [`log_softmax_backward`] takes back to the
 ///   logits.
+///
+/// Also returns the step's diagnostics: H(π(·|S)), the two losses and |δ|.
 pub fn output_gradients(
     logits: &[f32],
     values: [f32; 2],
@@ -212,17 +227,28 @@ pub fn output_gradients(
     bootstrap: f64,
     actor_weight: f64,
     entropy_coef: f64,
-) -> (Vec<f32>, [f32; 2]) {
+) -> (Vec<f32>, [f32; 2], StepSums) {
     let [v_s, v_next] = values;
     let delta = (v_next * bootstrap as f32 + reward as f32) - v_s;
     let mut upstream = vec![0.0f32; logits.len()];
     upstream[action] = (-actor_weight) as f32 * delta;
-    if entropy_coef > 0.0 {
-        let mut log_probs = Vec::with_capacity(logits.len());
-        log_softmax_host(logits, &mut log_probs);
-        entropy_upstream(&log_probs, entropy_coef as f32, &mut upstream);
-    }
+    let mut log_probs = Vec::with_capacity(logits.len());
+    log_softmax_host(logits, &mut log_probs);
+    let entropy = if entropy_coef > 0.0 {
+        entropy_upstream(&log_probs, entropy_coef as f32, &mut upstream)
+    } else {
+        -log_probs.iter().map(|&lp| lp.exp() * lp).sum::<f32>()
+    };
     let mut g_logits = Vec::with_capacity(logits.len());
     log_softmax_backward(logits, &upstream, &mut g_logits);
-    (g_logits, [-delta, 0.0])
+    let g_values = [-delta, 0.0];
+    let (delta, entropy) = (f64::from(delta), f64::from(entropy));
+    let sums = StepSums {
+        steps: 1,
+        entropy,
+        actor_loss: -actor_weight * delta * f64::from(log_probs[action]) - entropy_coef * entropy,
+        critic_loss: 0.5 * delta * delta,
+        abs_td_error: delta.abs(),
+    };
+    (g_logits, g_values, sums)
 }

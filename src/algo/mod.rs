@@ -18,6 +18,7 @@ pub mod actor_critic;
 pub mod reinforce;
 
 use crate::config::{Algorithm, Config, OptimizerConfig, OptimizerKind, TextbookConfig};
+use crate::diagnostics::EpisodeDiagnostics;
 use crate::env::Env;
 use crate::nets::{InferenceMlp, PolicyNet, PolicyNetConfig, StackedMlp, ValueNet, ValueNetConfig};
 use crate::optim::{AdamHyper, NetOptimizer, Rule};
@@ -29,12 +30,13 @@ use burn::tensor::{Device, Tensor, TensorData};
 use rand::RngExt;
 
 /// The outcome of one training episode.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct EpisodeResult {
     /// Undiscounted return (sum of rewards), the figure every report uses.
     pub ret: f64,
     /// Number of steps.
     pub length: usize,
+    pub diagnostics: EpisodeDiagnostics,
 }
 
 /// Hyperparameters an update reads (copied from the config so the algorithms need nothing

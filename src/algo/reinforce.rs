@@ -24,6 +24,7 @@ use super::{
     log_softmax_backward, log_softmax_host, sample_action, tensor1, tensor2, tensor3, to_host,
 };
 use crate::algo::AgentSettings;
+use crate::diagnostics::{EpisodeAccumulator, StepSums};
 use crate::nets::{PolicyNet, ValueNet};
 use anyhow::{Result, bail};
 use burn::module::Module;
@@ -63,6 +64,7 @@ impl Rollout {
         let episode = EpisodeResult {
             ret: self.rewards.iter().sum(),
             length: self.actions.len(),
+            ..EpisodeResult::default()
         };
         let mut g = bootstrap;
         let mut returns = vec![0.0f32; self.actions.len()];
@@ -223,6 +225,7 @@ pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
         let (host_logits, host_values) = (to_host(logits.clone()), to_host(values.clone()));
         let mut g_logits = vec![0.0f32; r_len * t_max * actions];
         let mut g_values = vec![0.0f32; r_len * t_max];
+        let mut sums = vec![StepSums::default(); r_len];
         for (k, &r) in positions.iter().enumerate() {
             let Some((t, _)) = &episodes[k] else {
                 continue;
@@ -242,6 +245,7 @@ pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
             }
             g_logits[rows..rows + t_len * actions].copy_from_slice(&g.logits);
             g_values[vals..vals + t_len].copy_from_slice(&g.values);
+            sums[k] = g.sums;
         }
         let stepping: Vec<bool> = episodes.iter().map(Option::is_some).collect();
         let loss = (logits * tensor3(g_logits, r_len, t_max, actions, &device)).sum()
@@ -249,7 +253,15 @@ pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
         cohort.step_networks(loss, &stepping);
 
         for (k, episode) in episodes.into_iter().enumerate() {
-            if let Some((_, result)) = episode {
+            if let Some((_, mut result)) = episode {
+                let mut diagnostics = EpisodeAccumulator::default();
+                diagnostics.update(
+                    &sums[k],
+                    cohort.actor_opt.last_grad_norm(k),
+                    cohort.critic_opt.last_grad_norm(k),
+                );
+                let s = &cohort.settings[k];
+                result.diagnostics = diagnostics.finish(s.actor_lr, s.critic_lr, s.entropy_coef);
                 runs[positions[k]].episode_done(result, cohort, k);
             }
         }
@@ -273,6 +285,8 @@ pub struct OutputGradients {
     pub values: Vec<f32>,
     /// The loss itself (f32, summed in order), for the divergence check.
     pub loss: f32,
+    /// The episode's diagnostics: entropies, losses and |δ| summed over its steps.
+    pub sums: StepSums,
 }
 
 /// The gradient of [`losses`] with respect to the logits `[T, actions]` and the values `[T]`
@@ -295,6 +309,7 @@ pub fn output_gradients(
     let mut upstream = vec![0.0f32; num_actions];
     let mut log_probs = Vec::with_capacity(num_actions);
     let (mut critic, mut actor, mut entropy_total) = (0.0f32, 0.0f32, 0.0f32);
+    let mut sums = StepSums::default();
     for (t, row) in logits.chunks_exact(num_actions).enumerate() {
         let delta = trajectory.returns[t] - values[t];
         let action = trajectory.actions[t];
@@ -308,18 +323,31 @@ pub fn output_gradients(
         }
         log_probs.clear();
         log_softmax_host(row, &mut log_probs);
-        if entropy_coef > 0.0 {
-            entropy_total += entropy_upstream(&log_probs, beta, &mut upstream);
-        }
+        let entropy = if entropy_coef > 0.0 {
+            entropy_upstream(&log_probs, beta, &mut upstream)
+        } else {
+            -log_probs.iter().map(|&lp| lp.exp() * lp).sum::<f32>()
+        };
+        entropy_total += entropy;
         log_softmax_backward(row, &upstream, &mut g_logits);
         g_values.push(-delta);
         critic += delta * delta;
         actor += delta * (log_probs[action] * trajectory.actor_weights[t]);
+        let (d, h) = (f64::from(delta), f64::from(entropy));
+        sums.add(&StepSums {
+            steps: 1,
+            entropy: h,
+            actor_loss: -f64::from(trajectory.actor_weights[t]) * d * f64::from(log_probs[action])
+                - entropy_coef * h,
+            critic_loss: 0.5 * d * d,
+            abs_td_error: d.abs(),
+        });
     }
     OutputGradients {
         logits: g_logits,
         values: g_values,
         loss: critic * 0.5 - actor - beta * entropy_total,
+        sums,
     }
 }
 

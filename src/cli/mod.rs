@@ -4,6 +4,7 @@
 pub mod bench;
 pub mod eval;
 pub mod plot;
+pub mod render;
 pub mod reproduce;
 pub mod resume;
 pub mod solve;
@@ -37,6 +38,8 @@ pub enum Command {
     Solve(solve::SolveArgs),
     /// Plot learning curves (mean ± std over runs) of experiments to PNG or SVG.
     Plot(plot::PlotArgs),
+    /// Animate a run's saved policy playing episodes, as a GIF.
+    Render(render::RenderArgs),
     /// Train every point of a hyperparameter grid (resumable, shardable) and rank them.
     Sweep(sweep::SweepArgs),
     /// Train the reference study's six configs (and the tuned ones) and write REPORT.md.
@@ -57,6 +60,7 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
         Command::Sweep(args) => sweep::run(args),
         Command::Reproduce(args) => reproduce::run(args),
         Command::Plot(args) => plot::run(args),
+        Command::Render(args) => render::run(args),
         Command::Worker => crate::worker::serve(crate::train::train_job),
     }
 }

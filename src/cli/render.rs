@@ -1,0 +1,221 @@
+//! `pgrl render DIR`: an animated GIF of a run's saved policy playing episodes.
+//!
+//! The scene of each step is read off the observation, which is enough for every env pgrl
+//! draws: CartPole's `[x, ẋ, θ, θ̇]`, Acrobot's `[cos θ1, sin θ1, cos θ2, sin θ2, …]`, and a
+//! gridworld's one-hot cell (its board, with the policy's greedy action in every cell).
+
+use crate::algo::{greedy_action, policy_logits, sample_action};
+use crate::config::Config;
+use crate::env::GridWorld;
+use crate::eval::load_agent;
+use crate::experiment::{load_experiment_config, run_dir};
+use crate::nets::InferenceMlp;
+use crate::render::{
+    CellLook, DEFAULT_MAX_FRAMES, Frame, GridPicture, Scene, default_size, every_nth, write_gif,
+};
+use crate::rng::stream;
+use crate::util::Refused;
+use anyhow::{Result, bail};
+use burn::tensor::Device;
+use clap::Args;
+use std::path::PathBuf;
+
+/// Episodes a GIF may hold.
+const MAX_EPISODES: usize = 100;
+
+#[derive(Debug, Args)]
+pub struct RenderArgs {
+    /// Experiment directory (trained by `pgrl train`).
+    pub dir: PathBuf,
+    /// The run whose saved policy plays.
+    #[arg(long, default_value_t = 0)]
+    pub run: usize,
+    /// Episodes to play, one after the other.
+    #[arg(long, default_value_t = 1)]
+    pub episodes: usize,
+    /// Act greedily (arg-max) instead of sampling from π.
+    #[arg(long)]
+    pub greedy: bool,
+    /// Seed of the episodes' initial states and action draws.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// The GIF to write.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// At most this many frames per episode: longer episodes keep every k-th step (and
+    /// the last), shown k times as long, so the animation keeps real time.
+    #[arg(long, default_value_t = DEFAULT_MAX_FRAMES)]
+    pub max_frames: usize,
+}
+
+/// How an env is drawn.
+enum Drawing {
+    CartPole,
+    Acrobot,
+    Grid(Box<GridPicture>),
+}
+
+impl Drawing {
+    fn of(config: &Config, policy: &InferenceMlp, device: &Device) -> Result<Self> {
+        if let Some(world) = config.env.grid_world() {
+            return Ok(Drawing::Grid(Box::new(grid_picture(
+                &world, policy, device,
+            ))));
+        }
+        let label = config.env.label();
+        match label.as_str() {
+            "cartpole" | "CartPole-v1" => Ok(Drawing::CartPole),
+            "acrobot" | "Acrobot-v1" => Ok(Drawing::Acrobot),
+            other => Err(Refused(format!(
+                "pgrl render draws CartPole, Acrobot and gridworlds, not {other}"
+            ))
+            .into()),
+        }
+    }
+
+    fn scene(&self, obs: &[f32]) -> Scene {
+        let f = |i: usize| f64::from(obs[i]);
+        match self {
+            Drawing::CartPole => Scene::CartPole {
+                x: f(0),
+                theta: f(2),
+            },
+            Drawing::Acrobot => Scene::Acrobot {
+                theta1: f(1).atan2(f(0)),
+                theta2: f(3).atan2(f(2)),
+            },
+            Drawing::Grid(grid) => Scene::Grid {
+                grid: grid.as_ref().clone(),
+                agent: obs.iter().position(|&v| v == 1.0).unwrap_or(0),
+            },
+        }
+    }
+
+    /// Real time between steps (CartPole and Acrobot: their `tau`/`dt`; grid: readable).
+    fn step_ms(&self) -> u32 {
+        match self {
+            Drawing::CartPole => 20,
+            Drawing::Acrobot => 200,
+            Drawing::Grid(_) => 300,
+        }
+    }
+}
+
+/// The board of a gridworld with the policy's greedy action in each cell it acts in.
+fn grid_picture(world: &GridWorld, policy: &InferenceMlp, device: &Device) -> GridPicture {
+    let n = world.num_cells();
+    let cells = (0..n)
+        .map(|i| {
+            let t = world.cell_type(i);
+            let reward = world.reward_of(i);
+            if t.blocked {
+                CellLook::Blocked
+            } else if t.terminal {
+                CellLook::Terminal(reward)
+            } else if t.to_start {
+                CellLook::ToStart(reward)
+            } else if t.reward.is_some() {
+                CellLook::Reward(reward)
+            } else if t.start {
+                CellLook::Start
+            } else {
+                CellLook::Plain
+            }
+        })
+        .collect();
+    let arrows = (0..n)
+        .map(|i| {
+            world.cell_type(i).is_decision().then(|| {
+                let mut obs = vec![0.0f32; n];
+                obs[i] = 1.0;
+                greedy_action(&policy_logits(policy, &obs, device))
+            })
+        })
+        .collect();
+    GridPicture {
+        rows: world.rows(),
+        cols: world.cols(),
+        cells,
+        arrows,
+    }
+}
+
+pub fn run(args: RenderArgs) -> Result<i32> {
+    if args.episodes == 0 || args.episodes > MAX_EPISODES {
+        return Err(Refused(format!("--episodes: must be in 1..={MAX_EPISODES}")).into());
+    }
+    if args.max_frames == 0 {
+        return Err(Refused("--max-frames: must be at least 1".into()).into());
+    }
+    if args.out.extension().is_none_or(|e| e != "gif") {
+        return Err(Refused(format!("--out: {} must end in .gif", args.out.display())).into());
+    }
+    let config = load_experiment_config(&args.dir)?;
+    if args.run >= config.runs {
+        return Err(Refused(format!(
+            "--run: {} has runs 0..{}, not run {}",
+            args.dir.display(),
+            config.runs,
+            args.run
+        ))
+        .into());
+    }
+    let (agent, _, trained) = load_agent(&config, &run_dir(&args.dir, args.run))?;
+    let policy = agent.inference_policy();
+    let device = agent.device.clone().without_autodiff();
+    let drawing = Drawing::of(&config, &policy, &device)?;
+    let mut env = config.env.make()?;
+    let mut env_rng = stream(args.seed, 20);
+    let mut action_rng = stream(args.seed, 21);
+    let mut frames = Vec::new();
+    // The GIF has one frame delay: the first episode's (its skip factor k times a step).
+    let mut delay = None;
+    for episode in 1..=args.episodes {
+        let mut obs = env.reset(&mut env_rng)?;
+        let mut steps = vec![(obs.clone(), 0.0)];
+        let mut ret = 0.0;
+        loop {
+            let logits = policy_logits(&policy, &obs, &device);
+            let a = if args.greedy {
+                greedy_action(&logits)
+            } else {
+                sample_action(&logits, &mut action_rng)?
+            };
+            let step = env.step(a)?;
+            ret += step.reward;
+            obs = step.observation;
+            steps.push((obs.clone(), ret));
+            if step.terminated || step.truncated {
+                break;
+            }
+        }
+        let k = every_nth(steps.len(), args.max_frames);
+        delay.get_or_insert(drawing.step_ms() * k as u32);
+        let last = steps.len() - 1;
+        for (t, (obs, ret)) in steps.iter().enumerate() {
+            if t % k == 0 || t == last {
+                frames.push(Frame {
+                    scene: drawing.scene(obs),
+                    caption: format!("episode {episode}  step {t}  return {ret:.2}"),
+                });
+            }
+        }
+    }
+    let Some(first) = frames.first() else {
+        bail!("no frames");
+    };
+    let size = default_size(&first.scene);
+    write_gif(&args.out, &frames, delay.unwrap_or(100), size)?;
+    println!(
+        "wrote {} ({} frames, run {} after {trained} episodes of training, {})",
+        args.out.display(),
+        frames.len(),
+        args.run,
+        if args.greedy {
+            "greedy"
+        } else {
+            "sampling from π"
+        }
+    );
+    Ok(0)
+}

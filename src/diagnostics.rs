@@ -1,0 +1,197 @@
+//! Per-episode training diagnostics: what a researcher looks at when a run fails to learn.
+//!
+//! Every episode records the mean policy entropy over its steps, the mean losses, the mean
+//! |δ| (for REINFORCE |G_t − v̂(S_t)|), the L2 norm of the gradient each optimiser step
+//! received (averaged over the episode's steps), the learning rates in force and the entropy
+//! coefficient. They are computed from values the update computes anyway (the host-side
+//! output gradients, the optimiser's gradient slices), so they cost no extra Burn op and
+//! are the same bits whatever runs share a cohort.
+
+use serde::{Deserialize, Serialize};
+
+/// The diagnostics' names, in column order (CSV, TensorBoard tags `train/<name>`).
+pub const NAMES: [&str; 9] = [
+    "entropy",
+    "actor_loss",
+    "critic_loss",
+    "abs_td_error",
+    "actor_grad_norm",
+    "critic_grad_norm",
+    "actor_lr",
+    "critic_lr",
+    "entropy_coef",
+];
+
+/// One episode's diagnostics (means over its updates).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct EpisodeDiagnostics {
+    pub entropy: f64,
+    pub actor_loss: f64,
+    pub critic_loss: f64,
+    pub abs_td_error: f64,
+    pub actor_grad_norm: f64,
+    pub critic_grad_norm: f64,
+    pub actor_lr: f64,
+    pub critic_lr: f64,
+    pub entropy_coef: f64,
+}
+
+impl EpisodeDiagnostics {
+    /// The values in [`NAMES`] order.
+    pub fn values(&self) -> [f64; 9] {
+        [
+            self.entropy,
+            self.actor_loss,
+            self.critic_loss,
+            self.abs_td_error,
+            self.actor_grad_norm,
+            self.critic_grad_norm,
+            self.actor_lr,
+            self.critic_lr,
+            self.entropy_coef,
+        ]
+    }
+}
+
+/// Sums of one update's per-step figures, to be averaged over an episode's steps.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StepSums {
+    pub steps: usize,
+    pub entropy: f64,
+    pub actor_loss: f64,
+    pub critic_loss: f64,
+    pub abs_td_error: f64,
+}
+
+impl StepSums {
+    pub fn add(&mut self, other: &StepSums) {
+        self.steps += other.steps;
+        self.entropy += other.entropy;
+        self.actor_loss += other.actor_loss;
+        self.critic_loss += other.critic_loss;
+        self.abs_td_error += other.abs_td_error;
+    }
+}
+
+/// An episode's diagnostics as they accumulate over its updates.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct EpisodeAccumulator {
+    sums: StepSums,
+    updates: usize,
+    actor_grad_norm: f64,
+    critic_grad_norm: f64,
+}
+
+impl EpisodeAccumulator {
+    /// Adds one optimiser step: its per-step sums and the gradient norms it applied.
+    pub fn update(&mut self, sums: &StepSums, actor_grad_norm: f64, critic_grad_norm: f64) {
+        self.sums.add(sums);
+        self.updates += 1;
+        self.actor_grad_norm += actor_grad_norm;
+        self.critic_grad_norm += critic_grad_norm;
+    }
+
+    /// The episode's means, with the rates and coefficient it trained with.
+    pub fn finish(&self, actor_lr: f64, critic_lr: f64, entropy_coef: f64) -> EpisodeDiagnostics {
+        let per_step = |v: f64| v / self.sums.steps.max(1) as f64;
+        let per_update = |v: f64| v / self.updates.max(1) as f64;
+        EpisodeDiagnostics {
+            entropy: per_step(self.sums.entropy),
+            actor_loss: per_step(self.sums.actor_loss),
+            critic_loss: per_step(self.sums.critic_loss),
+            abs_td_error: per_step(self.sums.abs_td_error),
+            actor_grad_norm: per_update(self.actor_grad_norm),
+            critic_grad_norm: per_update(self.critic_grad_norm),
+            actor_lr,
+            critic_lr,
+            entropy_coef,
+        }
+    }
+}
+
+/// A run's diagnostics, one array per name, from episode `first_episode` on (runs resumed
+/// from checkpoints written before diagnostics were recorded start later than episode 0).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct DiagnosticSeries {
+    #[serde(default)]
+    pub first_episode: usize,
+    #[serde(default)]
+    pub entropy: Vec<f64>,
+    #[serde(default)]
+    pub actor_loss: Vec<f64>,
+    #[serde(default)]
+    pub critic_loss: Vec<f64>,
+    #[serde(default)]
+    pub abs_td_error: Vec<f64>,
+    #[serde(default)]
+    pub actor_grad_norm: Vec<f64>,
+    #[serde(default)]
+    pub critic_grad_norm: Vec<f64>,
+    #[serde(default)]
+    pub actor_lr: Vec<f64>,
+    #[serde(default)]
+    pub critic_lr: Vec<f64>,
+    #[serde(default)]
+    pub entropy_coef: Vec<f64>,
+}
+
+impl DiagnosticSeries {
+    /// Appends an episode.
+    pub fn push(&mut self, d: &EpisodeDiagnostics) {
+        for (series, v) in self.series_mut().into_iter().zip(d.values()) {
+            series.push(v);
+        }
+    }
+
+    /// Episodes recorded.
+    pub fn len(&self) -> usize {
+        self.entropy.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.entropy.is_empty()
+    }
+
+    /// The series in [`NAMES`] order.
+    pub fn series(&self) -> [&Vec<f64>; 9] {
+        [
+            &self.entropy,
+            &self.actor_loss,
+            &self.critic_loss,
+            &self.abs_td_error,
+            &self.actor_grad_norm,
+            &self.critic_grad_norm,
+            &self.actor_lr,
+            &self.critic_lr,
+            &self.entropy_coef,
+        ]
+    }
+
+    fn series_mut(&mut self) -> [&mut Vec<f64>; 9] {
+        [
+            &mut self.entropy,
+            &mut self.actor_loss,
+            &mut self.critic_loss,
+            &mut self.abs_td_error,
+            &mut self.actor_grad_norm,
+            &mut self.critic_grad_norm,
+            &mut self.actor_lr,
+            &mut self.critic_lr,
+            &mut self.entropy_coef,
+        ]
+    }
+
+    /// The series called `name` (one of [`NAMES`]).
+    pub fn get(&self, name: &str) -> Option<&Vec<f64>> {
+        NAMES
+            .iter()
+            .position(|n| *n == name)
+            .map(|i| self.series()[i])
+    }
+
+    /// The value of `name` at episode `episode` (0-based, counted from the run's start).
+    pub fn at(&self, name: &str, episode: usize) -> Option<f64> {
+        let i = episode.checked_sub(self.first_episode)?;
+        self.get(name)?.get(i).copied()
+    }
+}
