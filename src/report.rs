@@ -4,12 +4,13 @@
 //! figures beside the study's and the known optima.
 
 use crate::config::Config;
+use crate::env::GridSolution;
+use crate::env::cat_monsters::solve_cat_monsters;
 use crate::eval::{evaluate_runs, run_dirs_with_checkpoints};
 use crate::experiment::SUMMARY_FILE;
 use crate::experiment::{add_wall_time, ensure_experiment, wall_time};
 use crate::metrics::Summary;
 use crate::plot::{self, PlotOptions};
-use crate::solve::{GridSolution, solve_cat_monsters};
 use crate::train::{self, TrainOptions};
 use crate::util::{mean_std, read_json, write_atomic, write_json_atomic};
 use anyhow::{Context, Result};

@@ -1,10 +1,9 @@
 //! Cat-vs-Monsters: the sampled environment agrees with the exact model, and the solver's
 //! figures agree with Monte Carlo rollouts of its policy.
 
-use pgrl::env::cat_monsters::{FOOD, GAMMA, NUM_CELLS};
+use pgrl::env::cat_monsters::{FOOD, GAMMA, NUM_CELLS, solve_cat_monsters};
 use pgrl::env::{CatMonsters, Env, GridAction, GridModel};
 use pgrl::rng::stream;
-use pgrl::solve::solve_cat_monsters;
 
 #[test]
 fn sampled_transitions_match_the_model() {
@@ -55,20 +54,20 @@ fn value_iteration_satisfies_bellman_optimality() {
                         let v = if next == FOOD {
                             0.0
                         } else {
-                            sol.values[GridModel::index(next)]
+                            sol.solution().values[GridModel::index(next)]
                         };
                         p * (GridModel::reward(next) + GAMMA * v)
                     })
                     .sum::<f64>()
             })
             .fold(f64::NEG_INFINITY, f64::max);
-        assert!((best - sol.values[GridModel::index(cell)]).abs() < 1e-10);
+        assert!((best - sol.solution().values[GridModel::index(cell)]).abs() < 1e-10);
     }
     // Known optimum of this task (to the printed precision).
     assert!(
-        (sol.start_value - 2.663889).abs() < 1e-6,
+        (sol.solution().start_value - 2.663889).abs() < 1e-6,
         "{}",
-        sol.start_value
+        sol.solution().start_value
     );
 }
 
@@ -86,7 +85,7 @@ fn solver_figures_match_monte_carlo_rollouts() {
         loop {
             let [r, c] = env.state();
             visits[GridModel::index((r as usize, c as usize))] += 1.0;
-            let a = sol.policy[GridModel::index((r as usize, c as usize))].unwrap();
+            let a = sol.solution().policy[GridModel::index((r as usize, c as usize))].unwrap();
             let step = env.step(a).unwrap();
             ret += step.reward;
             disc += g * step.reward;
@@ -104,21 +103,21 @@ fn solver_figures_match_monte_carlo_rollouts() {
     let mean = sum / n;
     let se = ((sum_sq / n - mean * mean) / n).sqrt();
     assert!(
-        (mean - sol.start_undiscounted_return.unwrap()).abs() < 4.0 * se,
+        (mean - sol.solution().start_undiscounted_return.unwrap()).abs() < 4.0 * se,
         "MC {mean} ± {se} vs exact {:?}",
-        sol.start_undiscounted_return
+        sol.solution().start_undiscounted_return
     );
     assert!(
-        (len_sum / n - sol.start_expected_length.unwrap()).abs() < 0.1,
+        (len_sum / n - sol.solution().start_expected_length.unwrap()).abs() < 0.1,
         "length {} vs {:?}",
         len_sum / n,
-        sol.start_expected_length
+        sol.solution().start_expected_length
     );
     assert!(
-        (disc_sum / n - sol.start_value).abs() < 0.05,
+        (disc_sum / n - sol.solution().start_value).abs() < 0.05,
         "discounted {} vs V* {}",
         disc_sum / n,
-        sol.start_value
+        sol.solution().start_value
     );
     // Expected visits per cell (what `pgrl solve` prints beside each cell's action gap).
     let mut total = 0.0;
@@ -134,7 +133,7 @@ fn solver_figures_match_monte_carlo_rollouts() {
         );
         assert!(sol.action_gap(cell) > 0.0, "{cell:?}");
     }
-    assert!((total - sol.start_expected_length.unwrap()).abs() < 1e-9);
+    assert!((total - sol.solution().start_expected_length.unwrap()).abs() < 1e-9);
 }
 
 #[test]

@@ -3,10 +3,10 @@
 
 mod common;
 
-use pgrl::env::cat_monsters::GridModel;
+use pgrl::env::cat_monsters::{GridModel, solve_cat_monsters};
+use pgrl::env::grid_solution::solve;
 use pgrl::env::{CatMonsters, Env, GridAction, GridWorld};
 use pgrl::rng::stream;
-use pgrl::solve::{solve, solve_cat_monsters};
 use rand::{Rng, RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::path::PathBuf;
@@ -439,25 +439,25 @@ fn cat_monsters_figures_from_the_file_and_the_built_in() {
     let built_in = solve_cat_monsters(1e-12);
     for sol in [&from_file, &built_in] {
         assert!(
-            (sol.start_value - 2.663889).abs() < 1e-6,
+            (sol.solution().start_value - 2.663889).abs() < 1e-6,
             "{}",
-            sol.start_value
+            sol.solution().start_value
         );
-        let ret = sol.start_undiscounted_return.unwrap();
+        let ret = sol.solution().start_undiscounted_return.unwrap();
         assert!((ret - 7.680577).abs() < 1e-6, "{ret}");
-        assert!((sol.start_success_probability.unwrap() - 1.0).abs() < 1e-12);
+        assert!((sol.solution().start_success_probability.unwrap() - 1.0).abs() < 1e-12);
         // The 1000-step cap almost never bites.
-        assert!((sol.start_return_within_limit.unwrap() - ret).abs() < 1e-9);
+        assert!((sol.solution().start_return_within_limit.unwrap() - ret).abs() < 1e-9);
     }
-    assert_eq!(from_file.values, built_in.values);
-    assert_eq!(from_file.policy, built_in.policy);
+    assert_eq!(from_file.solution().values, built_in.solution().values);
+    assert_eq!(from_file.solution().policy, built_in.solution().policy);
     assert_eq!(
-        from_file.start_expected_length,
-        built_in.start_expected_length
+        from_file.solution().start_expected_length,
+        built_in.solution().start_expected_length
     );
     // The Cat-vs-Monsters policy picture as it always looked.
     assert_eq!(
-        built_in.policy_grid(&built_in.policy),
+        built_in.policy_grid(&built_in.solution().policy),
         [
             "→ ↓ ← ↓ ↓",
             "→ → → → ↓",
@@ -466,8 +466,12 @@ fn cat_monsters_figures_from_the_file_and_the_built_in() {
             "↑ → → → F"
         ]
     );
-    assert!(built_in.mismatched_cells(&built_in.policy).is_empty());
-    let mut wrong = built_in.policy.clone();
+    assert!(
+        built_in
+            .mismatched_cells(&built_in.solution().policy)
+            .is_empty()
+    );
+    let mut wrong = built_in.solution().policy.clone();
     wrong[GridModel::index((0, 1))] = Some(GridAction::Up as usize);
     assert_eq!(built_in.mismatched_cells(&wrong), [(0, 1)]);
 }
@@ -476,50 +480,50 @@ fn cat_monsters_figures_from_the_file_and_the_built_in() {
 fn gridworld_687_figures() {
     let sol = solve(&world("gridworld-687.json"), 1e-12).unwrap();
     assert!(
-        (sol.start_value - 4.018690).abs() < 1e-6,
+        (sol.solution().start_value - 4.018690).abs() < 1e-6,
         "{}",
-        sol.start_value
+        sol.solution().start_value
     );
     // Every episode of the optimal policy ends at the goal and never enters the water.
-    let ret = sol.start_undiscounted_return.unwrap();
+    let ret = sol.solution().start_undiscounted_return.unwrap();
     assert!((ret - 10.0).abs() < 1e-9, "{ret}");
     assert!(!sol.reachable_cells().contains(&(4, 2)));
-    assert!((sol.start_success_probability.unwrap() - 1.0).abs() < 1e-12);
+    assert!((sol.solution().start_success_probability.unwrap() - 1.0).abs() < 1e-12);
 }
 
 #[test]
 fn frozenlake_figures() {
     let sol8 = solve(&world("frozenlake-8x8.json"), 1e-12).unwrap();
     assert!(
-        (sol8.start_value - 0.414640).abs() < 1e-6,
+        (sol8.solution().start_value - 0.414640).abs() < 1e-6,
         "{}",
-        sol8.start_value
+        sol8.solution().start_value
     );
-    let within = sol8.start_success_within_limit.unwrap();
-    let ever = sol8.start_success_probability.unwrap();
+    let within = sol8.solution().start_success_within_limit.unwrap();
+    let ever = sol8.solution().start_success_probability.unwrap();
     assert!((within - 0.862955).abs() < 1e-6, "{within}");
     assert!((ever - 0.893841).abs() < 1e-6, "{ever}");
     // The only reward is the goal's 1, so the undiscounted return is the success probability.
-    assert!((sol8.start_undiscounted_return.unwrap() - ever).abs() < 1e-12);
-    assert!((sol8.start_return_within_limit.unwrap() - within).abs() < 1e-12);
+    assert!((sol8.solution().start_undiscounted_return.unwrap() - ever).abs() < 1e-12);
+    assert!((sol8.solution().start_return_within_limit.unwrap() - within).abs() < 1e-12);
     // A config's step cap replaces the file's in the finite-horizon figures.
     let capped = solve(
         &world("frozenlake-8x8.json").with_max_episode_steps(100),
         1e-12,
     )
     .unwrap();
-    assert_eq!(capped.max_steps, Some(100));
-    assert_eq!(capped.policy, sol8.policy);
-    assert!(capped.start_success_within_limit.unwrap() < within - 0.2);
+    assert_eq!(capped.solution().time_limit, Some(100));
+    assert_eq!(capped.solution().policy, sol8.solution().policy);
+    assert!(capped.solution().start_success_within_limit.unwrap() < within - 0.2);
 
     let sol4 = solve(&world("frozenlake-4x4.json"), 1e-12).unwrap();
     assert!(
-        (sol4.start_value - 0.542026).abs() < 1e-6,
+        (sol4.solution().start_value - 0.542026).abs() < 1e-6,
         "{}",
-        sol4.start_value
+        sol4.solution().start_value
     );
-    assert!((sol4.start_success_probability.unwrap() - 14.0 / 17.0).abs() < 1e-12);
-    let within4 = sol4.start_success_within_limit.unwrap();
+    assert!((sol4.solution().start_success_probability.unwrap() - 14.0 / 17.0).abs() < 1e-12);
+    let within4 = sol4.solution().start_success_within_limit.unwrap();
     assert!((within4 - 0.740165).abs() < 1e-6, "{within4}");
 }
 
@@ -533,7 +537,7 @@ fn frozenlake_success_within_the_limit_matches_rollouts() {
     for _ in 0..episodes {
         env.reset(&mut rng).unwrap();
         loop {
-            let a = sol.policy[env.cell()].unwrap();
+            let a = sol.solution().policy[env.cell()].unwrap();
             let step = env.step(a).unwrap();
             if step.terminated || step.truncated {
                 wins += usize::from(step.terminated && step.reward > 0.0);
@@ -541,7 +545,7 @@ fn frozenlake_success_within_the_limit_matches_rollouts() {
             }
         }
     }
-    let p = sol.start_success_within_limit.unwrap();
+    let p = sol.solution().start_success_within_limit.unwrap();
     let freq = wins as f64 / episodes as f64;
     let sigma = (p * (1.0 - p) / episodes as f64).sqrt();
     assert!((freq - p).abs() < 4.0 * sigma, "sampled {freq}, exact {p}");
@@ -552,11 +556,11 @@ fn cliffwalking_optimum_and_its_cliff() {
     let w = world("cliffwalking.json");
     let sol = solve(&w, 1e-12).unwrap();
     // Up, eleven steps right along the cliff edge, down into the goal: 13 steps of -1.
-    assert_eq!(sol.start_value, -13.0);
-    assert_eq!(sol.start_undiscounted_return, Some(-13.0));
-    assert_eq!(sol.start_expected_length, Some(13.0));
-    assert_eq!(sol.start_success_probability, None);
-    assert_eq!(sol.start_success_within_limit, None);
+    assert_eq!(sol.solution().start_value, -13.0);
+    assert_eq!(sol.solution().start_undiscounted_return, Some(-13.0));
+    assert_eq!(sol.solution().start_expected_length, Some(13.0));
+    assert_eq!(sol.solution().start_success_probability, None);
+    assert_eq!(sol.solution().start_success_within_limit, None);
     let mut path = vec![(3, 0)];
     path.extend((0..12).map(|c| (2, c)));
     path.sort();
@@ -619,9 +623,9 @@ fn to_start_jumps_to_a_uniform_start_with_the_cells_reward() {
     }
     // The solver averages over the starts: 3 steps to the goal from A, 2 from B.
     let sol = solve(&w, 1e-12).unwrap();
-    assert_eq!(sol.start_expected_length, Some(2.5));
-    assert_eq!(sol.start_undiscounted_return, Some(-2.5));
-    assert_eq!(sol.start_cells, [(0, 0), (1, 0)]);
+    assert_eq!(sol.solution().start_expected_length, Some(2.5));
+    assert_eq!(sol.solution().start_undiscounted_return, Some(-2.5));
+    assert_eq!(sol.start_cells(), [(0, 0), (1, 0)]);
 }
 
 #[test]
@@ -641,11 +645,11 @@ fn a_policy_that_never_ends_an_episode_has_no_return_or_length() {
     let text = r##"{"map": ["S.R", "..G"], "cells": {"S": {"start": true}, "R": {"reward": 1},
         "G": {"terminal": true}}, "moves": {"forward": 1}, "gamma": 0.9, "max_steps": 100}"##;
     let sol = solve(&parse(text).unwrap(), 1e-12).unwrap();
-    assert!((sol.start_value - (0.0 + 0.9 * 1.0 / (1.0 - 0.9))).abs() < 1e-9);
-    assert_eq!(sol.start_undiscounted_return, None);
-    assert_eq!(sol.start_expected_length, None);
+    assert!((sol.solution().start_value - (0.0 + 0.9 * 1.0 / (1.0 - 0.9))).abs() < 1e-9);
+    assert_eq!(sol.solution().start_undiscounted_return, None);
+    assert_eq!(sol.solution().start_expected_length, None);
     assert!(sol.expected_visits((0, 0)).is_nan());
-    assert_eq!(sol.start_success_probability, None);
+    assert_eq!(sol.solution().start_success_probability, None);
     let json = serde_json::to_value(&sol).unwrap();
     assert!(json["start_undiscounted_return"].is_null());
     assert!(json["start_expected_length"].is_null());
@@ -656,9 +660,9 @@ fn a_policy_that_never_ends_an_episode_has_no_return_or_length() {
         "G": {"terminal": true, "reward": 1}}, "moves": {"forward": 1}, "gamma": 0.9,
         "max_steps": 10}"##;
     let sol = solve(&parse(text).unwrap(), 1e-12).unwrap();
-    assert_eq!(sol.start_undiscounted_return, None);
-    assert_eq!(sol.start_success_probability, Some(0.0));
-    assert_eq!(sol.start_success_within_limit, Some(0.0));
+    assert_eq!(sol.solution().start_undiscounted_return, None);
+    assert_eq!(sol.solution().start_success_probability, Some(0.0));
+    assert_eq!(sol.solution().start_success_within_limit, Some(0.0));
 }
 
 #[test]

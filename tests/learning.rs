@@ -63,7 +63,8 @@ fn cat_monsters_reinforce_learns_near_the_optimum() {
         "tuned/cat-monsters-reinforce.json",
         &["runs=3", "episodes=1000", "entropy_decay_episodes=500"],
     );
-    let optimum = pgrl::solve::solve_cat_monsters(1e-12)
+    let optimum = pgrl::env::cat_monsters::solve_cat_monsters(1e-12)
+        .solution()
         .start_undiscounted_return
         .unwrap();
     let per_run: Vec<f64> = s.runs.iter().map(|r| r.final_mean.unwrap()).collect();

@@ -1,8 +1,8 @@
 //! `pgrl eval`: evaluate saved policies without learning.
 
+use crate::env::cat_monsters::solve_cat_monsters;
 use crate::eval::{EvalResult, evaluate_runs, run_dirs_with_checkpoints};
 use crate::experiment::{CONFIG_FILE, DirLock, EVAL_FILE, load_experiment_config};
-use crate::solve::solve_cat_monsters;
 use crate::train::default_jobs;
 use crate::util::{mean_std, write_json_atomic};
 use anyhow::{Result, bail};
@@ -99,7 +99,7 @@ pub fn run(args: EvalArgs) -> Result<i32> {
             .map(|r| {
                 r.grid_policy.as_ref().map_or(0, |p| {
                     p.iter()
-                        .zip(&sol.policy)
+                        .zip(&sol.solution().policy)
                         .filter(|(a, b)| a.is_some() && a == b)
                         .count()
                 })
@@ -169,8 +169,9 @@ pub fn run(args: EvalArgs) -> Result<i32> {
         &report.optimal_cells_agreeing,
         &report.reachable_cells_off,
     ) {
-        let optimal = sol.policy_grid(&sol.policy);
-        let cells = sol.policy.iter().filter(|p| p.is_some()).count();
+        let policy = &sol.solution().policy;
+        let optimal = sol.policy_grid(policy);
+        let cells = policy.iter().filter(|p| p.is_some()).count();
         let reachable = sol.reachable_cells().len();
         for ((r, n), off) in report.runs.iter().zip(agree).zip(off) {
             let learned = sol.policy_grid(r.grid_policy.as_deref().unwrap_or(&[]));

@@ -3,7 +3,7 @@
 
 use crate::env::GridWorld;
 use crate::env::cat_monsters::GridModel;
-use crate::solve::solve;
+use crate::env::grid_solution::solve;
 use anyhow::{Result, bail};
 use clap::Args;
 use std::path::Path;

@@ -12,6 +12,7 @@
 //! built-in env and a config naming the file cannot drift apart. The constants below
 //! describe the file (a unit test checks them against it).
 
+use super::grid_solution::{self, GridSolution};
 pub use super::gridworld::GridAction;
 use super::gridworld::GridWorld;
 use super::{Env, EnvSpec, Reference, Step};
@@ -207,6 +208,11 @@ impl Env for CatMonsters {
     }
 }
 
+/// Value iteration to `tolerance` on the built-in world, then exact evaluation.
+pub fn solve_cat_monsters(tolerance: f64) -> GridSolution {
+    grid_solution::solve(&WORLD, tolerance).expect("Cat-vs-Monsters is solvable")
+}
+
 /// The registry entry (`env::Registry::builtin`), with the solver's optimum as reference.
 pub fn spec() -> EnvSpec {
     EnvSpec::new("cat-monsters", "Cat-vs-Monsters", |options| {
@@ -216,7 +222,8 @@ pub fn spec() -> EnvSpec {
         Ok(Box::new(CatMonsters::new().with_max_episode_steps(cap)))
     })
     .with_references(|_| {
-        let v = crate::solve::solve_cat_monsters(1e-12)
+        let v = solve_cat_monsters(1e-12)
+            .solution()
             .start_undiscounted_return
             .expect("the Cat-vs-Monsters optimum ends every episode");
         vec![Reference {

@@ -33,6 +33,10 @@
 //! the new start) from the env's stream, so the caller's RNG use never depends on the map.
 
 use super::{Env, EnvSpec, Reference, Step, TimeLimit, check_action};
+use crate::solve::TabularMdp;
+/// One outcome of an action in the exact model (the solver's type, so that [`GridWorld::mdp`]
+/// hands the outcomes over as they are).
+pub use crate::solve::Transition;
 use anyhow::{Context, Result, anyhow, bail};
 use rand::{Rng, RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -236,17 +240,6 @@ struct Layout {
     starts: Vec<usize>,
 }
 
-/// One outcome of an action in the exact model.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Transition {
-    /// The cell the agent is in afterwards (a start cell after entering a `to_start` cell).
-    pub next: usize,
-    pub probability: f64,
-    pub reward: f64,
-    /// `next` is terminal.
-    pub terminated: bool,
-}
-
 /// A gridworld environment: the shared layout plus the agent's cell, its noise stream and
 /// its step counter. Cloning is cheap (the layout is shared).
 ///
@@ -430,6 +423,28 @@ impl GridWorld {
         out
     }
 
+    /// The exact model as the solver's table: cells are states (row-major), the agent acts
+    /// in the decision cells, and a success is ending in a terminal cell with a positive
+    /// reward; the step cap is [`Self::time_limit`].
+    pub fn mdp(&self) -> TabularMdp {
+        let n = self.num_cells();
+        TabularMdp {
+            gamma: self.gamma(),
+            transitions: (0..n)
+                .map(|i| {
+                    self.cell_type(i)
+                        .is_decision()
+                        .then(|| GridAction::ALL.map(|a| self.transitions(i, a)).to_vec())
+                })
+                .collect(),
+            starts: self.start_cells().to_vec(),
+            success: (0..n)
+                .map(|i| self.cell_type(i).terminal && self.reward_of(i) > 0.0)
+                .collect(),
+            time_limit: self.time_limit(),
+        }
+    }
+
     /// The agent's cell (index).
     pub fn cell(&self) -> usize {
         self.cell
@@ -491,7 +506,9 @@ impl GridWorld {
         })
         .with_references(move |options| {
             let world = for_references(options.max_episode_steps);
-            crate::solve::solve(&world, 1e-12)
+            world
+                .mdp()
+                .solve(1e-12)
                 .ok()
                 .and_then(|sol| {
                     sol.start_return_within_limit

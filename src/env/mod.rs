@@ -8,12 +8,14 @@
 pub mod acrobot;
 pub mod cartpole;
 pub mod cat_monsters;
+pub mod grid_solution;
 pub mod gridworld;
 pub mod gymnasium;
 
 pub use acrobot::Acrobot;
 pub use cartpole::CartPole;
 pub use cat_monsters::{CatMonsters, GridAction, GridModel};
+pub use grid_solution::GridSolution;
 pub use gridworld::GridWorld;
 
 use rand::Rng;
