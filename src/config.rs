@@ -178,7 +178,7 @@ fn resolve_env_file(value: &mut Value, base: &Path) -> Result<()> {
     } else {
         file.clone()
     };
-    let text = std::fs::read_to_string(&path).map_err(|e| {
+    let (path, text) = crate::shipped::read(&path).map_err(|e| {
         Refused(format!(
             "env.file: cannot read gridworld file {}: {e}",
             path.display()
@@ -355,9 +355,11 @@ pub struct Config {
 impl Config {
     /// Reads and validates a config file; errors name the file. A gridworld `env.file` is
     /// read relative to the config file's folder.
+    /// A path that is not on disk may name a shipped config (`shipped.rs`).
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path)
+        let (path, text) = crate::shipped::read(path)
             .with_context(|| format!("cannot read config {}", path.display()))?;
+        let path = path.as_path();
         let base = path.parent().unwrap_or_else(|| Path::new("."));
         Self::from_json_str_in(&text, base)
             .with_context(|| format!("invalid config {}", path.display()))

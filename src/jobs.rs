@@ -3,7 +3,7 @@
 //! logic lives here, so that every other module may use these types.
 
 use crate::config::Config;
-use crate::metrics::RunMetrics;
+use crate::metrics::{RunFailure, RunMetrics};
 use crate::progress::ProgressEvent;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
@@ -30,30 +30,6 @@ pub struct WorkerJob {
     /// Progress labels name the experiment.
     pub labelled: bool,
     pub task: Task,
-}
-
-/// Why a run failed, and where.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RunFailure {
-    pub run: usize,
-    /// The episode (1-based) that failed; 0 when the run failed before training (e.g. an
-    /// unreadable checkpoint) or its worker process died.
-    pub episode: usize,
-    pub error: String,
-}
-
-impl RunFailure {
-    /// "run 2 failed in episode 17: why".
-    pub fn describe(&self) -> String {
-        if self.episode > 0 {
-            format!(
-                "run {} failed in episode {}: {}",
-                self.run, self.episode, self.error
-            )
-        } else {
-            format!("run {} failed: {}", self.run, self.error)
-        }
-    }
 }
 
 /// What became of one run.

@@ -1,9 +1,7 @@
 //! `metrics.json` (one run) and `summary.json` (all runs of an experiment).
 
 use crate::checkpoint::RunState;
-use crate::config::Config;
 use crate::diagnostics::{DiagnosticSeries, NAMES};
-use crate::jobs::{RunFailure, RunOutcome};
 use crate::util::{mean_std, tail_mean};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -57,6 +55,30 @@ impl RunMetrics {
 
     pub fn steps_per_second(&self) -> f64 {
         self.env_steps as f64 / self.wall_seconds.max(1e-9)
+    }
+}
+
+/// Why a run failed, and where.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunFailure {
+    pub run: usize,
+    /// The episode (1-based) that failed; 0 when the run failed before training (e.g. an
+    /// unreadable checkpoint) or its worker process died.
+    pub episode: usize,
+    pub error: String,
+}
+
+impl RunFailure {
+    /// "run 2 failed in episode 17: why".
+    pub fn describe(&self) -> String {
+        if self.episode > 0 {
+            format!(
+                "run {} failed in episode {}: {}",
+                self.run, self.episode, self.error
+            )
+        } else {
+            format!("run {} failed: {}", self.run, self.error)
+        }
     }
 }
 
@@ -119,28 +141,6 @@ pub struct Summary {
 }
 
 impl Summary {
-    /// The summary of an experiment's run outcomes (runs without metrics are left out).
-    pub fn from_outcomes(config: &Config, outcomes: &[RunOutcome]) -> Self {
-        let runs: Vec<RunMetrics> = outcomes
-            .iter()
-            .filter_map(|o| o.metrics().cloned())
-            .collect();
-        let mut summary = Self::from_runs(
-            &config.name,
-            &config.env.label(),
-            config.algorithm.as_str(),
-            &runs,
-        );
-        summary.failed_runs = outcomes
-            .iter()
-            .filter_map(|o| match o {
-                RunOutcome::Failed { failure, .. } => Some(failure.clone()),
-                _ => None,
-            })
-            .collect();
-        summary
-    }
-
     /// The summary of runs' metrics; `final_mean` is over the runs without an error.
     pub fn from_runs(name: &str, env: &str, algorithm: &str, runs: &[RunMetrics]) -> Self {
         let longest = runs.iter().map(|r| r.returns.len()).max().unwrap_or(0);

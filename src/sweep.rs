@@ -106,7 +106,11 @@ impl Sweep {
     /// Reads a sweep file, resolves its base config (with `extra_sets` applied after the
     /// file's own `set`) and expands the grid.
     pub fn from_file(path: &Path, extra_sets: &[String]) -> Result<Self> {
-        let file: SweepFile = read_json(path)?;
+        let (path, text) = crate::shipped::read(path)
+            .with_context(|| format!("cannot read sweep {}", path.display()))?;
+        let path = path.as_path();
+        let file: SweepFile =
+            serde_json::from_str(&text).with_context(|| format!("invalid {}", path.display()))?;
         let context = || format!("invalid sweep {}", path.display());
         let base_path = path.parent().unwrap_or(Path::new(".")).join(&file.base);
         let base = Config::load(&base_path).with_context(context)?;

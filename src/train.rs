@@ -9,8 +9,8 @@ use crate::checkpoint::{self, RunState};
 use crate::config::{Algorithm, Config};
 use crate::env::Env;
 use crate::experiment::{CHECKPOINT_FILE, METRICS_FILE, SUMMARY_FILE, run_dir};
-use crate::jobs::{Member, RunFailure, RunOutcome, Task, WorkerJob};
-use crate::metrics::{FINAL_WINDOW, RunMetrics, Summary};
+use crate::jobs::{Member, RunOutcome, Task, WorkerJob};
+use crate::metrics::{FINAL_WINDOW, RunFailure, RunMetrics, Summary};
 use crate::progress::{ProgressBoard, RunProgress};
 use crate::rng::RunRngs;
 use crate::signal;
@@ -482,7 +482,7 @@ fn summarize(
             }
         }
     }
-    let summary = Summary::from_outcomes(config, &summarized);
+    let summary = summary_of_outcomes(config, &summarized);
     let trained = !runs.iter().all(|r| matches!(r, RunOutcome::AlreadyDone(_)));
     let repaired = !trained && summary_is_stale(dir);
     if (trained || repaired) && !summarized.is_empty() {
@@ -499,6 +499,28 @@ fn summarize(
 /// `summary.json` where it is missing, unreadable or older than the runs.
 pub fn summary_from_files(dir: &Path, config: &Config) -> Result<Option<Summary>> {
     Ok(summarize(dir, config, vec![None; config.runs])?.summary)
+}
+
+/// The summary of an experiment's run outcomes (runs without metrics are left out).
+fn summary_of_outcomes(config: &Config, outcomes: &[RunOutcome]) -> Summary {
+    let runs: Vec<RunMetrics> = outcomes
+        .iter()
+        .filter_map(|o| o.metrics().cloned())
+        .collect();
+    let mut summary = Summary::from_runs(
+        &config.name,
+        &config.env.label(),
+        config.algorithm.as_str(),
+        &runs,
+    );
+    summary.failed_runs = outcomes
+        .iter()
+        .filter_map(|o| match o {
+            RunOutcome::Failed { failure, .. } => Some(failure.clone()),
+            _ => None,
+        })
+        .collect();
+    summary
 }
 
 /// A run's outcome as its files tell it: its metrics (with the error of a run that failed),

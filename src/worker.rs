@@ -15,7 +15,8 @@
 //! on stdin — or stdin closing, should the parent die — asks it to stop after the current
 //! episodes, as a first Ctrl-C does.
 
-use crate::jobs::{Member, RunFailure, RunOutcome, WorkerJob, WorkerMessage};
+use crate::jobs::{Member, RunOutcome, WorkerJob, WorkerMessage};
+use crate::metrics::RunFailure;
 use crate::progress::ProgressBoard;
 use crate::signal;
 use anyhow::{Context, Result, bail};

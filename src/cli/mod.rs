@@ -2,6 +2,7 @@
 //! errors to one line and an exit code.
 
 pub mod bench;
+pub mod configs;
 pub mod eval;
 pub mod plot;
 pub mod render;
@@ -34,6 +35,8 @@ pub enum Command {
     Eval(eval::EvalArgs),
     /// Measure env, rollout and training throughput (single-threaded).
     Bench(bench::BenchArgs),
+    /// List the configs, gridworlds and sweeps shipped in the binary.
+    Configs(configs::ConfigsArgs),
     /// Solve a tabular task exactly (value iteration + exact policy evaluation).
     Solve(solve::SolveArgs),
     /// Plot learning curves (mean ± std over runs) of experiments to PNG or SVG.
@@ -56,6 +59,7 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
         Command::Resume(args) => resume::run(args),
         Command::Eval(args) => eval::run(args),
         Command::Solve(args) => solve::run(args),
+        Command::Configs(args) => configs::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Sweep(args) => sweep::run(args),
         Command::Reproduce(args) => reproduce::run(args),
@@ -74,6 +78,12 @@ pub fn main_with(registry: crate::env::Registry) -> ! {
     std::panic::set_hook(Box::new(|info| {
         eprintln!("pgrl: internal error: {info}");
     }));
+    // Like other command-line tools, end quietly when the reader of stdout goes away
+    // (`pgrl configs | head`) instead of panicking on the broken pipe.
+    // SAFETY: restoring the default disposition of SIGPIPE before any thread starts.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     if let Err(e) = crate::env::install_registry(registry) {
         eprintln!("error: {e:#}");
         std::process::exit(1);

@@ -1,7 +1,7 @@
 //! `pgrl reproduce`: the reference study's results table, one command.
 
 use crate::device::DeviceKind;
-use crate::report::{ReproduceOptions, Variant, reproduce};
+use crate::reproduce::{ReproduceOptions, Variant, reproduce};
 use crate::train::TrainOptions;
 use anyhow::{Result, bail};
 use clap::Args;
@@ -97,7 +97,7 @@ pub fn run(args: ReproduceArgs) -> Result<i32> {
         eval_episodes: args.eval_episodes.unwrap_or(if args.quick {
             QUICK_EVAL_EPISODES
         } else {
-            crate::report::EVAL_EPISODES
+            crate::reproduce::EVAL_EPISODES
         }),
     };
     crate::signal::install_handler(true);

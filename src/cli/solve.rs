@@ -4,7 +4,8 @@
 use crate::env::GridWorld;
 use crate::env::cat_monsters::GridModel;
 use crate::env::grid_solution::solve;
-use anyhow::{Result, bail};
+use crate::util::Refused;
+use anyhow::Result;
 use clap::Args;
 use std::path::Path;
 
@@ -25,11 +26,20 @@ pub struct SolveArgs {
 pub fn load_task(task: &str) -> Result<GridWorld> {
     match task {
         "cat-monsters" => Ok(GridModel::world().clone()),
-        path if Path::new(path).exists() => GridWorld::from_file(path),
-        other => bail!(
+        path if Path::new(path).exists() => {
+            GridWorld::from_file(path).map_err(|e| Refused(format!("{e:#}")).into())
+        }
+        // A gridworld shipped in the binary (`pgrl configs`), e.g. envs/frozenlake-8x8.
+        name if crate::shipped::get(Path::new(name)).is_some() => {
+            let (path, text) = crate::shipped::read(Path::new(name))?;
+            GridWorld::from_json_str(&text, &path.display().to_string())
+                .map_err(|e| Refused(format!("{e:#}")).into())
+        }
+        other => Err(Refused(format!(
             "\"{other}\" is neither a built-in tabular task ({}) nor a gridworld file",
             BUILT_IN.join(", ")
-        ),
+        ))
+        .into()),
     }
 }
 
