@@ -8,7 +8,7 @@ use crate::env::cat_monsters::NUM_CELLS;
 use crate::experiment::CHECKPOINT_FILE;
 use crate::rng::stream;
 use crate::util::mean_std;
-use anyhow::{Context, Result};
+use anyhow::Result;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -136,23 +136,20 @@ pub fn evaluate_runs(
     .collect()
 }
 
-/// The run directories (`run-<k>`, in order of k) of an experiment that have a checkpoint.
+/// The run directories of an experiment with a checkpoint, by run number. A run directory
+/// that holds metrics but no checkpoint is an error (a result that cannot be evaluated is
+/// not silently left out).
 pub fn run_dirs_with_checkpoints(dir: &Path) -> Result<Vec<std::path::PathBuf>> {
-    let mut found: Vec<(usize, std::path::PathBuf)> = Vec::new();
-    for entry in std::fs::read_dir(dir).with_context(|| format!("cannot list {}", dir.display()))? {
-        let path = entry?.path();
-        let name = path
-            .file_name()
-            .map(|n| n.to_string_lossy().to_string())
-            .unwrap_or_default();
-        if let Some(k) = name
-            .strip_prefix("run-")
-            .and_then(|k| k.parse::<usize>().ok())
-            && path.join(CHECKPOINT_FILE).exists()
-        {
-            found.push((k, path));
+    let mut found = Vec::new();
+    for (_, path) in crate::experiment::existing_runs(dir)? {
+        if path.join(CHECKPOINT_FILE).exists() {
+            found.push(path);
+        } else if path.join(crate::experiment::METRICS_FILE).exists() {
+            anyhow::bail!(
+                "{} has metrics but no {CHECKPOINT_FILE}: its policy cannot be evaluated",
+                path.display()
+            );
         }
     }
-    found.sort();
-    Ok(found.into_iter().map(|(_, p)| p).collect())
+    Ok(found)
 }

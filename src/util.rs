@@ -19,10 +19,24 @@ impl fmt::Display for Refused {
 
 impl std::error::Error for Refused {}
 
-/// The test hook of the fault-injection tests: with `PGRL_FAULT_ABORT_BEFORE_RENAME=NAME`
-/// set, the process aborts after writing the temp file of a file called NAME and before
-/// renaming it, as a kill at the worst moment would.
+/// The test hook of the fault-injection tests: with `PGRL_FAULT_ABORT_BEFORE_RENAME=NAME:N`
+/// set, the process aborts at its N-th write (default 1) of a file called NAME, after
+/// writing the temp file and before renaming it, as a kill at the worst moment would.
 const FAULT_ABORT_BEFORE_RENAME: &str = "PGRL_FAULT_ABORT_BEFORE_RENAME";
+
+/// Whether the fault hook asks to abort this write of a file called `name`.
+fn fault_hook_fires(name: &std::ffi::OsStr) -> bool {
+    static WRITES: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let Some(spec) = std::env::var_os(FAULT_ABORT_BEFORE_RENAME) else {
+        return false;
+    };
+    let spec = spec.to_string_lossy();
+    let (target, nth) = match spec.split_once(':') {
+        Some((t, n)) => (t.to_string(), n.parse::<usize>().unwrap_or(1)),
+        None => (spec.to_string(), 1),
+    };
+    name == target.as_str() && WRITES.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1 == nth
+}
 
 /// Writes `bytes` to `path` atomically: a temporary file in the same directory, flushed to
 /// disk, then renamed over the target. A crash leaves the old file or the new one, never a
@@ -41,7 +55,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
         let mut file = std::fs::File::create(&tmp)?;
         file.write_all(bytes)?;
         file.sync_all()?;
-        if std::env::var_os(FAULT_ABORT_BEFORE_RENAME).is_some_and(|n| n == name) {
+        if fault_hook_fires(name) {
             std::process::abort();
         }
         std::fs::rename(&tmp, path)?;

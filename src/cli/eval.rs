@@ -49,19 +49,30 @@ struct EvalReport {
 }
 
 pub fn run(args: EvalArgs) -> Result<i32> {
-    if args.episodes == 0 {
-        bail!("--episodes: must be at least 1");
-    }
-    if args.episodes > MAX_EVAL_EPISODES {
-        bail!(
-            "--episodes: {} is above the limit {MAX_EVAL_EPISODES}",
+    if args.episodes == 0 || args.episodes > MAX_EVAL_EPISODES {
+        return Err(crate::util::Refused(format!(
+            "--episodes: {} is outside 1..={MAX_EVAL_EPISODES}",
             args.episodes
-        );
+        ))
+        .into());
     }
-    let (exp_dir, run_dirs) = if args.dir.join(CONFIG_FILE).exists() {
+    if !args.dir.exists() {
+        bail!("{} does not exist", args.dir.display());
+    }
+    let is_run_dir = args
+        .dir
+        .file_name()
+        .and_then(|n| n.to_str())
+        .and_then(|n| n.strip_prefix("run-"))
+        .is_some_and(|k| k.parse::<usize>().is_ok());
+    let (exp_dir, run_dirs) = if args.dir.join(CONFIG_FILE).exists() || !is_run_dir {
         (args.dir.clone(), run_dirs_with_checkpoints(&args.dir)?)
     } else {
-        let parent = args.dir.parent().map(PathBuf::from).unwrap_or_default();
+        // A run directory: its experiment is the parent ("." for a bare `run-0`).
+        let parent = match args.dir.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
         (parent, vec![args.dir.clone()])
     };
     let config = load_experiment_config(&exp_dir)?;
