@@ -1,8 +1,11 @@
 //! pgrl: policy-gradient reinforcement learning on Burn.
 //!
-//! REINFORCE with baseline and one-step actor-critic (Sutton & Barto, 2nd ed., ch. 13) on
-//! Cat-vs-Monsters, CartPole-v1 and Acrobot-v1, with exact resume, evaluation, sweeps and
-//! plots. Data flows one way: config → trainer → runs → (env ⇄ agent) → metrics/checkpoints.
+//! REINFORCE with baseline and one-step actor-critic (Sutton & Barto, 2nd ed., ch. 13),
+//! each written once over R runs, on Cat-vs-Monsters, CartPole-v1, Acrobot-v1, gridworlds
+//! from a file, Gymnasium envs through Python and envs written in Rust, with exact resume,
+//! diagnostics, evaluation, sweeps, plots and renders. Data flows one way: config →
+//! trainer → runs → (env ⇄ agent) → metrics / logs / checkpoints → reports; no module
+//! imports one above it (`python3 scripts/check_module_cycles.py src`).
 
 // Burn 0.22 deprecates `Device::ndarray()` in favour of flex, but the ndarray CPU device
 // is the default the users asked for; the allowance lives in `device.rs` only.

@@ -138,8 +138,8 @@ pub fn resolve_configs(options: &ReproduceOptions) -> Result<Vec<(Variant, Confi
 /// Stops early (with what is done) on Ctrl-C.
 pub fn reproduce(options: &ReproduceOptions) -> Result<Report> {
     let configs = resolve_configs(options)?;
-    std::fs::create_dir_all(&options.out)
-        .with_context(|| format!("cannot create {}", options.out.display()))?;
+    // One writer: the report directory is locked, and each experiment while it trains.
+    let _lock = crate::experiment::DirLock::acquire(&options.out)?;
     let mut interrupted = false;
     let to_train = if options.report_only {
         &[][..]
@@ -148,6 +148,7 @@ pub fn reproduce(options: &ReproduceOptions) -> Result<Report> {
     };
     for (_, config, _) in to_train {
         let dir = options.out.join(&config.name);
+        let _experiment_lock = crate::experiment::DirLock::acquire(&dir)?;
         ensure_experiment(&dir, config)?;
         let start = Instant::now();
         let outcome = train::run_experiment(&dir, config, &options.train)?;
