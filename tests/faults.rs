@@ -475,3 +475,56 @@ fn a_kill_inside_a_checkpoint_write_loses_nothing() {
         );
     }
 }
+
+/// A run that diverges shows everywhere: its line on the terminal (run, episode, why), the
+/// error in its metrics.json, `failed_runs` in summary.json, the point marked failed in
+/// SWEEP.md, and exit 1 for train and sweep while the other runs and points still finish.
+#[test]
+fn failed_runs_show_everywhere() {
+    let tmp = common::tempdir();
+    let mut c = common::tiny_config("actor-critic");
+    c["actor_optimizer"] = serde_json::json!({"kind": "sgd", "lr": 1e-3});
+    c["episodes"] = 8.into();
+    let cfg = write_config(tmp.path(), "c.json", &c);
+    let out = tmp.path().join("e");
+    let train = common::pgrl()
+        .args([
+            "train",
+            "-q",
+            "--set",
+            "actor_optimizer.lr=1e30",
+            "--config",
+        ])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&out)
+        .assert()
+        .code(1);
+    let err = String::from_utf8_lossy(&train.get_output().stderr).to_string();
+    assert!(
+        err.contains("run 0 failed in episode 1") && err.contains("run 1 failed in episode 1"),
+        "{err}"
+    );
+    let m = read_json(&out.join("run-0/metrics.json"));
+    assert!(m["error"].as_str().unwrap().contains("non-finite"), "{m}");
+    let s = read_json(&out.join("summary.json"));
+    assert_eq!(s["failed_runs"].as_array().unwrap().len(), 2, "{s}");
+    assert_eq!(s["final_runs"], 0);
+
+    let sweep = serde_json::json!({
+        "name": "div", "base": "c.json",
+        "grid": {"actor_optimizer.lr": [0.001, 1e30]}
+    });
+    let file = write_config(tmp.path(), "sweep.json", &sweep);
+    let sdir = tmp.path().join("sweep");
+    common::pgrl()
+        .args(["sweep", "-q"])
+        .arg(&file)
+        .arg("--out")
+        .arg(&sdir)
+        .assert()
+        .code(1);
+    let table = std::fs::read_to_string(sdir.join("SWEEP.md")).unwrap();
+    assert!(table.contains("| done |"), "{table}");
+    assert!(table.contains("failed: run 0 (episode 1)"), "{table}");
+}

@@ -118,7 +118,12 @@ pub fn run(args: SweepArgs) -> Result<i32> {
         );
         return Ok(crate::signal::exit_status());
     }
-    if shard.is_all() {
+    // A failed run fails the command (the other points and runs still finished).
+    let failed = outcome
+        .trained
+        .iter()
+        .any(|(_, o)| !o.failures().is_empty());
+    let code = if shard.is_all() {
         write_report(&dir, &sweep, None)
     } else {
         eprintln!(
@@ -128,7 +133,12 @@ pub fn run(args: SweepArgs) -> Result<i32> {
             dir.display()
         );
         write_report(&dir, &sweep, Some(shard))
+    }?;
+    if failed {
+        eprintln!("error: runs failed (see above and SWEEP.md)");
+        return Ok(1);
     }
+    Ok(code)
 }
 
 /// The sweep directory and the resolved sweep, from a sweep file or a sweep directory.
