@@ -45,6 +45,23 @@ fn one_line_error(out: &std::process::Output, code: i32, needles: &[&str]) {
     }
 }
 
+/// `pgrl sweep` over actor learning rates around `tmp/c.json`, into `tmp/<name>`.
+fn sweep_lrs(tmp: &Path, name: &str, lrs: &[f64]) -> (std::path::PathBuf, common::Assert) {
+    let sweep = serde_json::json!({
+        "name": name, "base": "c.json",
+        "grid": {"actor_optimizer.lr": lrs}
+    });
+    let file = write_config(tmp, &format!("{name}.json"), &sweep);
+    let sdir = tmp.join(name);
+    let assert = common::pgrl()
+        .args(["sweep", "-q"])
+        .arg(&file)
+        .arg("--out")
+        .arg(&sdir)
+        .assert();
+    (sdir, assert)
+}
+
 fn slow_config(tmp: &Path) -> std::path::PathBuf {
     let mut c = common::tiny_config("actor-critic");
     c["episodes"] = 3000.into();
@@ -267,19 +284,8 @@ fn summaries_heal() {
     assert_ne!(good["mean_returns"], fresh["mean_returns"]);
 
     // A sweep point whose summary.json is gone is rebuilt by --report.
-    let sweep = serde_json::json!({
-        "name": "heal", "base": "c.json",
-        "grid": {"actor_optimizer.lr": [0.003, 0.01]}
-    });
-    let sweep_file = write_config(tmp.path(), "sweep.json", &sweep);
-    let sdir = tmp.path().join("sweep");
-    common::pgrl()
-        .args(["sweep", "-q"])
-        .arg(&sweep_file)
-        .arg("--out")
-        .arg(&sdir)
-        .assert()
-        .success();
+    let (sdir, swept) = sweep_lrs(tmp.path(), "heal", &[0.003, 0.01]);
+    swept.success();
     let point = std::fs::read_dir(&sdir)
         .unwrap()
         .map(|e| e.unwrap().path())
@@ -511,19 +517,8 @@ fn failed_runs_show_everywhere() {
     assert_eq!(s["failed_runs"].as_array().unwrap().len(), 2, "{s}");
     assert_eq!(s["final_runs"], 0);
 
-    let sweep = serde_json::json!({
-        "name": "div", "base": "c.json",
-        "grid": {"actor_optimizer.lr": [0.001, 1e30]}
-    });
-    let file = write_config(tmp.path(), "sweep.json", &sweep);
-    let sdir = tmp.path().join("sweep");
-    common::pgrl()
-        .args(["sweep", "-q"])
-        .arg(&file)
-        .arg("--out")
-        .arg(&sdir)
-        .assert()
-        .code(1);
+    let (sdir, swept) = sweep_lrs(tmp.path(), "div", &[0.001, 1e30]);
+    swept.code(1);
     let table = std::fs::read_to_string(sdir.join("SWEEP.md")).unwrap();
     assert!(table.contains("| done |"), "{table}");
     assert!(table.contains("failed: run 0 (episode 1)"), "{table}");
