@@ -741,7 +741,7 @@ fn pgrl_solve_takes_a_file_or_a_built_in_name() {
         .args(["solve", "no-such-world.json"])
         .output()
         .unwrap();
-    assert_eq!(out.status.code(), Some(1));
+    assert_eq!(out.status.code(), Some(2));
     let stderr = String::from_utf8(out.stderr).unwrap();
     assert_eq!(stderr.lines().count(), 1, "{stderr}");
     assert!(stderr.contains("no-such-world.json"));
