@@ -3,8 +3,6 @@
 use crate::algo::{Agent, greedy_action, policy_logits, sample_action};
 use crate::checkpoint;
 use crate::config::Config;
-use crate::env::GridModel;
-use crate::env::cat_monsters::NUM_CELLS;
 use crate::experiment::CHECKPOINT_FILE;
 use crate::rng::stream;
 use crate::util::mean_std;
@@ -31,7 +29,7 @@ pub struct EvalResult {
     pub max_return: f64,
     pub mean_length: f64,
     pub returns: Vec<f64>,
-    /// Cat-vs-Monsters: the greedy action per cell (row-major, `None` for furniture/Food).
+    /// A gridworld: the greedy action per cell (row-major, `None` where the agent does not act).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub grid_policy: Option<Vec<Option<usize>>>,
 }
@@ -90,16 +88,16 @@ pub fn evaluate_run(
         lengths.push(len as f64);
     }
     let (mean_return, std_return) = mean_std(&returns);
-    let grid_policy = (config.env.name.as_deref() == Some("cat-monsters")).then(|| {
-        (0..NUM_CELLS)
+    // Any gridworld: the greedy action in every cell where the agent acts.
+    let grid_policy = config.env.grid_world().map(|world| {
+        let n = world.num_cells();
+        (0..n)
             .map(|i| {
-                let cell = GridModel::cell(i);
-                if GridModel::is_furniture(cell) || GridModel::is_terminal(cell) {
-                    return None;
-                }
-                let mut onehot = vec![0.0f32; NUM_CELLS];
-                onehot[i] = 1.0;
-                Some(greedy_action(&policy_logits(&policy, &onehot, &device)))
+                world.cell_type(i).is_decision().then(|| {
+                    let mut onehot = vec![0.0f32; n];
+                    onehot[i] = 1.0;
+                    greedy_action(&policy_logits(&policy, &onehot, &device))
+                })
             })
             .collect()
     });

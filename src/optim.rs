@@ -241,7 +241,7 @@ impl NetOptimizer {
         for run in (0..runs).filter(|&r| active[r]) {
             let span = run * chunk..(run + 1) * chunk;
             let (p, g) = (&mut values[span.clone()], &grad[span.clone()]);
-            self.grad_sq_norms[run] += g.iter().map(|&x| f64::from(x) * f64::from(x)).sum::<f64>();
+            self.grad_sq_norms[run] += sum_of_squares(g);
             match &self.rules[run] {
                 Rule::Adam(hyper) => {
                     let (m, v) = (&mut state.m[span.clone()], &mut state.v[span]);
@@ -432,6 +432,24 @@ impl ParamState {
             v: self.v[span].to_vec(),
         })
     }
+}
+
+/// Σ x², in eight f32 lanes (so that it vectorises: it runs on every update, for the
+/// gradient-norm diagnostic) summed in f64 at the end. The lanes depend only on the slice,
+/// so a run's norm is the same whatever other runs share its cohort.
+fn sum_of_squares(values: &[f32]) -> f64 {
+    let mut lanes = [0.0f32; 8];
+    let chunks = values.chunks_exact(8);
+    let rest = chunks.remainder();
+    for chunk in chunks {
+        for (lane, &x) in lanes.iter_mut().zip(chunk) {
+            *lane += x * x;
+        }
+    }
+    for (lane, &x) in lanes.iter_mut().zip(rest) {
+        *lane += x * x;
+    }
+    lanes.iter().map(|&l| f64::from(l)).sum()
 }
 
 /// Walks a module's parameters in order and updates each one that has a gradient.

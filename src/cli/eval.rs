@@ -1,6 +1,5 @@
 //! `pgrl eval`: evaluate saved policies without learning.
 
-use crate::env::cat_monsters::solve_cat_monsters;
 use crate::eval::{EvalResult, evaluate_runs, run_dirs_with_checkpoints};
 use crate::experiment::{CONFIG_FILE, DirLock, EVAL_FILE, load_experiment_config};
 use crate::train::default_jobs;
@@ -103,8 +102,11 @@ pub fn run(args: EvalArgs) -> Result<i32> {
     let means: Vec<f64> = results.iter().map(|r| r.mean_return).collect();
     let (mean_return, std_of_run_means) = mean_std(&means);
     let mean_length = mean_std(&results.iter().map(|r| r.mean_length).collect::<Vec<_>>()).0;
-    let solution =
-        (config.env.name.as_deref() == Some("cat-monsters")).then(|| solve_cat_monsters(1e-12));
+    // Any gridworld: which reachable cells the greedy policies get right.
+    let solution = match config.env.grid_world() {
+        Some(world) => Some(crate::env::grid_solution::solve(&world, 1e-12)?),
+        None => None,
+    };
     let agreeing = solution.as_ref().map(|sol| {
         results
             .iter()
