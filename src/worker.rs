@@ -3,10 +3,8 @@
 //! Why not threads: Burn 0.22's autodiff keeps one process-wide lock (the graph locator in
 //! `burn-autodiff/src/runtime/graph.rs`) that the registration of every op takes, and that
 //! every backward pass holds while it cleans up its graph. Two training threads of one
-//! process therefore mostly wait for each other: 3 Cat-vs-Monsters actor-critic runs take
-//! 3.2 s as one batch on one thread and 3.8 s as two batches on two threads (25,800
-//! voluntary context switches instead of 88; BENCHMARKS.md). Each worker process has its
-//! own lock, so `--jobs 2` really uses two cores.
+//! process therefore mostly wait for each other (measured in BENCHMARKS.md, "Parallel
+//! jobs"). Each worker process has its own lock, so `--jobs 2` really uses two cores.
 //!
 //! Protocol: the parent runs `pgrl worker` (hidden) and writes one [`WorkerJob`] as a JSON
 //! line on its stdin; the worker trains it exactly as a thread would (same code, same

@@ -22,6 +22,81 @@ use std::time::{Duration, Instant};
 /// The child's source, embedded so that an installed binary works from any directory.
 const SCRIPT: &str = include_str!("../../scripts/gym_bridge.py");
 
+/// Keeps the training thread and its Python children on one CPU while a bridge env lives.
+/// Every step is a round trip over pipes in which one side always waits for the other; on
+/// two cores each hand-over waits for an idle core to wake up, which costs several times
+/// the step itself (BENCHMARKS.md, "Gymnasium bridge"). The first env of a thread pins it to
+/// the CPU it runs on (children inherit the mask); when the thread's last env is dropped,
+/// its previous mask comes back, so a short-lived env (the check before training) pins
+/// nothing for good.
+mod pinning {
+    use std::cell::RefCell;
+
+    thread_local! {
+        /// Bridge envs alive on this thread, and the affinity mask to restore.
+        static PINNED: RefCell<(usize, Option<libc::cpu_set_t>)> = const { RefCell::new((0, None)) };
+    }
+
+    /// A pin that is undone when dropped (`std::mem::forget` hands it to the env).
+    pub struct Pin;
+
+    impl Pin {
+        pub fn new() -> Self {
+            pin();
+            Pin
+        }
+    }
+
+    impl Drop for Pin {
+        fn drop(&mut self) {
+            unpin();
+        }
+    }
+
+    fn pin() {
+        PINNED.with(|p| {
+            let mut p = p.borrow_mut();
+            if p.0 == 0 {
+                p.1 = current_mask();
+                // SAFETY: plain syscalls on this thread with a mask built here.
+                unsafe {
+                    let cpu = libc::sched_getcpu();
+                    if cpu >= 0 && p.1.is_some() {
+                        let mut set: libc::cpu_set_t = std::mem::zeroed();
+                        libc::CPU_SET(cpu as usize, &mut set);
+                        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set);
+                    }
+                }
+            }
+            p.0 += 1;
+        });
+    }
+
+    pub fn unpin() {
+        PINNED.with(|p| {
+            let mut p = p.borrow_mut();
+            p.0 = p.0.saturating_sub(1);
+            if p.0 == 0
+                && let Some(mask) = p.1.take()
+            {
+                // SAFETY: restores the mask this thread had.
+                unsafe {
+                    libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mask);
+                }
+            }
+        });
+    }
+
+    fn current_mask() -> Option<libc::cpu_set_t> {
+        // SAFETY: sched_getaffinity writes at most size_of::<cpu_set_t>() bytes.
+        unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            (libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) == 0)
+                .then_some(set)
+        }
+    }
+}
+
 /// What [`Env::max_episode_steps`] reports for an env registered without a time limit:
 /// large, yet far enough from `usize::MAX` that arithmetic on it cannot overflow.
 pub const NO_TIME_LIMIT: usize = u32::MAX as usize;
@@ -112,6 +187,8 @@ impl GymnasiumEnv {
                 command.env(var, "1");
             }
         }
+        // Unpins again unless the env is made (then its Drop unpins).
+        let pin = pinning::Pin::new();
         let mut child = command
             .spawn()
             .map_err(|e| anyhow!("{}: {}", prefix(), spawn_error(python, &e)))?;
@@ -148,6 +225,7 @@ impl GymnasiumEnv {
             kill_and_reap(&mut child);
             bail!("{}: the action space has no actions", prefix());
         }
+        std::mem::forget(pin);
         Ok(Self {
             id: id.to_string(),
             child,
@@ -300,6 +378,7 @@ impl Env for GymnasiumEnv {
 impl Drop for GymnasiumEnv {
     fn drop(&mut self) {
         kill_and_reap(&mut self.child);
+        pinning::unpin();
     }
 }
 
