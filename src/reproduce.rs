@@ -254,11 +254,18 @@ fn draw_figures(
     smooth: usize,
 ) -> Result<Vec<String>> {
     let mut figures = Vec::new();
-    for env in ["cat-monsters", "acrobot", "cartpole"] {
+    // The envs of the configs, in the order they first appear.
+    let mut envs: Vec<String> = Vec::new();
+    for (_, config, _) in configs {
+        if !envs.contains(&config.env.label()) {
+            envs.push(config.env.label());
+        }
+    }
+    for env in &envs {
         let mut curves = Vec::new();
         for (variant, config, _) in configs {
             let dir = out.join(&config.name);
-            if config.env.label() == env && dir.join(SUMMARY_FILE).exists() {
+            if config.env.label() == *env && dir.join(SUMMARY_FILE).exists() {
                 let mut curve = plot::load_curve(&dir)?;
                 curve.label = match variant {
                     Variant::Study => format!("{} (study config)", config.algorithm.as_str()),
