@@ -1,0 +1,46 @@
+//! Old checkpoints still resume: tests/fixtures/checkpoint-acf9892 is a 6-episode
+//! Cat-vs-Monsters actor-critic run written by pgrl at acf9892 (before the algorithms were
+//! written once over cohorts, and before diagnostics). Resumed to 12 episodes it equals a
+//! run trained straight to 12 by today's code, bit for bit; diagnostics start where the old
+//! checkpoint left off.
+
+mod common;
+use common::{read_json, returns_of};
+use std::path::Path;
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let path = entry.unwrap().path();
+        let target = to.join(path.file_name().unwrap());
+        if path.is_dir() {
+            copy_dir(&path, &target);
+        } else {
+            std::fs::copy(&path, &target).unwrap();
+        }
+    }
+}
+
+#[test]
+fn a_checkpoint_of_acf9892_resumes_exactly() {
+    let tmp = common::tempdir();
+    let old = tmp.path().join("old");
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/checkpoint-acf9892");
+    copy_dir(&fixture, &old);
+    common::pgrl()
+        .args(["resume", "-q", "--episodes", "12"])
+        .arg(&old)
+        .assert()
+        .success();
+    let mut config = read_json(&old.join("config.json"));
+    config["episodes"] = 12.into();
+    let cfg = common::write_config(tmp.path(), "c.json", &config);
+    let straight = tmp.path().join("straight");
+    common::train_ok(&cfg, &straight, &[]);
+    let resumed = returns_of(&old.join("run-0"));
+    assert_eq!(resumed.len(), 12);
+    assert_eq!(resumed, returns_of(&straight.join("run-0")));
+    let m = read_json(&old.join("run-0/metrics.json"));
+    assert_eq!(m["first_episode"], 6);
+    assert_eq!(m["entropy"].as_array().unwrap().len(), 6);
+}
