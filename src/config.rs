@@ -38,18 +38,6 @@ pub struct EnvConfig {
 }
 
 impl EnvConfig {
-    /// A registered env by name, with its own step cap.
-    pub fn named(name: &str) -> Self {
-        Self {
-            name: Some(name.to_string()),
-            file: None,
-            grid: None,
-            gymnasium: None,
-            kwargs: None,
-            max_episode_steps: None,
-        }
-    }
-
     pub fn options(&self) -> EnvOptions {
         EnvOptions {
             max_episode_steps: self.max_episode_steps,

@@ -11,7 +11,7 @@
 //! lines, and a dependency (with its build time and supply chain) is not worth it for the
 //! roughly 1 KB/s a trainer logs. The table-driven CRC is far faster than that rate needs.
 //!
-//! TensorBoard only loads files whose name contains `tfevents` (see [`file_name`]) and
+//! TensorBoard only loads files whose name contains `tfevents` (pgrl's is `experiment::TENSORBOARD_FILE`) and
 //! reads a directory's files in name order, so each run gets its own directory.
 
 /// One scalar point: what TensorBoard plots as (step, value) on the curve named `tag`.
@@ -73,13 +73,6 @@ pub fn encode_scalar_records(scalars: &[Scalar]) -> Vec<u8> {
         put_record(&mut out, &event);
     }
     out
-}
-
-/// File name for an event file started at `wall_time_secs` (Unix seconds), in the
-/// `events.out.tfevents.<secs>.<host>` pattern TensorFlow writers use, with `pgrl` in
-/// place of the host name.
-pub fn file_name(wall_time_secs: u64) -> String {
-    format!("events.out.tfevents.{wall_time_secs}.pgrl")
 }
 
 /// The scalars in an event file, in file order, checking both CRCs of every record.
@@ -843,12 +836,5 @@ mod tests {
             put_record(&mut bytes, &data);
             let _ = read_scalars(&bytes);
         }
-    }
-
-    #[test]
-    fn file_name_contains_tfevents() {
-        let name = file_name(1_700_000_000);
-        assert_eq!(name, "events.out.tfevents.1700000000.pgrl");
-        assert!(name.contains("tfevents"));
     }
 }
