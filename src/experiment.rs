@@ -66,6 +66,19 @@ impl DirLock {
     /// Locks `dir` (created if missing) for writing, or refuses in one line naming the
     /// holder's pid. Stale temp files of an earlier writer that was killed are removed.
     pub fn acquire(dir: &Path) -> Result<Self> {
+        match Self::try_acquire(dir)? {
+            Ok(lock) => Ok(lock),
+            Err(who) => Err(Refused(format!(
+                "{} is being written by {who}; wait for it to finish or stop it",
+                dir.display()
+            ))
+            .into()),
+        }
+    }
+
+    /// Locks `dir` as [`DirLock::acquire`] does, or says who holds it (`Err(holder)`) —
+    /// for callers that take whatever is free, such as `pgrl tune` claiming trials.
+    pub fn try_acquire(dir: &Path) -> Result<std::result::Result<Self, String>> {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
         let path = dir.join(LOCK_FILE);
         let mut file = OpenOptions::new()
@@ -86,11 +99,7 @@ impl DirLock {
                 } else {
                     format!("another pgrl process (pid {holder})")
                 };
-                return Err(Refused(format!(
-                    "{} is being written by {who}; wait for it to finish or stop it",
-                    dir.display()
-                ))
-                .into());
+                return Ok(Err(who));
             }
             Err(TryLockError::Error(e)) => {
                 return Err(e).with_context(|| format!("cannot lock {}", path.display()));
@@ -101,7 +110,7 @@ impl DirLock {
         write!(file, "{}", std::process::id())?;
         file.flush()?;
         remove_stale_temp_files(dir)?;
-        Ok(Self { _file: file })
+        Ok(Ok(Self { _file: file }))
     }
 }
 

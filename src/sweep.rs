@@ -11,6 +11,7 @@
 
 use crate::config::Config;
 use crate::experiment::{DirLock, add_wall_time, ensure_experiment, existing_runs, wall_time};
+pub use crate::shard::Shard;
 use crate::train::{self, ExperimentOutcome, TrainOptions};
 use crate::util::{mean_std, read_json, write_atomic, write_json_atomic};
 use anyhow::{Context, Result, bail};
@@ -172,10 +173,7 @@ impl Sweep {
 
     /// The points of shard `shard` (every point whose index is `i mod n`).
     pub fn shard_points(&self, shard: Shard) -> Vec<&Point> {
-        self.points
-            .iter()
-            .filter(|p| p.index % shard.count == shard.index)
-            .collect()
+        self.points.iter().filter(|p| shard.owns(p.index)).collect()
     }
 }
 
@@ -207,42 +205,6 @@ pub fn describe(settings: &[(String, Value)]) -> String {
 
 fn compact(v: &Value) -> String {
     serde_json::to_string(v).unwrap_or_default()
-}
-
-/// `I/N`: this machine runs the points with index ≡ I (mod N).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Shard {
-    pub index: usize,
-    pub count: usize,
-}
-
-impl Shard {
-    pub const ALL: Shard = Shard { index: 0, count: 1 };
-
-    pub fn is_all(self) -> bool {
-        self.count == 1
-    }
-}
-
-impl std::str::FromStr for Shard {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        let (i, n) = s
-            .split_once('/')
-            .ok_or_else(|| format!("expected I/N (e.g. 0/4), got {s:?}"))?;
-        let index: usize = i
-            .trim()
-            .parse()
-            .map_err(|_| format!("bad shard index {i:?}"))?;
-        let count: usize = n
-            .trim()
-            .parse()
-            .map_err(|_| format!("bad shard count {n:?}"))?;
-        if count == 0 || index >= count {
-            return Err(format!("shard {index}/{count}: need 0 <= I < N"));
-        }
-        Ok(Self { index, count })
-    }
 }
 
 /// Prepares the sweep directory: stores the resolved sweep, or checks that the stored one
@@ -497,14 +459,5 @@ mod tests {
         let grid: Grid = serde_json::from_str(r#"{"z": [1], "a": [2, 3]}"#).unwrap();
         assert_eq!(grid.0[0].keys, vec!["z"]);
         assert_eq!(grid.0[1].values.len(), 2);
-    }
-
-    #[test]
-    fn shards_partition_the_points() {
-        assert!("3/3".parse::<Shard>().is_err());
-        assert!("1/0".parse::<Shard>().is_err());
-        assert!("x".parse::<Shard>().is_err());
-        let s: Shard = "1/3".parse().unwrap();
-        assert_eq!((s.index, s.count), (1, 3));
     }
 }

@@ -11,6 +11,7 @@ pub mod resume;
 pub mod solve;
 pub mod sweep;
 pub mod train;
+pub mod tune;
 
 use clap::{Parser, Subcommand};
 
@@ -45,6 +46,8 @@ pub enum Command {
     Render(render::RenderArgs),
     /// Train every point of a hyperparameter grid (resumable, shardable) and rank them.
     Sweep(sweep::SweepArgs),
+    /// Search hyperparameters with TPE and a median pruner (resumable, shardable).
+    Tune(tune::TuneArgs),
     /// Train the reference study's six configs (and the tuned ones) and write REPORT.md.
     Reproduce(reproduce::ReproduceArgs),
     /// A parallel job's worker process (started by the other subcommands; `worker.rs`).
@@ -62,6 +65,7 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
         Command::Configs(args) => configs::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Sweep(args) => sweep::run(args),
+        Command::Tune(args) => tune::run(args),
         Command::Reproduce(args) => reproduce::run(args),
         Command::Plot(args) => plot::run(args),
         Command::Render(args) => render::run(args),

@@ -1,7 +1,8 @@
 //! `pgrl sweep`: train every point of a grid, continue an interrupted sweep, run one shard
 //! of it, or merge the shards' results into one ranked table.
 
-use crate::sweep::{self, Shard, Sweep};
+use crate::shard::{Shard, ShardArg};
+use crate::sweep::{self, Sweep};
 use crate::train::TrainOptions;
 use anyhow::{Result, bail};
 use clap::Args;
@@ -18,12 +19,16 @@ pub struct SweepArgs {
     /// Runs trained at the same time within a point (default: the number of cores).
     #[arg(long, short)]
     pub jobs: Option<usize>,
-    /// Train only the points with index ≡ I (mod N), e.g. `--shard 0/4` (one machine of four).
+    /// Train only the points with index ≡ I (mod N), e.g. `--shard 0/4` (one machine of four),
+    /// or `auto` in a Slurm array or Kubernetes Indexed Job.
     #[arg(long)]
-    pub shard: Option<Shard>,
+    pub shard: Option<ShardArg>,
     /// Train nothing: rank what the sweep directory holds (merges the shards' points).
     #[arg(long)]
     pub report: bool,
+    /// Train nothing: write the sbatch scripts of a Slurm array of N tasks for this sweep.
+    #[arg(long, value_name = "N")]
+    pub slurm: Option<usize>,
     /// Train nothing: list the grid points.
     #[arg(long)]
     pub list: bool,
@@ -50,6 +55,7 @@ impl SweepArgs {
             jobs,
             shard: None,
             report: false,
+            slurm: None,
             list: false,
             sets: Vec::new(),
             runs: None,
@@ -61,6 +67,7 @@ impl SweepArgs {
 
 pub fn run(args: SweepArgs) -> Result<i32> {
     let (dir, sweep) = resolve(&args)?;
+    let shard = args.shard.map_or(Ok(Shard::ALL), |s| s.resolve())?;
     if args.list {
         for point in &sweep.points {
             println!("{}  {}", point.name, sweep::describe(&point.settings));
@@ -79,8 +86,24 @@ pub fn run(args: SweepArgs) -> Result<i32> {
         return write_report(&dir, &sweep, None);
     }
     sweep::prepare(&dir, &sweep)?;
+    if let Some(tasks) = args.slurm {
+        let scripts = crate::slurm::write(&crate::slurm::ArrayJob {
+            command: "sweep",
+            name: &sweep.name,
+            target: &dir,
+            dir: &dir,
+            tasks,
+            cpus_per_task: args.jobs.unwrap_or(1),
+        })?;
+        println!(
+            "wrote {}\n      {}\nsubmit both with: {}",
+            scripts.array.display(),
+            scripts.report.display(),
+            scripts.submit.display()
+        );
+        return Ok(0);
+    }
     crate::signal::install_handler(true);
-    let shard = args.shard.unwrap_or(Shard::ALL);
     let options = TrainOptions::for_cli(args.jobs, args.quiet);
     let mine = sweep.shard_points(shard).len();
     if !args.quiet {

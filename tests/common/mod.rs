@@ -41,6 +41,10 @@ impl Cmd {
         self.0.env(key, value);
         self
     }
+    pub fn env_remove(mut self, key: impl AsRef<OsStr>) -> Self {
+        self.0.env_remove(key);
+        self
+    }
     pub fn current_dir(mut self, dir: impl AsRef<Path>) -> Self {
         self.0.current_dir(dir);
         self

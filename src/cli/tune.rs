@@ -1,0 +1,174 @@
+//! `pgrl tune`: model-based hyperparameter search (TPE + median pruner), resumable and
+//! shared by any number of processes or machines on one directory (`tune/`).
+
+use crate::shard::{Shard, ShardArg};
+use crate::train::TrainOptions;
+use crate::tune::{self, Notice, Tune, journal::TrialState, space};
+use anyhow::{Result, bail};
+use clap::Args;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+#[derive(Debug, Args)]
+pub struct TuneArgs {
+    /// A search file (e.g. configs/tune/acrobot-actor-critic.json), or the directory of a
+    /// study to continue.
+    pub search: PathBuf,
+    /// Total trials of the study (default: the search file's); more extend a study.
+    #[arg(long)]
+    pub trials: Option<usize>,
+    /// Study directory (default: checkpoints/tune/<name>).
+    #[arg(long, short)]
+    pub out: Option<PathBuf>,
+    /// Runs trained at the same time (default: the number of cores).
+    #[arg(long, short)]
+    pub jobs: Option<usize>,
+    /// Take only the trials with index ≡ I (mod N): `I/N`, or `auto` in a Slurm array or
+    /// Kubernetes Indexed Job. Without it, a process takes any trial no other one holds.
+    #[arg(long)]
+    pub shard: Option<ShardArg>,
+    /// Train nothing: rank the trials the directory holds.
+    #[arg(long)]
+    pub report: bool,
+    /// Train nothing: write the sbatch scripts of a Slurm array of N tasks for this study.
+    #[arg(long, value_name = "N")]
+    pub slurm: Option<usize>,
+    /// Override a base-config field for every trial (KEY=JSON, repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+    /// No progress bars.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+pub fn run(args: TuneArgs) -> Result<i32> {
+    let (dir, tune) = resolve(&args)?;
+    let shard = args.shard.map_or(Ok(Shard::ALL), |s| s.resolve())?;
+    if args.report {
+        return write_report(&dir, &tune);
+    }
+    tune::prepare(&dir, &tune)?;
+    if let Some(tasks) = args.slurm {
+        let scripts = crate::slurm::write(&crate::slurm::ArrayJob {
+            command: "tune",
+            name: &tune.name,
+            target: &dir,
+            dir: &dir,
+            tasks,
+            cpus_per_task: args.jobs.unwrap_or(1),
+        })?;
+        println!(
+            "wrote {}\n      {}\nsubmit both with: {}",
+            scripts.array.display(),
+            scripts.report.display(),
+            scripts.submit.display()
+        );
+        return Ok(0);
+    }
+    crate::signal::install_handler(true);
+    let options = TrainOptions::for_cli(args.jobs, args.quiet);
+    eprintln!(
+        "tune {}: {} trials in batches of {} ({} runs x {} episodes each; objective: {}) -> {}",
+        tune.name,
+        tune.trials,
+        tune.batch,
+        tune.base.runs,
+        tune.base.episodes,
+        tune.objective.describe(),
+        dir.display()
+    );
+    let outcome = tune::run(
+        &dir,
+        &tune,
+        shard,
+        &options,
+        Duration::from_millis(500),
+        |notice| match notice {
+            Notice::Finished {
+                trial,
+                state,
+                value,
+                params,
+                error,
+            } => {
+                let what = match (state, value, error) {
+                    (TrialState::Failed, _, Some(e)) => format!("failed: {e}"),
+                    (s, Some(v), _) => format!("{s:?} {v:.2}").to_lowercase(),
+                    (s, None, _) => format!("{s:?}").to_lowercase(),
+                };
+                eprintln!("[trial {trial}] {what}  {}", space::describe(params));
+            }
+            Notice::Waiting { trials } => {
+                eprintln!("waiting for trials {trials:?} (held by other processes or shards)")
+            }
+        },
+    )?;
+    if outcome.stopped {
+        eprintln!(
+            "interrupted: checkpoints written; continue with `pgrl tune {}`",
+            dir.display()
+        );
+        return Ok(crate::signal::exit_status());
+    }
+    let code = write_report(&dir, &tune)?;
+    if outcome.failed > 0 {
+        eprintln!("error: {} trials failed (see TUNE.md)", outcome.failed);
+        return Ok(1);
+    }
+    Ok(code)
+}
+
+/// The study directory and the resolved study, from a search file or a study directory.
+fn resolve(args: &TuneArgs) -> Result<(PathBuf, Tune)> {
+    if tune::is_tune_dir(&args.search) {
+        if !args.sets.is_empty() {
+            bail!(
+                "{} is an existing study: its settings are fixed (--set applies to a search file)",
+                args.search.display()
+            );
+        }
+        if let Some(out) = &args.out
+            && out != &args.search
+        {
+            bail!("give either a study directory or --out, not both");
+        }
+        let mut tune = tune::load(&args.search)?;
+        if let Some(n) = args.trials {
+            tune.trials = n;
+        }
+        return Ok((args.search.clone(), tune));
+    }
+    if args.search.is_dir() {
+        bail!(
+            "{} is a directory but not a pgrl tuning study (no {})",
+            args.search.display(),
+            tune::SPEC_FILE
+        );
+    }
+    let tune = Tune::from_file(&args.search, &args.sets, args.trials)?;
+    let dir = args
+        .out
+        .clone()
+        .unwrap_or_else(|| Path::new("checkpoints").join("tune").join(&tune.name));
+    Ok((dir, tune))
+}
+
+fn write_report(dir: &Path, tune: &Tune) -> Result<i32> {
+    let report = tune::report(dir, tune)?;
+    report.write(dir, tune)?;
+    print!("{}", report.markdown());
+    println!(
+        "\n(written to {} and {}{})",
+        dir.join(tune::RESULTS_FILE).display(),
+        dir.join(tune::TABLE_FILE).display(),
+        if report.best().is_some() {
+            format!(
+                "; best config: {}",
+                dir.join(tune::BEST_CONFIG_FILE).display()
+            )
+        } else {
+            String::new()
+        }
+    );
+    Ok(0)
+}
