@@ -133,6 +133,14 @@ pub const FILES: &[(&str, &str)] = &[
         include_str!("../configs/sweeps/tuning/cat-monsters-reinforce.json"),
     ),
     (
+        "configs/tune/acrobot-actor-critic.json",
+        include_str!("../configs/tune/acrobot-actor-critic.json"),
+    ),
+    (
+        "configs/tune/acrobot-reinforce.json",
+        include_str!("../configs/tune/acrobot-reinforce.json"),
+    ),
+    (
         "configs/tuned/acrobot-actor-critic.json",
         include_str!("../configs/tuned/acrobot-actor-critic.json"),
     ),

@@ -43,31 +43,48 @@ pub fn write(job: &ArrayJob) -> Result<Scripts> {
     std::fs::create_dir_all(&slurm)
         .with_context(|| format!("cannot create {}", slurm.display()))?;
     let q = |p: &Path| shell_quote(&p.to_string_lossy());
-    let header = |name: &str, extra: &str| {
+    let header = |name: &str, output: &str, extra: &str| {
         format!(
-            "#!/bin/bash\n#SBATCH --job-name={name}\n#SBATCH --output={out}/%x-%A_%a.out\n#SBATCH --open-mode=append\n{extra}set -euo pipefail\n",
+            "#!/bin/bash\n#SBATCH --job-name={name}\n#SBATCH --output={out}/{output}\n#SBATCH --open-mode=append\n{extra}set -euo pipefail\n",
             out = slurm.display()
         )
     };
-    let array_text = format!(
-        "{}# Each task takes its share (--shard auto reads SLURM_ARRAY_TASK_ID / _COUNT). Preempted\n# (SIGTERM), pgrl checkpoints and exits 143; the requeued task continues exactly.\nexec {} {} {} --out {} --shard auto --jobs \"${{SLURM_CPUS_PER_TASK:-1}}\" --quiet\n",
-        header(
-            &format!("pgrl-{}", job.name),
-            &format!(
-                "#SBATCH --array=0-{}\n#SBATCH --cpus-per-task={}\n#SBATCH --requeue\n",
-                job.tasks - 1,
-                job.cpus_per_task
-            )
+    let array_header = header(
+        &format!("pgrl-{}", job.name),
+        "%x-%A_%a.out",
+        &format!(
+            "#SBATCH --array=0-{}\n#SBATCH --cpus-per-task={}\n#SBATCH --requeue\n#SBATCH --signal=TERM@120\n",
+            job.tasks - 1,
+            job.cpus_per_task
         ),
+    );
+    let array_body = format!(
+        r#"# Each task takes its share (--shard auto reads SLURM_ARRAY_TASK_ID / _COUNT). pgrl runs
+# as a job step, so SIGTERM reaches it — on preemption, from `scancel --signal=TERM`, or 2
+# minutes before the time limit (--signal above) — and it checkpoints and exits 143. The
+# task then puts itself back in the queue (a requeued task is not a failed one, so the
+# report's afterok dependency still holds), and the requeued task continues exactly.
+set +e
+srun --ntasks=1 {} {} {} --out {} --shard auto --jobs "${{SLURM_CPUS_PER_TASK:-1}}" --quiet
+status=$?
+if [ "$status" -eq 143 ] || [ "$status" -eq 130 ]; then
+  echo "pgrl stopped by a signal (exit $status), checkpoints written: requeueing ${{SLURM_ARRAY_JOB_ID}}_${{SLURM_ARRAY_TASK_ID}}"
+  scontrol requeue "${{SLURM_ARRAY_JOB_ID}}_${{SLURM_ARRAY_TASK_ID}}"
+fi
+exit "$status"
+"#,
         q(&exe),
         job.command,
         q(&target),
         q(&dir),
     );
+    let array_text = array_header + &array_body;
+
     let report_text = format!(
         "{}exec {} {} {} --report\n",
         header(
             &format!("pgrl-{}-report", job.name),
+            "%x-%j.out",
             "#SBATCH --cpus-per-task=1\n"
         ),
         q(&exe),

@@ -120,11 +120,15 @@ pub fn run(args: SweepArgs) -> Result<i32> {
     let mut done = 0;
     let outcome = sweep::run(&dir, &sweep, shard, &options, |point, outcome| {
         done += 1;
-        let figure = outcome
-            .summary
-            .as_ref()
-            .and_then(|s| Some(format!("final {:.2} ± {:.2}", s.final_mean?, s.final_std?)))
-            .unwrap_or_else(|| "no finished run".into());
+        let figure = if outcome.stopped() {
+            "interrupted (checkpointed)".to_string()
+        } else {
+            outcome
+                .summary
+                .as_ref()
+                .and_then(|s| Some(format!("final {:.2} ± {:.2}", s.final_mean?, s.final_std?)))
+                .unwrap_or_else(|| "no finished run".into())
+        };
         eprintln!(
             "[{done}/{mine}] {} {}: {figure}",
             point.name,

@@ -83,6 +83,10 @@ impl Dist {
     }
 }
 
+/// The fraction of trials TPE models as the good ones: Hyperopt's 0.25, not the crate's 0.1,
+/// which leaves a single good trial in the 10-30-trial studies RL runs can afford.
+const GAMMA: f64 = 0.25;
+
 /// A finished trial as the sampler sees it: its parameters and its objective value (`None`
 /// for a pruned or failed trial, which counts as worse than every complete one).
 pub struct Observation<'a> {
@@ -114,7 +118,10 @@ pub fn propose(
                 Dist::Choice(_) => tpe::histogram_estimator(),
                 _ => tpe::parzen_estimator(),
             };
-            let mut optimizer = tpe::TpeOptimizer::new(estimator, range);
+            let mut optimizer = tpe::TpeOptimizerBuilder::new()
+                .gamma(GAMMA)
+                .build(estimator, range)
+                .map_err(|e| anyhow::anyhow!("space.{key}: {e}"))?;
             for obs in history {
                 // TPE minimises: the loss is the negated value; pruned and failed trials
                 // rank below every complete one.
