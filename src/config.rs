@@ -214,6 +214,20 @@ pub struct NetworkConfig {
     pub hidden: Vec<usize>,
     #[serde(default)]
     pub activation: Activation,
+    /// Multiplies the output layer's initial weights and bias. 0.01 for the policy gives a
+    /// near-uniform initial policy whatever the observations' scale (CleanRL's PPO draws the
+    /// policy head with std 0.01 for this reason); Acrobot's velocities (up to 9π) otherwise
+    /// start it near-deterministic. 1 (the default) is the plain uniform init.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub output_init_scale: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+fn is_one(x: &f64) -> bool {
+    *x == 1.0
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -454,6 +468,12 @@ impl Config {
         }
         if self.runs == 0 {
             bail!("runs: must be at least 1");
+        }
+        for (name, net) in [("policy", &self.policy), ("value", &self.value)] {
+            let s = net.output_init_scale;
+            if !(s.is_finite() && s > 0.0) {
+                bail!("{name}.output_init_scale: {s} must be positive and finite");
+            }
         }
         if self.checkpoint_every == 0 {
             bail!("checkpoint_every: must be at least 1");

@@ -30,12 +30,26 @@ pub struct MlpConfig {
     pub d_output: usize,
     #[config(default = "Activation::Relu")]
     pub activation: Activation,
+    /// Multiplies the output layer's initial weights and bias (see `NetworkConfig`).
+    #[config(default = 1.0)]
+    pub output_init_scale: f32,
 }
 
-fn linear_from_rng(d_in: usize, d_out: usize, device: &Device, rng: &mut PgrlRng) -> Linear {
+fn linear_from_rng(
+    d_in: usize,
+    d_out: usize,
+    scale: f32,
+    device: &Device,
+    rng: &mut PgrlRng,
+) -> Linear {
     let bound = 1.0 / (d_in as f32).sqrt();
-    let mut draw =
-        |n: usize| -> Vec<f32> { (0..n).map(|_| rng.random_range(-bound..bound)).collect() };
+    // Scaling after the draw keeps the draws (and so every later layer's) the same for
+    // any scale, and scale 1 bit for bit what it was.
+    let mut draw = |n: usize| -> Vec<f32> {
+        (0..n)
+            .map(|_| rng.random_range(-bound..bound) * scale)
+            .collect()
+    };
     let weight = draw(d_in * d_out);
     let bias = draw(d_out);
     Linear {
@@ -50,9 +64,18 @@ impl MlpConfig {
         let mut sizes = vec![self.d_input];
         sizes.extend(&self.hidden);
         sizes.push(self.d_output);
+        let last = sizes.len() - 2;
         let layers = sizes
             .windows(2)
-            .map(|w| linear_from_rng(w[0], w[1], device, rng))
+            .enumerate()
+            .map(|(i, w)| {
+                let scale = if i == last {
+                    self.output_init_scale
+                } else {
+                    1.0
+                };
+                linear_from_rng(w[0], w[1], scale, device, rng)
+            })
             .collect();
         Mlp {
             layers,
@@ -158,16 +181,21 @@ pub struct PolicyNetConfig {
     pub hidden: Vec<usize>,
     #[config(default = "Activation::Relu")]
     pub activation: Activation,
+    #[config(default = 1.0)]
+    pub output_init_scale: f32,
 }
 
 impl PolicyNetConfig {
     pub fn from_network(obs_dim: usize, num_actions: usize, net: &NetworkConfig) -> Self {
-        Self::new(obs_dim, num_actions, net.hidden.clone()).with_activation(net.activation)
+        Self::new(obs_dim, num_actions, net.hidden.clone())
+            .with_activation(net.activation)
+            .with_output_init_scale(net.output_init_scale as f32)
     }
 
     pub fn init(&self, device: &Device, rng: &mut PgrlRng) -> PolicyNet {
         let mlp = MlpConfig::new(self.obs_dim, self.hidden.clone(), self.num_actions)
             .with_activation(self.activation)
+            .with_output_init_scale(self.output_init_scale)
             .init(device, rng);
         PolicyNet { mlp }
     }
@@ -193,16 +221,21 @@ pub struct ValueNetConfig {
     pub hidden: Vec<usize>,
     #[config(default = "Activation::Relu")]
     pub activation: Activation,
+    #[config(default = 1.0)]
+    pub output_init_scale: f32,
 }
 
 impl ValueNetConfig {
     pub fn from_network(obs_dim: usize, net: &NetworkConfig) -> Self {
-        Self::new(obs_dim, net.hidden.clone()).with_activation(net.activation)
+        Self::new(obs_dim, net.hidden.clone())
+            .with_activation(net.activation)
+            .with_output_init_scale(net.output_init_scale as f32)
     }
 
     pub fn init(&self, device: &Device, rng: &mut PgrlRng) -> ValueNet {
         let mlp = MlpConfig::new(self.obs_dim, self.hidden.clone(), 1)
             .with_activation(self.activation)
+            .with_output_init_scale(self.output_init_scale)
             .init(device, rng);
         ValueNet { mlp }
     }
@@ -322,5 +355,41 @@ impl StackedMlp {
             }
         }
         x
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::device::DeviceKind;
+
+    fn weights(mlp: &Mlp) -> Vec<Vec<f32>> {
+        mlp.layers
+            .iter()
+            .flat_map(|l| {
+                [
+                    l.weight.val().into_data().to_vec::<f32>().unwrap(),
+                    l.bias.as_ref().unwrap().val().into_data().to_vec().unwrap(),
+                ]
+            })
+            .collect()
+    }
+
+    /// The output scale multiplies the last layer only and draws nothing more: the hidden
+    /// layers are the same, the output layer is the scaled same.
+    #[test]
+    fn output_init_scale_scales_the_last_layer_only() {
+        let device = DeviceKind::Ndarray.device();
+        let config = MlpConfig::new(6, vec![32, 16], 3);
+        let plain = config.init(&device, &mut crate::rng::stream(5, 2));
+        let scaled = config
+            .clone()
+            .with_output_init_scale(0.01)
+            .init(&device, &mut crate::rng::stream(5, 2));
+        let (p, s) = (weights(&plain), weights(&scaled));
+        assert_eq!(p[..4], s[..4]);
+        for (a, b) in p[4..].iter().flatten().zip(s[4..].iter().flatten()) {
+            assert_eq!(a * 0.01, *b);
+        }
     }
 }
