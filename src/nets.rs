@@ -368,8 +368,14 @@ mod tests {
             .iter()
             .flat_map(|l| {
                 [
-                    l.weight.val().into_data().to_vec::<f32>().unwrap(),
-                    l.bias.as_ref().unwrap().val().into_data().to_vec().unwrap(),
+                    l.weight.val().into_data().try_to_vec::<f32>().unwrap(),
+                    l.bias
+                        .as_ref()
+                        .unwrap()
+                        .val()
+                        .into_data()
+                        .try_to_vec()
+                        .unwrap(),
                 ]
             })
             .collect()
