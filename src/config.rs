@@ -3,7 +3,7 @@
 
 use crate::device::DeviceKind;
 use crate::env::gymnasium::GymnasiumEnv;
-use crate::env::{Env, EnvOptions, EnvSpec, GridWorld, Reference};
+use crate::env::{Env, EnvOptions, EnvSpec, GridWorld, Reference, ScaledObservations};
 use crate::util::Refused;
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
@@ -35,6 +35,11 @@ pub struct EnvConfig {
     /// Cat-vs-Monsters, the file's `max_steps`, Gymnasium's registered limit).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_episode_steps: Option<usize>,
+    /// Multiplies each observation component (one factor per component), e.g. Acrobot's
+    /// angular velocities (up to 4π and 9π) by 1/(4π) and 1/(9π) so that every input is
+    /// O(1): a fixed, stateless rescaling, the same in training, evaluation and rendering.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub observation_scale: Option<Vec<f64>>,
 }
 
 impl EnvConfig {
@@ -86,7 +91,21 @@ impl EnvConfig {
 
     /// Builds the env.
     pub fn make(&self) -> Result<Box<dyn Env>> {
-        (self.spec()?.make)(self.options())
+        let env = (self.spec()?.make)(self.options())?;
+        match &self.observation_scale {
+            None => Ok(env),
+            Some(scale) => Ok(Box::new(ScaledObservations::new(env, scale)?)),
+        }
+    }
+
+    /// Applies `observation_scale` to an observation made outside an env (a gridworld
+    /// cell's one-hot vector in evaluation).
+    pub fn scale_observation(&self, obs: &mut [f32]) {
+        if let Some(scale) = &self.observation_scale {
+            for (x, s) in obs.iter_mut().zip(scale) {
+                *x *= *s as f32;
+            }
+        }
     }
 
     /// The env's name as summaries and reports show it.
@@ -140,6 +159,11 @@ impl EnvConfig {
             && !k.is_object()
         {
             bail!("env.kwargs: must be an object");
+        }
+        if let Some(scale) = &self.observation_scale
+            && let Some(bad) = scale.iter().find(|s| !(s.is_finite() && **s != 0.0))
+        {
+            bail!("env.observation_scale: {bad} must be finite and non-zero");
         }
         if self.gymnasium.is_none() {
             self.spec()?;
@@ -581,6 +605,46 @@ mod tests {
         "actor_optimizer": {"kind": "adam", "lr": 1e-3},
         "critic_optimizer": {"kind": "sgd", "lr": 1e-2}
     }"#;
+
+    /// The scale multiplies every observation of the env, and a wrong length or a zero
+    /// factor is refused.
+    #[test]
+    fn observation_scale_rescales_every_observation() {
+        let base = Config::from_json_str(MINIMAL)
+            .unwrap()
+            .with_overrides(&["env.name=\"acrobot\"".into()])
+            .unwrap();
+        let scale = [1.0, 2.0, 1.0, 1.0, 0.5, 0.25];
+        let scaled = base
+            .with_overrides(&[format!("env.observation_scale={scale:?}")])
+            .unwrap();
+        let (mut plain_env, mut scaled_env) =
+            (base.env.make().unwrap(), scaled.env.make().unwrap());
+        let mut rngs = (crate::rng::stream(3, 0), crate::rng::stream(3, 0));
+        let check = |a: &[f32], b: &[f32]| {
+            for ((x, y), s) in a.iter().zip(b).zip(scale) {
+                assert_eq!(x * s as f32, *y);
+            }
+        };
+        check(
+            &plain_env.reset(&mut rngs.0).unwrap(),
+            &scaled_env.reset(&mut rngs.1).unwrap(),
+        );
+        for a in [0, 2, 1, 2] {
+            let (p, q) = (plain_env.step(a).unwrap(), scaled_env.step(a).unwrap());
+            check(&p.observation, &q.observation);
+            assert_eq!(p.reward, q.reward);
+        }
+        let short = base
+            .with_overrides(&["env.observation_scale=[1, 2]".into()])
+            .unwrap();
+        let err = short.env.make().err().unwrap().to_string();
+        assert!(err.contains("2 factors for observations of 6"), "{err}");
+        assert!(
+            base.with_overrides(&["env.observation_scale=[1,1,1,1,0,1]".into()])
+                .is_err()
+        );
+    }
 
     #[test]
     fn entropy_bonus_anneals_linearly_to_zero() {

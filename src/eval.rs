@@ -96,6 +96,7 @@ pub fn evaluate_run(
                 world.cell_type(i).is_decision().then(|| {
                     let mut onehot = vec![0.0f32; n];
                     onehot[i] = 1.0;
+                    config.env.scale_observation(&mut onehot);
                     greedy_action(&policy_logits(&policy, &onehot, &device))
                 })
             })

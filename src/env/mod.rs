@@ -255,3 +255,54 @@ pub(crate) fn check_action(action: usize, num_actions: usize) -> Result<(), Inva
         })
     }
 }
+
+/// An env whose observations are multiplied component-wise by fixed factors
+/// (`env.observation_scale`).
+pub struct ScaledObservations {
+    inner: Box<dyn Env>,
+    scale: Vec<f32>,
+}
+
+impl ScaledObservations {
+    pub fn new(inner: Box<dyn Env>, scale: &[f64]) -> anyhow::Result<Self> {
+        if scale.len() != inner.observation_dim() {
+            anyhow::bail!(
+                "env.observation_scale: {} factors for observations of {} components",
+                scale.len(),
+                inner.observation_dim()
+            );
+        }
+        Ok(Self {
+            inner,
+            scale: scale.iter().map(|&s| s as f32).collect(),
+        })
+    }
+
+    fn apply(&self, mut obs: Vec<f32>) -> Vec<f32> {
+        for (x, s) in obs.iter_mut().zip(&self.scale) {
+            *x *= s;
+        }
+        obs
+    }
+}
+
+impl Env for ScaledObservations {
+    fn observation_dim(&self) -> usize {
+        self.inner.observation_dim()
+    }
+    fn num_actions(&self) -> usize {
+        self.inner.num_actions()
+    }
+    fn reset(&mut self, rng: &mut dyn Rng) -> anyhow::Result<Vec<f32>> {
+        let obs = self.inner.reset(rng)?;
+        Ok(self.apply(obs))
+    }
+    fn step(&mut self, action: usize) -> anyhow::Result<Step> {
+        let mut step = self.inner.step(action)?;
+        step.observation = self.apply(std::mem::take(&mut step.observation));
+        Ok(step)
+    }
+    fn max_episode_steps(&self) -> usize {
+        self.inner.max_episode_steps()
+    }
+}
