@@ -157,7 +157,12 @@ fn one_process_two_processes_and_a_kill_give_one_study() {
         events(&killed, "finished").len() < 8,
         "killed too late to test anything"
     );
-    run_ok(tune(&killed, &killed));
+    // `pgrl resume DIR` continues a study as `pgrl tune DIR` does.
+    pgrl()
+        .args(["resume", "-q", "-j", "1"])
+        .arg(&killed)
+        .assert()
+        .success();
     assert_eq!(trials(&killed), reference);
     assert_eq!(events(&killed, "finished").len(), 8);
 }

@@ -32,6 +32,15 @@ pub fn run(args: ResumeArgs) -> Result<i32> {
             &args.dir, args.jobs, args.quiet,
         ));
     }
+    // A tuning study continues the study.
+    if crate::tune::is_tune_dir(&args.dir) {
+        if args.episodes.is_some() {
+            bail!("--episodes does not apply to a tuning study (its trials' episodes are fixed)");
+        }
+        return super::tune::run(super::tune::TuneArgs::continue_dir(
+            &args.dir, args.jobs, args.quiet,
+        ));
+    }
     // A run directory resumes just that run.
     let (dir, only_run) = match args
         .dir

@@ -41,6 +41,23 @@ pub struct TuneArgs {
     pub quiet: bool,
 }
 
+impl TuneArgs {
+    /// Continue the study stored in `dir` (what `pgrl resume DIR` does for a study).
+    pub fn continue_dir(dir: &Path, jobs: Option<usize>, quiet: bool) -> Self {
+        Self {
+            search: dir.to_path_buf(),
+            trials: None,
+            out: None,
+            jobs,
+            shard: None,
+            report: false,
+            slurm: None,
+            sets: Vec::new(),
+            quiet,
+        }
+    }
+}
+
 pub fn run(args: TuneArgs) -> Result<i32> {
     let (dir, tune) = resolve(&args)?;
     let shard = args.shard.map_or(Ok(Shard::ALL), |s| s.resolve())?;
