@@ -32,6 +32,13 @@ pub struct EvalResult {
     /// A gridworld: the greedy action per cell (row-major, `None` where the agent does not act).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub grid_policy: Option<Vec<Option<usize>>>,
+    /// A gridworld, greedy: that policy's exact expected return within the step cap (the
+    /// sampled `mean_return` estimates it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub exact_greedy_return: Option<f64>,
+    /// ... and its exact success probability, where the world has goal cells.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub exact_greedy_success: Option<f64>,
 }
 
 /// Loads the policy of a run directory's checkpoint into an agent built from `config`.
@@ -89,7 +96,7 @@ pub fn evaluate_run(
     }
     let (mean_return, std_return) = mean_std(&returns);
     // Any gridworld: the greedy action in every cell where the agent acts.
-    let grid_policy = config.env.grid_world().map(|world| {
+    let grid_policy: Option<Vec<Option<usize>>> = grid_world(config).map(|world| {
         let n = world.num_cells();
         (0..n)
             .map(|i| {
@@ -102,7 +109,13 @@ pub fn evaluate_run(
             })
             .collect()
     });
+    let exact = match (greedy, &grid_policy, grid_world(config)) {
+        (true, Some(policy), Some(world)) => world.mdp().evaluate_within_limit(policy),
+        _ => None,
+    };
     Ok(EvalResult {
+        exact_greedy_return: exact.map(|(r, _)| r),
+        exact_greedy_success: exact.and_then(|(_, s)| s),
         run,
         trained_episodes: trained,
         episodes,
@@ -151,4 +164,13 @@ pub fn run_dirs_with_checkpoints(dir: &Path) -> Result<Vec<std::path::PathBuf>> 
         }
     }
     Ok(found)
+}
+
+/// The config's gridworld with the config's step cap (what its episodes run under).
+fn grid_world(config: &Config) -> Option<crate::env::GridWorld> {
+    let world = config.env.grid_world()?;
+    Some(match config.env.max_episode_steps {
+        Some(cap) => world.with_max_episode_steps(cap),
+        None => world,
+    })
 }

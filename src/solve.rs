@@ -410,6 +410,21 @@ impl TabularMdp {
         })
     }
 
+    /// Exact figures of any deterministic `policy` (an action for every decision state)
+    /// within the step cap, from the starts: its expected undiscounted return and, where
+    /// the MDP has success states, its success probability. `None` without a step cap.
+    pub fn evaluate_within_limit(&self, policy: &[Option<usize>]) -> Option<(f64, Option<f64>)> {
+        self.check();
+        let limit = self.time_limit?;
+        let ret = self.within_limit(policy, limit, |t| t.reward);
+        let success = self
+            .success
+            .iter()
+            .any(|&s| s)
+            .then(|| self.within_limit(policy, limit, |t| f64::from(self.is_success(t))));
+        Some((ret, success))
+    }
+
     /// Expected visits per state (all states; 0 off `reached`) in one episode from the
     /// starts: `v = μ0 (I − P)^-1`, i.e. the transposed system `(I − P)ᵀ v = μ0`.
     fn visits(&self, reached: &[usize], policy: &[Option<usize>]) -> Option<Vec<f64>> {
@@ -551,6 +566,26 @@ mod tests {
             success: vec![false, false, true],
             time_limit,
         }
+    }
+
+    /// Any policy, evaluated exactly within the cap: the optimal one as `solve` reports it,
+    /// the one that stays put never succeeds, and a cap of 1 step is too short.
+    #[test]
+    fn policies_evaluated_within_the_limit() {
+        let mdp = chain(0.9, Some(3));
+        let sol = mdp.solve(1e-12).unwrap();
+        assert_eq!(
+            mdp.evaluate_within_limit(&sol.policy),
+            Some((1.0, Some(1.0)))
+        );
+        assert_eq!(sol.start_return_within_limit, Some(1.0));
+        let stay = [Some(1), Some(1), None];
+        assert_eq!(mdp.evaluate_within_limit(&stay), Some((0.0, Some(0.0))));
+        assert_eq!(
+            chain(0.9, Some(1)).evaluate_within_limit(&sol.policy),
+            Some((0.0, Some(0.0)))
+        );
+        assert_eq!(chain(0.9, None).evaluate_within_limit(&sol.policy), None);
     }
 
     #[test]

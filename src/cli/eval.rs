@@ -171,6 +171,31 @@ pub fn run(args: EvalArgs) -> Result<i32> {
             r.mean_length
         );
     }
+    let exact: Vec<f64> = report
+        .runs
+        .iter()
+        .filter_map(|r| r.exact_greedy_return)
+        .collect();
+    if exact.len() == report.runs.len() && !exact.is_empty() {
+        let (m, s) = mean_std(&exact);
+        let per_run: Vec<String> = exact.iter().map(|v| format!("{v:.4}")).collect();
+        let success: Vec<f64> = report
+            .runs
+            .iter()
+            .filter_map(|r| r.exact_greedy_success)
+            .collect();
+        let success = if success.len() == exact.len() {
+            let (sm, _) = mean_std(&success);
+            let worst = success.iter().copied().fold(f64::INFINITY, f64::min);
+            format!("; success probability {sm:.4} (worst run {worst:.4})")
+        } else {
+            String::new()
+        };
+        println!(
+            "exact (the greedy policies evaluated over the MDP within the step cap): return {m:.4} ± {s:.4} [{}]{success}",
+            per_run.join(", ")
+        );
+    }
     println!(
         "over {} runs: mean return {:.3} ± {:.3} (std of run means), mean length {:.1}",
         report.runs.len(),

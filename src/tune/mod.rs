@@ -121,7 +121,8 @@ pub enum Metric {
     /// Each run's mean return over its last 100 training episodes.
     #[default]
     Final,
-    /// Each run's saved policy's mean return, acting greedily.
+    /// Each run's saved policy's mean return, acting greedily (on a gridworld its exact
+    /// expected return within the step cap).
     Greedy,
 }
 
@@ -705,7 +706,11 @@ fn greedy_returns(held: &Held, objective: &Objective, jobs: usize) -> Result<Vec
         0,
         jobs,
     )?;
-    Ok(results.iter().map(|r| r.mean_return).collect())
+    // A gridworld's greedy policy is evaluated exactly (no sampling noise in the objective).
+    Ok(results
+        .iter()
+        .map(|r| r.exact_greedy_return.unwrap_or(r.mean_return))
+        .collect())
 }
 
 fn median(values: &[f64]) -> f64 {
