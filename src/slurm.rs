@@ -112,6 +112,18 @@ exit "$status"
     Ok(scripts)
 }
 
+/// [`write`], then says what was written and how to submit it.
+pub fn write_and_show(job: &ArrayJob) -> Result<()> {
+    let scripts = write(job)?;
+    println!(
+        "wrote {}\n      {}\nsubmit both with: {}",
+        scripts.array.display(),
+        scripts.report.display(),
+        scripts.submit.display()
+    );
+    Ok(())
+}
+
 fn set_executable(path: &Path) -> Result<()> {
     use std::os::unix::fs::PermissionsExt;
     std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o755))

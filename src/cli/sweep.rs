@@ -87,7 +87,7 @@ pub fn run(args: SweepArgs) -> Result<i32> {
     }
     sweep::prepare(&dir, &sweep)?;
     if let Some(tasks) = args.slurm {
-        let scripts = crate::slurm::write(&crate::slurm::ArrayJob {
+        crate::slurm::write_and_show(&crate::slurm::ArrayJob {
             command: "sweep",
             name: &sweep.name,
             target: &dir,
@@ -95,12 +95,6 @@ pub fn run(args: SweepArgs) -> Result<i32> {
             tasks,
             cpus_per_task: args.jobs.unwrap_or(1),
         })?;
-        println!(
-            "wrote {}\n      {}\nsubmit both with: {}",
-            scripts.array.display(),
-            scripts.report.display(),
-            scripts.submit.display()
-        );
         return Ok(0);
     }
     crate::signal::install_handler(true);

@@ -66,7 +66,7 @@ pub fn run(args: TuneArgs) -> Result<i32> {
     }
     tune::prepare(&dir, &tune)?;
     if let Some(tasks) = args.slurm {
-        let scripts = crate::slurm::write(&crate::slurm::ArrayJob {
+        crate::slurm::write_and_show(&crate::slurm::ArrayJob {
             command: "tune",
             name: &tune.name,
             target: &dir,
@@ -74,12 +74,6 @@ pub fn run(args: TuneArgs) -> Result<i32> {
             tasks,
             cpus_per_task: args.jobs.unwrap_or(1),
         })?;
-        println!(
-            "wrote {}\n      {}\nsubmit both with: {}",
-            scripts.array.display(),
-            scripts.report.display(),
-            scripts.submit.display()
-        );
         return Ok(0);
     }
     crate::signal::install_handler(true);
