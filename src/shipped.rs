@@ -141,6 +141,14 @@ pub const FILES: &[(&str, &str)] = &[
         include_str!("../configs/tune/acrobot-reinforce.json"),
     ),
     (
+        "configs/tune/cartpole-actor-critic-500.json",
+        include_str!("../configs/tune/cartpole-actor-critic-500.json"),
+    ),
+    (
+        "configs/tune/frozenlake-8x8-reinforce.json",
+        include_str!("../configs/tune/frozenlake-8x8-reinforce.json"),
+    ),
+    (
         "configs/tuned/acrobot-actor-critic.json",
         include_str!("../configs/tuned/acrobot-actor-critic.json"),
     ),

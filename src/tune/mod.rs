@@ -151,7 +151,10 @@ impl Objective {
     pub fn describe(&self) -> String {
         let metric = match self.metric {
             Metric::Final => "final mean (last 100 episodes)".to_string(),
-            Metric::Greedy => format!("greedy return ({} episodes)", self.greedy_episodes),
+            Metric::Greedy => format!(
+                "greedy return (exact on a gridworld, else over {} episodes)",
+                self.greedy_episodes
+            ),
         };
         match self.aggregate {
             Aggregate::Mean => format!("mean over runs of the {metric}"),
