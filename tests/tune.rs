@@ -276,3 +276,30 @@ fn slurm_scripts_and_bad_search_files() {
         assert!(err.contains(needle), "{err}");
     }
 }
+
+/// A trial that diverges is ranked as failed with its error; the study still completes
+/// (exit 0: a bad region is a result of the search) and names no best config.
+#[test]
+fn diverging_trials_are_failed_not_fatal() {
+    let tmp = common::tempdir();
+    let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/cartpole-actor-critic.json");
+    let search = json!({
+        "name": "diverging",
+        "base": base,
+        "set": ["runs=1", "episodes=5", "actor_optimizer.kind=\"sgd\""],
+        "space": {"actor_optimizer.lr": {"choice": [1e30, 1e31]}},
+        "trials": 2, "batch": 2, "pruner": null
+    });
+    let file = tmp.path().join("diverging.json");
+    std::fs::write(&file, search.to_string()).unwrap();
+    let out = tmp.path().join("study");
+    let run = tune(&file, &out).output().unwrap();
+    let err = String::from_utf8_lossy(&run.stderr).to_string();
+    assert!(run.status.success(), "{err}");
+    assert!(err.contains("2 trials failed"), "{err}");
+    let ranked = trials(&out);
+    assert!(ranked.iter().all(|t| t.1 == "failed"), "{ranked:?}");
+    let table = std::fs::read_to_string(out.join("TUNE.md")).unwrap();
+    assert!(table.contains("failed: run 0 failed in episode"), "{table}");
+    assert!(!out.join("best-config.json").exists());
+}

@@ -122,9 +122,13 @@ pub fn run(args: TuneArgs) -> Result<i32> {
         return Ok(crate::signal::exit_status());
     }
     let code = write_report(&dir, &tune)?;
+    // A trial that diverges is a result of the search (its region is bad), not a failure of
+    // the study: it is ranked as failed and TPE counts it as worse than any complete one.
     if outcome.failed > 0 {
-        eprintln!("error: {} trials failed (see TUNE.md)", outcome.failed);
-        return Ok(1);
+        eprintln!(
+            "note: {} trials failed (ranked last in TUNE.md, with their errors)",
+            outcome.failed
+        );
     }
     Ok(code)
 }
