@@ -296,18 +296,28 @@ pub struct OptimizerConfig {
     /// The learning rate reached after `lr_decay_episodes` (default 0).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub lr_end: Option<f64>,
+    /// Ramp the learning rate up linearly from 0 over the first this many episodes (0 in the
+    /// first): for the actor, a critic warm-up — while v̂ ≈ 0, δ ≈ r on every step, and
+    /// Adam turns a constant-sign gradient into full-size steps that can make the policy
+    /// deterministic within one episode. Unset = no ramp.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lr_warmup_episodes: Option<usize>,
 }
 
 impl OptimizerConfig {
     /// The learning rate of the episode that follows `episodes_done` episodes.
     pub fn lr_at(&self, episodes_done: usize) -> f64 {
-        match self.lr_decay_episodes {
+        let lr = match self.lr_decay_episodes {
             Some(n) => {
                 let end = self.lr_end.unwrap_or(0.0);
                 let progress = (episodes_done as f64 / n as f64).min(1.0);
                 self.lr * (1.0 - progress) + end * progress
             }
             None => self.lr,
+        };
+        match self.lr_warmup_episodes {
+            Some(n) if episodes_done < n => lr * (episodes_done as f64 / n as f64),
+            _ => lr,
         }
     }
 }
@@ -549,6 +559,9 @@ impl Config {
             if !(opt.epsilon.is_finite() && opt.epsilon > 0.0) {
                 bail!("{name}.epsilon: {} must be finite and > 0", opt.epsilon);
             }
+            if opt.lr_warmup_episodes == Some(0) {
+                bail!("{name}.lr_warmup_episodes: must be at least 1");
+            }
             if opt.lr_decay_episodes == Some(0) {
                 bail!("{name}.lr_decay_episodes: must be at least 1");
             }
@@ -683,6 +696,17 @@ mod tests {
             ])
             .unwrap();
         let (a, v) = (&c.actor_optimizer, &c.critic_optimizer);
+        let w = OptimizerConfig {
+            lr_warmup_episodes: Some(4),
+            ..a.clone()
+        };
+        assert_eq!(
+            w.lr_at(0),
+            0.0,
+            "the first episode only trains the other network"
+        );
+        assert_eq!(w.lr_at(2), a.lr_at(2) * 0.5);
+        assert_eq!(w.lr_at(4), a.lr_at(4));
         assert_eq!(a.lr_at(0), 1e-3);
         assert!((a.lr_at(25) - 0.75e-3).abs() < 1e-15);
         assert_eq!(a.lr_at(100), 0.0, "to 0 by default");
