@@ -20,7 +20,8 @@ pub struct TuneArgs {
     /// Study directory (default: checkpoints/tune/<name>).
     #[arg(long, short)]
     pub out: Option<PathBuf>,
-    /// Runs trained at the same time (default: the number of cores).
+    /// Runs trained at the same time, and the most trials this process takes at once
+    /// (default: the number of cores).
     #[arg(long, short)]
     pub jobs: Option<usize>,
     /// Take only the trials with index ≡ I (mod N): `I/N`, or `auto` in a Slurm array or

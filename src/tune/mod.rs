@@ -345,7 +345,6 @@ pub fn prepare(dir: &Path, tune: &Tune) -> Result<()> {
 #[derive(Debug, Clone, Default)]
 struct Record {
     params: Option<Params>,
-    claims: usize,
     /// Intermediate values by mark (the first report of each: a resumed stage repeats it).
     reported: BTreeMap<usize, f64>,
     finished: Option<(TrialState, Option<f64>, Option<String>)>,
@@ -359,13 +358,12 @@ fn records(events: &[Event]) -> BTreeMap<usize, Record> {
             Event::Proposed { params, .. } => {
                 r.params.get_or_insert_with(|| params.clone());
             }
-            Event::Claimed { .. } => r.claims += 1,
+            Event::Claimed { .. } | Event::Released { .. } => {}
             Event::Reported {
                 episodes, value, ..
             } => {
                 r.reported.entry(*episodes).or_insert(*value);
             }
-            Event::Released { .. } => {}
             Event::Finished {
                 state,
                 value,
