@@ -111,7 +111,9 @@ pub fn run(args: TuneArgs) -> Result<i32> {
                 eprintln!("[trial {trial}] {what}  {}", space::describe(params));
             }
             Notice::Waiting { trials } => {
-                eprintln!("waiting for trials {trials:?} (held by other processes or shards)")
+                eprintln!(
+                    "waiting for trials {trials:?}: held by other processes, or other shards' (the next batch is proposed when this one is finished; a process without --shard takes any free trial)"
+                )
             }
         },
     )?;
