@@ -1,4 +1,4 @@
-//! `pgrl configs`: the configs, gridworlds and sweeps shipped inside the binary (any of
+//! `pgrl configs`: the configs, gridworlds, sweeps and search files shipped inside the binary (any of
 //! them can be given where a file is expected, e.g. `pgrl train --config tuned/cartpole-reinforce`).
 
 use crate::shipped::FILES;
@@ -33,6 +33,8 @@ pub fn run(args: ConfigsArgs) -> Result<i32> {
             "gridworld"
         } else if name.starts_with("sweeps/") {
             "sweep"
+        } else if name.starts_with("tune/") {
+            "search"
         } else {
             "config"
         };
