@@ -244,6 +244,15 @@ pub struct NetworkConfig {
     /// start it near-deterministic. 1 (the default) is the plain uniform init.
     #[serde(default = "one", skip_serializing_if = "is_one")]
     pub output_init_scale: f64,
+    /// Added to the output layer's initial bias (after the scale): for the critic, an
+    /// initial v̂ near the returns' scale (e.g. −1/(1−γ) on Acrobot), so that δ is not the
+    /// reward on every step while the critic catches up.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub output_init_bias: f64,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }
 
 fn one() -> f64 {
@@ -507,6 +516,9 @@ impl Config {
             let s = net.output_init_scale;
             if !(s.is_finite() && s > 0.0) {
                 bail!("{name}.output_init_scale: {s} must be positive and finite");
+            }
+            if !net.output_init_bias.is_finite() {
+                bail!("{name}.output_init_bias: must be finite");
             }
         }
         if self.checkpoint_every == 0 {

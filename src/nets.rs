@@ -33,12 +33,15 @@ pub struct MlpConfig {
     /// Multiplies the output layer's initial weights and bias (see `NetworkConfig`).
     #[config(default = 1.0)]
     pub output_init_scale: f32,
+    /// Added to the output layer's initial bias (see `NetworkConfig`).
+    #[config(default = 0.0)]
+    pub output_init_bias: f32,
 }
 
 fn linear_from_rng(
     d_in: usize,
     d_out: usize,
-    scale: f32,
+    (scale, offset): (f32, f32),
     device: &Device,
     rng: &mut PgrlRng,
 ) -> Linear {
@@ -51,7 +54,10 @@ fn linear_from_rng(
             .collect()
     };
     let weight = draw(d_in * d_out);
-    let bias = draw(d_out);
+    let mut bias = draw(d_out);
+    if offset != 0.0 {
+        bias.iter_mut().for_each(|b| *b += offset);
+    }
     Linear {
         weight: Param::from_data(TensorData::new(weight, [d_in, d_out]), device),
         bias: Some(Param::from_data(TensorData::new(bias, [d_out]), device)),
@@ -69,12 +75,12 @@ impl MlpConfig {
             .windows(2)
             .enumerate()
             .map(|(i, w)| {
-                let scale = if i == last {
-                    self.output_init_scale
+                let init = if i == last {
+                    (self.output_init_scale, self.output_init_bias)
                 } else {
-                    1.0
+                    (1.0, 0.0)
                 };
-                linear_from_rng(w[0], w[1], scale, device, rng)
+                linear_from_rng(w[0], w[1], init, device, rng)
             })
             .collect();
         Mlp {
@@ -183,6 +189,8 @@ pub struct PolicyNetConfig {
     pub activation: Activation,
     #[config(default = 1.0)]
     pub output_init_scale: f32,
+    #[config(default = 0.0)]
+    pub output_init_bias: f32,
 }
 
 impl PolicyNetConfig {
@@ -190,12 +198,14 @@ impl PolicyNetConfig {
         Self::new(obs_dim, num_actions, net.hidden.clone())
             .with_activation(net.activation)
             .with_output_init_scale(net.output_init_scale as f32)
+            .with_output_init_bias(net.output_init_bias as f32)
     }
 
     pub fn init(&self, device: &Device, rng: &mut PgrlRng) -> PolicyNet {
         let mlp = MlpConfig::new(self.obs_dim, self.hidden.clone(), self.num_actions)
             .with_activation(self.activation)
             .with_output_init_scale(self.output_init_scale)
+            .with_output_init_bias(self.output_init_bias)
             .init(device, rng);
         PolicyNet { mlp }
     }
@@ -223,6 +233,8 @@ pub struct ValueNetConfig {
     pub activation: Activation,
     #[config(default = 1.0)]
     pub output_init_scale: f32,
+    #[config(default = 0.0)]
+    pub output_init_bias: f32,
 }
 
 impl ValueNetConfig {
@@ -230,12 +242,14 @@ impl ValueNetConfig {
         Self::new(obs_dim, net.hidden.clone())
             .with_activation(net.activation)
             .with_output_init_scale(net.output_init_scale as f32)
+            .with_output_init_bias(net.output_init_bias as f32)
     }
 
     pub fn init(&self, device: &Device, rng: &mut PgrlRng) -> ValueNet {
         let mlp = MlpConfig::new(self.obs_dim, self.hidden.clone(), 1)
             .with_activation(self.activation)
             .with_output_init_scale(self.output_init_scale)
+            .with_output_init_bias(self.output_init_bias)
             .init(device, rng);
         ValueNet { mlp }
     }
@@ -384,7 +398,7 @@ mod tests {
     /// The output scale multiplies the last layer only and draws nothing more: the hidden
     /// layers are the same, the output layer is the scaled same.
     #[test]
-    fn output_init_scale_scales_the_last_layer_only() {
+    fn output_init_scale_and_bias_touch_the_last_layer_only() {
         let device = DeviceKind::Ndarray.device();
         let config = MlpConfig::new(6, vec![32, 16], 3);
         let plain = config.init(&device, &mut crate::rng::stream(5, 2));
@@ -396,6 +410,15 @@ mod tests {
         assert_eq!(p[..4], s[..4]);
         for (a, b) in p[4..].iter().flatten().zip(s[4..].iter().flatten()) {
             assert_eq!(a * 0.01, *b);
+        }
+        // The bias offset moves the output bias only.
+        let shifted = config
+            .with_output_init_bias(-100.0)
+            .init(&device, &mut crate::rng::stream(5, 2));
+        let o = weights(&shifted);
+        assert_eq!(p[..5], o[..5]);
+        for (a, b) in p[5].iter().zip(&o[5]) {
+            assert_eq!(a - 100.0, *b);
         }
     }
 }
