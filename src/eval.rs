@@ -96,7 +96,8 @@ pub fn evaluate_run(
     }
     let (mean_return, std_return) = mean_std(&returns);
     // Any gridworld: the greedy action in every cell where the agent acts.
-    let grid_policy: Option<Vec<Option<usize>>> = grid_world(config).map(|world| {
+    let world = grid_world(config);
+    let grid_policy: Option<Vec<Option<usize>>> = world.as_ref().map(|world| {
         let n = world.num_cells();
         (0..n)
             .map(|i| {
@@ -109,7 +110,7 @@ pub fn evaluate_run(
             })
             .collect()
     });
-    let exact = match (greedy, &grid_policy, grid_world(config)) {
+    let exact = match (greedy, &grid_policy, &world) {
         (true, Some(policy), Some(world)) => world.mdp().evaluate_within_limit(policy),
         _ => None,
     };

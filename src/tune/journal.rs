@@ -22,6 +22,17 @@ pub enum TrialState {
     Failed,
 }
 
+impl TrialState {
+    /// The state's name as the journal and `tune.json` write it.
+    pub fn name(self) -> &'static str {
+        match self {
+            TrialState::Complete => "complete",
+            TrialState::Pruned => "pruned",
+            TrialState::Failed => "failed",
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "event", rename_all = "snake_case")]
 pub enum Event {

@@ -779,14 +779,7 @@ pub fn report(dir: &Path, tune: &Tune) -> Result<TuneReport> {
         };
         let tdir = trial_dir(dir, trial);
         let (state, value, error) = match &r.finished {
-            Some((s, v, e)) => (
-                serde_json::to_value(s)?
-                    .as_str()
-                    .unwrap_or_default()
-                    .to_string(),
-                *v,
-                e.clone(),
-            ),
+            Some((s, v, e)) => (s.name().to_string(), *v, e.clone()),
             None => ("unfinished".to_string(), None, None),
         };
         let summary = match tune.trial_config(trial, &params) {
