@@ -2,13 +2,16 @@
 //! training, per env × algorithm at the shipped configs' network sizes.
 
 use crate::algo::{Agent, Cohort, CohortRun, EpisodeResult, policy_logits, sample_action};
+use crate::checkpoint;
 use crate::config::Config;
 use crate::device::DeviceKind;
 use crate::env::EnvOptions;
+use crate::experiment::{CHECKPOINT_FILE, run_dir};
 use crate::rng::stream;
-use anyhow::Result;
+use anyhow::{Result, bail};
 use rand::RngExt;
 use serde::Serialize;
+use std::path::Path;
 use std::time::Instant;
 
 /// One row of the benchmark.
@@ -27,8 +30,40 @@ pub struct BenchRow {
     pub mean_episode_length: f64,
 }
 
-/// Measures one config; `budget_steps` bounds the env steps of each measurement.
-pub fn bench_config(config: &Config, device: DeviceKind, budget_steps: u64) -> Result<BenchRow> {
+/// The agent of run `k`: fresh from the config (seed k), or restored from run k's
+/// checkpoint in `trained` (an experiment directory of the same config), so that the
+/// rollout and training figures are those of a late stage of training — which can differ
+/// from a fresh network's (dead ReLU units, subnormal Adam moments, longer episodes).
+fn bench_agent(
+    config: &Config,
+    obs_dim: usize,
+    actions: usize,
+    k: usize,
+    trained: Option<&Path>,
+) -> Result<Agent> {
+    let mut agent = Agent::new(config, obs_dim, actions, k as u64);
+    if let Some(dir) = trained {
+        let path = run_dir(dir, k).join(CHECKPOINT_FILE);
+        if !path.exists() {
+            bail!(
+                "--from: {} has no run {k} checkpoint ({})",
+                dir.display(),
+                path.display()
+            );
+        }
+        checkpoint::load_into(&path, &mut agent)?;
+    }
+    Ok(agent)
+}
+
+/// Measures one config; `budget_steps` bounds the env steps of each measurement; with
+/// `trained`, its run 0 starts from that experiment's checkpoint.
+pub fn bench_config(
+    config: &Config,
+    device: DeviceKind,
+    budget_steps: u64,
+    trained: Option<&Path>,
+) -> Result<BenchRow> {
     let mut config = config.clone();
     config.device = device;
     let options = EnvOptions {
@@ -52,7 +87,13 @@ pub fn bench_config(config: &Config, device: DeviceKind, budget_steps: u64) -> R
     }
     let env_rate = steps as f64 / start.elapsed().as_secs_f64();
 
-    let agent = Agent::new(&config, env.observation_dim(), env.num_actions(), 0);
+    let agent = bench_agent(
+        &config,
+        env.observation_dim(),
+        env.num_actions(),
+        0,
+        trained,
+    )?;
     let policy = agent.inference_policy();
     let plain = device.device();
     let start = Instant::now();
@@ -155,12 +196,14 @@ impl CohortRun for BenchRun {
     fn leave(&mut self, _: &Cohort, _: usize) {}
 }
 
-/// Measures `runs` runs of `config` trained as one cohort (see [`CohortBenchRow`]).
+/// Measures `runs` runs of `config` trained as one cohort (see [`CohortBenchRow`]), from
+/// `trained`'s checkpoints where given.
 pub fn bench_cohort(
     config: &Config,
     device: DeviceKind,
     runs: usize,
     budget_steps: u64,
+    trained: Option<&Path>,
 ) -> Result<CohortBenchRow> {
     let mut config = config.clone();
     config.device = device;
@@ -168,14 +211,10 @@ pub fn bench_cohort(
     let probe = make()?;
     let agents: Vec<Agent> = (0..runs)
         .map(|k| {
-            Agent::new(
-                &config,
-                probe.observation_dim(),
-                probe.num_actions(),
-                k as u64,
-            )
+            let (obs_dim, actions) = (probe.observation_dim(), probe.num_actions());
+            bench_agent(&config, obs_dim, actions, k, trained)
         })
-        .collect();
+        .collect::<Result<_>>()?;
     let mut cohort = Cohort::from_agents(&agents.iter().collect::<Vec<_>>())?;
     let mut bench_runs = (0..runs)
         .map(|k| {

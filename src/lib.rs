@@ -35,6 +35,7 @@ pub mod shipped;
 pub mod signal;
 pub mod slurm;
 pub mod solve;
+pub mod subnormals;
 pub mod sweep;
 pub mod tensorboard;
 pub mod train;

@@ -181,6 +181,18 @@ impl NetOptimizer {
         }
     }
 
+    /// Whether updating under [`crate::subnormals::FlushSubnormals`] is harmless for every
+    /// run: SGD, or Adam with ε·√(1−β2) ≥ [`crate::subnormals::MIN_ADAM_EPSILON`].
+    pub fn flush_is_harmless(&self) -> bool {
+        self.rules.iter().all(|rule| match rule {
+            Rule::Sgd => true,
+            Rule::Adam(h) => {
+                f64::from(h.epsilon) * (1.0 - f64::from(h.beta2)).sqrt()
+                    >= crate::subnormals::MIN_ADAM_EPSILON
+            }
+        })
+    }
+
     /// The L2 norm of the gradient run `run` received in the last step.
     pub fn last_grad_norm(&self, run: usize) -> f64 {
         self.grad_sq_norms[run].sqrt()

@@ -23,6 +23,7 @@ use crate::env::Env;
 use crate::nets::{InferenceMlp, PolicyNet, PolicyNetConfig, StackedMlp, ValueNet, ValueNetConfig};
 use crate::optim::{AdamHyper, NetOptimizer, Rule};
 use crate::rng::{PgrlRng, RunRngs, init_rng};
+use crate::subnormals::FlushSubnormals;
 use anyhow::{Result, bail};
 use burn::module::Module;
 use burn::optim::GradientsParams;
@@ -242,8 +243,11 @@ impl Cohort {
 
     /// One backward pass through the sum of all runs' losses (no parameter is shared, so
     /// each run's slice gets exactly its own loss's gradient), then one optimiser step of
-    /// each run marked in `stepping`, with its own learning rates.
+    /// each run marked in `stepping`, with its own learning rates. Both under
+    /// [`FlushSubnormals`] where that is harmless (see `subnormals`).
     pub fn step_networks(&mut self, loss: Tensor<1>, stepping: &[bool]) {
+        let _flush = (self.actor_opt.flush_is_harmless() && self.critic_opt.flush_is_harmless())
+            .then(FlushSubnormals::new);
         let mut grads = loss.backward();
         let mut actor_grads = GradientsParams::from_module(&mut grads, &self.policy);
         let mut critic_grads = GradientsParams::from_module(&mut grads, &self.value);

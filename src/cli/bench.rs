@@ -3,6 +3,7 @@
 use crate::bench::{BenchRow, CohortBenchRow, bench_cohort, bench_config};
 use crate::config::Config;
 use crate::device::DeviceKind;
+use crate::experiment::CONFIG_FILE;
 use crate::util::write_json_atomic;
 use anyhow::Result;
 use clap::Args;
@@ -30,6 +31,11 @@ pub struct BenchArgs {
     /// 1,5,23).
     #[arg(long, value_delimiter = ',', alias = "batch-runs")]
     pub cohort_runs: Vec<usize>,
+    /// Start from a trained experiment directory's checkpoints (run k's for run k) and its
+    /// config, instead of fresh networks: late training can run at another speed than the
+    /// first steps.
+    #[arg(long, value_name = "DIR", conflicts_with = "config")]
+    pub from: Option<PathBuf>,
 }
 
 /// What `pgrl bench` writes.
@@ -55,7 +61,9 @@ pub fn run(args: BenchArgs) -> Result<i32> {
     } else {
         args.device.clone()
     };
-    let configs = if args.config.is_empty() {
+    let configs = if let Some(dir) = &args.from {
+        vec![dir.join(CONFIG_FILE)]
+    } else if args.config.is_empty() {
         SHIPPED
             .iter()
             .map(|n| PathBuf::from(format!("configs/{n}.json")))
@@ -63,6 +71,10 @@ pub fn run(args: BenchArgs) -> Result<i32> {
     } else {
         args.config.clone()
     };
+    let configs = configs
+        .iter()
+        .map(|path| Config::load(path))
+        .collect::<Result<Vec<_>>>()?;
     let mut rows: Vec<BenchRow> = Vec::new();
     if !args.json {
         println!(
@@ -70,10 +82,9 @@ pub fn run(args: BenchArgs) -> Result<i32> {
             "config", "device", "env st/s", "rollout st/s", "train st/s", "µs/update", "ep len"
         );
     }
-    for path in &configs {
-        let config = Config::load(path)?;
+    for config in &configs {
         for &device in &devices {
-            let row = bench_config(&config, device, args.steps)?;
+            let row = bench_config(config, device, args.steps, args.from.as_deref())?;
             if !args.json {
                 println!(
                     "{:<28} {:>8} {:>12.0} {:>12.0} {:>12.0} {:>12.1} {:>8.1}",
@@ -96,14 +107,13 @@ pub fn run(args: BenchArgs) -> Result<i32> {
             "cohort config", "device", "runs", "train st/s", "µs/step"
         );
     }
-    for path in configs.iter().filter(|_| !args.cohort_runs.is_empty()) {
-        let config = Config::load(path)?;
+    for config in configs.iter().filter(|_| !args.cohort_runs.is_empty()) {
         for &device in &devices {
             for &runs in &args.cohort_runs {
                 if runs == 0 {
                     anyhow::bail!("--cohort-runs: a cohort needs at least one run");
                 }
-                let row = bench_cohort(&config, device, runs, args.steps)?;
+                let row = bench_cohort(config, device, runs, args.steps, args.from.as_deref())?;
                 if !args.json {
                     println!(
                         "{:<28} {:>8} {:>6} {:>12.0} {:>14.1}",
