@@ -670,6 +670,66 @@ mod tests {
         }
     }
 
+    /// Half the units' gradients stop after 50 steps (a ReLU that no longer fires), the
+    /// rest shrink geometrically: over 20,000 Adam steps the moments go subnormal, the
+    /// guarded update flushes them (its v is 0 where the exact v is subnormal) and still
+    /// gives the exact update's parameters bit for bit; the controls come back on drop.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn flushing_subnormals_leaves_parameters_exact() {
+        let hyper = AdamHyper {
+            beta1: 0.9,
+            beta2: 0.999,
+            epsilon: 1e-8,
+        };
+        let n = 37;
+        let init: Vec<f32> = (0..n).map(|i| (i as f32 - 18.0) * 0.037 + 0.01).collect();
+        let (mut p_fast, mut m_fast, mut v_fast) = (init.clone(), vec![0.0; n], vec![0.0; n]);
+        let (mut p_exact, mut m_exact, mut v_exact) = (init, vec![0.0; n], vec![0.0; n]);
+        let mut flushed_somewhere = false;
+        let controls = |word: u32| word & !0x3f; // the low six bits are sticky flags
+        let before = crate::subnormals::read_mxcsr();
+        for step in 1..=20_000usize {
+            let g: Vec<f32> = (0..n)
+                .map(|i| match (i % 2, step) {
+                    (0, s) if s > 50 => 0.0,
+                    (0, s) => ((i + s) as f32).sin() * 1e-15,
+                    _ => ((i * 3 + step) as f32).cos() * 0.5f32.powi((step / 400) as i32),
+                })
+                .collect();
+            let moments = |m, v| match step {
+                1 => Moments::Init { m, v },
+                _ => Moments::Update { m, v },
+            };
+            {
+                let _flush = crate::subnormals::FlushSubnormals::new();
+                assert_eq!(
+                    controls(crate::subnormals::read_mxcsr()),
+                    controls(before) | 0x8040
+                );
+                let fast = moments(&mut m_fast, &mut v_fast);
+                adam_update(&hyper, 1e-3, step, &mut p_fast, &g, fast);
+            }
+            let exact = moments(&mut m_exact, &mut v_exact);
+            adam_update(&hyper, 1e-3, step, &mut p_exact, &g, exact);
+            let bits = |x: &[f32]| x.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&p_fast), bits(&p_exact), "step {step}");
+            flushed_somewhere |= v_exact
+                .iter()
+                .zip(&v_fast)
+                .any(|(e, f)| e.is_subnormal() && *f == 0.0);
+        }
+        assert!(
+            flushed_somewhere,
+            "the test never reached subnormal moments"
+        );
+        assert_eq!(
+            controls(crate::subnormals::read_mxcsr()),
+            controls(before),
+            "controls restored"
+        );
+    }
+
     /// Two runs stacked in one tensor: each moves as it would alone, an inactive run does
     /// not move at all, and each run's learning rate only affects that run.
     #[test]

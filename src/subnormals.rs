@@ -17,7 +17,8 @@
 //! is used only when every run's Adam satisfies the bound ([`crate::optim::NetOptimizer::flush_is_harmless`]);
 //! the returns, losses and gradient norms of the shipped configs are the same bit for bit
 //! with and without it (BENCHMARKS.md, session 6), and tests/lean_update.rs checks the
-//! host-side gradients against Burn's graph without it.
+//! host-side gradients against Burn's graph without it. `optim::tests` checks 20,000 Adam
+//! steps whose moments go subnormal against the exact loop bit for bit.
 
 /// The smallest effective Adam ε (ε·√(1−β2), its value at the first step) for which
 /// flushing is harmless (see the module comment).
@@ -77,66 +78,4 @@ fn write_mxcsr(word: u32) {
     // SAFETY: ldmxcsr loads a control word read by `read_mxcsr` with only the FTZ/DAZ
     // control bits (valid on every x86-64 CPU with SSE2) possibly added.
     unsafe { std::arch::asm!("ldmxcsr [{}]", in(reg) &word, options(nostack)) };
-}
-
-#[cfg(all(test, target_arch = "x86_64"))]
-mod tests {
-    use super::*;
-    use crate::optim::{AdamHyper, Moments, adam_update};
-
-    /// Half the units' gradients stop after 50 steps (a ReLU that no longer fires), the
-    /// rest shrink geometrically: over 20,000 Adam steps the moments go subnormal, the
-    /// guarded update flushes them (its v is 0 where the exact v is subnormal) and still
-    /// gives the exact update's parameters bit for bit; the controls come back on drop.
-    #[test]
-    fn flushing_leaves_adam_parameters_exact() {
-        let hyper = AdamHyper {
-            beta1: 0.9,
-            beta2: 0.999,
-            epsilon: 1e-8,
-        };
-        let n = 37;
-        let init: Vec<f32> = (0..n).map(|i| (i as f32 - 18.0) * 0.037 + 0.01).collect();
-        let (mut p_fast, mut m_fast, mut v_fast) = (init.clone(), vec![0.0; n], vec![0.0; n]);
-        let (mut p_exact, mut m_exact, mut v_exact) = (init, vec![0.0; n], vec![0.0; n]);
-        let mut flushed_somewhere = false;
-        let controls = |word: u32| word & !0x3f; // the low six bits are sticky flags
-        let before = read_mxcsr();
-        for step in 1..=20_000usize {
-            let g: Vec<f32> = (0..n)
-                .map(|i| match (i % 2, step) {
-                    (0, s) if s > 50 => 0.0,
-                    (0, s) => ((i + s) as f32).sin() * 1e-15,
-                    _ => ((i * 3 + step) as f32).cos() * 0.5f32.powi((step / 400) as i32),
-                })
-                .collect();
-            let moments = |m, v| match step {
-                1 => Moments::Init { m, v },
-                _ => Moments::Update { m, v },
-            };
-            {
-                let _flush = FlushSubnormals::new();
-                assert_eq!(controls(read_mxcsr()), controls(before) | FTZ_DAZ);
-                let fast = moments(&mut m_fast, &mut v_fast);
-                adam_update(&hyper, 1e-3, step, &mut p_fast, &g, fast);
-            }
-            let exact = moments(&mut m_exact, &mut v_exact);
-            adam_update(&hyper, 1e-3, step, &mut p_exact, &g, exact);
-            let bits = |x: &[f32]| x.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
-            assert_eq!(bits(&p_fast), bits(&p_exact), "step {step}");
-            flushed_somewhere |= v_exact
-                .iter()
-                .zip(&v_fast)
-                .any(|(e, f)| e.is_subnormal() && *f == 0.0);
-        }
-        assert!(
-            flushed_somewhere,
-            "the test never reached subnormal moments"
-        );
-        assert_eq!(
-            controls(read_mxcsr()),
-            controls(before),
-            "controls restored"
-        );
-    }
 }

@@ -216,7 +216,15 @@ fn bench_from_a_trained_experiment() {
     train_ok(&cfg, &out, &[]);
     let report = tmp.path().join("bench.json");
     pgrl()
-        .args(["bench", "--device", "flex", "--steps", "300", "--cohort-runs", "2"])
+        .args([
+            "bench",
+            "--device",
+            "flex",
+            "--steps",
+            "300",
+            "--cohort-runs",
+            "2",
+        ])
         .arg("--from")
         .arg(&out)
         .arg("--out")
@@ -229,7 +237,15 @@ fn bench_from_a_trained_experiment() {
     assert_eq!(r["cohorts"][0]["runs"], 2);
     assert!(r["rows"][0]["train_steps_per_second"].as_f64().unwrap() > 0.0);
     let fails = pgrl()
-        .args(["bench", "--device", "flex", "--steps", "300", "--cohort-runs", "3"])
+        .args([
+            "bench",
+            "--device",
+            "flex",
+            "--steps",
+            "300",
+            "--cohort-runs",
+            "3",
+        ])
         .arg("--from")
         .arg(&out)
         .arg("--out")
