@@ -145,6 +145,14 @@ pub const FILES: &[(&str, &str)] = &[
         include_str!("../configs/tune/cartpole-actor-critic-500.json"),
     ),
     (
+        "configs/tune/cat-monsters-actor-critic-greedy.json",
+        include_str!("../configs/tune/cat-monsters-actor-critic-greedy.json"),
+    ),
+    (
+        "configs/tune/cat-monsters-reinforce-greedy.json",
+        include_str!("../configs/tune/cat-monsters-reinforce-greedy.json"),
+    ),
+    (
         "configs/tune/frozenlake-8x8-reinforce.json",
         include_str!("../configs/tune/frozenlake-8x8-reinforce.json"),
     ),
@@ -155,6 +163,10 @@ pub const FILES: &[(&str, &str)] = &[
     (
         "configs/tuned/acrobot-reinforce.json",
         include_str!("../configs/tuned/acrobot-reinforce.json"),
+    ),
+    (
+        "configs/tuned/cartpole-actor-critic-500.json",
+        include_str!("../configs/tuned/cartpole-actor-critic-500.json"),
     ),
     (
         "configs/tuned/cartpole-actor-critic.json",
