@@ -15,8 +15,9 @@
 //! bits (√v < 2^-63 is below half an ulp of ε̂) and the change rounds away unless the
 //! parameter itself is below about 2^-60·lr. SGD moves a parameter by e·lr. So the guard
 //! is used only when every run's Adam satisfies the bound ([`crate::optim::NetOptimizer::flush_is_harmless`]);
-//! the returns, losses and gradient norms of the shipped configs are the same bit for bit
-//! with and without it (BENCHMARKS.md, session 6), and tests/lean_update.rs checks the
+//! the returns and losses of the shipped configs are the same bit for bit with and without
+//! it (only the gradient-norm diagnostic moves in its last bits where entries were
+//! subnormal; BENCHMARKS.md, session 6), and tests/lean_update.rs checks the
 //! host-side gradients against Burn's graph without it. `optim::tests` checks 20,000 Adam
 //! steps whose moments go subnormal against the exact loop bit for bit.
 
