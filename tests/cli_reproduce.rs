@@ -67,17 +67,17 @@ fn reproduce_tuned_runs_every_shipped_tuned_config() {
         .arg(&out)
         .assert()
         .success();
-    let shipped = std::fs::read_dir("configs/tuned")
-        .unwrap()
-        .filter(|e| {
-            e.as_ref()
-                .unwrap()
-                .path()
-                .extension()
-                .is_some_and(|x| x == "json")
-        })
-        .count();
-    assert_eq!(shipped, 6, "a tuned config for every env x algorithm pair");
+    // One tuned config per env x algorithm pair (configs/tuned/ may hold others, such as
+    // the 500-episode CartPole actor-critic, which reproduce does not train).
+    let pairs = ["cat-monsters", "acrobot", "cartpole"]
+        .iter()
+        .flat_map(|env| ["reinforce", "actor-critic"].map(|algo| format!("{env}-{algo}")))
+        .collect::<Vec<_>>();
+    for pair in &pairs {
+        let path = std::path::Path::new("configs/tuned").join(format!("{pair}.json"));
+        assert!(path.exists(), "{} is shipped", path.display());
+    }
+    let shipped = pairs.len();
     let report = read_json(&out.join("report.json"));
     let rows = report["rows"].as_array().unwrap();
     assert_eq!(rows.len(), shipped);
