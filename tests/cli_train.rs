@@ -215,43 +215,22 @@ fn bench_from_a_trained_experiment() {
     let out = tmp.path().join("exp");
     train_ok(&cfg, &out, &[]);
     let report = tmp.path().join("bench.json");
-    pgrl()
-        .args([
-            "bench",
-            "--device",
-            "flex",
-            "--steps",
-            "300",
-            "--cohort-runs",
-            "2",
-        ])
-        .arg("--from")
-        .arg(&out)
-        .arg("--out")
-        .arg(&report)
-        .assert()
-        .success()
-        .stdout_contains("tiny-actor-critic");
+    let bench = |cohort_runs: &str| {
+        pgrl()
+            .args(["bench", "--device", "flex", "--steps", "300"])
+            .args(["--cohort-runs", cohort_runs])
+            .arg("--from")
+            .arg(&out)
+            .arg("--out")
+            .arg(&report)
+            .assert()
+    };
+    bench("2").success().stdout_contains("tiny-actor-critic");
     let r = read_json(&report);
     assert_eq!(r["rows"][0]["config"], "tiny-actor-critic");
     assert_eq!(r["cohorts"][0]["runs"], 2);
     assert!(r["rows"][0]["train_steps_per_second"].as_f64().unwrap() > 0.0);
-    let fails = pgrl()
-        .args([
-            "bench",
-            "--device",
-            "flex",
-            "--steps",
-            "300",
-            "--cohort-runs",
-            "3",
-        ])
-        .arg("--from")
-        .arg(&out)
-        .arg("--out")
-        .arg(&report)
-        .assert()
-        .code(1);
+    let fails = bench("3").code(1);
     let stderr = String::from_utf8_lossy(&fails.get_output().stderr).to_string();
     assert!(stderr.contains("has no run 2 checkpoint"), "{stderr}");
     assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
