@@ -234,7 +234,9 @@ pub enum Activation {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct NetworkConfig {
-    /// Hidden layer sizes, e.g. `[128]` or `[128, 32]`.
+    /// Hidden layer sizes, e.g. `[128]` or `[128, 32]`; `[]` is a linear network: the
+    /// linear-in-features softmax policy and linear value of Sutton & Barto §13.1/§9.4,
+    /// tabular on a gridworld's one-hot observations.
     pub hidden: Vec<usize>,
     #[serde(default)]
     pub activation: Activation,
@@ -537,9 +539,6 @@ impl Config {
             bail!("entropy_decay_episodes: must be at least 1");
         }
         for (name, net) in [("policy", &self.policy), ("value", &self.value)] {
-            if net.hidden.is_empty() {
-                bail!("{name}.hidden: needs at least one hidden layer");
-            }
             if let Some(i) = net.hidden.iter().position(|&h| h == 0) {
                 bail!("{name}.hidden[{i}]: a layer needs at least one unit");
             }

@@ -149,6 +149,19 @@ pub fn evaluate_runs(
     .collect()
 }
 
+/// The cells the greedy policy of `result` (evaluated on `solution`'s gridworld) gets wrong,
+/// among those the optimal policy reaches: empty iff it is optimal; all of them when the
+/// evaluation recorded no grid policy.
+pub fn cells_off(
+    solution: &crate::env::grid_solution::GridSolution,
+    result: &EvalResult,
+) -> Vec<(usize, usize)> {
+    result.grid_policy.as_ref().map_or_else(
+        || solution.reachable_cells(),
+        |p| solution.mismatched_cells(p),
+    )
+}
+
 /// The run directories of an experiment with a checkpoint, by run number. A run directory
 /// that holds metrics but no checkpoint is an error (a result that cannot be evaluated is
 /// not silently left out).

@@ -145,6 +145,10 @@ pub const FILES: &[(&str, &str)] = &[
         include_str!("../configs/tune/cartpole-actor-critic-500.json"),
     ),
     (
+        "configs/tune/cat-monsters-actor-critic-cells.json",
+        include_str!("../configs/tune/cat-monsters-actor-critic-cells.json"),
+    ),
+    (
         "configs/tune/cat-monsters-actor-critic-greedy.json",
         include_str!("../configs/tune/cat-monsters-actor-critic-greedy.json"),
     ),

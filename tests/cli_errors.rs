@@ -84,11 +84,6 @@ fn config_errors() {
             vec!["policy.hidden[1]"],
         ),
         (
-            "no-layers",
-            json!({"value": {"hidden": []}}),
-            vec!["value.hidden", "at least one hidden layer"],
-        ),
-        (
             "zero-episodes",
             json!({"episodes": 0}),
             vec!["episodes", "at least 1"],

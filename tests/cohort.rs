@@ -81,6 +81,10 @@ fn batched_runs_are_bit_identical_to_runs_alone() {
         config("cat-monsters", "actor-critic", "ndarray", 32, 6)
             .with_overrides(&["entropy_coef=0.3".into()])
             .unwrap(),
+        // Linear (tabular on one-hot cells) policy and value: one stacked layer each.
+        config("cat-monsters", "actor-critic", "flex", 32, 6)
+            .with_overrides(&["policy.hidden=[]".into(), "value.hidden=[]".into()])
+            .unwrap(),
     ] {
         let (a, b) = (tmp.path().join("batched"), tmp.path().join("alone"));
         assert_eq!(train(&a, &c, true), train(&b, &c, false), "{}", c.name);

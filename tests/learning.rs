@@ -85,14 +85,15 @@ fn cat_monsters_reinforce_learns_near_the_optimum() {
 
 #[test]
 fn cat_monsters_actor_critic_learns_near_the_optimum() {
-    // The tuned recipe (I ← γI factor, α_θ = 3e-3 and α_w = 1e-2 annealed to 0, entropy
-    // bonus 0.3 annealed to 0), cut to 2 runs × 800 episodes with the schedules scaled.
+    // The tuned recipe (tabular policy and value, I ← γI factor, α_θ = 3.6e-2 and
+    // α_w = 1.0e-2 annealed to 0, entropy bonus 0.107 annealed to 0), cut to 2 runs × 800
+    // episodes with the schedules scaled (the entropy over 700 of them).
     let s = train(
         "tuned/cat-monsters-actor-critic.json",
         &[
             "runs=2",
             "episodes=800",
-            "entropy_decay_episodes=400",
+            "entropy_decay_episodes=700",
             "actor_optimizer.lr_decay_episodes=800",
             "critic_optimizer.lr_decay_episodes=800",
         ],
@@ -103,8 +104,8 @@ fn cat_monsters_actor_critic_learns_near_the_optimum() {
         s.final_mean.unwrap(),
         s.final_std.unwrap()
     );
-    // Measured here: 7.12, 7.54 (optimum 7.68). With the entropy annealed over 480
-    // episodes instead, run 1 hides (−10.08): the recipe needs its exploration phase.
+    // Measured here: 7.07, 7.52 (optimum 7.68). With the entropy annealed over 560
+    // episodes instead, run 0 hides (−10.08): the recipe needs its exploration phase.
     assert_every_run_above(&s, 5.5);
     assert!(
         s.final_mean.unwrap() > 6.5,

@@ -264,7 +264,15 @@ fn slurm_scripts_and_bad_search_files() {
     std::fs::write(tmp.path().join("bad1.json"), bad.to_string()).unwrap();
     bad["space"] = json!({"gamma": {"normal": [0.9, 0.01]}});
     std::fs::write(tmp.path().join("bad2.json"), bad.to_string()).unwrap();
-    for (file, needle) in [("bad1.json", "lrr"), ("bad2.json", "normal")] {
+    // A gridworld-only objective on CartPole.
+    bad["space"] = read_json(&search)["space"].clone();
+    bad["objective"] = json!({"metric": "optimal-cells"});
+    std::fs::write(tmp.path().join("bad3.json"), bad.to_string()).unwrap();
+    for (file, needle) in [
+        ("bad1.json", "lrr"),
+        ("bad2.json", "normal"),
+        ("bad3.json", "optimal-cells needs a gridworld"),
+    ] {
         let out = pgrl()
             .args(["tune", "--out"])
             .arg(tmp.path().join("x"))
@@ -302,4 +310,47 @@ fn diverging_trials_are_failed_not_fatal() {
     let table = std::fs::read_to_string(out.join("TUNE.md")).unwrap();
     assert!(table.contains("failed: run 0 failed in episode"), "{table}");
     assert!(!out.join("best-config.json").exists());
+}
+
+/// `optimal-cells` scores each trial by the fraction of the optimally reached cells where
+/// its runs' greedy actions are optimal: the same figure `pgrl eval --greedy` reports.
+#[test]
+fn optimal_cells_objective_agrees_with_eval() {
+    let tmp = common::tempdir();
+    let base =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/tuned/cat-monsters-actor-critic.json");
+    let search = json!({
+        "name": "cells",
+        "base": base,
+        "set": ["runs=2", "episodes=60", "policy.hidden=[]", "value.hidden=[]"],
+        "space": {"actor_optimizer.lr": {"choice": [1e-3, 3e-2]}},
+        "trials": 2, "batch": 2, "pruner": null,
+        "objective": {"metric": "optimal-cells"}
+    });
+    let file = tmp.path().join("cells.json");
+    std::fs::write(&file, search.to_string()).unwrap();
+    let out = tmp.path().join("study");
+    run_ok(tune(&file, &out));
+    for (trial, state, value, _) in trials(&out) {
+        assert_eq!(state, "complete");
+        let dir = out.join(format!("trial-{trial:04}"));
+        let report = pgrl()
+            .args(["eval", "--greedy", "--episodes", "1", "--json"])
+            .arg(&dir)
+            .assert()
+            .success();
+        let report: Value = serde_json::from_slice(&report.get_output().stdout).unwrap();
+        let off = report["reachable_cells_off"].as_array().unwrap();
+        // 15 cells: what `pgrl solve cat-monsters` lists as reached by the optimal policy.
+        let expected = off
+            .iter()
+            .map(|o| 1.0 - o.as_array().unwrap().len() as f64 / 15.0)
+            .sum::<f64>()
+            / off.len() as f64;
+        let value = value.as_f64().unwrap();
+        assert!(
+            (value - expected).abs() < 1e-12,
+            "trial {trial}: {value} vs {expected}"
+        );
+    }
 }

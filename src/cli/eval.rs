@@ -1,6 +1,6 @@
 //! `pgrl eval`: evaluate saved policies without learning.
 
-use crate::eval::{EvalResult, evaluate_runs, run_dirs_with_checkpoints};
+use crate::eval::{EvalResult, cells_off, evaluate_runs, run_dirs_with_checkpoints};
 use crate::experiment::{CONFIG_FILE, DirLock, EVAL_FILE, load_experiment_config};
 use crate::train::default_jobs;
 use crate::util::{mean_std, write_json_atomic};
@@ -123,11 +123,7 @@ pub fn run(args: EvalArgs) -> Result<i32> {
     let cells_off = solution.as_ref().map(|sol| {
         results
             .iter()
-            .map(|r| {
-                r.grid_policy
-                    .as_ref()
-                    .map_or_else(|| sol.reachable_cells(), |p| sol.mismatched_cells(p))
-            })
+            .map(|r| cells_off(sol, r))
             .collect::<Vec<_>>()
     });
     let report = EvalReport {

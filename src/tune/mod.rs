@@ -124,6 +124,10 @@ pub enum Metric {
     /// Each run's saved policy's mean return, acting greedily (on a gridworld its exact
     /// expected return within the step cap).
     Greedy,
+    /// Gridworlds only: the fraction of the cells the optimal policy reaches where each
+    /// run's greedy policy takes an optimal action (1 = optimal everywhere it matters) —
+    /// for near-ties the return hardly sees, such as Cat-vs-Monsters' start cell.
+    OptimalCells,
 }
 
 /// How the per-run figures combine; `worst` and `mean-minus-std` reward configs that hold
@@ -155,6 +159,10 @@ impl Objective {
                 "greedy return (exact on a gridworld, else over {} episodes)",
                 self.greedy_episodes
             ),
+            Metric::OptimalCells => {
+                "fraction of the optimally reached cells where the greedy action is optimal"
+                    .to_string()
+            }
         };
         match self.aggregate {
             Aggregate::Mean => format!("mean over runs of the {metric}"),
@@ -238,6 +246,9 @@ impl Tune {
         let o = &file.objective;
         if !o.k.is_finite() || o.greedy_episodes == 0 {
             bail!("objective: k must be finite and greedy_episodes at least 1");
+        }
+        if o.metric == Metric::OptimalCells && base.env.grid_world().is_none() {
+            bail!("objective.metric: optimal-cells needs a gridworld env (a tabular task)");
         }
         let (marks, min_trials) = match &file.pruner {
             None => (Vec::new(), 0),
@@ -648,6 +659,7 @@ fn train_held(
                     let per_run = match tune.objective.metric {
                         Metric::Final => per_run,
                         Metric::Greedy => greedy_returns(&h, &tune.objective, options.jobs)?,
+                        Metric::OptimalCells => optimal_cells(&h, options.jobs)?,
                     };
                     Some((
                         TrialState::Complete,
@@ -711,6 +723,23 @@ fn greedy_returns(held: &Held, objective: &Objective, jobs: usize) -> Result<Vec
     Ok(results
         .iter()
         .map(|r| r.exact_greedy_return.unwrap_or(r.mean_return))
+        .collect())
+}
+
+/// Each run's fraction of the optimally reached cells where its greedy action is optimal.
+fn optimal_cells(held: &Held, jobs: usize) -> Result<Vec<f64>> {
+    let world = held
+        .config
+        .env
+        .grid_world()
+        .context("objective.metric optimal-cells needs a gridworld env")?;
+    let solution = crate::env::grid_solution::solve(&world, 1e-12)?;
+    let reachable = solution.reachable_cells().len() as f64;
+    let run_dirs = crate::eval::run_dirs_with_checkpoints(&held.dir)?;
+    let results = crate::eval::evaluate_runs(&held.config, &run_dirs, 1, true, 0, jobs)?;
+    Ok(results
+        .iter()
+        .map(|r| 1.0 - crate::eval::cells_off(&solution, r).len() as f64 / reachable)
         .collect())
 }
 
