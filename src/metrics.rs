@@ -9,6 +9,9 @@ use std::collections::BTreeMap;
 /// The window of the "final" figure: the mean return of the last 100 episodes.
 pub const FINAL_WINDOW: usize = 100;
 
+/// Bootstrap replicates of the intervals in `summary.json` and the reports built on it.
+pub const SUMMARY_REPS: usize = 10_000;
+
 /// One run's learning curve and counters (`run-<k>/metrics.json`).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct RunMetrics {
@@ -127,6 +130,16 @@ pub struct Summary {
     /// The number of runs `final_mean` is over.
     #[serde(default)]
     pub final_runs: usize,
+    /// The 95 % bootstrap interval of `final_mean` over those runs ([`SUMMARY_REPS`]
+    /// replicates, seed 0: the same runs give the same interval); none below two runs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_mean_ci: Option<[f64; 2]>,
+    /// The interquartile mean of those per-run figures (the mean of their middle half),
+    /// and its 95 % bootstrap interval.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_iqm: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_iqm_ci: Option<[f64; 2]>,
     /// Runs that failed: which episode, and why. They are in `runs` and the curves up to
     /// their failure, but not in `final_mean`.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
@@ -191,6 +204,9 @@ impl Summary {
             let (m, s) = mean_std(&finals);
             (Some(m), Some(s))
         };
+        let figures = (!finals.is_empty()).then(|| {
+            crate::stats::summarize(&finals, None, SUMMARY_REPS, &mut crate::rng::stream(0, 0))
+        });
         Self {
             name: name.to_string(),
             env: env.to_string(),
@@ -213,6 +229,9 @@ impl Summary {
             final_mean,
             final_std,
             final_runs: finals.len(),
+            final_mean_ci: figures.and_then(|f| f.mean.ci),
+            final_iqm: figures.map(|f| f.iqm.value),
+            final_iqm_ci: figures.and_then(|f| f.iqm.ci),
             failed_runs: runs
                 .iter()
                 .filter_map(|r| {
@@ -228,4 +247,56 @@ impl Summary {
             env_steps: runs.iter().map(|r| r.env_steps).sum(),
         }
     }
+}
+
+/// The part of a run's record that comparisons and interval curves read: its seed, its
+/// learning curve and whether it failed (read from `metrics.json`, else from the run's
+/// checkpoint; the diagnostics are skipped).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct RunCurve {
+    pub run: usize,
+    pub seed: u64,
+    pub returns: Vec<f64>,
+    pub lengths: Vec<usize>,
+    #[serde(default)]
+    pub error: Option<String>,
+}
+
+/// The curves of every run of an experiment directory that has episodes or a checkpoint,
+/// by run number; errors name the file.
+pub fn load_run_curves(dir: &std::path::Path) -> anyhow::Result<Vec<RunCurve>> {
+    let mut curves = Vec::new();
+    for_each_run_curve(dir, |c| {
+        curves.push(c);
+        Ok(())
+    })?;
+    Ok(curves)
+}
+
+/// Hands `f` the curve of each run of an experiment directory in turn (by run number), so
+/// that a caller that keeps only a figure per run holds one run in memory at a time.
+pub fn for_each_run_curve(
+    dir: &std::path::Path,
+    mut f: impl FnMut(RunCurve) -> anyhow::Result<()>,
+) -> anyhow::Result<()> {
+    use crate::experiment::{CHECKPOINT_FILE, METRICS_FILE, existing_runs};
+    for (run, rdir) in existing_runs(dir)? {
+        let metrics = rdir.join(METRICS_FILE);
+        let ckpt = rdir.join(CHECKPOINT_FILE);
+        if metrics.exists() {
+            let mut curve: RunCurve = crate::util::read_json(&metrics)?;
+            curve.run = run;
+            f(curve)?;
+        } else if ckpt.exists() {
+            let state = crate::checkpoint::load_state(&ckpt)?;
+            f(RunCurve {
+                run,
+                seed: state.seed,
+                returns: state.returns,
+                lengths: state.lengths,
+                error: None,
+            })?;
+        }
+    }
+    Ok(())
 }

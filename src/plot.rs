@@ -69,6 +69,11 @@ pub struct Curve {
     pub mean: Vec<f64>,
     /// Per-episode population std across runs.
     pub std: Vec<f64>,
+    /// The x of each point; empty: episodes 1, 2, … (one point per episode).
+    pub x: Vec<f64>,
+    /// An explicit band (lower and upper edge per point, e.g. a bootstrap interval) drawn
+    /// instead of ±1 std.
+    pub band: Option<(Vec<f64>, Vec<f64>)>,
 }
 
 /// The part of `summary.json` that a plot needs.
@@ -153,7 +158,40 @@ pub fn load_metric_curve(dir: &Path, metric: Option<&str>) -> Result<Curve> {
         runs: s.runs.len(),
         mean: s.mean_returns,
         std: s.std_returns,
+        x: Vec::new(),
+        band: None,
     })
+}
+
+/// Replaces a curve's line and band with an interval curve over the runs of `dir`: per
+/// episode, the mean or IQM over the runs that reached it (each run's returns smoothed by a
+/// trailing mean of `smooth` episodes first) and its bootstrap interval.
+pub fn set_interval_band(
+    curve: &mut Curve,
+    dir: &Path,
+    center: crate::stats::Center,
+    smooth_window: usize,
+    reps: usize,
+    rng: &mut crate::rng::PgrlRng,
+) -> Result<()> {
+    let runs: Vec<Vec<f64>> = crate::metrics::load_run_curves(dir)?
+        .into_iter()
+        .filter(|r| r.error.is_none())
+        .map(|r| smooth(&r.returns, smooth_window))
+        .collect();
+    let longest = runs.iter().map(Vec::len).max().unwrap_or(0);
+    if longest == 0 {
+        bail!("{}: no run has episodes", dir.display());
+    }
+    let columns: Vec<Vec<f64>> = (0..longest)
+        .map(|e| runs.iter().filter_map(|r| r.get(e).copied()).collect())
+        .collect();
+    let [line, lo, hi] = crate::stats::curve_with_interval(&columns, center, reps, rng);
+    curve.runs = runs.len();
+    curve.std = vec![0.0; line.len()];
+    curve.mean = line;
+    curve.band = Some((lo, hi));
+    Ok(())
 }
 
 /// Trailing moving average over `window` points: `out[t]` is the mean of
@@ -210,6 +248,10 @@ pub struct PlotOptions {
     pub title: Option<String>,
     /// The y axis: "return (undiscounted)" or a diagnostic's name.
     pub y_label: String,
+    /// The x axis ("episode").
+    pub x_label: String,
+    /// What the shaded band is, for the legend; `None`: ±1 std over runs.
+    pub band_note: Option<String>,
     pub width: u32,
     pub height: u32,
 }
@@ -261,35 +303,68 @@ pub fn plot(curves: &[Curve], opts: &PlotOptions) -> Result<()> {
     if curves.is_empty() {
         bail!("nothing to plot");
     }
-    let format = Format::from_path(&opts.out)?;
+    write_image(&opts.out, (opts.width, opts.height), &[(curves, opts)])
+}
+
+/// Draws several panels side by side (each its curves and options; their widths add up)
+/// to `out`, written atomically.
+pub fn plot_panels(panels: &[(Vec<Curve>, PlotOptions)], out: &Path) -> Result<()> {
+    if panels.iter().any(|(c, _)| c.is_empty()) {
+        bail!("nothing to plot");
+    }
+    let width = panels.iter().map(|(_, o)| o.width).sum();
+    let height = panels
+        .iter()
+        .map(|(_, o)| o.height)
+        .max()
+        .unwrap_or(DEFAULT_HEIGHT);
+    let panels: Vec<(&[Curve], &PlotOptions)> =
+        panels.iter().map(|(c, o)| (c.as_slice(), o)).collect();
+    write_image(out, (width, height), &panels)
+}
+
+fn draw_panels<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    panels: &[(&[Curve], &PlotOptions)],
+) -> Result<()> {
+    if let [(curves, opts)] = panels {
+        return draw(root, curves, opts);
+    }
+    root.fill(&WHITE).map_err(drawing_error)?;
+    for (area, (curves, opts)) in root.split_evenly((1, panels.len())).iter().zip(panels) {
+        draw(area, curves, opts)?;
+    }
+    Ok(())
+}
+
+fn write_image(out: &Path, size: (u32, u32), panels: &[(&[Curve], &PlotOptions)]) -> Result<()> {
+    let format = Format::from_path(out)?;
     register_embedded_font()?;
-    let dir = match opts.out.parent() {
+    let dir = match out.parent() {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
     };
     if !dir.is_dir() {
         bail!(
             "cannot write {}: {} is not a directory",
-            opts.out.display(),
+            out.display(),
             dir.display()
         );
     }
-    let size = (opts.width, opts.height);
     match format {
         Format::Svg => {
             let mut svg = String::new();
             {
                 let root = SVGBackend::with_string(&mut svg, size).into_drawing_area();
-                draw(&root, curves, opts)?;
+                draw_panels(&root, panels)?;
                 root.present().map_err(drawing_error)?;
             }
-            write_atomic(&opts.out, svg.as_bytes())
+            write_atomic(out, svg.as_bytes())
         }
         Format::Png => {
             // The encoder picks the format from the extension, so the temporary file
             // keeps `.png`; it sits beside the target so that the rename is atomic.
-            let stem = opts
-                .out
+            let stem = out
                 .file_stem()
                 .map(|s| s.to_string_lossy().into_owned())
                 .unwrap_or_default();
@@ -297,16 +372,16 @@ pub fn plot(curves: &[Curve], opts: &PlotOptions) -> Result<()> {
             let result = (|| -> Result<()> {
                 {
                     let root = GlyphText::new(BitMapBackend::new(&tmp, size))?.into_drawing_area();
-                    draw(&root, curves, opts)?;
+                    draw_panels(&root, panels)?;
                     root.present().map_err(drawing_error)?;
                 }
-                std::fs::rename(&tmp, &opts.out)?;
+                std::fs::rename(&tmp, out)?;
                 Ok(())
             })();
             if result.is_err() {
                 let _ = std::fs::remove_file(&tmp);
             }
-            result.with_context(|| format!("cannot write {}", opts.out.display()))
+            result.with_context(|| format!("cannot write {}", out.display()))
         }
     }
 }
@@ -485,6 +560,27 @@ impl<'a> DrawingBackend for GlyphText<'a> {
     }
 }
 
+/// A curve's points [x, line, band low, band high], after the trailing smoothing of the line
+/// and of its band (±1 std, or the curve's explicit band).
+fn curve_points(c: &Curve, window: usize) -> Vec<[f64; 4]> {
+    let m = smooth(&c.mean, window);
+    let (lo, hi) = match &c.band {
+        Some((lo, hi)) => (smooth(lo, window), smooth(hi, window)),
+        None => {
+            let s = smooth(&c.std, window);
+            let lo = m.iter().zip(&s).map(|(m, s)| m - s).collect();
+            let hi = m.iter().zip(&s).map(|(m, s)| m + s).collect();
+            (lo, hi)
+        }
+    };
+    (0..m.len())
+        .map(|e| {
+            let x = c.x.get(e).copied().unwrap_or((e + 1) as f64);
+            [x, m[e], lo[e], hi[e]]
+        })
+        .collect()
+}
+
 /// Tick labels with as many decimals as the tick spacing (about a tenth of the span) needs.
 fn tick_decimals(span: f64) -> usize {
     let step = span / 10.0;
@@ -509,7 +605,7 @@ fn padded(lo: f64, hi: f64, pad: f64) -> (f64, f64) {
 /// holds the fewest points of the curves, their bands' edges, the reference lines and their
 /// labels; ties go to the first in the list (lower right first).
 fn legend_position(
-    series: &[(Vec<f64>, Vec<f64>)],
+    series: &[Vec<[f64; 4]>],
     refs: &[Reference],
     (x0, x1): (f64, f64),
     (y0, y1): (f64, f64),
@@ -519,10 +615,10 @@ fn legend_position(
     let fx = |x: f64| (x - x0) / (x1 - x0).max(f64::EPSILON);
     let fy = |y: f64| (y - y0) / (y1 - y0).max(f64::EPSILON);
     let mut points: Vec<(f64, f64)> = Vec::new();
-    for (m, s) in series {
-        for (e, (m, s)) in m.iter().zip(s).enumerate() {
-            let x = fx((e + 1) as f64);
-            points.extend([(x, fy(*m)), (x, fy(m + s)), (x, fy(m - s))]);
+    for points_of in series {
+        for &[x, m, lo, hi] in points_of {
+            let x = fx(x);
+            points.extend([(x, fy(m)), (x, fy(hi)), (x, fy(lo))]);
         }
     }
     for r in refs {
@@ -566,18 +662,19 @@ fn draw<DB: DrawingBackend>(
 ) -> Result<()> {
     root.fill(&WHITE).map_err(drawing_error)?;
 
-    // Smoothed curves and their bands, in plot coordinates (episodes count from 1).
-    let series: Vec<(Vec<f64>, Vec<f64>)> = curves
+    // Smoothed curves and their bands as points [x, line, band low, band high] in plot
+    // coordinates (episodes count from 1).
+    let series: Vec<Vec<[f64; 4]>> = curves
         .iter()
-        .map(|c| (smooth(&c.mean, opts.smooth), smooth(&c.std, opts.smooth)))
+        .map(|c| curve_points(c, opts.smooth))
         .collect();
     let refs = references(curves);
     let episodes = curves.iter().map(|c| c.mean.len()).max().unwrap_or(1);
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-    for (m, s) in &series {
-        for (m, s) in m.iter().zip(s) {
-            lo = lo.min(m - s);
-            hi = hi.max(m + s);
+    for points in &series {
+        for &[_, _, l, h] in points {
+            lo = lo.min(l);
+            hi = hi.max(h);
         }
     }
     for r in &refs {
@@ -590,7 +687,14 @@ fn draw<DB: DrawingBackend>(
         );
     }
     let (y0, y1) = padded(lo, hi, 0.05);
-    let (x0, x1) = if episodes <= 1 {
+    let explicit_x = curves.iter().any(|c| !c.x.is_empty());
+    let (x0, x1) = if explicit_x {
+        let xs = series.iter().flatten().map(|p| p[0]);
+        let (a, b) = xs.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+            (a.min(x), b.max(x))
+        });
+        if b > a { (a, b) } else { (a - 0.5, a + 0.5) }
+    } else if episodes <= 1 {
         (0.5, 1.5)
     } else {
         (1.0, episodes as f64)
@@ -604,12 +708,17 @@ fn draw<DB: DrawingBackend>(
         .y_label_area_size(80)
         .build_cartesian_2d(x0..x1, y0..y1)
         .map_err(drawing_error)?;
-    let x_fmt = |x: &f64| format!("{x:.0}");
+    let x_decimals = if explicit_x {
+        tick_decimals(x1 - x0)
+    } else {
+        0
+    };
+    let x_fmt = move |x: &f64| format!("{x:.x_decimals$}");
     let decimals = tick_decimals(y1 - y0);
     let y_fmt = move |y: &f64| format!("{y:.decimals$}");
     chart
         .configure_mesh()
-        .x_desc("episode")
+        .x_desc(opts.x_label.as_str())
         .y_desc(opts.y_label.as_str())
         .axis_desc_style((FAMILY, 19))
         .label_style((FAMILY, 15))
@@ -622,20 +731,10 @@ fn draw<DB: DrawingBackend>(
         .map_err(drawing_error)?;
 
     // Bands first, so that no band covers another experiment's line.
-    for (k, (m, s)) in series.iter().enumerate() {
+    for (k, curve_points) in series.iter().enumerate() {
         let color = PALETTE[k % PALETTE.len()];
-        let upper = m
-            .iter()
-            .zip(s)
-            .enumerate()
-            .map(|(e, (m, s))| ((e + 1) as f64, m + s));
-        let lower = m
-            .iter()
-            .zip(s)
-            .enumerate()
-            .map(|(e, (m, s))| ((e + 1) as f64, m - s));
-        let mut points: Vec<(f64, f64)> = upper.collect();
-        points.extend(lower.rev());
+        let mut points: Vec<(f64, f64)> = curve_points.iter().map(|p| (p[0], p[3])).collect();
+        points.extend(curve_points.iter().rev().map(|p| (p[0], p[2])));
         chart
             .draw_series(std::iter::once(Polygon::new(
                 points,
@@ -664,11 +763,11 @@ fn draw<DB: DrawingBackend>(
             .map_err(drawing_error)?;
     }
 
-    for (k, (curve, (m, _))) in curves.iter().zip(&series).enumerate() {
+    for (k, (curve, points)) in curves.iter().zip(&series).enumerate() {
         let color = PALETTE[k % PALETTE.len()];
         chart
             .draw_series(LineSeries::new(
-                m.iter().enumerate().map(|(e, &v)| ((e + 1) as f64, v)),
+                points.iter().map(|p| (p[0], p[1])),
                 color.stroke_width(2),
             ))
             .map_err(drawing_error)?
@@ -679,10 +778,14 @@ fn draw<DB: DrawingBackend>(
     }
 
     // Legend-only entries: what the band is, and the smoothing.
+    let band = opts
+        .band_note
+        .clone()
+        .unwrap_or_else(|| "shaded: ±1 std over runs".to_string());
     let band_note = if curves.iter().all(|c| c.runs == curves[0].runs) {
-        format!("shaded: ±1 std over runs ({} runs)", curves[0].runs)
+        format!("{band} ({} runs)", curves[0].runs)
     } else {
-        "shaded: ±1 std over runs".to_string()
+        band
     };
     chart
         .draw_series(std::iter::empty::<PathElement<(f64, f64)>>())
@@ -721,7 +824,7 @@ mod tests {
 
     #[test]
     fn legend_goes_where_the_curves_are_not() {
-        let flat = |y: f64| (vec![y; 100], vec![0.0; 100]);
+        let flat = |y: f64| -> Vec<[f64; 4]> { (1..=100).map(|x| [x as f64, y, y, y]).collect() };
         let range = ((1.0, 100.0), (0.0, 10.0));
         // A curve along the top leaves the preferred lower right free.
         let top = legend_position(&[flat(9.5)], &[], range.0, range.1);

@@ -84,6 +84,14 @@ pub struct Row {
     /// Over the runs that did not fail; `None` if every run failed.
     pub final_mean: Option<f64>,
     pub final_std: Option<f64>,
+    /// The 95 % bootstrap interval of `final_mean`, the IQM of the per-run figures and its
+    /// interval (`summary.json`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_mean_ci: Option<[f64; 2]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_iqm: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_iqm_ci: Option<[f64; 2]>,
     /// Mean over runs of the greedy policy's mean return over `eval_episodes` episodes.
     pub greedy_mean: f64,
     pub greedy_std: f64,
@@ -231,6 +239,9 @@ fn row(
         episodes: summary.runs.iter().map(|r| r.episodes).max().unwrap_or(0),
         final_mean: summary.final_mean,
         final_std: summary.final_std,
+        final_mean_ci: summary.final_mean_ci,
+        final_iqm: summary.final_iqm,
+        final_iqm_ci: summary.final_iqm_ci,
         greedy_mean,
         greedy_std,
         optimum,
@@ -288,6 +299,8 @@ fn draw_figures(
                     plot::env_title(env)
                 )),
                 y_label: "return (undiscounted)".to_string(),
+                x_label: "episode".to_string(),
+                band_note: None,
                 width: 1024,
                 height: 640,
             },
@@ -329,18 +342,19 @@ impl Report {
             options.train.jobs,
         ));
         out.push_str(&format!(
-            "Final = mean over runs of each run's mean undiscounted return over its last 100 episodes (± population std over runs). \
+            "Final = mean over runs of each run's mean undiscounted return over its last 100 episodes (± population std over runs), with the 95 % bootstrap interval of that mean; \
+             IQM = the interquartile mean of the same per-run figures (the mean of their middle half), with its interval (`pgrl compare` compares experiments). \
              Greedy = the saved policies (end of training) acting greedily for {} episodes each, mean (± std) over runs. \
              Optimum: Cat-vs-Monsters = the optimal policy's expected return from `pgrl solve cat-monsters`; CartPole = the 500-step cap; \
              Acrobot has no exactly known optimum. Cat-vs-Monsters \"optimal greedy\" counts the runs whose greedy action is optimal in every one of the 15 cells the optimal policy reaches from the start (\"cells off\": per run, how many are not). \
              Env steps/s is per run (one core).\n\n",
             options.eval_episodes
         ));
-        out.push_str("| env | algorithm | config | study | pgrl final | greedy | optimum | optimal greedy | runs × episodes | wall s | env steps/s |\n");
-        out.push_str("|---|---|---|---:|---:|---:|---:|---:|---|---:|---:|\n");
+        out.push_str("| env | algorithm | config | study | pgrl final | 95 % CI | IQM [95 % CI] | greedy | optimum | optimal greedy | runs × episodes | wall s | env steps/s |\n");
+        out.push_str("|---|---|---|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|\n");
         for r in &self.rows {
             out.push_str(&format!(
-                "| {} | {} | {} | {} | {} | {:.2} ± {:.2} | {} | {} | {} × {} | {:.0} | {:.0} |\n",
+                "| {} | {} | {} | {} | {} | {} | {} | {:.2} ± {:.2} | {} | {} | {} × {} | {:.0} | {:.0} |\n",
                 plot::env_title(&r.env),
                 r.algorithm,
                 r.config,
@@ -356,6 +370,8 @@ impl Report {
                     ),
                     _ => "all runs failed".to_string(),
                 },
+                crate::stats::format_ci(r.final_mean_ci),
+                crate::stats::format_value_ci(r.final_iqm, r.final_iqm_ci),
                 r.greedy_mean,
                 r.greedy_std,
                 opt(r.optimum, 2),

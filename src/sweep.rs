@@ -309,6 +309,16 @@ pub struct PointResult {
     /// Mean over runs of each run's mean return over its last 100 episodes.
     pub final_mean: Option<f64>,
     pub final_std: Option<f64>,
+    /// The 95 % bootstrap interval of `final_mean`, the IQM of the per-run figures and its
+    /// interval, and how many runs they are over (`summary.json`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_mean_ci: Option<[f64; 2]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_iqm: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_iqm_ci: Option<[f64; 2]>,
+    #[serde(default)]
+    pub final_runs: usize,
     /// Area under the mean learning curve, normalised by the number of episodes (i.e. the
     /// mean over all episodes of the mean return): rewards learning early as well as well.
     pub auc: Option<f64>,
@@ -354,6 +364,10 @@ fn point_result(pdir: &Path, point: &Point) -> Result<PointResult> {
         status: PointStatus::NotRun,
         final_mean: None,
         final_std: None,
+        final_mean_ci: None,
+        final_iqm: None,
+        final_iqm_ci: None,
+        final_runs: 0,
         auc: None,
         wall_seconds: None,
         errors: Vec::new(),
@@ -382,6 +396,10 @@ fn point_result(pdir: &Path, point: &Point) -> Result<PointResult> {
     };
     row.final_mean = summary.final_mean;
     row.final_std = summary.final_std;
+    row.final_mean_ci = summary.final_mean_ci;
+    row.final_iqm = summary.final_iqm;
+    row.final_iqm_ci = summary.final_iqm_ci;
+    row.final_runs = summary.final_runs;
     row.auc = Some(mean_std(&summary.mean_returns).0);
     row.wall_seconds = wall_time(pdir)?;
     Ok(row)
@@ -395,10 +413,10 @@ impl SweepReport {
             out.push_str(&format!("{}\n\n", self.description));
         }
         out.push_str(
-            "Final = mean over runs of each run's mean return over its last 100 episodes (± population std over runs); AUC = mean over all episodes of the mean learning curve; wall = the sweep sessions that trained the point (points train together and share it).\n\n",
+            "Final = mean over runs of each run's mean return over its last 100 episodes (± population std over runs) with its 95 % bootstrap interval; IQM = the interquartile mean of the same per-run figures (the mean of their middle half) with its interval; AUC = mean over all episodes of the mean learning curve; wall = the sweep sessions that trained the point (points train together and share it).\n\n",
         );
-        out.push_str("| rank | point | settings | final mean ± std | AUC | wall s | status |\n");
-        out.push_str("|---:|---|---|---:|---:|---:|---|\n");
+        out.push_str("| rank | point | settings | runs | final mean ± std | 95 % CI | IQM [95 % CI] | AUC | wall s | status |\n");
+        out.push_str("|---:|---|---|---:|---:|---:|---:|---:|---:|---|\n");
         for (rank, row) in self.points.iter().enumerate() {
             let status = match row.status {
                 PointStatus::Done => "done".to_string(),
@@ -407,14 +425,17 @@ impl SweepReport {
                 PointStatus::NotRun => "not run".to_string(),
             };
             out.push_str(&format!(
-                "| {} | {} | `{}` | {} | {} | {} | {} |\n",
+                "| {} | {} | `{}` | {} | {} | {} | {} | {} | {} | {} |\n",
                 rank + 1,
                 row.name,
                 row.settings,
+                row.final_runs,
                 match (row.final_mean, row.final_std) {
                     (Some(m), Some(s)) => format!("{m:.2} ± {s:.2}"),
                     _ => "–".to_string(),
                 },
+                crate::stats::format_ci(row.final_mean_ci),
+                crate::stats::format_value_ci(row.final_iqm, row.final_iqm_ci),
                 row.auc.map_or("–".to_string(), |a| format!("{a:.2}")),
                 row.wall_seconds
                     .map_or("–".to_string(), |w| format!("{w:.0}")),

@@ -2,6 +2,7 @@
 //! errors to one line and an exit code.
 
 pub mod bench;
+pub mod compare;
 pub mod configs;
 pub mod eval;
 pub mod plot;
@@ -40,6 +41,9 @@ pub enum Command {
     Configs(configs::ConfigsArgs),
     /// Solve a tabular task exactly (value iteration + exact policy evaluation).
     Solve(solve::SolveArgs),
+    /// Compare experiments across seeds: IQM and bootstrap intervals, P(A > B), tests, seeds
+    /// needed.
+    Compare(compare::CompareArgs),
     /// Plot learning curves (mean ± std over runs) of experiments to PNG or SVG.
     Plot(plot::PlotArgs),
     /// Animate a run's saved policy playing episodes, as a GIF.
@@ -68,6 +72,7 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
         Command::Tune(args) => tune::run(args),
         Command::Reproduce(args) => reproduce::run(args),
         Command::Plot(args) => plot::run(args),
+        Command::Compare(args) => compare::run(args),
         Command::Render(args) => render::run(args),
         Command::Worker => crate::worker::serve(crate::train::train_job),
     }

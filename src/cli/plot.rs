@@ -1,8 +1,10 @@
-//! `pgrl plot DIR...`: learning curves (mean ± std over runs) of experiments, PNG or SVG.
+//! `pgrl plot DIR...`: learning curves of experiments (mean ± std over runs, or a bootstrap
+//! interval of the mean or of the IQM), PNG or SVG.
 
 use crate::plot::{DEFAULT_HEIGHT, DEFAULT_WIDTH, Format, PlotOptions, load_metric_curve, plot};
 use anyhow::{Result, bail};
 use clap::Args;
+use clap::builder::TypedValueParser;
 use std::path::PathBuf;
 
 #[derive(Debug, Args)]
@@ -25,6 +27,18 @@ pub struct PlotArgs {
     /// entropy_coef (mean ± std over runs, per episode).
     #[arg(long, default_value = "return")]
     pub metric: String,
+    /// The shaded band: "std" (±1 population std over runs, around the mean), "ci" (95 %
+    /// bootstrap interval of the mean) or "iqm" (the line is the interquartile mean over
+    /// runs, the band its 95 % bootstrap interval). With ci and iqm the trailing smoothing
+    /// applies to each run's returns before the statistics; returns only.
+    #[arg(long, default_value = "std", value_parser = ["std", "ci", "iqm"])]
+    pub band: String,
+    /// Bootstrap replicates per episode for --band ci / iqm.
+    #[arg(long, default_value_t = crate::compare::CURVE_REPS, value_parser = clap::value_parser!(u64).range(1..=1_000_000).map(|v| v as usize))]
+    pub reps: usize,
+    /// Seed of the bootstrap for --band ci / iqm (the same seed gives the same figure).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
     /// Plot title [default: the env name(s)].
     #[arg(long)]
     pub title: Option<String>,
@@ -55,6 +69,13 @@ pub fn run(args: PlotArgs) -> Result<i32> {
         ))
         .into());
     }
+    if args.band != "std" && metric.is_some() {
+        return Err(crate::util::Refused(format!(
+            "--band {}: intervals are drawn for the return only, not for --metric {}",
+            args.band, args.metric
+        ))
+        .into());
+    }
     Format::from_path(&out)?;
     if let Some(labels) = &args.labels
         && labels.len() != args.dirs.len()
@@ -75,14 +96,45 @@ pub fn run(args: PlotArgs) -> Result<i32> {
             curve.label = label;
         }
     }
+    let mut smooth = args.smooth;
+    let mut band_note = None;
+    if args.band != "std" {
+        let center = if args.band == "ci" {
+            crate::stats::Center::Mean
+        } else {
+            crate::stats::Center::Iqm
+        };
+        for (k, (curve, dir)) in curves.iter_mut().zip(&args.dirs).enumerate() {
+            let mut rng = crate::rng::stream(args.seed, k as u64);
+            crate::plot::set_interval_band(curve, dir, center, smooth, args.reps, &mut rng)?;
+        }
+        // The runs' returns were smoothed before the statistics.
+        smooth = 1;
+        band_note = Some(match center {
+            crate::stats::Center::Mean => {
+                "line: mean; shaded: 95 % bootstrap CI of the mean".to_string()
+            }
+            crate::stats::Center::Iqm => {
+                "line: IQM; shaded: 95 % bootstrap CI of the IQM".to_string()
+            }
+        });
+    }
     let title = args
         .title
         .or_else(|| metric.map(|name| format!("{}: {name}", crate::plot::default_title(&curves))));
     let opts = PlotOptions {
         out,
-        smooth: args.smooth,
+        smooth,
         title,
-        y_label: metric.unwrap_or("return (undiscounted)").to_string(),
+        y_label: match (metric, args.smooth) {
+            (Some(name), _) => name.to_string(),
+            (None, w) if w > 1 && band_note.is_some() => {
+                format!("return (trailing mean over {w} episodes per run)")
+            }
+            (None, _) => "return (undiscounted)".to_string(),
+        },
+        x_label: "episode".to_string(),
+        band_note,
         width: args.width,
         height: args.height,
     };

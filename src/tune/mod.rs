@@ -130,8 +130,8 @@ pub enum Metric {
     OptimalCells,
 }
 
-/// How the per-run figures combine; `worst` and `mean-minus-std` reward configs that hold
-/// on every seed rather than on average.
+/// How the per-run figures combine; `worst`, `mean-minus-std`, `iqm` and `lower-ci` reward
+/// configs that hold on every seed rather than on average.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Aggregate {
@@ -139,6 +139,12 @@ pub enum Aggregate {
     Mean,
     Worst,
     MeanMinusStd,
+    /// The interquartile mean (the mean of the middle half of the runs): one lucky or
+    /// unlucky seed moves it little.
+    Iqm,
+    /// The lower end of the 95 % bootstrap interval of the mean (10,000 replicates, seed
+    /// 0): high only for configs that are good on most seeds, without choosing a k.
+    LowerCi,
 }
 
 impl Objective {
@@ -149,6 +155,14 @@ impl Objective {
             Aggregate::Mean => mean,
             Aggregate::Worst => per_run.iter().copied().fold(f64::INFINITY, f64::min),
             Aggregate::MeanMinusStd => mean - self.k * std,
+            Aggregate::Iqm => crate::stats::iqm(per_run),
+            // One run has no interval: its figure is all there is.
+            Aggregate::LowerCi => crate::stats::mean_interval(
+                per_run,
+                crate::metrics::SUMMARY_REPS,
+                &mut crate::rng::stream(0, 0),
+            )
+            .map_or(mean, |[lo, _]| lo),
         }
     }
 
@@ -170,6 +184,10 @@ impl Objective {
             Aggregate::MeanMinusStd => {
                 format!("mean − {} × std over runs of the {metric}", self.k)
             }
+            Aggregate::Iqm => format!("IQM over runs of the {metric}"),
+            Aggregate::LowerCi => format!(
+                "lower end of the 95 % bootstrap interval of the mean over runs of the {metric}"
+            ),
         }
     }
 }
@@ -782,6 +800,16 @@ pub struct TrialResult {
     pub params: Params,
     pub final_mean: Option<f64>,
     pub final_std: Option<f64>,
+    /// The 95 % bootstrap interval of `final_mean`, the IQM of the per-run figures and its
+    /// interval, and how many runs they are over (`summary.json`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_mean_ci: Option<[f64; 2]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_iqm: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_iqm_ci: Option<[f64; 2]>,
+    #[serde(default)]
+    pub final_runs: usize,
     pub worst_run: Option<f64>,
     pub wall_seconds: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -835,6 +863,10 @@ pub fn report(dir: &Path, tune: &Tune) -> Result<TuneReport> {
             params,
             final_mean: summary.as_ref().and_then(|s| s.final_mean),
             final_std: summary.as_ref().and_then(|s| s.final_std),
+            final_mean_ci: summary.as_ref().and_then(|s| s.final_mean_ci),
+            final_iqm: summary.as_ref().and_then(|s| s.final_iqm),
+            final_iqm_ci: summary.as_ref().and_then(|s| s.final_iqm_ci),
+            final_runs: summary.as_ref().map_or(0, |s| s.final_runs),
             worst_run: finals.iter().copied().reduce(f64::min),
             wall_seconds: if tdir.exists() {
                 wall_time(&tdir)?
@@ -882,13 +914,13 @@ impl TuneReport {
             out.push_str(&format!("{}\n\n", self.description));
         }
         out.push_str(&format!(
-            "Objective: {} (runs on seeds {}). Final = mean ± std over runs of each run's mean return over its last 100 episodes; worst = the lowest run's. Pruned trials show their value at the mark where the median rule stopped them.\n\n",
+            "Objective: {} (runs on seeds {}). Final = mean ± std over runs of each run's mean return over its last 100 episodes, with the 95 % bootstrap interval of the mean; IQM = the interquartile mean of the same per-run figures, with its interval; worst = the lowest run's. Pruned trials show their value at the mark where the median rule stopped them.\n\n",
             self.objective, self.seeds
         ));
         out.push_str(
-            "| rank | trial | value | final mean ± std | worst run | state | wall s | params |\n",
+            "| rank | trial | value | runs | final mean ± std | 95 % CI | IQM [95 % CI] | worst run | state | wall s | params |\n",
         );
-        out.push_str("|---:|---|---:|---:|---:|---|---:|---|\n");
+        out.push_str("|---:|---|---:|---:|---:|---:|---:|---:|---|---:|---|\n");
         let f = |v: Option<f64>| v.map_or("–".to_string(), |v| format!("{v:.2}"));
         for (rank, t) in self.trials.iter().enumerate() {
             let state = match (&t.state[..], t.pruned_at, &t.error) {
@@ -897,14 +929,17 @@ impl TuneReport {
                 (s, _, _) => s.to_string(),
             };
             out.push_str(&format!(
-                "| {} | {} | {} | {} | {} | {} | {} | `{}` |\n",
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | `{}` |\n",
                 rank + 1,
                 t.dir,
                 f(t.value),
+                t.final_runs,
                 match (t.final_mean, t.final_std) {
                     (Some(m), Some(s)) => format!("{m:.2} ± {s:.2}"),
                     _ => "–".to_string(),
                 },
+                crate::stats::format_ci(t.final_mean_ci),
+                crate::stats::format_value_ci(t.final_iqm, t.final_iqm_ci),
                 f(t.worst_run),
                 state,
                 t.wall_seconds
@@ -952,6 +987,15 @@ mod tests {
         o.aggregate = Aggregate::MeanMinusStd;
         o.k = 2.0;
         assert_eq!(o.combine(&runs), 0.0);
+        // IQM of [1, 3, 10, 100]: one cut from each end -> mean of 3 and 10.
+        o.aggregate = Aggregate::Iqm;
+        assert_eq!(o.combine(&[100.0, 1.0, 10.0, 3.0]), 6.5);
+        // The lower end of the mean's interval lies below the mean, above the worst run;
+        // one run has no interval and counts as itself.
+        o.aggregate = Aggregate::LowerCi;
+        let lower = o.combine(&[1.0, 2.0, 3.0, 4.0, 5.0]);
+        assert!(lower > 1.0 && lower < 3.0, "{lower}");
+        assert_eq!(o.combine(&[7.0]), 7.0);
     }
 
     #[test]
