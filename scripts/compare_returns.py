@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Checks that two sweep directories hold the same points with the same per-episode returns
 in every run, bit for bit (e.g. a sweep run as a Slurm array vs the same sweep on one
-machine; README "On a cluster").
+machine; docs/cluster.md).
 
     python3 scripts/compare_returns.py SWEEP_DIR_A SWEEP_DIR_B
 """

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # A single-node Slurm cluster on this machine, to run pgrl's cluster recipe for real
-# (README "On a cluster"): Debian's slurm-wlm and munge, slurmctld + slurmd on localhost,
+# (docs/cluster.md): Debian's slurm-wlm and munge, slurmctld + slurmd on localhost,
 # one node with all of this machine's CPUs in a default partition. Needs root.
 #
 #   scripts/slurm-local.sh up      install (first time), configure and start; waits for the node

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""The validation table (README "Configs on seeds they were not tuned on") from the
+"""The validation table (docs/results.md, "On seeds they were not tuned on") from the
 directories scripts/validate.sh writes: per config, the mean ± std over runs of each run's
 last-100 mean, the worst run, how many runs miss the task's "learned" bar, the last-100 mean
 at episode 500, and the greedy figures (greedy.json: `pgrl eval --greedy --json`).

@@ -391,7 +391,8 @@ pub struct Config {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub entropy_decay_episodes: Option<usize>,
     /// Train the runs as batched programs (`true`), each alone (`false`), or (unset)
-    /// batched where that is faster and gives the same results bit for bit (`batched.rs`).
+    /// batched where that is faster and gives the same results bit for bit
+    /// (`train::plan_tasks`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub batched: Option<bool>,
     /// Write a checkpoint every this many episodes (and always at the end).

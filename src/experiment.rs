@@ -237,7 +237,7 @@ pub fn add_wall_time(dir: &Path, seconds: f64) -> Result<()> {
     write_json_atomic(&path, &time)
 }
 
-/// The wall time recorded in `dir` (all training sessions together), if any.
+/// The wall time recorded in `dir` (every `train` and `resume` of it together), if any.
 pub fn wall_time(dir: &Path) -> Result<Option<f64>> {
     let path = dir.join(WALL_FILE);
     if !path.exists() {

@@ -5,7 +5,7 @@
 //! Why not Burn's optimisers: `ModuleOptimizer` takes one scalar learning rate and updates
 //! every parameter it gets a gradient for, and Burn's `Adam` issues about a dozen tensor
 //! ops per parameter tensor — on networks this small that per-op overhead, not arithmetic,
-//! is what an update costs (BENCHMARKS.md). Here the whole update of a parameter is one
+//! is what an update costs (docs/performance.md, "The update"). Here the whole update of a parameter is one
 //! host loop per run doing Burn 0.22's f32 operations in Burn's order, so the results are
 //! **bit-identical** to `AdamConfig::init()` / `SgdConfig::init()` (tests below), and the
 //! moments live on the host between steps.

@@ -109,7 +109,7 @@ pub struct Row {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Report {
     pub rows: Vec<Row>,
-    /// Wall time of the whole reproduction (all sessions, all configs).
+    /// Wall time of the whole reproduction (every invocation, all configs).
     pub wall_seconds: f64,
     pub figures: Vec<String>,
     pub interrupted: bool,
@@ -134,7 +134,7 @@ pub fn resolve_configs(options: &ReproduceOptions) -> Result<Vec<(Variant, Confi
     Ok(out)
 }
 
-/// Trains every config (continuing earlier sessions' checkpoints), evaluates, reports.
+/// Trains every config (continuing earlier invocations' checkpoints), evaluates, reports.
 /// Stops early (with what is done) on Ctrl-C.
 pub fn reproduce(options: &ReproduceOptions) -> Result<Report> {
     let configs = resolve_configs(options)?;

@@ -6,7 +6,8 @@
 //! decay through the subnormal range (m for ~150 steps, v for ~16,000 at β2 = 0.999); a
 //! near-deterministic policy's probabilities and gradients go subnormal too. Intel CPUs
 //! take a microcode assist on every subnormal operand, which made the backward pass and
-//! the optimiser most of an actor-critic update's time (BENCHMARKS.md, session 6).
+//! the optimiser most of an actor-critic update's time (docs/performance.md, "Subnormal
+//! floats flushed to zero").
 //!
 //! Why it does not change results that matter: flushing perturbs a gradient entry by less
 //! than 2^-126 times the backward pass's multipliers. Adam turns a gradient perturbation
@@ -17,7 +18,7 @@
 //! is used only when every run's Adam satisfies the bound ([`crate::optim::NetOptimizer::flush_is_harmless`]);
 //! the returns and losses of the shipped configs are the same bit for bit with and without
 //! it (only the gradient-norm diagnostic moves in its last bits where entries were
-//! subnormal; BENCHMARKS.md, session 6), and tests/lean_update.rs checks the
+//! subnormal; docs/performance.md), and tests/lean_update.rs checks the
 //! host-side gradients against Burn's graph without it. `optim::tests` checks 20,000 Adam
 //! steps whose moments go subnormal against the exact loop bit for bit.
 

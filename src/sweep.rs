@@ -253,7 +253,7 @@ pub struct SweepOutcome {
 /// alone) — skipping finished points and continuing unfinished ones from their checkpoints.
 /// Each point's directory is locked while it trains (shards on other machines train other
 /// points). Since the points train at the same time, each is charged the wall time of the
-/// whole session.
+/// whole invocation.
 pub fn run(
     dir: &Path,
     sweep: &Sweep,

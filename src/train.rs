@@ -216,7 +216,7 @@ pub fn train_job(job: &WorkerJob, board: &ProgressBoard) -> Vec<(Member, RunOutc
 /// cohorts as even as possible. REINFORCE's update is one larger product per episode whose
 /// cost grows with the runs and the padding, so its runs train as cohorts of one unless the
 /// config says `batched: true` (on flex a padded update rounds differently, so a cohort's
-/// REINFORCE runs then depend on each other's episode lengths; BENCHMARKS.md). `batched:
+/// REINFORCE runs then depend on each other's episode lengths; docs/performance.md, "Cohorts"). `batched:
 /// false` keeps every run alone. Cohorts come first (the longer tasks).
 pub fn plan_tasks(
     experiments: &[(Config, PathBuf)],

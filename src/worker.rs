@@ -3,7 +3,7 @@
 //! Why not threads: Burn 0.22's autodiff keeps one process-wide lock (the graph locator in
 //! `burn-autodiff/src/runtime/graph.rs`) that the registration of every op takes, and that
 //! every backward pass holds while it cleans up its graph. Two training threads of one
-//! process therefore mostly wait for each other (measured in BENCHMARKS.md, "Parallel
+//! process therefore mostly wait for each other (measured in docs/performance.md, "Parallel
 //! jobs"). Each worker process has its own lock, so `--jobs 2` really uses two cores.
 //!
 //! Protocol: the parent runs `pgrl worker` (hidden) and writes one [`WorkerJob`] as a JSON

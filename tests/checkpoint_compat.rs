@@ -1,7 +1,7 @@
 //! Old checkpoints still resume: tests/fixtures/checkpoint-acf9892 is a 6-episode
 //! Cat-vs-Monsters actor-critic run written by pgrl at acf9892 (before the algorithms were
 //! written once over cohorts, and before diagnostics). Resumed to 12 episodes it equals a
-//! run trained straight to 12 by today's code, bit for bit; diagnostics start where the old
+//! run trained straight to 12 by the current code, bit for bit; diagnostics start where the old
 //! checkpoint left off.
 
 mod common;

@@ -82,7 +82,7 @@ pub fn run(args: ResumeArgs) -> Result<i32> {
     let start = std::time::Instant::now();
     let outcome = run_experiment(&dir, &config, &options)?;
     if !outcome.all_already_done() {
-        // Wall time over all sessions (wall.json), for reports.
+        // Wall time over every invocation (wall.json), for reports.
         add_wall_time(&dir, start.elapsed().as_secs_f64())?;
     }
     // Runs left alone by a one-run resume count as already done, so this covers both cases.

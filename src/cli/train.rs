@@ -97,7 +97,7 @@ pub fn run(args: TrainArgs) -> Result<i32> {
     let start = std::time::Instant::now();
     let outcome = run_experiment(&dir, &config, &options)?;
     if !outcome.all_already_done() {
-        // Wall time over all sessions (wall.json), for reports.
+        // Wall time over every invocation (wall.json), for reports.
         add_wall_time(&dir, start.elapsed().as_secs_f64())?;
     }
     Ok(report(&dir, &outcome, args.quiet))

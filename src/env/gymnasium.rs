@@ -25,7 +25,7 @@ const SCRIPT: &str = include_str!("../../scripts/gym_bridge.py");
 /// Keeps the training thread and its Python children on one CPU while a bridge env lives.
 /// Every step is a round trip over pipes in which one side always waits for the other; on
 /// two cores each hand-over waits for an idle core to wake up, which costs several times
-/// the step itself (BENCHMARKS.md, "Gymnasium bridge"). The first env of a thread pins it to
+/// the step itself (docs/performance.md, "Gymnasium bridge"). The first env of a thread pins it to
 /// the CPU it runs on (children inherit the mask); when the thread's last env is dropped,
 /// its previous mask comes back, so a short-lived env (the check before training) pins
 /// nothing for good.

@@ -402,7 +402,7 @@ pub enum Notice<'a> {
     Waiting { trials: &'a [usize] },
 }
 
-/// What one `pgrl tune` session did.
+/// What one `pgrl tune` invocation did.
 #[derive(Debug, Default)]
 pub struct TuneOutcome {
     pub trained: usize,
