@@ -146,7 +146,8 @@ fn interrupted_sweep_resumes_exactly() {
     let tmp = common::tempdir();
     let mut base = tiny_config("actor-critic");
     base["runs"] = 1.into();
-    base["checkpoint_every"] = 1000.into();
+    // The first checkpoint after 20 episodes is the marker that a point is under way.
+    base["checkpoint_every"] = 20.into();
     write_config(tmp.path(), "base.json", &base);
     let sweep = json!({
         "name": "long-sweep",
@@ -167,9 +168,16 @@ fn interrupted_sweep_resumes_exactly() {
         .arg(&split)
         .spawn()
         .unwrap();
-    let status = common::interrupt(&mut child, Duration::from_millis(700));
+    // Every point trains at once (one cohort on one job, or one task per job).
+    let names = point_names(&straight);
+    common::wait_for_marker(&mut child, || {
+        names
+            .iter()
+            .all(|n| common::episodes_recorded(&split.join(n).join("run-0")) >= 20)
+    });
+    let status = common::interrupt(&mut child, Duration::ZERO);
     assert_eq!(status.code(), Some(130));
-    let names = point_names(&split);
+    assert_eq!(point_names(&split), names);
     let done: Vec<usize> = names
         .iter()
         .map(|n| returns_of(&split.join(n).join("run-0")).len())

@@ -134,7 +134,8 @@ fn resume_after_sigint_is_exact() {
     let mut c = tiny_config("actor-critic");
     c["episodes"] = 400.into();
     c["runs"] = 3.into();
-    c["checkpoint_every"] = 1000.into();
+    // The first checkpoint after 20 episodes is the marker that every run is under way.
+    c["checkpoint_every"] = 20.into();
     let cfg = write_config(tmp.path(), "c.json", &c);
     let straight = tmp.path().join("straight");
     let split = tmp.path().join("split");
@@ -148,7 +149,10 @@ fn resume_after_sigint_is_exact() {
         .arg(&split)
         .spawn()
         .unwrap();
-    let status = common::interrupt(&mut child, Duration::from_millis(1000));
+    common::wait_for_marker(&mut child, || {
+        (0..3).all(|k| common::episodes_recorded(&split.join(format!("run-{k}"))) >= 20)
+    });
+    let status = common::interrupt(&mut child, Duration::ZERO);
     assert_eq!(
         status.code(),
         Some(130),
@@ -157,7 +161,7 @@ fn resume_after_sigint_is_exact() {
     for k in 0..3 {
         let done = returns_of(&split.join(format!("run-{k}"))).len();
         assert!(
-            done > 0 && done < 400,
+            (20..400).contains(&done),
             "run {k} stopped mid-run, after {done} episodes"
         );
     }

@@ -273,7 +273,8 @@ fn batched_resume_after_sigint_is_exact() {
     let mut c = common::tiny_config("actor-critic");
     c["episodes"] = 400.into();
     c["runs"] = 3.into();
-    c["checkpoint_every"] = 1000.into();
+    // The first checkpoint after 20 episodes is the marker that every run is under way.
+    c["checkpoint_every"] = 20.into();
     c["batched"] = true.into();
     let cfg = write_config(tmp.path(), "c.json", &c);
     let (straight, split) = (tmp.path().join("straight"), tmp.path().join("split"));
@@ -285,13 +286,16 @@ fn batched_resume_after_sigint_is_exact() {
         .arg(&split)
         .spawn()
         .unwrap();
-    let status = common::interrupt(&mut child, std::time::Duration::from_millis(700));
+    common::wait_for_marker(&mut child, || {
+        (0..3).all(|k| common::episodes_recorded(&split.join(format!("run-{k}"))) >= 20)
+    });
+    let status = common::interrupt(&mut child, std::time::Duration::ZERO);
     assert_eq!(status.code(), Some(130));
     let done: Vec<usize> = (0..3)
         .map(|k| common::returns_of(&split.join(format!("run-{k}"))).len())
         .collect();
     assert!(
-        done.iter().all(|&d| d > 0 && d < 400),
+        done.iter().all(|d| (20..400).contains(d)),
         "stopped mid-run: {done:?}"
     );
     pgrl()

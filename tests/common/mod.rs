@@ -225,6 +225,33 @@ pub fn saved_weights(exp_dir: &Path, run: usize) -> Vec<Vec<f32>> {
     out
 }
 
+/// Episodes recorded in a run's `metrics.json` so far (0 while there is none). It is
+/// written with every checkpoint, so it is a marker of how far a running run has got.
+pub fn episodes_recorded(run_dir: &Path) -> usize {
+    std::fs::read_to_string(run_dir.join("metrics.json"))
+        .ok()
+        .and_then(|text| serde_json::from_str::<Value>(&text).ok())
+        .and_then(|v| v["returns"].as_array().map(Vec::len))
+        .unwrap_or(0)
+}
+
+/// Waits (at most a minute) until `marker` holds while `child` runs: tests that interrupt
+/// training wait for a sign of progress this way (a checkpoint after some episodes), not
+/// for a fixed time, which a slow machine would not fill and a fast one would overrun.
+pub fn wait_for_marker(child: &mut std::process::Child, marker: impl Fn() -> bool) {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    while !marker() {
+        if let Some(status) = child.try_wait().unwrap() {
+            panic!("pgrl exited ({status}) before the marker appeared");
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "timed out waiting for the marker"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+}
+
 /// Sends SIGINT to `child` after `after`, then waits (at most a minute) for it to exit.
 pub fn interrupt(
     child: &mut std::process::Child,
