@@ -3,6 +3,7 @@
 //!   (docs/configs.md, docs/experiments.md, docs/environments.md), and every key that
 //!   docs/configs.md's tables name exists;
 //! - README.md stays under 200 lines;
+//! - every repository path that the docs, comments and scripts name exists;
 //! - every relative link in README.md, BENCHMARKS.md and docs/*.md points to a file that exists, and an
 //!   anchor to a heading of it.
 //!
@@ -438,4 +439,78 @@ fn normalise(path: &Path) -> String {
         }
     }
     parts.join("/")
+}
+
+/// Repository paths (`src/…`, `tests/…`, `scripts/…`, `configs/…`, `examples/…`, `docs/…`)
+/// named in the docs, the code's comments, the scripts and Cargo.toml exist: text that
+/// cites a file does not outlive it.
+#[test]
+fn files_named_in_the_docs_and_the_code_exist() {
+    const PREFIXES: [&str; 6] = [
+        "src/",
+        "tests/",
+        "scripts/",
+        "configs/",
+        "examples/",
+        "docs/",
+    ];
+    const EXTENSIONS: [&str; 6] = [".rs", ".py", ".sh", ".json", ".md", ".txt"];
+    fn texts(dir: &Path, out: &mut Vec<PathBuf>) {
+        for entry in std::fs::read_dir(dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                if !path.ends_with("fixtures") {
+                    texts(&path, out);
+                }
+            } else if path
+                .extension()
+                .is_some_and(|e| ["rs", "py", "sh", "md", "toml"].contains(&e.to_str().unwrap()))
+            {
+                out.push(path);
+            }
+        }
+    }
+    let root = root();
+    let mut files = vec![
+        root.join("README.md"),
+        root.join("BENCHMARKS.md"),
+        root.join("Cargo.toml"),
+        root.join(".ci/run"),
+    ];
+    for dir in ["src", "tests", "scripts", "examples", "docs"] {
+        texts(&root.join(dir), &mut files);
+    }
+    let is_path_char = |c: char| c.is_ascii_alphanumeric() || "/._-".contains(c);
+    let mut missing = Vec::new();
+    for file in &files {
+        let text = std::fs::read_to_string(file).unwrap();
+        for prefix in PREFIXES {
+            for (at, _) in text.match_indices(prefix) {
+                if text[..at].chars().next_back().is_some_and(is_path_char) {
+                    continue; // inside a longer path, e.g. burn-autodiff/src/…
+                }
+                let rest = &text[at..];
+                let end = rest.find(|c: char| !is_path_char(c)).unwrap_or(rest.len());
+                let next = rest[end..].chars().next();
+                if matches!(next, Some('*' | '<' | '{')) {
+                    continue; // a pattern, not a file
+                }
+                let path = rest[..end].trim_end_matches(['.', ',']);
+                if EXTENSIONS.iter().any(|e| path.ends_with(e)) && !root.join(path).exists() {
+                    missing.push(format!(
+                        "{}: {path}",
+                        file.strip_prefix(&root).unwrap().display()
+                    ));
+                }
+            }
+        }
+    }
+    // Placeholders in prose ("src/x.rs" for any module) and the pages of other branches.
+    missing.retain(|m| !m.ends_with(" src/x.rs"));
+    missing.retain(|m| !WRITTEN_ELSEWHERE.iter().any(|w| m.ends_with(w)));
+    assert!(
+        missing.is_empty(),
+        "files named but not there:\n{}",
+        missing.join("\n")
+    );
 }
