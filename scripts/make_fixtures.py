@@ -1,12 +1,13 @@
 #!/usr/bin/env python3
 """Generate golden trajectory fixtures for pgrl from the real Gymnasium.
 
-Drives Gymnasium's CartPole-v1 and Acrobot-v1 (the pinned versions in
-scripts/requirements.txt) and writes
+Drives Gymnasium's CartPole-v1, Acrobot-v1 and MountainCar-v0 (the pinned
+versions in scripts/requirements.txt) and writes
 
     tests/fixtures/cartpole.json
     tests/fixtures/acrobot.json
     tests/fixtures/numpy_f32_trig.json   (auxiliary, see below)
+    tests/fixtures/mountaincar.json
 
 relative to the repository root (computed from this file's location).
 
@@ -15,20 +16,22 @@ How to run (from the repository root):
     python -m venv .venv && .venv/bin/pip install -r scripts/requirements.txt \
         && .venv/bin/python scripts/make_fixtures.py
 
-(any venv location works, e.g. /tmp/fixvenv instead of .venv).
+(any venv location works, e.g. /tmp/fixvenv instead of .venv). Naming envs
+writes only theirs, e.g. `scripts/make_fixtures.py mountaincar` (`acrobot`
+also writes numpy_f32_trig.json).
 
 Everything is deterministic: environment resets use fixed seeds, actions and
 random states come from numpy Generators with fixed seeds. Re-running with the
 same pinned versions on the same kind of machine reproduces the files byte for
 byte.
 
-File format (cartpole.json / acrobot.json):
+File format (cartpole.json / acrobot.json / mountaincar.json):
 
     {
       "gymnasium_version": "1.4.0",
       "numpy_version": "...",
-      "env_id": "CartPole-v1" | "Acrobot-v1",
-      "max_episode_steps": 500,
+      "env_id": "CartPole-v1" | "Acrobot-v1" | "MountainCar-v0",
+      "max_episode_steps": 500 (200 for MountainCar-v0),
       "episodes": [
         {"description": str,
          "initial_state": [f64...],        # env.unwrapped.state after reset / after setting it
@@ -42,8 +45,15 @@ File format (cartpole.json / acrobot.json):
       ]
     }
 
+mountaincar.json also has
+
+      "goal_velocity_episodes": {"goal_velocity": 0.05, "episodes": [...]}
+
+(episodes as above, from gymnasium.make("MountainCar-v0", goal_velocity=0.05)).
+
 Episodes are produced through gymnasium.make(...) (so with the TimeLimit
-wrapper, 500 steps); one_step entries call env.unwrapped.step directly.
+wrapper, 500 steps; 200 for MountainCar-v0); one_step entries call
+env.unwrapped.step directly.
 All floats are Python floats serialised with repr (json.dumps), i.e. the exact
 float64 value round-trips. Observations are float32 in Gymnasium; they are
 widened exactly to float64.
@@ -62,6 +72,10 @@ Notes for consumers:
   float32(cos/sin computed in float64), which matches libm.
 * Acrobot's _dsdt uses `**2` on numpy float64 scalars, which calls C pow(),
   and glibc pow(x, 2.0) differs from x*x in ~0.1% of inputs.
+* MountainCar reset() draws a float64 position (velocity 0) and keeps it
+  float64; the observation is the state cast to float32. step() uses
+  math.cos (C cos) on float64 and np.clip; at the left wall the velocity
+  becomes the Python int 0 (recorded as 0.0).
 """
 
 import json
@@ -484,6 +498,209 @@ def count_acrobot_events(ep):
 
 
 # ----------------------------------------------------------------------------
+# MountainCar
+# ----------------------------------------------------------------------------
+MC_MAX_EPISODE_STEPS = 200
+MC_MIN_POSITION = -1.2
+MC_MAX_POSITION = 0.6
+MC_MAX_SPEED = 0.07
+MC_GOAL_POSITION = 0.5
+
+
+def mc_obs_from_state(env):
+    return np.array(env.unwrapped.state, dtype=np.float32)
+
+
+def mc_pump(i, s):
+    """Push in the direction of the velocity: reaches the flag in ~120 steps."""
+    return 2 if s[1] >= 0 else 0
+
+
+def mc_pump_left(i, s):
+    """Push left while moving left, coast otherwise: hits the left wall, never the flag."""
+    return 0 if s[1] < 0 else 1
+
+
+def mc_raw_step(state, action):
+    """MountainCarEnv.step's arithmetic before the clips (for event counting)."""
+    position, velocity = (float(v) for v in state)
+    velocity += (action - 1) * 0.001 + math.cos(3 * position) * (-0.0025)
+    raw_v = velocity
+    velocity = float(np.clip(velocity, -MC_MAX_SPEED, MC_MAX_SPEED))
+    raw_p = position + velocity
+    return raw_p, raw_v
+
+
+def count_mc_events(ep):
+    ev = {"wall": 0, "velocity_clip": 0, "right_clip": 0}
+    prev = ep["initial_state"]
+    for s in ep["steps"]:
+        raw_p, raw_v = mc_raw_step(prev, s["action"])
+        if raw_p < MC_MIN_POSITION:
+            ev["wall"] += 1
+        if raw_p > MC_MAX_POSITION:
+            ev["right_clip"] += 1
+        if abs(raw_v) > MC_MAX_SPEED:
+            ev["velocity_clip"] += 1
+        prev = s["state"]
+    return ev
+
+
+def mc_describe(ep):
+    ev = count_mc_events(ep)
+    notes = []
+    if ev["wall"]:
+        notes.append(f"left wall hit {ev['wall']} time(s): position clipped to -1.2, velocity set to 0")
+    if ev["velocity_clip"]:
+        notes.append(f"velocity clipped {ev['velocity_clip']} time(s)")
+    if ev["right_clip"]:
+        notes.append(f"position clipped to 0.6 {ev['right_clip']} time(s)")
+    if notes:
+        ep["description"] += " (" + "; ".join(notes) + ")"
+    return ep
+
+
+def mc_episodes(env, goal_velocity=None):
+    """The episodes of mountaincar.json (with goal_velocity: a few of them, for that variant)."""
+    episodes = []
+    tag = "" if goal_velocity is None else f"goal_velocity={goal_velocity}, "
+    if goal_velocity is None:
+        # 1) random actions from reset(seed=k): truncated at 200
+        for k in range(8):
+            episodes.append(run_episode(
+                env, f"reset seed {k}, uniformly random actions (rng seed {8000 + k}) until done",
+                k, random_policy(8000 + k, 3)))
+        # 2) doing nothing: the car rocks in the valley until truncation, then 3 more steps
+        episodes.append(run_episode(
+            env, "reset seed 50, action 1 (no push) throughout, 3 extra steps after truncation",
+            50, lambda i, s: 1, extra_after_trunc=3))
+        # 3) pushing left only while moving left: the car hits the left wall, truncated
+        for k in range(60, 64):
+            episodes.append(run_episode(
+                env, "reset seed %d, push left while moving left, else no push (action 0 if "
+                     "velocity < 0 else 1), until truncation" % k,
+                k, mc_pump_left))
+    # 4) energy pumping: reaches the flag (terminated), then random steps after it
+    seeds = range(100, 110) if goal_velocity is None else range(120, 124)
+    for n, k in enumerate(seeds):
+        extra = 3 + (n * 5) % 13
+        ep = run_episode(
+            env, f"{tag}reset seed {k}, energy pumping (action 2 if velocity >= 0 else 0) until "
+                 f"done, then {extra} random actions (rng seed {8100 + k}) after termination",
+            k, mc_pump, extra_after_done=extra, post_policy=random_policy(8100 + k, 3))
+        episodes.append(ep)
+    # 5) set states: at / near the walls, the flag and the speed limits
+    sets = [
+        ([-1.19, -0.06], "near the left wall moving left", random_policy(8200, 3)),
+        ([-1.2, -0.07], "at the left wall, full speed left", lambda i, s: 0),
+        ([-1.2, 0.0], "at the left wall at rest", mc_pump),
+        ([-1.15, -0.07], "approaching the left wall at full speed", mc_pump_left),
+        ([0.49, 0.02], "just below the flag moving right", random_policy(8204, 3)),
+        ([0.5, 0.0], "exactly at the flag at rest", random_policy(8205, 3)),
+        ([0.49, -0.001], "just below the flag moving left", lambda i, s: 0),
+        ([0.58, 0.07], "near the right end at full speed", lambda i, s: 2),
+        ([-0.5, 0.07], "valley floor at full speed right", lambda i, s: 2),
+        ([-0.3, -0.07], "full speed left", lambda i, s: 0),
+        ([0.45, 0.069], "near the flag at nearly full speed", mc_pump),
+        ([-0.9, 0.0], "left slope at rest", mc_pump),
+    ]
+    for n, (st, what, pol) in enumerate(sets):
+        ep = run_episode(
+            env, f"{tag}set state {st} ({what}), until done (5 extra steps if terminated)",
+            400 + n, pol, initial_state=st, initial_obs_fn=mc_obs_from_state,
+            extra_after_done=5)
+        episodes.append(ep)
+    return [mc_describe(ep) for ep in episodes]
+
+
+def make_mountaincar():
+    env = gym.make("MountainCar-v0")
+    assert env.spec.max_episode_steps == MC_MAX_EPISODE_STEPS
+    assert env.spec.reward_threshold == -110.0
+    episodes = mc_episodes(env)
+    gv = 0.05
+    gv_episodes = mc_episodes(gym.make("MountainCar-v0", goal_velocity=gv), goal_velocity=gv)
+
+    # one_step list (unwrapped)
+    u = gym.make("MountainCar-v0").unwrapped
+    rng = np.random.default_rng(24680)
+    one = []
+
+    def do_one(state, action):
+        u.reset(seed=0)
+        state = np.array(state, dtype=np.float64)
+        u.state = state.copy()
+        obs, reward, terminated, truncated, _ = u.step(int(action))
+        assert truncated is False
+        one.append({
+            "state": f64list(state),
+            "action": int(action),
+            "next_state": f64list(u.state),
+            "observation": obslist(obs),
+            "reward": float(reward),
+            "terminated": bool(terminated),
+        })
+
+    for _ in range(2000):
+        s = [rng.uniform(MC_MIN_POSITION, MC_MAX_POSITION), rng.uniform(-MC_MAX_SPEED, MC_MAX_SPEED)]
+        do_one(s, rng.integers(0, 3))
+    # the walls, the flag and the speed limits, exactly and one ulp around
+    def around(v):
+        return [v, float(np.nextafter(v, np.inf)), float(np.nextafter(v, -np.inf))]
+    poss = (around(MC_MIN_POSITION) + around(MC_MAX_POSITION) + around(MC_GOAL_POSITION)
+            + [-1.19, 0.49, 0.0, -0.5235987755982988])
+    vels = around(MC_MAX_SPEED) + around(-MC_MAX_SPEED) + [0.0, -0.0, 5e-324, -5e-324, 0.001,
+                                                           -0.001, 0.01, -0.01]
+    for p in poss:
+        for v in vels:
+            for a in (0, 1, 2):
+                do_one([p, v], a)
+    # one step away from the flag or the left wall
+    for _ in range(200):
+        v = float(rng.uniform(-MC_MAX_SPEED, MC_MAX_SPEED))
+        p = float(rng.choice([MC_MIN_POSITION, MC_GOAL_POSITION])) - v
+        do_one([p, v], rng.integers(0, 3))
+
+    return {
+        "gymnasium_version": gym.__version__,
+        "numpy_version": np.__version__,
+        "env_id": "MountainCar-v0",
+        "max_episode_steps": MC_MAX_EPISODE_STEPS,
+        "episodes": episodes,
+        "one_step": one,
+        "goal_velocity_episodes": {"goal_velocity": gv, "episodes": gv_episodes},
+    }
+
+
+def mountaincar_checks(data):
+    ev = {"wall": 0, "velocity_clip": 0, "right_clip": 0}
+    for e in data["episodes"] + data["goal_velocity_episodes"]["episodes"]:
+        for k, v in count_mc_events(e).items():
+            ev[k] += v
+        for x in e["steps"]:
+            assert x["reward"] == -1.0
+    terminated = [e for e in data["episodes"] if any(x["terminated"] for x in e["steps"])]
+    truncated = [e for e in data["episodes"] if any(x["truncated"] for x in e["steps"])]
+    walls = [e for e in data["episodes"] if count_mc_events(e)["wall"]]
+    os_ev = {"wall": 0, "velocity_clip": 0, "right_clip": 0, "terminated": 0}
+    for o in data["one_step"]:
+        raw_p, raw_v = mc_raw_step(o["state"], o["action"])
+        os_ev["wall"] += int(raw_p < MC_MIN_POSITION)
+        os_ev["right_clip"] += int(raw_p > MC_MAX_POSITION)
+        os_ev["velocity_clip"] += int(abs(raw_v) > MC_MAX_SPEED)
+        os_ev["terminated"] += int(o["terminated"])
+        p, v = o["next_state"]
+        assert o["terminated"] == (p >= MC_GOAL_POSITION and v >= 0)
+        assert o["reward"] == -1.0
+    return {"episodes_terminated": len(terminated), "episodes_truncated": len(truncated),
+            "episodes_hitting_the_left_wall": len(walls),
+            "episode_wall_events": ev["wall"], "episode_velocity_clips": ev["velocity_clip"],
+            "episode_right_clips": ev["right_clip"],
+            "goal_velocity_episodes": len(data["goal_velocity_episodes"]["episodes"]),
+            **{f"one_step_{k}": v for k, v in os_ev.items()}}
+
+
+# ----------------------------------------------------------------------------
 # auxiliary: numpy float32 trig (used by Acrobot's reset observation)
 # ----------------------------------------------------------------------------
 def make_f32_trig(acro):
@@ -505,11 +722,12 @@ def make_f32_trig(acro):
 # verification / summary
 # ----------------------------------------------------------------------------
 def summarize(data):
+    cap = data["max_episode_steps"]
     eps = data["episodes"]
     s = {
         "episodes": len(eps),
         "steps": sum(len(e["steps"]) for e in eps),
-        "truncated_at_500": 0,
+        f"truncated_at_{cap}": 0,
         "terminated_episodes": 0,
         "post_termination_steps": 0,
         "post_truncation_steps": 0,
@@ -522,13 +740,13 @@ def summarize(data):
         first_term = next((i for i, x in enumerate(st) if x["terminated"]), None)
         first_trunc = next((i for i, x in enumerate(st) if x["truncated"]), None)
         if first_trunc is not None:
-            assert first_trunc == MAX_EPISODE_STEPS - 1, first_trunc
+            assert first_trunc == cap - 1, first_trunc
             assert all(x["truncated"] for x in st[first_trunc:])
             if first_term is None or first_term >= first_trunc:
-                s["truncated_at_500"] += 1
+                s[f"truncated_at_{cap}"] += 1
                 s["post_truncation_steps"] += len(st) - 1 - first_trunc
         else:
-            assert len(st) < MAX_EPISODE_STEPS
+            assert len(st) < cap
         if first_term is not None:
             s["terminated_episodes"] += 1
             s["post_termination_steps"] += len(st) - 1 - first_term
@@ -608,25 +826,47 @@ def write_json(name, data):
     return path
 
 
+ENVS = ("cartpole", "acrobot", "mountaincar")
+
+
 def main():
     if gym.__version__ != "1.4.0":
         print(f"warning: expected gymnasium 1.4.0, got {gym.__version__}", file=sys.stderr)
-    cp = make_cartpole()
-    ac = make_acrobot()
-    cp_sum = summarize(cp)
-    cp_sum.update(cartpole_checks(cp))
-    ac_sum = summarize(ac)
-    ac_sum.update(acrobot_checks(ac))
-    assert cp_sum["truncated_at_500"] >= 5, cp_sum
-    assert cp_sum["reentered_after_termination"] >= 1, cp_sum
-    assert ac_sum["episode_states_at_clip_limit"] > 0, ac_sum
-    for name, data, summ in (("cartpole.json", cp, cp_sum), ("acrobot.json", ac, ac_sum)):
+    wanted = sys.argv[1:] or list(ENVS)
+    unknown = [w for w in wanted if w not in ENVS]
+    if unknown:
+        sys.exit(f"make_fixtures.py: unknown env {unknown[0]!r} (valid: {', '.join(ENVS)})")
+    outputs = []
+    if "cartpole" in wanted:
+        cp = make_cartpole()
+        cp_sum = summarize(cp)
+        cp_sum.update(cartpole_checks(cp))
+        assert cp_sum["truncated_at_500"] >= 5, cp_sum
+        assert cp_sum["reentered_after_termination"] >= 1, cp_sum
+        outputs.append(("cartpole.json", cp, cp_sum))
+    if "acrobot" in wanted:
+        ac = make_acrobot()
+        ac_sum = summarize(ac)
+        ac_sum.update(acrobot_checks(ac))
+        assert ac_sum["episode_states_at_clip_limit"] > 0, ac_sum
+        outputs.append(("acrobot.json", ac, ac_sum))
+    if "mountaincar" in wanted:
+        mc = make_mountaincar()
+        mc_sum = summarize(mc)
+        mc_sum.update(mountaincar_checks(mc))
+        assert mc_sum["truncated_at_200"] >= 5, mc_sum
+        assert mc_sum["episodes_terminated"] >= 5 and mc_sum["post_termination_steps"] > 0, mc_sum
+        assert mc_sum["episodes_hitting_the_left_wall"] >= 3, mc_sum
+        assert mc_sum["episode_velocity_clips"] > 0 and mc_sum["episode_right_clips"] > 0, mc_sum
+        outputs.append(("mountaincar.json", mc, mc_sum))
+    for name, data, summ in outputs:
         path = write_json(name, data)
         print(f"{path}: {os.path.getsize(path)} bytes")
         for k, v in summ.items():
             print(f"  {k}: {v}")
-    path = write_json("numpy_f32_trig.json", make_f32_trig(ac))
-    print(f"{path}: {os.path.getsize(path)} bytes")
+    if "acrobot" in wanted:
+        path = write_json("numpy_f32_trig.json", make_f32_trig(ac))
+        print(f"{path}: {os.path.getsize(path)} bytes")
     print(f"gymnasium {gym.__version__}, numpy {np.__version__}")
 
 

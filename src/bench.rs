@@ -5,7 +5,6 @@ use crate::algo::{Agent, Cohort, CohortRun, EpisodeResult, policy_logits, sample
 use crate::checkpoint;
 use crate::config::Config;
 use crate::device::DeviceKind;
-use crate::env::EnvOptions;
 use crate::experiment::{CHECKPOINT_FILE, run_dir};
 use crate::rng::stream;
 use anyhow::{Result, bail};
@@ -66,10 +65,7 @@ pub fn bench_config(
 ) -> Result<BenchRow> {
     let mut config = config.clone();
     config.device = device;
-    let options = EnvOptions {
-        max_episode_steps: config.env.max_episode_steps,
-    };
-    let mut env = (config.env.spec()?.make)(options)?;
+    let mut env = (config.env.spec()?.make)(config.env.options())?;
     let mut rng = stream(1, 0);
 
     let start = Instant::now();

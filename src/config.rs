@@ -40,12 +40,17 @@ pub struct EnvConfig {
     /// O(1): a fixed, stateless rescaling, the same in training, evaluation and rendering.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub observation_scale: Option<Vec<f64>>,
+    /// MountainCar's `goal_velocity` (Gymnasium's keyword, default 0): the velocity the car
+    /// needs at the flag for the episode to end. Only for `"name": "mountaincar"`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub goal_velocity: Option<f64>,
 }
 
 impl EnvConfig {
     pub fn options(&self) -> EnvOptions {
         EnvOptions {
             max_episode_steps: self.max_episode_steps,
+            goal_velocity: self.goal_velocity,
         }
     }
 
@@ -164,6 +169,17 @@ impl EnvConfig {
             && let Some(bad) = scale.iter().find(|s| !(s.is_finite() && **s != 0.0))
         {
             bail!("env.observation_scale: {bad} must be finite and non-zero");
+        }
+        if let Some(v) = self.goal_velocity {
+            if self.name.as_deref() != Some("mountaincar") {
+                bail!(
+                    "env.goal_velocity: only for \"name\": \"mountaincar\" (a Gymnasium id \
+                     takes it in \"kwargs\")"
+                );
+            }
+            if !v.is_finite() {
+                bail!("env.goal_velocity: {v} must be finite");
+            }
         }
         if self.gymnasium.is_none() {
             self.spec()?;
@@ -667,6 +683,45 @@ mod tests {
         assert!(
             base.with_overrides(&["env.observation_scale=[1,1,1,1,0,1]".into()])
                 .is_err()
+        );
+    }
+
+    /// `env.goal_velocity` reaches MountainCar (a slower car at the flag does not finish),
+    /// and is refused for any other env and when not finite.
+    #[test]
+    fn goal_velocity_is_mountaincars_option() {
+        let base = Config::from_json_str(MINIMAL)
+            .unwrap()
+            .with_overrides(&["env.name=\"mountaincar\"".into()])
+            .unwrap();
+        let strict = base
+            .with_overrides(&["env.goal_velocity=0.05".into()])
+            .unwrap();
+        assert_eq!(strict.env.options().goal_velocity, Some(0.05));
+        // Steps until the episode ends when pushing in the direction of the velocity (which
+        // reaches the flag in ~120 steps), and whether it terminated.
+        let pumped = |config: &Config| {
+            let mut env = config.env.make().unwrap();
+            let mut obs = env.reset(&mut crate::rng::stream(1, 20)).unwrap();
+            for t in 1.. {
+                let step = env.step(if obs[1] >= 0.0 { 2 } else { 0 }).unwrap();
+                if step.terminated || step.truncated {
+                    return (t, step.terminated);
+                }
+                obs = step.observation;
+            }
+            unreachable!()
+        };
+        let (fast, slow) = (pumped(&base), pumped(&strict));
+        assert!(fast.1 && fast.0 < slow.0, "{fast:?} {slow:?}");
+        let err = strict
+            .with_overrides(&["env.name=\"cartpole\"".into()])
+            .map(|_| ())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("env.goal_velocity") && err.contains("only for \"name\": \"mountaincar\""),
+            "{err}"
         );
     }
 

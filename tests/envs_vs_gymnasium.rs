@@ -1,9 +1,10 @@
-//! Replays trajectories recorded from Gymnasium 1.4.0 (`scripts/make_fixtures.py`) and
-//! requires the Rust environments to reproduce them: rewards and flags identical at every
-//! step, states bit-exact (the tolerances below are the ceilings; the measured
-//! deviation is printed and, on this platform, is 0).
+//! Replays trajectories recorded from Gymnasium 1.4.0 (`scripts/make_fixtures.py`) of
+//! CartPole-v1, Acrobot-v1 and MountainCar-v0, and requires the Rust environments to
+//! reproduce them: rewards and flags identical at every step, states bit-exact (the
+//! tolerances below are the ceilings; the measured deviation is printed and, on
+//! this platform, is 0).
 
-use pgrl::env::{Acrobot, CartPole, Env};
+use pgrl::env::{Acrobot, CartPole, Env, MountainCar};
 use serde::Deserialize;
 
 #[derive(Deserialize)]
@@ -12,6 +13,15 @@ struct Fixture {
     max_episode_steps: usize,
     episodes: Vec<Episode>,
     one_step: Vec<OneStep>,
+    /// MountainCar only: episodes of `gymnasium.make("MountainCar-v0", goal_velocity=…)`.
+    #[serde(default)]
+    goal_velocity_episodes: Option<GoalVelocityEpisodes>,
+}
+
+#[derive(Deserialize)]
+struct GoalVelocityEpisodes {
+    goal_velocity: f64,
+    episodes: Vec<Episode>,
 }
 
 #[derive(Deserialize)]
@@ -68,6 +78,7 @@ struct Deviation {
     steps: usize,
     truncated: usize,
     after_termination: usize,
+    terminated_episodes: usize,
 }
 
 trait Replayable: Env {
@@ -79,6 +90,18 @@ trait Replayable: Env {
 impl Replayable for CartPole {
     fn from_state(s: &[f64]) -> Self {
         CartPole::with_state(s.try_into().unwrap())
+    }
+    fn get_state(&self) -> Vec<f64> {
+        self.state().to_vec()
+    }
+    fn current_observation(&self) -> Vec<f32> {
+        self.observation()
+    }
+}
+
+impl Replayable for MountainCar {
+    fn from_state(s: &[f64]) -> Self {
+        MountainCar::with_state(s.try_into().unwrap())
     }
     fn get_state(&self) -> Vec<f64> {
         self.state().to_vec()
@@ -125,9 +148,26 @@ fn replay<E: Replayable>(fixture: &Fixture) -> Deviation {
             case.state
         );
     }
-    for ep in &fixture.episodes {
-        let mut env = E::from_state(&ep.initial_state);
-        assert_eq!(env.max_episode_steps(), fixture.max_episode_steps);
+    replay_episodes(
+        &fixture.episodes,
+        fixture.max_episode_steps,
+        E::from_state,
+        &mut d,
+    );
+    d
+}
+
+/// Replays whole episodes, each from an env that `make` builds at the episode's initial
+/// state, into `d`.
+fn replay_episodes<E: Replayable>(
+    episodes: &[Episode],
+    max_episode_steps: usize,
+    make: impl Fn(&[f64]) -> E,
+    d: &mut Deviation,
+) {
+    for ep in episodes {
+        let mut env = make(&ep.initial_state);
+        assert_eq!(env.max_episode_steps(), max_episode_steps);
         d.reset_observation = d.reset_observation.max(max_abs_diff(
             &env.current_observation(),
             &ep.initial_observation,
@@ -150,8 +190,8 @@ fn replay<E: Replayable>(fixture: &Fixture) -> Deviation {
             d.after_termination += terminated_before as usize;
             terminated_before |= rec.terminated;
         }
+        d.terminated_episodes += terminated_before as usize;
     }
-    d
 }
 
 #[test]
@@ -186,15 +226,69 @@ fn acrobot_matches_gymnasium() {
     );
 }
 
+/// Left-wall hits in the recorded episodes: steps that end at position -1.2 with velocity 0
+/// from a state moving left.
+fn wall_hits(episodes: &[Episode]) -> usize {
+    episodes
+        .iter()
+        .map(|ep| {
+            let mut prev = ep.initial_state.clone();
+            let mut hits = 0;
+            for rec in &ep.steps {
+                hits += (rec.state == [-1.2, 0.0] && prev != [-1.2, 0.0]) as usize;
+                prev = rec.state.clone();
+            }
+            hits
+        })
+        .sum()
+}
+
+#[test]
+fn mountaincar_matches_gymnasium() {
+    let fixture = load("mountaincar.json");
+    assert_eq!(fixture.max_episode_steps, MountainCar::MAX_EPISODE_STEPS);
+    let mut d = replay::<MountainCar>(&fixture);
+    eprintln!("MountainCar-v0 vs Gymnasium: {d:?}");
+    assert!(d.one_step_state <= 1e-12, "{d:?}");
+    assert!(d.rollout_state <= 1e-9, "{d:?}");
+    assert_eq!(d.rollout_observation, 0.0, "{d:?}");
+    // The reset observation is the float64 state rounded to float32, as for CartPole.
+    assert_eq!(d.reset_observation, 0.0, "{d:?}");
+    assert!(
+        d.truncated >= 5 && d.terminated_episodes >= 5 && d.after_termination > 0,
+        "fixture coverage: {d:?}"
+    );
+    assert!(wall_hits(&fixture.episodes) >= 5, "fixture coverage");
+
+    let gv = fixture
+        .goal_velocity_episodes
+        .expect("goal_velocity_episodes");
+    assert!(gv.goal_velocity > 0.0);
+    let before = d.terminated_episodes;
+    replay_episodes(
+        &gv.episodes,
+        fixture.max_episode_steps,
+        |s| MountainCar::from_state(s).with_goal_velocity(gv.goal_velocity),
+        &mut d,
+    );
+    eprintln!("with goal_velocity {}: {d:?}", gv.goal_velocity);
+    assert!(d.rollout_state <= 1e-9, "{d:?}");
+    assert_eq!(d.rollout_observation, 0.0, "{d:?}");
+    assert!(d.terminated_episodes > before, "fixture coverage: {d:?}");
+}
+
 #[test]
 fn bit_exact_on_this_platform() {
-    // glibc's cos/sin/pow are what numpy calls; on Linux/glibc the replay is bit-exact.
+    // glibc's cos/sin/pow are what numpy and Python's math call; on Linux/glibc the replay
+    // is bit-exact.
     if !cfg!(all(target_os = "linux", target_env = "gnu")) {
         return;
     }
     let c = replay::<CartPole>(&load("cartpole.json"));
     let a = replay::<Acrobot>(&load("acrobot.json"));
+    let m = replay::<MountainCar>(&load("mountaincar.json"));
     assert_eq!((c.one_step_state, c.rollout_state), (0.0, 0.0), "{c:?}");
+    assert_eq!((m.one_step_state, m.rollout_state), (0.0, 0.0), "{m:?}");
     assert_eq!(
         (a.one_step_state, a.rollout_state, a.rollout_observation),
         (0.0, 0.0, 0.0),

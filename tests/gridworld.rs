@@ -682,6 +682,7 @@ fn a_worlds_registry_entry_builds_capped_copies_with_a_reference() {
     assert_eq!((env.observation_dim(), env.max_episode_steps()), (16, 100));
     let options = pgrl::env::EnvOptions {
         max_episode_steps: Some(7),
+        ..Default::default()
     };
     assert_eq!((spec.make)(options).unwrap().max_episode_steps(), 7);
     let references = (spec.references)(Default::default());

@@ -16,12 +16,14 @@ pub mod cat_monsters;
 pub mod grid_solution;
 pub mod gridworld;
 pub mod gymnasium;
+pub mod mountain_car;
 
 pub use acrobot::Acrobot;
 pub use cartpole::CartPole;
 pub use cat_monsters::{CatMonsters, GridAction, GridModel};
 pub use grid_solution::GridSolution;
 pub use gridworld::GridWorld;
+pub use mountain_car::MountainCar;
 
 use rand::Rng;
 use std::fmt;
@@ -83,10 +85,13 @@ pub trait Env: Send {
 }
 
 /// Options an environment can be built with (from a config's `env` section).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct EnvOptions {
     /// Override of the step cap (each env has its own default).
     pub max_episode_steps: Option<usize>,
+    /// MountainCar's `goal_velocity` (Gymnasium's keyword): the velocity at the flag that
+    /// ends an episode. `EnvConfig` refuses it for every other env.
+    pub goal_velocity: Option<f64>,
 }
 
 /// A line plots and reports draw for an env: a return that is known to be reachable.
@@ -157,7 +162,12 @@ impl Registry {
     /// The built-in environments, each declared in its own file.
     pub fn builtin() -> Self {
         Self {
-            specs: vec![cartpole::spec(), acrobot::spec(), cat_monsters::spec()],
+            specs: vec![
+                cartpole::spec(),
+                acrobot::spec(),
+                cat_monsters::spec(),
+                mountain_car::spec(),
+            ],
         }
     }
 
