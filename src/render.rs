@@ -1,5 +1,5 @@
-//! Animated GIFs of episodes (`pgrl render`): CartPole and Acrobot drawn as Gymnasium's
-//! renderers draw them, gridworlds as a board with the greedy policy's arrows.
+//! Animated GIFs of episodes (`pgrl render`): CartPole, Acrobot and MountainCar drawn as
+//! Gymnasium's renderers draw them, gridworlds as a board with the greedy policy's arrows.
 //!
 //! Frames are drawn with plotters and encoded by its GIF backend (one full frame each).
 //! Text is rasterised here with ab_glyph from the embedded DejaVu Sans, as `plot.rs` does
@@ -36,6 +36,8 @@ pub enum Scene {
     /// Gymnasium Acrobot: `theta1` of the first link from hanging down, `theta2` of the
     /// second relative to the first (rad).
     Acrobot { theta1: f64, theta2: f64 },
+    /// Gymnasium MountainCar: the car's `position` on the track (m, −1.2 to 0.6).
+    MountainCar { position: f64 },
     /// A gridworld with the agent in cell `agent` (row-major, row 0 at the top).
     Grid { grid: GridPicture, agent: usize },
 }
@@ -87,6 +89,7 @@ pub fn default_size(scene: &Scene) -> (u32, u32) {
     match scene {
         Scene::CartPole { .. } => (480, 320),
         Scene::Acrobot { .. } => (400, 430),
+        Scene::MountainCar { .. } => (480, 340),
         Scene::Grid { grid, .. } => {
             let longest = grid.rows.max(grid.cols).max(1) as u32;
             let cell = (600 / longest).clamp(16, 64);
@@ -241,6 +244,7 @@ fn draw_frame(root: &Area, font: &FontRef, frame: &Frame) -> Result<()> {
     match &frame.scene {
         Scene::CartPole { x, theta } => draw_cartpole(root, scene, *x, *theta),
         Scene::Acrobot { theta1, theta2 } => draw_acrobot(root, font, scene, *theta1, *theta2),
+        Scene::MountainCar { position } => draw_mountain_car(root, scene, *position),
         Scene::Grid { grid, agent } => draw_grid(root, font, scene, grid, *agent),
     }
 }
@@ -363,6 +367,75 @@ fn draw_acrobot(
             link,
         )?;
         disc(root, (px(at.0), px(at.1)), px(half), joint)?;
+    }
+    Ok(())
+}
+
+/// Gymnasium's mountain-car picture: the track `sin(3x) * 0.45 + 0.55` over x in
+/// [−1.2, 0.6] (100 points), the car 0.12 × 0.06 m on wheels 0.03 m above the track, tilted
+/// by `cos(3x)` rad as Gymnasium tilts it, and the flag at x = 0.5 on a 0.15 m pole (Gymnasium
+/// draws at 600 px for the track's 1.8 m: a car of 40 × 20 px, wheels of radius 8 px).
+fn draw_mountain_car(root: &Area, (x0, y0, x1, y1): Bounds, position: f64) -> Result<()> {
+    use crate::env::MountainCar;
+    use crate::env::mountain_car::height;
+    let (min, max) = MountainCar::POSITION_RANGE;
+    let (w, h) = (f64::from(x1 - x0), f64::from(y1 - y0));
+    // Fit the track's width, and the height from its foot to the top of the flag.
+    let scale = (w / (max - min)).min(h / 1.2);
+    let left = f64::from(x0) + (w - (max - min) * scale) / 2.0;
+    let bottom = f64::from(y1) - 0.02 * scale;
+    let to_screen = |x: f64, y: f64| (left + (x - min) * scale, bottom - y * scale);
+    let track: Vec<(i32, i32)> = (0..100)
+        .map(|i| {
+            let x = min + (max - min) * f64::from(i) / 99.0;
+            let (sx, sy) = to_screen(x, height(x));
+            (px(sx), px(sy))
+        })
+        .collect();
+    root.draw(&PathElement::new(track, BLACK.stroke_width(2)))
+        .map_err(drawing_error)?;
+
+    let flag = to_screen(
+        MountainCar::GOAL_POSITION,
+        height(MountainCar::GOAL_POSITION),
+    );
+    let top = flag.1 - 0.15 * scale;
+    line(
+        root,
+        (px(flag.0), px(flag.1)),
+        (px(flag.0), px(top)),
+        BLACK,
+        1,
+    )?;
+    polygon(
+        root,
+        vec![
+            (px(flag.0), px(top)),
+            (px(flag.0), px(top + 0.03 * scale)),
+            (px(flag.0 + 0.075 * scale), px(top + 0.015 * scale)),
+        ],
+        RGBColor(204, 204, 0),
+    )?;
+
+    let angle = (3.0 * position).cos();
+    let clearance = 0.03 * scale;
+    let at = to_screen(position, height(position));
+    let at = (at.0, at.1 - clearance);
+    let (cw, ch) = (0.12 * scale, 0.06 * scale);
+    polygon(
+        root,
+        rotated_box((-cw / 2.0, cw / 2.0, 0.0, ch), angle, at),
+        BLACK,
+    )?;
+    let (s, c) = angle.sin_cos();
+    for dx in [cw / 4.0, -cw / 4.0] {
+        let wheel = (at.0 + dx * c, at.1 - dx * s);
+        disc(
+            root,
+            (px(wheel.0), px(wheel.1)),
+            px(ch / 2.5),
+            RGBColor(128, 128, 128),
+        )?;
     }
     Ok(())
 }
@@ -736,6 +809,15 @@ mod tests {
                 ),
             ),
             (
+                "mountaincar.gif",
+                frames_of(
+                    |t| Scene::MountainCar {
+                        position: -1.2 + 0.3 * t as f64,
+                    },
+                    7,
+                ),
+            ),
+            (
                 "grid.gif",
                 frames_of(
                     |t| Scene::Grid {
@@ -755,7 +837,7 @@ mod tests {
             assert_eq!(delays, vec![4; frames.len()], "{name}");
         }
         // Only the GIFs: no temporary file is left behind.
-        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 3);
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 4);
     }
 
     #[test]
@@ -830,6 +912,7 @@ mod tests {
                         theta1: v,
                         theta2: v,
                     },
+                    Scene::MountainCar { position: v },
                 ]
             })
             .map(|scene| Frame {
@@ -838,7 +921,7 @@ mod tests {
             })
             .collect();
         write_gif(&path, &frames, 40, (200, 150)).unwrap();
-        assert_eq!(decode(&path).2.len(), wild.len() * 2);
+        assert_eq!(decode(&path).2.len(), wild.len() * 3);
     }
 
     #[test]

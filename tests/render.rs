@@ -1,5 +1,5 @@
-//! `pgrl render`: a GIF of a saved policy playing, for a gridworld and CartPole; bad input
-//! is one line and exit 2.
+//! `pgrl render`: a GIF of a saved policy playing, for a gridworld, CartPole and
+//! MountainCar; bad input is one line and exit 2.
 
 mod common;
 use common::write_config;
@@ -62,6 +62,31 @@ fn renders_a_gridworld_and_cartpole() {
         .success();
     let (frames, _) = gif_frames(&gif);
     assert!(frames >= 2);
+    assert!(std::fs::metadata(&gif).unwrap().len() < 2_000_000);
+}
+
+#[test]
+fn renders_mountaincar() {
+    let tmp = common::tempdir();
+    let mut c = common::tiny_config("actor-critic");
+    c["env"] = serde_json::json!({"name": "mountaincar"});
+    c["episodes"] = 2.into();
+    c["runs"] = 1.into();
+    let cfg = write_config(tmp.path(), "mc.json", &c);
+    let exp = tmp.path().join("mc");
+    common::train_ok(&cfg, &exp, &[]);
+    let gif = tmp.path().join("mc.gif");
+    common::pgrl()
+        .args(["render"])
+        .arg(&exp)
+        .args(["--max-frames", "50", "--out"])
+        .arg(&gif)
+        .assert()
+        .success();
+    let (frames, size) = gif_frames(&gif);
+    // An untrained policy does not reach the flag: 200 steps, every 5th frame and the last.
+    assert_eq!(frames, 41, "{frames} frames");
+    assert_eq!(size, (480, 340));
     assert!(std::fs::metadata(&gif).unwrap().len() < 2_000_000);
 }
 

@@ -1,8 +1,8 @@
 //! `pgrl render DIR`: an animated GIF of a run's saved policy playing episodes.
 //!
 //! The scene of each step is read off the observation, which is enough for every env pgrl
-//! draws: CartPole's `[x, ẋ, θ, θ̇]`, Acrobot's `[cos θ1, sin θ1, cos θ2, sin θ2, …]`, and a
-//! gridworld's one-hot cell (its board, with the policy's greedy action in every cell).
+//! draws: CartPole's `[x, ẋ, θ, θ̇]`, Acrobot's `[cos θ1, sin θ1, cos θ2, sin θ2, …]`,
+//! MountainCar's `[position, velocity]`, and a gridworld's one-hot cell (its board, with the policy's greedy action in every cell).
 
 use crate::algo::{greedy_action, policy_logits, sample_action};
 use crate::config::Config;
@@ -52,6 +52,7 @@ pub struct RenderArgs {
 enum Drawing {
     CartPole,
     Acrobot,
+    MountainCar,
     Grid(Box<GridPicture>),
 }
 
@@ -66,8 +67,9 @@ impl Drawing {
         match label.as_str() {
             "cartpole" | "CartPole-v1" => Ok(Drawing::CartPole),
             "acrobot" | "Acrobot-v1" => Ok(Drawing::Acrobot),
+            "mountaincar" | "MountainCar-v0" => Ok(Drawing::MountainCar),
             other => Err(Refused(format!(
-                "pgrl render draws CartPole, Acrobot and gridworlds, not {other}"
+                "pgrl render draws CartPole, Acrobot, MountainCar and gridworlds, not {other}"
             ))
             .into()),
         }
@@ -84,6 +86,7 @@ impl Drawing {
                 theta1: f(1).atan2(f(0)),
                 theta2: f(3).atan2(f(2)),
             },
+            Drawing::MountainCar => Scene::MountainCar { position: f(0) },
             Drawing::Grid(grid) => Scene::Grid {
                 grid: grid.as_ref().clone(),
                 agent: obs.iter().position(|&v| v == 1.0).unwrap_or(0),
@@ -91,11 +94,14 @@ impl Drawing {
         }
     }
 
-    /// Real time between steps (CartPole and Acrobot: their `tau`/`dt`; grid: readable).
+    /// Real time between steps (CartPole and Acrobot: their `tau`/`dt`; MountainCar, which
+    /// has no time step: Gymnasium's 30 frames/s, as near as GIF delays allow; grid:
+    /// readable).
     fn step_ms(&self) -> u32 {
         match self {
             Drawing::CartPole => 20,
             Drawing::Acrobot => 200,
+            Drawing::MountainCar => 30,
             Drawing::Grid(_) => 300,
         }
     }
