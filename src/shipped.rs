@@ -73,6 +73,10 @@ pub const FILES: &[(&str, &str)] = &[
         include_str!("../configs/gymnasium-cartpole-actor-critic.json"),
     ),
     (
+        "configs/mountaincar-actor-critic.json",
+        include_str!("../configs/mountaincar-actor-critic.json"),
+    ),
+    (
         "configs/sweeps/acrobot-actor-critic.json",
         include_str!("../configs/sweeps/acrobot-actor-critic.json"),
     ),
