@@ -31,8 +31,9 @@ pub struct EnvConfig {
     /// Keyword arguments of `gymnasium.make`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub kwargs: Option<Value>,
-    /// Step cap (truncation). Default: the env's own (500 for CartPole/Acrobot, 1000 for
-    /// Cat-vs-Monsters, the file's `max_steps`, Gymnasium's registered limit).
+    /// Step cap (truncation). Default: the env's own (500 for CartPole/Acrobot, 200 for
+    /// MountainCar, 1000 for Cat-vs-Monsters, the file's `max_steps`, Gymnasium's
+    /// registered limit).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_episode_steps: Option<usize>,
     /// Multiplies each observation component (one factor per component), e.g. Acrobot's
@@ -686,8 +687,8 @@ mod tests {
         );
     }
 
-    /// `env.goal_velocity` reaches MountainCar (a slower car at the flag does not finish),
-    /// and is refused for any other env and when not finite.
+    /// `env.goal_velocity` reaches MountainCar (a car that must be faster at the flag
+    /// finishes later), and is refused for any other env.
     #[test]
     fn goal_velocity_is_mountaincars_option() {
         let base = Config::from_json_str(MINIMAL)

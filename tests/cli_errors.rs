@@ -99,6 +99,11 @@ fn config_errors() {
             vec!["ppo", "reinforce", "actor-critic"],
         ),
         (
+            "goal-velocity-not-mountaincar",
+            json!({"env": {"name": "cartpole", "goal_velocity": 0.05}}),
+            vec!["env.goal_velocity", "mountaincar"],
+        ),
+        (
             "nested-unknown",
             json!({"env": {"name": "cartpole", "max_steps": 3}}),
             vec!["unknown field `max_steps`"],
