@@ -354,3 +354,97 @@ fn optimal_cells_objective_agrees_with_eval() {
         );
     }
 }
+
+/// `(trial, episodes, value)` of every `reported` event, in journal order.
+fn reports(dir: &Path) -> Vec<(u64, u64, f64)> {
+    events(dir, "reported")
+        .iter()
+        .map(|e| {
+            (
+                e["trial"].as_u64().unwrap(),
+                e["episodes"].as_u64().unwrap(),
+                e["value"].as_f64().unwrap(),
+            )
+        })
+        .collect()
+}
+
+/// A study stopped after a trial of a later batch passed its mark, while it trains towards
+/// the end: resumed, that mark is not decided again on the returns beyond it (one report per
+/// mark, the uninterrupted study's values), and the study equals the uninterrupted one; with
+/// the journal deleted, the marks are rebuilt from the returns up to each mark.
+#[test]
+fn a_stop_between_marks_resumes_the_same_study() {
+    let tmp = common::tempdir();
+    let search = search_file(tmp.path());
+    let alone = tmp.path().join("alone");
+    run_ok(tune(&search, &alone));
+    let reference = trials(&alone);
+    let mut reference_reports = reports(&alone);
+    reference_reports.sort_by(|a, b| (a.0, a.1).cmp(&(b.0, b.1)));
+    // Trials of batch 1 on are judged against earlier batches: the stop must hit one of
+    // those after it passed the mark (100 episodes).
+    let passed: Vec<u64> = reference
+        .iter()
+        .filter(|t| t.0 >= 2 && t.1 == "complete")
+        .map(|t| t.0)
+        .collect();
+    assert!(
+        !passed.is_empty(),
+        "no later trial passed the mark: {reference:?}"
+    );
+
+    let stopped = tmp.path().join("stopped");
+    let mut child = tune(&search, &stopped).spawn().unwrap();
+    let returns = |trial: u64| -> usize {
+        let path = stopped.join(format!("trial-{trial:04}/run-0/metrics.json"));
+        std::fs::read_to_string(path)
+            .ok()
+            .and_then(|t| serde_json::from_str::<Value>(&t).ok())
+            .and_then(|m| m["returns"].as_array().map(Vec::len))
+            .unwrap_or(0)
+    };
+    let deadline = Instant::now() + Duration::from_secs(300);
+    let target = loop {
+        let reported: Vec<u64> = reports(&stopped).iter().map(|r| r.0).collect();
+        let finished: Vec<u64> = events(&stopped, "finished")
+            .iter()
+            .map(|e| e["trial"].as_u64().unwrap())
+            .collect();
+        if let Some(&k) = passed
+            .iter()
+            .find(|&&k| reported.contains(&k) && !finished.contains(&k) && returns(k) >= 140)
+        {
+            break k;
+        }
+        assert!(child.try_wait().unwrap().is_none(), "the study ended first");
+        assert!(Instant::now() < deadline, "timed out");
+        std::thread::sleep(Duration::from_millis(2));
+    };
+    Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(143));
+    let at_stop = returns(target);
+    assert!(
+        at_stop > 100 && at_stop < 200,
+        "trial {target}: {at_stop} episodes"
+    );
+    run_ok(tune(&search, &stopped));
+    assert_eq!(trials(&stopped), reference);
+    let mut resumed_reports = reports(&stopped);
+    resumed_reports.sort_by(|a, b| (a.0, a.1).cmp(&(b.0, b.1)));
+    assert_eq!(resumed_reports, reference_reports, "a mark reported twice");
+
+    std::fs::remove_file(stopped.join("tune-journal.jsonl")).unwrap();
+    run_ok(tune(&search, &stopped));
+    assert_eq!(trials(&stopped), reference);
+    let mut rebuilt = reports(&stopped);
+    rebuilt.sort_by(|a, b| (a.0, a.1).cmp(&(b.0, b.1)));
+    assert_eq!(
+        rebuilt, reference_reports,
+        "marks rebuilt from later returns"
+    );
+}

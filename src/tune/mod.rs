@@ -642,14 +642,22 @@ fn train_held(
             let ended = if let Some(failure) = result.failures().first() {
                 Some((TrialState::Failed, None, Some(failure.describe())))
             } else {
-                let per_run = per_run_finals(&h, result.summary)?;
                 if target < episodes {
-                    let value = tune.objective.combine(&per_run);
-                    events.push(Event::Reported {
-                        trial: h.trial,
-                        episodes: target,
-                        value,
-                    });
+                    // The mark's first report is the study's record: a resumed stage (its
+                    // runs may be past the mark, stopped in the next stage) reuses it, and a
+                    // lost journal is rebuilt from the returns up to the mark, not beyond.
+                    let value = match records.get(&h.trial).and_then(|r| r.reported.get(&target)) {
+                        Some(&value) => value,
+                        None => {
+                            let value = tune.objective.combine(&per_run_at(&h, &result, target)?);
+                            events.push(Event::Reported {
+                                trial: h.trial,
+                                episodes: target,
+                                value,
+                            });
+                            value
+                        }
+                    };
                     let reference: Vec<f64> = (0..batch_start)
                         .filter_map(|k| records.get(&k)?.reported.get(&target).copied())
                         .collect();
@@ -657,7 +665,7 @@ fn train_held(
                     prune.then_some((TrialState::Pruned, Some(value), None))
                 } else {
                     let per_run = match tune.objective.metric {
-                        Metric::Final => per_run,
+                        Metric::Final => per_run_finals(&h, result.summary)?,
                         Metric::Greedy => greedy_returns(&h, &tune.objective, options.jobs)?,
                         Metric::OptimalCells => optimal_cells(&h, options.jobs)?,
                     };
@@ -697,6 +705,21 @@ fn train_held(
         held = keep;
     }
     Ok(())
+}
+
+/// Each run's mean return over the 100 episodes up to the mark `target` (a run resumed
+/// after a stop in the next stage holds more).
+fn per_run_at(held: &Held, result: &train::ExperimentOutcome, target: usize) -> Result<Vec<f64>> {
+    let per_run: Vec<f64> = result
+        .runs
+        .iter()
+        .filter_map(|r| r.metrics())
+        .filter_map(|m| crate::metrics::final_mean(&m.returns[..target.min(m.returns.len())]))
+        .collect();
+    if per_run.is_empty() {
+        bail!("{}: no run has episodes", held.dir.display());
+    }
+    Ok(per_run)
 }
 
 /// Each run's mean return over its last 100 episodes, so far.
