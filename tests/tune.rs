@@ -381,7 +381,7 @@ fn a_stop_between_marks_resumes_the_same_study() {
     run_ok(tune(&search, &alone));
     let reference = trials(&alone);
     let mut reference_reports = reports(&alone);
-    reference_reports.sort_by(|a, b| (a.0, a.1).cmp(&(b.0, b.1)));
+    reference_reports.sort_by_key(|a| (a.0, a.1));
     // Trials of batch 1 on are judged against earlier batches: the stop must hit one of
     // those after it passed the mark (100 episodes).
     let passed: Vec<u64> = reference
@@ -435,14 +435,14 @@ fn a_stop_between_marks_resumes_the_same_study() {
     run_ok(tune(&search, &stopped));
     assert_eq!(trials(&stopped), reference);
     let mut resumed_reports = reports(&stopped);
-    resumed_reports.sort_by(|a, b| (a.0, a.1).cmp(&(b.0, b.1)));
+    resumed_reports.sort_by_key(|a| (a.0, a.1));
     assert_eq!(resumed_reports, reference_reports, "a mark reported twice");
 
     std::fs::remove_file(stopped.join("tune-journal.jsonl")).unwrap();
     run_ok(tune(&search, &stopped));
     assert_eq!(trials(&stopped), reference);
     let mut rebuilt = reports(&stopped);
-    rebuilt.sort_by(|a, b| (a.0, a.1).cmp(&(b.0, b.1)));
+    rebuilt.sort_by_key(|a| (a.0, a.1));
     assert_eq!(
         rebuilt, reference_reports,
         "marks rebuilt from later returns"
