@@ -31,9 +31,10 @@ import warnings
 signal.signal(signal.SIGINT, signal.SIG_IGN)
 signal.signal(signal.SIGTERM, signal.SIG_IGN)
 # `-c` puts the working directory first on sys.path: a stray gymnasium.py there must not
-# shadow the real package.
+# shadow the real package, yet a user's own env module there must be found
+# ("gymnasium": "my_module:MyEnv-v0"): the working directory goes last.
 if sys.path and sys.path[0] in ("", os.getcwd()):
-    del sys.path[0]
+    sys.path.append(sys.path.pop(0))
 
 # The protocol gets a private copy of stdout; fd 1 (print, C extensions) goes to stderr.
 out = os.fdopen(os.dup(1), "wb")
@@ -93,8 +94,16 @@ elif isinstance(obs_space, spaces.Discrete):
     obs_dim, obs_start = int(obs_space.n), int(obs_space.start)
 
     def encode(obs):
+        a = np.asarray(obs)
+        if a.shape != () or not np.issubdtype(a.dtype, np.integer):
+            raise ValueError(
+                f"observation {obs!r} is not one integer (observation space {obs_space})"
+            )
+        i = int(a) - obs_start
+        if not 0 <= i < obs_dim:
+            raise ValueError(f"observation {int(a)} is outside {obs_space}")
         v = np.zeros(obs_dim, dtype="<f4")
-        v[int(obs) - obs_start] = 1.0
+        v[i] = 1.0
         return v.tobytes()
 
 else:

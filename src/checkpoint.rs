@@ -49,6 +49,11 @@ pub struct RunState {
     /// Per-episode diagnostics (absent in checkpoints written before they were recorded).
     #[serde(default)]
     pub diagnostics: DiagnosticSeries,
+    /// The config the run was last trained with, without the keys that do not change what
+    /// it computes (`Config::trained_value`; absent in checkpoints written before it was
+    /// recorded): a resume refuses a `config.json` edited since.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub config: Option<serde_json::Value>,
 }
 
 fn fnv1a(bytes: &[u8]) -> u64 {
@@ -85,7 +90,7 @@ pub fn save(path: &Path, agent: &Agent, state: &RunState) -> Result<()> {
 struct Sections(Vec<Vec<u8>>);
 
 fn read_sections(path: &Path) -> Result<Sections> {
-    let bytes = std::fs::read(path)
+    let bytes = crate::util::read_limited(path, crate::util::MAX_CHECKPOINT_BYTES)
         .with_context(|| format!("cannot read checkpoint {}", path.display()))?;
     let corrupt = |why: &str| anyhow::anyhow!("corrupted checkpoint {}: {why}", path.display());
     if bytes.len() < MAGIC.len() + 4 + 8 || &bytes[..8] != MAGIC {

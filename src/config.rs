@@ -3,7 +3,7 @@
 
 use crate::device::DeviceKind;
 use crate::env::gymnasium::GymnasiumEnv;
-use crate::env::{Env, EnvOptions, EnvSpec, GridWorld, Reference, ScaledObservations};
+use crate::env::{CheckedEnv, Env, EnvOptions, EnvSpec, GridWorld, Reference, ScaledObservations};
 use crate::util::Refused;
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
@@ -81,8 +81,14 @@ impl EnvConfig {
                 {
                     obj.insert("max_episode_steps".into(), cap.into());
                 }
-                let env =
-                    GymnasiumEnv::start(&id, &kwargs).map_err(|e| Refused(format!("{e:#}")))?;
+                // A stop while the child starts is no input error.
+                let env = GymnasiumEnv::start(&id, &kwargs).map_err(|e| {
+                    if e.is::<crate::signal::Stopped>() {
+                        e
+                    } else {
+                        Refused(format!("{e:#}")).into()
+                    }
+                })?;
                 Ok(Box::new(env) as Box<dyn Env>)
             }));
         }
@@ -92,9 +98,10 @@ impl EnvConfig {
     /// Builds the env.
     pub fn make(&self) -> Result<Box<dyn Env>> {
         let env = (self.spec()?.make)(self.options())?;
+        let env = CheckedEnv::new(env, &self.label());
         match &self.observation_scale {
-            None => Ok(env),
-            Some(scale) => Ok(Box::new(ScaledObservations::new(env, scale)?)),
+            None => Ok(Box::new(env)),
+            Some(scale) => Ok(Box::new(ScaledObservations::new(Box::new(env), scale)?)),
         }
     }
 
@@ -167,6 +174,17 @@ impl EnvConfig {
         }
         if self.gymnasium.is_none() {
             self.spec()?;
+        }
+        if let Some(world) = self.grid.as_ref().and_then(|_| self.grid_world())
+            && self.max_episode_steps.is_none()
+            && world.max_steps().is_none()
+            && !world.can_end()
+        {
+            return Err(Refused(format!(
+                "env: gridworld {}: no terminal cell can be reached from a start cell and there is no step cap, so no episode would ever end; give the file \"max_steps\" (or set env.max_episode_steps)",
+                world.name()
+            ))
+            .into());
         }
         Ok(())
     }
@@ -419,6 +437,7 @@ impl Config {
     }
 
     fn from_json_str_in(text: &str, base: &Path) -> Result<Self> {
+        crate::util::check_unique_keys(text)?;
         let de = &mut serde_json::Deserializer::from_str(text);
         let mut value: Value = serde_path_to_error::deserialize(&mut *de).map_err(describe)?;
         de.end()
@@ -437,6 +456,26 @@ impl Config {
     /// The config as a JSON value (for overrides and sweeps).
     pub fn to_value(&self) -> Value {
         serde_json::to_value(self).expect("a config always serialises")
+    }
+
+    /// What a checkpoint records of the config it was trained with: everything but the
+    /// keys that only say how long, how many, where or how scheduled (a run's results do not
+    /// depend on them: `--episodes` extends, more runs add runs).
+    pub fn trained_value(&self) -> Value {
+        let mut v = self.to_value();
+        if let Some(obj) = v.as_object_mut() {
+            for key in [
+                "name",
+                "description",
+                "episodes",
+                "runs",
+                "checkpoint_every",
+                "batched",
+            ] {
+                obj.remove(key);
+            }
+        }
+        v
     }
 
     /// Applies `key.path=value` assignments (value parsed as JSON, else taken as a string).
@@ -502,8 +541,12 @@ impl Config {
         if self.name.trim().is_empty() {
             bail!("name: must not be empty");
         }
-        if self.name.contains(['/', '\\']) {
+        if self.name.contains(['/', '\\', '\0']) {
             bail!("name: must not contain a path separator");
+        }
+        // The default output directory is checkpoints/<name>: `.` or `..` would be another's.
+        if matches!(self.name.trim(), "." | "..") {
+            bail!("name: {:?} is not a plain file name", self.name);
         }
         if !(self.gamma > 0.0 && self.gamma <= 1.0) {
             bail!("gamma: {} is outside (0, 1]", self.gamma);
@@ -600,6 +643,44 @@ fn describe<E: std::fmt::Display>(err: serde_path_to_error::Error<E>) -> anyhow:
 
 /// Sets `key.path` in a JSON object tree; the parent objects must exist (so a typo in a
 /// key's prefix is reported), the last key may be new (and is then rejected by the schema).
+/// The dotted keys where two configs' values differ, with the value in `old` and in `new`
+/// (`null` where a key is missing), in key order.
+pub fn differing_keys(old: &Value, new: &Value) -> Vec<(String, Value, Value)> {
+    fn leaves(prefix: &str, v: &Value, out: &mut std::collections::BTreeMap<String, Value>) {
+        match v {
+            Value::Object(map) if !map.is_empty() => {
+                for (k, v) in map {
+                    let key = if prefix.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{prefix}.{k}")
+                    };
+                    leaves(&key, v, out);
+                }
+            }
+            other => {
+                out.insert(prefix.to_string(), other.clone());
+            }
+        }
+    }
+    let (mut a, mut b) = (Default::default(), Default::default());
+    leaves("", old, &mut a);
+    leaves("", new, &mut b);
+    let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+    keys.into_iter()
+        .filter_map(|k| {
+            let (x, y) = (a.get(k), b.get(k));
+            (x != y).then(|| {
+                (
+                    k.clone(),
+                    x.cloned().unwrap_or(Value::Null),
+                    y.cloned().unwrap_or(Value::Null),
+                )
+            })
+        })
+        .collect()
+}
+
 pub fn set_path(root: &mut Value, key: &str, new: Value) -> Result<()> {
     let mut node = root;
     let parts: Vec<&str> = key.split('.').collect();

@@ -23,6 +23,8 @@ pub const EVAL_FILE: &str = "eval.json";
 /// The wall time spent training the experiment (accumulated over resumes).
 pub const WALL_FILE: &str = "wall.json";
 pub const LOCK_FILE: &str = ".pgrl.lock";
+/// Where `resume --force` records each config change it continued a run with.
+pub const CONFIG_CHANGES_FILE: &str = "config-changes.jsonl";
 /// A run's per-episode log as CSV (`logs.rs`).
 pub const PROGRESS_FILE: &str = "progress.csv";
 /// A run's TensorBoard event file (TensorBoard reads files whose name holds "tfevents").
@@ -81,6 +83,13 @@ impl DirLock {
     pub fn try_acquire(dir: &Path) -> Result<std::result::Result<Self, String>> {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
         let path = dir.join(LOCK_FILE);
+        if std::fs::symlink_metadata(&path).is_ok_and(|m| !m.file_type().is_file()) {
+            return Err(Refused(format!(
+                "the lock {} is not a plain file (a symlink?): pgrl writes it itself; remove it",
+                path.display()
+            ))
+            .into());
+        }
         let mut file = OpenOptions::new()
             .read(true)
             .write(true)
@@ -105,10 +114,11 @@ impl DirLock {
                 return Err(e).with_context(|| format!("cannot lock {}", path.display()));
             }
         }
-        file.set_len(0)?;
-        file.rewind()?;
-        write!(file, "{}", std::process::id())?;
-        file.flush()?;
+        file.set_len(0)
+            .and_then(|()| file.rewind())
+            .and_then(|()| write!(file, "{}", std::process::id()))
+            .and_then(|()| file.flush())
+            .with_context(|| format!("cannot write the lock {}", path.display()))?;
         remove_stale_temp_files(dir)?;
         Ok(Ok(Self { _file: file }))
     }
@@ -127,7 +137,7 @@ fn remove_stale_temp_files(dir: &Path) -> Result<()> {
             let is_temp = path
                 .file_name()
                 .map(|n| n.to_string_lossy())
-                .is_some_and(|n| n.starts_with('.') && n.contains(".tmp-"));
+                .is_some_and(|n| is_temp_file(&n));
             if is_temp && path.is_file() {
                 std::fs::remove_file(&path)
                     .with_context(|| format!("cannot remove {}", path.display()))?;
@@ -137,11 +147,70 @@ fn remove_stale_temp_files(dir: &Path) -> Result<()> {
     Ok(())
 }
 
+/// The files pgrl writes at the top of an experiment directory (`pgrl plot`'s default
+/// image included) and in each run directory: all that `--force` removes.
+const EXPERIMENT_FILES: &[&str] = &[
+    CONFIG_FILE,
+    SUMMARY_FILE,
+    EVAL_FILE,
+    WALL_FILE,
+    CONFIG_CHANGES_FILE,
+    "curves.png",
+];
+const RUN_FILES: &[&str] = &[
+    CHECKPOINT_FILE,
+    METRICS_FILE,
+    PROGRESS_FILE,
+    TENSORBOARD_FILE,
+];
+
+/// A temp file of an atomic write (`util::write_atomic`).
+fn is_temp_file(name: &str) -> bool {
+    name.starts_with('.') && name.contains(".tmp-")
+}
+
+/// Refuses (exit 2, naming what is there) a directory that exists, is neither empty nor a
+/// pgrl experiment, so that its files — the user's, a sweep's or a study's — are never
+/// overwritten or mixed with an experiment's.
+pub fn refuse_foreign(dir: &Path) -> Result<()> {
+    if !dir.exists() {
+        return Ok(());
+    }
+    if !dir.is_dir() {
+        return Err(Refused(format!("{} exists and is not a directory", dir.display())).into());
+    }
+    if dir.join(CONFIG_FILE).exists() || !existing_runs(dir)?.is_empty() {
+        return Ok(());
+    }
+    let mut names: Vec<String> = std::fs::read_dir(dir)
+        .with_context(|| format!("cannot list {}", dir.display()))?
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n != LOCK_FILE && !is_temp_file(n))
+        .collect();
+    if names.is_empty() {
+        return Ok(());
+    }
+    names.sort();
+    let shown = if names.len() > 3 {
+        format!("{}, ... ({} entries)", names[..3].join(", "), names.len())
+    } else {
+        names.join(", ")
+    };
+    Err(Refused(format!(
+        "{} is neither empty nor a pgrl experiment (it holds {shown}); use another --out",
+        dir.display()
+    ))
+    .into())
+}
+
 /// Prepares a new experiment directory (locked by the caller): refuses to overwrite an
 /// existing experiment — or run directories that no `config.json` vouches for — unless
-/// `force`, which clears the directory's experiment files, runs included; then writes the
-/// resolved config.
-pub fn create_experiment(dir: &Path, config: &Config, force: bool) -> Result<()> {
+/// `force`, and a directory holding anything else; then writes the resolved config.
+/// `force` removes only the files pgrl writes (runs included) and returns them, relative to
+/// `dir`: the user's own files stay.
+pub fn create_experiment(dir: &Path, config: &Config, force: bool) -> Result<Vec<String>> {
+    refuse_foreign(dir)?;
     let has_config = dir.join(CONFIG_FILE).exists();
     let runs = existing_runs(dir)?;
     if (has_config || !runs.is_empty()) && !force {
@@ -159,21 +228,31 @@ pub fn create_experiment(dir: &Path, config: &Config, force: bool) -> Result<()>
         ))
         .into());
     }
+    let mut removed = Vec::new();
     if force {
-        for (_, path) in runs {
-            std::fs::remove_dir_all(&path)
-                .with_context(|| format!("cannot remove {}", path.display()))?;
-        }
-        for name in [SUMMARY_FILE, CONFIG_FILE, EVAL_FILE, WALL_FILE] {
-            let path = dir.join(name);
-            if path.exists() {
-                std::fs::remove_file(&path)
+        let remove = |path: &Path, removed: &mut Vec<String>| -> Result<()> {
+            if path.is_file() {
+                std::fs::remove_file(path)
                     .with_context(|| format!("cannot remove {}", path.display()))?;
+                let shown = path.strip_prefix(dir).unwrap_or(path);
+                removed.push(shown.display().to_string());
             }
+            Ok(())
+        };
+        for (_, rdir) in runs {
+            for name in RUN_FILES {
+                remove(&rdir.join(name), &mut removed)?;
+            }
+            // An empty run directory goes too; one holding other files stays with them.
+            let _ = std::fs::remove_dir(&rdir);
+        }
+        for name in EXPERIMENT_FILES {
+            remove(&dir.join(name), &mut removed)?;
         }
     }
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    write_json_atomic(&dir.join(CONFIG_FILE), config)
+    write_json_atomic(&dir.join(CONFIG_FILE), config)?;
+    Ok(removed)
 }
 
 /// Creates the experiment directory of `config`, or checks that the existing one was made
@@ -197,7 +276,7 @@ pub fn ensure_experiment(dir: &Path, config: &Config) -> Result<()> {
         }
         return Ok(());
     }
-    create_experiment(dir, config, false)
+    create_experiment(dir, config, false).map(drop)
 }
 
 /// Reads the config of an experiment directory.
@@ -225,23 +304,26 @@ struct WallTime {
     wall_seconds: f64,
 }
 
+/// The recorded wall time, `None` where `wall.json` is missing, unreadable or garbled:
+/// it is bookkeeping for reports, so a damaged one never blocks training (it heals, from
+/// the next session's time, as `summary.json` heals from the runs).
+fn read_wall(path: &Path) -> Option<f64> {
+    read_json::<WallTime>(path)
+        .ok()
+        .map(|t| t.wall_seconds)
+        .filter(|s| s.is_finite() && *s >= 0.0)
+}
+
 /// Adds `seconds` to the wall time recorded in the experiment directory `dir`.
 pub fn add_wall_time(dir: &Path, seconds: f64) -> Result<()> {
     let path = dir.join(WALL_FILE);
-    let mut time: WallTime = if path.exists() {
-        read_json(&path)?
-    } else {
-        WallTime::default()
+    let time = WallTime {
+        wall_seconds: read_wall(&path).unwrap_or(0.0) + seconds,
     };
-    time.wall_seconds += seconds;
     write_json_atomic(&path, &time)
 }
 
 /// The wall time recorded in `dir` (all training sessions together), if any.
 pub fn wall_time(dir: &Path) -> Result<Option<f64>> {
-    let path = dir.join(WALL_FILE);
-    if !path.exists() {
-        return Ok(None);
-    }
-    Ok(Some(read_json::<WallTime>(&path)?.wall_seconds))
+    Ok(read_wall(&dir.join(WALL_FILE)))
 }

@@ -100,6 +100,14 @@ pub fn load_metric_curve(dir: &Path, metric: Option<&str>) -> Result<Curve> {
             dir.display()
         );
     }
+    // A summary older than the runs' metrics (a resume killed before it wrote one) is
+    // rebuilt first, unless another process is writing the experiment (it will).
+    if dir.join(crate::experiment::CONFIG_FILE).exists()
+        && let Ok(Ok(_lock)) = crate::experiment::DirLock::try_acquire(dir)
+    {
+        let config = crate::experiment::load_experiment_config(dir)?;
+        crate::train::summary_from_files(dir, &config)?;
+    }
     let mut s: SummaryCurves = read_json(&path)?;
     if let Some(name) = metric {
         if !crate::diagnostics::NAMES.contains(&name) {

@@ -224,7 +224,7 @@ pub fn path_of(path: &Path) -> Option<PathBuf> {
 /// Reads `path` from disk, or else from the shipped files: the path it was read from (a
 /// shipped file's own path, for resolving paths relative to it) and its text.
 pub fn read(path: &Path) -> std::io::Result<(PathBuf, String)> {
-    match std::fs::read_to_string(path) {
+    match crate::util::read_text_limited(path, crate::util::MAX_INPUT_BYTES) {
         Ok(text) => Ok((path.to_path_buf(), text)),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => match path_of(path) {
             Some(p) => {

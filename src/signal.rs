@@ -1,14 +1,15 @@
 //! Ctrl-C and SIGTERM: the first one asks every run to stop after its current episode (and
-//! no new run, point or trial to start); a second one exits at once — the last checkpoint
-//! stays valid, since checkpoints are written atomically.
+//! no new run, point or trial to start) — an episode still going [`EPISODE_GRACE`] later is
+//! dropped, its run left at its last checkpoint; a second one exits at once — the last
+//! checkpoint stays valid, since checkpoints are written atomically.
 //!
 //! The handler only stores the signal (nothing else is async-signal-safe); a watcher thread
 //! says what happens on stderr. Which signal came decides the exit status: 130 for SIGINT,
 //! 143 for SIGTERM, as shells report them.
 
-use std::sync::Once;
 use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
-use std::time::Duration;
+use std::sync::{Once, OnceLock};
+use std::time::{Duration, Instant};
 
 /// Set by the first Ctrl-C / SIGTERM (or a worker's parent): stop after the current episode.
 pub static STOP: AtomicBool = AtomicBool::new(false);
@@ -28,6 +29,31 @@ pub const EXIT_TERMINATED: i32 = 143;
 pub fn stop_requested() -> bool {
     STOP.load(Ordering::SeqCst)
 }
+
+/// How long the episodes in progress may run on after a stop before it interrupts them: an
+/// env without a time limit (or a Python child that stopped answering) may never end one.
+pub const EPISODE_GRACE: Duration = Duration::from_millis(500);
+
+/// Whether a stop came at least [`EPISODE_GRACE`] ago (counted from the first call that saw
+/// it): episodes still in progress are then dropped, each run leaving at its last checkpoint,
+/// so that resume stays exact.
+pub fn interrupt_episodes() -> bool {
+    static SEEN_AT: OnceLock<Instant> = OnceLock::new();
+    stop_requested() && SEEN_AT.get_or_init(Instant::now).elapsed() >= EPISODE_GRACE
+}
+
+/// The error of work a stop interrupted (an env call waiting on its Python child, an
+/// episode): the CLI exits 130 / 143 for it, as for any stop, never 1.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Stopped;
+
+impl std::fmt::Display for Stopped {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("interrupted by a stop signal")
+    }
+}
+
+impl std::error::Error for Stopped {}
 
 /// Asks every run of this process to stop after its current episode (as a first signal
 /// does, without one: a worker whose parent said `stop`).

@@ -110,6 +110,8 @@ impl Sweep {
         let (path, text) = crate::shipped::read(path)
             .with_context(|| format!("cannot read sweep {}", path.display()))?;
         let path = path.as_path();
+        crate::util::check_unique_keys(&text)
+            .with_context(|| format!("invalid {}", path.display()))?;
         let file: SweepFile =
             serde_json::from_str(&text).with_context(|| format!("invalid {}", path.display()))?;
         let context = || format!("invalid sweep {}", path.display());

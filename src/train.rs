@@ -8,7 +8,9 @@ use crate::algo::{self, Agent, AgentSettings, Cohort, CohortRun, EpisodeResult};
 use crate::checkpoint::{self, RunState};
 use crate::config::{Algorithm, Config};
 use crate::env::Env;
-use crate::experiment::{CHECKPOINT_FILE, METRICS_FILE, SUMMARY_FILE, run_dir};
+use crate::experiment::{
+    CHECKPOINT_FILE, CONFIG_CHANGES_FILE, METRICS_FILE, SUMMARY_FILE, run_dir,
+};
 use crate::jobs::{Member, RunOutcome, Task, WorkerJob};
 use crate::metrics::{FINAL_WINDOW, RunFailure, RunMetrics, Summary};
 use crate::progress::{ProgressBoard, RunProgress};
@@ -33,6 +35,9 @@ pub struct TrainOptions {
     /// Run parallel jobs as child processes of this `pgrl` binary (`worker.rs`: Burn's
     /// autodiff serialises threads of one process); `None`: as threads of this process.
     pub worker_exe: Option<PathBuf>,
+    /// Continue runs whose checkpoint was trained with another config (`resume --force`:
+    /// the change is recorded in `config-changes.jsonl`); else such a run is refused.
+    pub accept_config_changes: bool,
 }
 
 impl TrainOptions {
@@ -63,6 +68,7 @@ impl Default for TrainOptions {
             target_episodes: None,
             only_run: None,
             worker_exe: None,
+            accept_config_changes: false,
         }
     }
 }
@@ -127,7 +133,7 @@ pub fn run_experiments(
 ) -> Result<Vec<ExperimentOutcome>> {
     let mut members = Vec::new();
     for (exp, (config, dir)) in experiments.iter().enumerate() {
-        preflight(dir, config)?;
+        preflight(dir, config, options.accept_config_changes)?;
         let runs = match options.only_run {
             Some(k) => vec![k],
             None => (0..config.runs).collect(),
@@ -440,7 +446,15 @@ impl CohortRun for Slot {
         self.failure = Some(format!("{error:#}"));
     }
 
+    fn interrupted(&mut self) {
+        self.outcome = Some(self.tracker.interrupted_outcome());
+    }
+
     fn leave(&mut self, cohort: &Cohort, index: usize) {
+        if self.outcome.is_some() {
+            // Interrupted: it stays at its last checkpoint.
+            return;
+        }
         self.outcome = Some(match self.failure.take() {
             Some(message) => self.tracker.failed_outcome(message),
             None => self
@@ -574,7 +588,7 @@ fn summary_is_stale(dir: &Path) -> bool {
 /// Loads every existing checkpoint of the experiment once before any training starts, so
 /// that a corrupt checkpoint or one that does not fit the config is one clear error and
 /// nothing is touched.
-fn preflight(dir: &Path, config: &Config) -> Result<()> {
+fn preflight(dir: &Path, config: &Config, accept_changes: bool) -> Result<()> {
     let env = config.env.make()?;
     for run in 0..config.runs {
         let rdir = run_dir(dir, run);
@@ -583,6 +597,7 @@ fn preflight(dir: &Path, config: &Config) -> Result<()> {
             let mut agent = Agent::new(config, env.observation_dim(), env.num_actions(), 0);
             let state = checkpoint::load_into(&ckpt, &mut agent)?;
             check_fits(&ckpt, &state, config, run)?;
+            check_same_config(dir, &state, config, accept_changes)?;
         } else if rdir.join(METRICS_FILE).exists() {
             bail!(
                 "{} has metrics but no {CHECKPOINT_FILE}: it cannot be continued (restore the checkpoint, or start over with --force)",
@@ -590,6 +605,58 @@ fn preflight(dir: &Path, config: &Config) -> Result<()> {
             );
         }
     }
+    Ok(())
+}
+
+/// Refuses a run whose checkpoint was trained with another config than this one (a
+/// `config.json` edited by hand between train and resume), naming the keys; with
+/// `accept`, records the change instead and lets the run continue with the new values.
+fn check_same_config(dir: &Path, state: &RunState, config: &Config, accept: bool) -> Result<()> {
+    let Some(trained) = &state.config else {
+        return Ok(());
+    };
+    let changed = crate::config::differing_keys(trained, &config.trained_value());
+    if changed.is_empty() {
+        return Ok(());
+    }
+    let shown: Vec<String> = changed
+        .iter()
+        .map(|(k, was, now)| format!("{k} (trained with {was}, now {now})"))
+        .collect();
+    if !accept {
+        return Err(crate::util::Refused(format!(
+            "{}: {} differs from the config run {}'s checkpoint was trained with: {}; restore it, or `pgrl resume --force` to continue with the new values",
+            dir.display(),
+            crate::experiment::CONFIG_FILE,
+            state.run,
+            shown.join(", ")
+        ))
+        .into());
+    }
+    let record = serde_json::json!({
+        "run": state.run,
+        "episode": state.episodes_done,
+        "changed": changed
+            .iter()
+            .map(|(k, was, now)| (k.clone(), serde_json::json!({"was": was, "now": now})))
+            .collect::<serde_json::Map<_, _>>(),
+    });
+    let path = dir.join(CONFIG_CHANGES_FILE);
+    let mut line = record.to_string();
+    line.push('\n');
+    std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&path)
+        .and_then(|mut f| std::io::Write::write_all(&mut f, line.as_bytes()))
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    eprintln!(
+        "--force: run {} continues from episode {} with a changed config: {} (recorded in {})",
+        state.run,
+        state.episodes_done,
+        shown.join(", "),
+        path.display()
+    );
     Ok(())
 }
 
@@ -690,8 +757,12 @@ impl RunTracker {
                 env: Some(config.env.label()),
                 algorithm: Some(config.algorithm.as_str().to_string()),
                 diagnostics: Default::default(),
+                config: None,
             }
         };
+        // From now on the checkpoint vouches for this config (preflight checked it).
+        let mut state = state;
+        state.config = Some(config.trained_value());
         if state.episodes_done >= target {
             return Ok(Opened::Done(Box::new(RunOutcome::AlreadyDone(
                 RunMetrics::from_state(&state, None),
@@ -772,6 +843,17 @@ impl RunTracker {
                 error,
             },
             metrics: Some(metrics),
+        }
+    }
+
+    /// The outcome of a run whose episode a stop interrupted: the run as its last
+    /// checkpoint holds it (nothing is saved mid-episode; resume plays the episodes since
+    /// that checkpoint again, exactly).
+    pub fn interrupted_outcome(&mut self) -> RunOutcome {
+        self.progress.finish();
+        match checkpoint::load_state(&self.ckpt) {
+            Ok(state) => RunOutcome::Stopped(RunMetrics::from_state(&state, None)),
+            Err(e) => self.failed_outcome(format!("{e:#}")),
         }
     }
 

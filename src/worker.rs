@@ -83,6 +83,12 @@ pub fn train_in_process(
             .members
             .iter()
             .map(|&m| {
+                // A stop reached the worker too (Ctrl-C signals the whole process group; a
+                // second one ends it at once): its runs stopped at their last checkpoints,
+                // which is no failure.
+                if signal::stop_requested() {
+                    return (m, RunOutcome::NotStarted { run: m.run });
+                }
                 let outcome = RunOutcome::Failed {
                     failure: RunFailure {
                         run: m.run,
@@ -116,6 +122,15 @@ fn run_worker(
     let done = std::sync::atomic::AtomicBool::new(false);
     let outcomes = std::thread::scope(|scope| {
         scope.spawn(|| {
+            // A worker that already exited must not kill this process with SIGPIPE when it
+            // is told to stop: blocked in this thread, the write fails with EPIPE instead.
+            // SAFETY: changes this thread's signal mask only.
+            unsafe {
+                let mut set: libc::sigset_t = std::mem::zeroed();
+                libc::sigemptyset(&mut set);
+                libc::sigaddset(&mut set, libc::SIGPIPE);
+                libc::pthread_sigmask(libc::SIG_BLOCK, &set, std::ptr::null_mut());
+            }
             while !done.load(Ordering::SeqCst) {
                 if signal::stop_requested() {
                     let _ = writeln!(stdin, "stop");

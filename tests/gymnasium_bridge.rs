@@ -594,3 +594,120 @@ fn pgrl_trains_and_resumes_a_gymnasium_env_exactly() {
     );
     assert!(!out.join("run-0").exists(), "nothing trained");
 }
+
+/// An env registered without a time limit (CliffWalking-v1: walking up from the start never
+/// ends an episode) gets pgrl's default cap of 10,000 steps; an explicit
+/// `max_episode_steps` (here -1: none) is the user's choice and stays.
+#[test]
+fn an_env_without_a_time_limit_gets_the_default_cap() {
+    let mut env = start("CliffWalking-v1", json!({}));
+    assert_eq!(
+        env.max_episode_steps(),
+        gymnasium::DEFAULT_MAX_EPISODE_STEPS
+    );
+    env.reset(&mut ChaCha8Rng::seed_from_u64(5)).unwrap();
+    for t in 1..=gymnasium::DEFAULT_MAX_EPISODE_STEPS {
+        let s = env.step(0).unwrap();
+        assert!(!s.terminated, "step {t}");
+        assert_eq!(
+            s.truncated,
+            t == gymnasium::DEFAULT_MAX_EPISODE_STEPS,
+            "step {t}"
+        );
+    }
+    let env = start("CliffWalking-v1", json!({"max_episode_steps": -1}));
+    assert_eq!(env.max_episode_steps(), NO_TIME_LIMIT);
+}
+
+/// A child that stops answering mid-episode (SIGSTOP) is killed after the reply timeout
+/// (`PGRL_GYMNASIUM_TIMEOUT`, here 1 s), with an error saying so.
+#[test]
+fn a_stopped_child_times_out() {
+    rerun_with(
+        "a_stopped_child_times_out_child",
+        &[
+            ("PGRL_PYTHON", pythons().gym.as_os_str()),
+            ("PGRL_GYMNASIUM_TIMEOUT", "1".as_ref()),
+        ],
+    );
+}
+
+#[test]
+#[ignore = "run by a_stopped_child_times_out"]
+fn a_stopped_child_times_out_child() {
+    if std::env::var_os("PGRL_GYM_TEST_CHILD").is_none() {
+        return;
+    }
+    let mut env = GymnasiumEnv::start("CartPole-v1", &json!({})).unwrap();
+    env.reset(&mut ChaCha8Rng::seed_from_u64(6)).unwrap();
+    run(Command::new("kill").args(["-STOP", &env.child_pid().to_string()]));
+    let t0 = Instant::now();
+    let msg = format!("{:#}", env.step(0).unwrap_err());
+    assert!(t0.elapsed() < Duration::from_secs(5), "{:?}", t0.elapsed());
+    assert!(
+        msg.contains("did not answer step within 1 s and was killed")
+            && msg.contains("PGRL_GYMNASIUM_TIMEOUT"),
+        "{msg}"
+    );
+}
+
+/// The user's own env module in the working directory is found (`"gymnasium":
+/// "my_envs:Good-v0"`), and a Discrete observation of the wrong shape is the env's error in
+/// one line, not Python's "only 0-dimensional arrays can be converted".
+#[test]
+fn a_custom_env_module_in_the_working_directory_trains_and_is_checked() {
+    let tmp = common::tempdir();
+    std::fs::write(
+        tmp.path().join("my_envs.py"),
+        r#"import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+
+class Walk(gym.Env):
+    observation_space = spaces.Discrete(4)
+    action_space = spaces.Discrete(2)
+
+    def __init__(self, wrong_shape=False):
+        self.wrong_shape = wrong_shape
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        self.s = 0
+        return self.obs(), {}
+
+    def obs(self):
+        return np.array([self.s]) if self.wrong_shape else self.s
+
+    def step(self, a):
+        self.s = min(3, max(0, self.s + (1 if a else -1)))
+        return self.obs(), float(self.s == 3), self.s == 3, False, {}
+
+
+gym.register("Good-v0", entry_point=Walk, max_episode_steps=20)
+gym.register("Bad-v0", entry_point=Walk, kwargs={"wrong_shape": True}, max_episode_steps=20)
+"#,
+    )
+    .unwrap();
+    let train = |id: &str| {
+        let mut c = common::tiny_config("reinforce");
+        c["env"] = json!({"gymnasium": id});
+        c["episodes"] = 3.into();
+        c["runs"] = 1.into();
+        let cfg = common::write_config(tmp.path(), "c.json", &c);
+        common::pgrl()
+            .env("PGRL_PYTHON", &pythons().gym)
+            .current_dir(tmp.path())
+            .args(["train", "-q", "--config"])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(tmp.path().join(id.replace(':', "-")))
+            .assert()
+    };
+    train("my_envs:Good-v0").success();
+    let bad = train("my_envs:Bad-v0");
+    let err = String::from_utf8_lossy(&bad.get_output().stderr).to_string();
+    assert_eq!(bad.get_output().status.code(), Some(1), "{err}");
+    assert!(err.contains("is not one integer"), "{err}");
+    assert!(!err.contains("0-dimensional"), "{err}");
+}

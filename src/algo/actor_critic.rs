@@ -59,7 +59,14 @@ pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
                             diagnostics: EpisodeAccumulator::default(),
                         })
                     }
-                    Err(e) => run.failed(e),
+                    Err(e) => run.interrupts(e),
+                }
+            }
+        }
+        if crate::signal::interrupt_episodes() {
+            for (k, &r) in positions.iter().enumerate() {
+                if playing[k].take().is_some() {
+                    runs[r].interrupted();
                 }
             }
         }
@@ -91,7 +98,7 @@ pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
             });
             steps.push(match step {
                 Some(Err(e)) => {
-                    run.failed(e);
+                    run.interrupts(e);
                     playing[k] = None;
                     None
                 }

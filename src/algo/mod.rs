@@ -153,6 +153,19 @@ pub trait CohortRun {
     /// The run failed (its networks diverged, or its env failed): it wants no more
     /// episodes.
     fn failed(&mut self, error: anyhow::Error);
+    /// A stop interrupted the run's episode (`signal::interrupt_episodes`), which is
+    /// dropped: the run leaves the cohort at its last checkpoint, since its networks or
+    /// random streams are mid-episode. [`CohortRun::leave`] follows.
+    fn interrupted(&mut self) {}
+    /// Whether an episode's error is a stop's doing (an env call a stop cut short), not the
+    /// run's failure.
+    fn interrupts(&mut self, error: anyhow::Error) {
+        if error.is::<crate::signal::Stopped>() {
+            self.interrupted();
+        } else {
+            self.failed(error);
+        }
+    }
     /// The run leaves the cohort for good (done, stopped or failed); run `index` of
     /// `cohort` holds its final networks (to checkpoint).
     fn leave(&mut self, cohort: &Cohort, index: usize);

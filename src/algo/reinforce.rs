@@ -124,7 +124,7 @@ pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
                 }))
             };
             let p = start().unwrap_or_else(|e| {
-                run.failed(e);
+                run.interrupts(e);
                 None
             });
             playing.push(p);
@@ -138,6 +138,15 @@ pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
         //    in every playing run, with the inference copy of the policy (no graph).
         let policy = cohort.inference_policy();
         while playing.iter().flatten().any(|p| p.ended.is_none()) {
+            if crate::signal::interrupt_episodes() {
+                for (k, &r) in positions.iter().enumerate() {
+                    if playing[k].as_ref().is_some_and(|p| p.ended.is_none()) {
+                        runs[r].interrupted();
+                        playing[k] = None;
+                    }
+                }
+                break;
+            }
             let mut states = vec![0.0f32; r_len * obs_dim];
             for (k, p) in playing.iter().enumerate() {
                 if let Some(p) = p.as_ref().filter(|p| p.ended.is_none()) {
@@ -163,7 +172,7 @@ pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
                         }
                     }
                     Err(e) => {
-                        run.failed(e);
+                        run.interrupts(e);
                         playing[k] = None;
                     }
                 }

@@ -10,7 +10,11 @@ use serde::Serialize;
 use std::path::PathBuf;
 
 /// Episodes per run an evaluation may ask for (each episode's return is kept).
-const MAX_EVAL_EPISODES: usize = 100_000_000;
+/// Per run; every return is kept (eval.json lists them), so the product over runs is
+/// bounded too ([`MAX_EVAL_RETURNS`]), checked before any episode runs.
+const MAX_EVAL_EPISODES: usize = 1_000_000;
+/// Returns held at once over all evaluated runs (80 MB as f64; eval.json about 2.5 times that).
+const MAX_EVAL_RETURNS: usize = 10_000_000;
 
 #[derive(Debug, Args)]
 pub struct EvalArgs {
@@ -77,6 +81,15 @@ pub fn run(args: EvalArgs) -> Result<i32> {
     let config = load_experiment_config(&exp_dir)?;
     if run_dirs.is_empty() {
         bail!("{} has no run with a checkpoint", exp_dir.display());
+    }
+    let total = args.episodes.saturating_mul(run_dirs.len());
+    if total > MAX_EVAL_RETURNS {
+        return Err(crate::util::Refused(format!(
+            "--episodes: {} episodes x {} runs is {total} returns, above the limit of {MAX_EVAL_RETURNS} (evaluate fewer episodes or one run)",
+            args.episodes,
+            run_dirs.len()
+        ))
+        .into());
     }
     let jobs = args.jobs.unwrap_or_else(default_jobs);
     let results = evaluate_runs(

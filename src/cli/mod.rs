@@ -95,6 +95,10 @@ pub fn main_with(registry: crate::env::Registry) -> ! {
     let cli = Cli::parse();
     match run(cli) {
         Ok(code) => std::process::exit(code),
+        Err(e) if e.chain().any(|c| c.is::<crate::signal::Stopped>()) => {
+            eprintln!("stopped: {e:#}");
+            std::process::exit(crate::signal::exit_status());
+        }
         Err(e) => {
             eprintln!("error: {e:#}");
             let refused = e.chain().any(|c| c.is::<crate::util::Refused>());

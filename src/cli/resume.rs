@@ -20,6 +20,10 @@ pub struct ResumeArgs {
     /// No progress bars or tables.
     #[arg(long, short)]
     pub quiet: bool,
+    /// Continue although config.json was changed since the checkpoints were written (with
+    /// the new values; recorded in config-changes.jsonl).
+    #[arg(long)]
+    pub force: bool,
 }
 
 pub fn run(args: ResumeArgs) -> Result<i32> {
@@ -77,6 +81,7 @@ pub fn run(args: ResumeArgs) -> Result<i32> {
     let options = TrainOptions {
         target_episodes: args.episodes,
         only_run,
+        accept_config_changes: args.force,
         ..TrainOptions::for_cli(args.jobs, args.quiet)
     };
     let start = std::time::Instant::now();

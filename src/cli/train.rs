@@ -2,9 +2,10 @@
 
 use crate::config::Config;
 use crate::device::DeviceKind;
-use crate::experiment::{DirLock, add_wall_time, create_experiment};
+use crate::experiment::{DirLock, add_wall_time, create_experiment, refuse_foreign};
 use crate::signal;
 use crate::train::{ExperimentOutcome, TrainOptions, run_experiment};
+use crate::util::Refused;
 use anyhow::Result;
 use clap::Args;
 use std::path::{Path, PathBuf};
@@ -77,8 +78,30 @@ pub fn run(args: TrainArgs) -> Result<i32> {
         .out
         .clone()
         .unwrap_or_else(|| Path::new("checkpoints").join(&config.name));
+    for (is_root, what) in [
+        (crate::sweep::is_sweep_dir(&dir), "sweep"),
+        (crate::tune::is_tune_dir(&dir), "tuning study"),
+    ] {
+        if is_root {
+            return Err(Refused(format!(
+                "{} is a pgrl {what}'s directory, not an experiment's; use another --out",
+                dir.display()
+            ))
+            .into());
+        }
+    }
+    // Before the lock, which would leave its file in a directory that is not pgrl's.
+    refuse_foreign(&dir)?;
     let _lock = DirLock::acquire(&dir)?;
-    create_experiment(&dir, &config, args.force)?;
+    let removed = create_experiment(&dir, &config, args.force)?;
+    if !removed.is_empty() {
+        eprintln!(
+            "--force: removed {} file(s) pgrl wrote in {}: {}",
+            removed.len(),
+            dir.display(),
+            removed.join(", ")
+        );
+    }
     signal::install_handler(true);
     let options = TrainOptions::for_cli(args.jobs, args.quiet);
     if !args.quiet {

@@ -63,6 +63,18 @@ pub fn run(args: TuneArgs) -> Result<i32> {
     let (dir, tune) = resolve(&args)?;
     let shard = args.shard.map_or(Ok(Shard::ALL), |s| s.resolve())?;
     if args.report {
+        // Without the journal the trials' states are unknown: an empty ranking would
+        // overwrite the last good TUNE.md and tune.json.
+        let journal = dir.join(tune::journal::JOURNAL_FILE);
+        if std::fs::metadata(&journal).map_or(true, |m| m.len() == 0) {
+            return Err(crate::util::Refused(format!(
+                "{}: no journal ({} is missing or empty), so nothing says how the trials ended; TUNE.md and tune.json left as they are (`pgrl tune {}` rebuilds the journal from the trials)",
+                dir.display(),
+                journal.display(),
+                dir.display()
+            ))
+            .into());
+        }
         return write_report(&dir, &tune);
     }
     tune::prepare(&dir, &tune)?;

@@ -253,6 +253,10 @@ pub struct GridWorld {
     time: TimeLimit,
 }
 
+/// The most cells a world may have: its observation is one-hot over the cells, so the
+/// networks' first layer, the checkpoints and the solver grow with them.
+pub const MAX_CELLS: usize = 10_000;
+
 fn one_line(origin: &str, what: impl std::fmt::Display) -> anyhow::Error {
     anyhow!("{origin}: {what}")
 }
@@ -262,7 +266,7 @@ impl GridWorld {
     /// offending key or map position.
     pub fn from_file(path: impl AsRef<Path>) -> Result<GridWorld> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path)
+        let text = crate::util::read_text_limited(path, crate::util::MAX_INPUT_BYTES)
             .with_context(|| format!("cannot read gridworld file {}", path.display()))?;
         Self::from_json_str(&text, &path.display().to_string())
     }
@@ -270,6 +274,7 @@ impl GridWorld {
     /// Parses and validates a gridworld; `origin` (a path, usually) starts every error
     /// message and gives the default name.
     pub fn from_json_str(text: &str, origin: &str) -> Result<GridWorld> {
+        crate::util::check_unique_keys(text).map_err(|e| one_line(origin, e))?;
         let mut de = serde_json::Deserializer::from_str(text);
         let file: GridFile = serde_path_to_error::deserialize(&mut de).map_err(|e| {
             let path = e.path().to_string();
@@ -421,6 +426,29 @@ impl GridWorld {
             }
         }
         out
+    }
+
+    /// Whether some sequence of actions from a start cell reaches a terminal cell; a world
+    /// where none does runs every episode forever unless a step cap truncates it.
+    pub fn can_end(&self) -> bool {
+        let mut seen = vec![false; self.num_cells()];
+        let mut todo: Vec<usize> = self.layout.starts.clone();
+        while let Some(i) = todo.pop() {
+            if std::mem::replace(&mut seen[i], true) {
+                continue;
+            }
+            if self.layout.cells[i].terminal {
+                return true;
+            }
+            for action in GridAction::ALL {
+                for t in self.transitions(i, action) {
+                    if t.probability > 0.0 && !seen[t.next] {
+                        todo.push(t.next);
+                    }
+                }
+            }
+        }
+        false
     }
 
     /// The exact model as the solver's table: cells are states (row-major), the agent acts
@@ -599,6 +627,11 @@ impl Layout {
         }
         let rows = file.map.len();
         let cols = file.map[0].chars().count();
+        if rows.saturating_mul(cols) > MAX_CELLS {
+            return Err(err(format!(
+                "key \"map\": {rows} x {cols} cells, above the limit of {MAX_CELLS} (each cell is an input of the networks)"
+            )));
+        }
         let mut cells = Vec::with_capacity(rows * cols);
         for (r, row) in file.map.iter().enumerate() {
             let len = row.chars().count();

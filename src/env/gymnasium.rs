@@ -101,8 +101,102 @@ mod pinning {
 /// large, yet far enough from `usize::MAX` that arithmetic on it cannot overflow.
 pub const NO_TIME_LIMIT: usize = u32::MAX as usize;
 
+/// The most values an observation may have (the networks' input layer grows with it).
+pub const MAX_OBSERVATION_DIM: usize = 65_536;
+
 /// How long a broken pipe waits for the child's exit status and last stderr line.
 const EXIT_GRACE: Duration = Duration::from_secs(2);
+
+/// The step cap of an env registered without a time limit (and given none in `kwargs` or
+/// `env.max_episode_steps`), so that an episode always ends; one warning line says so.
+pub const DEFAULT_MAX_EPISODE_STEPS: usize = 10_000;
+
+/// How long pgrl waits for each reply of the child (the handshake included) before it
+/// kills it: `$PGRL_GYMNASIUM_TIMEOUT` seconds, default 60.
+pub const TIMEOUT_VAR: &str = "PGRL_GYMNASIUM_TIMEOUT";
+const DEFAULT_TIMEOUT: Duration = Duration::from_secs(60);
+
+fn reply_timeout() -> Duration {
+    std::env::var(TIMEOUT_VAR)
+        .ok()
+        .and_then(|v| v.trim().parse::<f64>().ok())
+        .filter(|s| s.is_finite() && *s > 0.0)
+        .map_or(DEFAULT_TIMEOUT, Duration::from_secs_f64)
+}
+
+/// Waits until the child's stdout has bytes (or is closed), at most until `deadline`; a
+/// stop ([`crate::signal::interrupt_episodes`]) ends the wait too, as
+/// `ErrorKind::Interrupted`.
+fn wait_readable(fd: std::os::fd::RawFd, deadline: Instant) -> io::Result<()> {
+    loop {
+        if crate::signal::interrupt_episodes() {
+            return Err(io::Error::new(io::ErrorKind::Interrupted, "stopped"));
+        }
+        let left = deadline.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            return Err(io::Error::new(io::ErrorKind::TimedOut, "no reply"));
+        }
+        let mut pfd = libc::pollfd {
+            fd,
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        let slice = left.min(Duration::from_millis(100)).as_millis() as libc::c_int;
+        // SAFETY: one valid pollfd for the duration of the call.
+        let n = unsafe { libc::poll(&mut pfd, 1, slice.max(1)) };
+        if n > 0 {
+            return Ok(());
+        }
+        if n < 0 {
+            let e = io::Error::last_os_error();
+            if e.kind() != io::ErrorKind::Interrupted {
+                return Err(e);
+            }
+        }
+    }
+}
+
+/// `read_exact` on the child's stdout, each wait for bytes bounded by `timeout`.
+fn read_timed(
+    reader: &mut BufReader<ChildStdout>,
+    out: &mut [u8],
+    timeout: Duration,
+) -> io::Result<()> {
+    use std::os::fd::AsRawFd;
+    let deadline = Instant::now() + timeout;
+    let mut filled = 0;
+    while filled < out.len() {
+        if reader.buffer().is_empty() {
+            wait_readable(reader.get_ref().as_raw_fd(), deadline)?;
+        }
+        let available = reader.fill_buf()?;
+        if available.is_empty() {
+            return Err(io::ErrorKind::UnexpectedEof.into());
+        }
+        let n = available.len().min(out.len() - filled);
+        out[filled..filled + n].copy_from_slice(&available[..n]);
+        reader.consume(n);
+        filled += n;
+    }
+    Ok(())
+}
+
+/// One line of the child's stdout (the handshake), at most 1 MB, bounded by `timeout`.
+fn read_line_timed(reader: &mut BufReader<ChildStdout>, timeout: Duration) -> io::Result<String> {
+    let mut line = Vec::new();
+    let mut byte = [0u8; 1];
+    while !line.ends_with(b"\n") {
+        match read_timed(reader, &mut byte, timeout) {
+            Ok(()) => line.push(byte[0]),
+            Err(e) if e.kind() == io::ErrorKind::UnexpectedEof => break,
+            Err(e) => return Err(e),
+        }
+        if line.len() > 1 << 20 {
+            return Err(io::Error::other("a handshake line longer than 1 MB"));
+        }
+    }
+    Ok(String::from_utf8_lossy(&line).into_owned())
+}
 
 /// The Python to run: `$PGRL_PYTHON` if set and non-empty, else `python3`.
 pub fn python_command() -> OsString {
@@ -147,6 +241,24 @@ pub struct GymnasiumEnv {
     buf: Vec<u8>,
     /// Set once the child is gone: the error every later call returns.
     dead: Option<String>,
+    /// pgrl truncates episodes at `max_episode_steps` itself (no registered time limit).
+    default_cap: bool,
+    /// Steps since the last reset.
+    elapsed: usize,
+    /// How long each reply may take.
+    timeout: Duration,
+}
+
+/// Says once per process and id that episodes are capped at the default.
+fn warn_default_cap(id: &str) {
+    static WARNED: Mutex<Vec<String>> = Mutex::new(Vec::new());
+    let mut warned = WARNED.lock().unwrap_or_else(|e| e.into_inner());
+    if !warned.iter().any(|w| w == id) {
+        warned.push(id.to_string());
+        eprintln!(
+            "pgrl: gymnasium env \"{id}\" has no registered time limit: episodes are truncated at {DEFAULT_MAX_EPISODE_STEPS} steps (set env.max_episode_steps to change it)"
+        );
+    }
 }
 
 impl GymnasiumEnv {
@@ -201,9 +313,26 @@ impl GymnasiumEnv {
                 bail!("{}: cannot start the stderr reader: {e}", prefix());
             }
         };
-        let mut line = String::new();
-        let handshake = match stdout.read_line(&mut line) {
-            Ok(n) if n > 0 => parse_handshake(&line, python),
+        let timeout = reply_timeout();
+        let handshake = match read_line_timed(&mut stdout, timeout) {
+            Ok(line) if !line.is_empty() => parse_handshake(&line, python),
+            Err(e) if e.kind() == io::ErrorKind::Interrupted => {
+                kill_and_reap(&mut child);
+                return Err(anyhow!(crate::signal::Stopped).context(format!(
+                    "{}: waiting for the Python child to start",
+                    prefix()
+                )));
+            }
+            Err(e) if e.kind() == io::ErrorKind::TimedOut => {
+                kill_and_reap(&mut child);
+                bail!(
+                    "{}: {} did not answer within {} s and was killed (${TIMEOUT_VAR} sets the limit){}",
+                    prefix(),
+                    python.display(),
+                    timeout.as_secs_f64(),
+                    stderr_suffix(stderr.last_line(Duration::ZERO))
+                );
+            }
             _ => {
                 let status = wait_for_exit(&mut child, EXIT_GRACE)
                     .map_or_else(|| "no exit status".to_string(), |s| s.to_string());
@@ -221,9 +350,25 @@ impl GymnasiumEnv {
                 bail!("{}: {msg}", prefix());
             }
         };
+        if handshake.obs_dim > MAX_OBSERVATION_DIM {
+            kill_and_reap(&mut child);
+            bail!(
+                "{}: observations have {} values, above the limit of {MAX_OBSERVATION_DIM}",
+                prefix(),
+                handshake.obs_dim
+            );
+        }
         if handshake.num_actions == 0 {
             kill_and_reap(&mut child);
             bail!("{}: the action space has no actions", prefix());
+        }
+        // An env registered without a time limit gets one, unless the user chose (kwargs).
+        let chose = serde_json::from_str::<serde_json::Value>(&kwargs)
+            .ok()
+            .is_some_and(|k| k.get("max_episode_steps").is_some());
+        let default_cap = handshake.max_episode_steps.is_none() && !chose;
+        if default_cap {
+            warn_default_cap(id);
         }
         std::mem::forget(pin);
         Ok(Self {
@@ -234,9 +379,14 @@ impl GymnasiumEnv {
             stderr,
             observation_dim: handshake.obs_dim,
             num_actions: handshake.num_actions,
-            max_episode_steps: handshake.max_episode_steps.map_or(NO_TIME_LIMIT, |m| {
-                usize::try_from(m).unwrap_or(NO_TIME_LIMIT)
-            }),
+            max_episode_steps: match handshake.max_episode_steps {
+                _ if default_cap => DEFAULT_MAX_EPISODE_STEPS,
+                Some(m) => usize::try_from(m).unwrap_or(NO_TIME_LIMIT),
+                None => NO_TIME_LIMIT,
+            },
+            default_cap,
+            elapsed: 0,
+            timeout,
             gymnasium_version: handshake.gymnasium,
             buf: Vec::new(),
             dead: None,
@@ -267,10 +417,11 @@ impl GymnasiumEnv {
         request[0] = cmd;
         request[1..].copy_from_slice(&arg.to_le_bytes());
         let mut status = [0u8; 1];
+        let timeout = self.timeout;
         let sent = self
             .stdin
             .write_all(&request)
-            .and_then(|()| self.stdout.read_exact(&mut status));
+            .and_then(|()| read_timed(&mut self.stdout, &mut status, timeout));
         if let Err(e) = sent {
             return Err(self.child_gone(what, &e));
         }
@@ -278,7 +429,7 @@ impl GymnasiumEnv {
             b'k' => {
                 let obs_bytes = 4 * self.observation_dim;
                 self.buf.resize(obs_bytes + extra, 0);
-                if let Err(e) = self.stdout.read_exact(&mut self.buf) {
+                if let Err(e) = read_timed(&mut self.stdout, &mut self.buf, timeout) {
                     return Err(self.child_gone(what, &e));
                 }
                 Ok(self.buf[..obs_bytes]
@@ -295,7 +446,7 @@ impl GymnasiumEnv {
                         return Err(io::Error::other("a garbled error reply"));
                     }
                     text.resize(len, 0);
-                    self.stdout.read_exact(&mut text)
+                    read_timed(&mut self.stdout, &mut text, timeout)
                 });
                 if let Err(e) = read {
                     return Err(self.child_gone(what, &e));
@@ -322,6 +473,27 @@ impl GymnasiumEnv {
     /// The pipe broke: collects the exit status and last stderr line into the error that
     /// this and every later call returns.
     fn child_gone(&mut self, what: &str, cause: &io::Error) -> anyhow::Error {
+        // Mid-reply, the protocol cannot go on: the child goes in every case.
+        if cause.kind() == io::ErrorKind::Interrupted {
+            kill_and_reap(&mut self.child);
+            self.dead = Some(format!(
+                "gymnasium env \"{}\": {what} was interrupted by a stop",
+                self.id
+            ));
+            return anyhow!(crate::signal::Stopped)
+                .context(format!("gymnasium env \"{}\": {what}", self.id));
+        }
+        if cause.kind() == io::ErrorKind::TimedOut {
+            kill_and_reap(&mut self.child);
+            let msg = format!(
+                "gymnasium env \"{}\": the Python child did not answer {what} within {} s and was killed (${TIMEOUT_VAR} sets the limit){}",
+                self.id,
+                self.timeout.as_secs_f64(),
+                stderr_suffix(self.stderr.last_line(Duration::ZERO))
+            );
+            self.dead = Some(msg.clone());
+            return anyhow!(msg);
+        }
         let how = match wait_for_exit(&mut self.child, EXIT_GRACE) {
             Some(s) if s.code().is_some() => format!("exited ({s})"),
             Some(s) => format!("was killed ({s})"),
@@ -358,6 +530,7 @@ impl Env for GymnasiumEnv {
             bail!("{msg}");
         }
         let seed = rng.next_u64();
+        self.elapsed = 0;
         self.call(b'r', seed, 0, "reset")
     }
 
@@ -366,11 +539,13 @@ impl Env for GymnasiumEnv {
         let observation = self.call(b's', action as u64, 10, "step")?;
         let tail = &self.buf[4 * self.observation_dim..];
         let reward = f64::from_le_bytes(tail[..8].try_into().expect("8 bytes"));
+        self.elapsed += 1;
+        let capped = self.default_cap && self.elapsed >= self.max_episode_steps;
         Ok(Step {
             observation,
             reward,
             terminated: tail[8] != 0,
-            truncated: tail[9] != 0,
+            truncated: tail[9] != 0 || capped,
         })
     }
 }

@@ -306,3 +306,79 @@ impl Env for ScaledObservations {
         self.inner.max_episode_steps()
     }
 }
+
+/// Checks what an env returns on every reset and step — an observation of the right length
+/// and finite values, a reward finite even in float32 (the losses' precision) — so that an
+/// env's fault is reported as the env's, with the step and the value, not later as a
+/// diverged policy.
+pub struct CheckedEnv {
+    inner: Box<dyn Env>,
+    name: String,
+    /// Steps since the last reset.
+    elapsed: usize,
+}
+
+impl CheckedEnv {
+    pub fn new(inner: Box<dyn Env>, name: &str) -> Self {
+        Self {
+            inner,
+            name: name.to_string(),
+            elapsed: 0,
+        }
+    }
+
+    fn check(&self, obs: &[f32], reward: Option<f64>) -> anyhow::Result<()> {
+        let at = if self.elapsed == 0 {
+            "reset".to_string()
+        } else {
+            format!("step {} of the episode", self.elapsed)
+        };
+        let dim = self.inner.observation_dim();
+        if obs.len() != dim {
+            anyhow::bail!(
+                "env {} returned an observation of {} values at {at}, expected {dim}",
+                self.name,
+                obs.len()
+            );
+        }
+        if let Some((i, v)) = obs.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            anyhow::bail!(
+                "env {} returned a non-finite observation at {at}: component {i} is {v}",
+                self.name
+            );
+        }
+        if let Some(r) = reward
+            && !(r as f32).is_finite()
+        {
+            anyhow::bail!(
+                "env {} returned the reward {r:e} at {at} (not finite in float32)",
+                self.name
+            );
+        }
+        Ok(())
+    }
+}
+
+impl Env for CheckedEnv {
+    fn observation_dim(&self) -> usize {
+        self.inner.observation_dim()
+    }
+    fn num_actions(&self) -> usize {
+        self.inner.num_actions()
+    }
+    fn reset(&mut self, rng: &mut dyn Rng) -> anyhow::Result<Vec<f32>> {
+        let obs = self.inner.reset(rng)?;
+        self.elapsed = 0;
+        self.check(&obs, None)?;
+        Ok(obs)
+    }
+    fn step(&mut self, action: usize) -> anyhow::Result<Step> {
+        let step = self.inner.step(action)?;
+        self.elapsed += 1;
+        self.check(&step.observation, Some(step.reward))?;
+        Ok(step)
+    }
+    fn max_episode_steps(&self) -> usize {
+        self.inner.max_episode_steps()
+    }
+}

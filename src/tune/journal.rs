@@ -158,8 +158,16 @@ impl Locked {
 
     fn text(&mut self) -> Result<String> {
         let mut text = String::new();
+        let limit = crate::util::MAX_STATE_BYTES;
+        if self.file.metadata()?.len() > limit {
+            anyhow::bail!(
+                "{}: larger than the limit of {limit} bytes",
+                self.path.display()
+            );
+        }
         self.file.seek(SeekFrom::Start(0))?;
-        self.file
+        (&mut self.file)
+            .take(limit)
             .read_to_string(&mut text)
             .with_context(|| format!("cannot read {}", self.path.display()))?;
         Ok(text)

@@ -218,6 +218,8 @@ impl Tune {
         let (path, text) = crate::shipped::read(path)
             .with_context(|| format!("cannot read search file {}", path.display()))?;
         let path = path.as_path();
+        crate::util::check_unique_keys(&text)
+            .with_context(|| format!("invalid {}", path.display()))?;
         let file: TuneFile =
             serde_json::from_str(&text).with_context(|| format!("invalid {}", path.display()))?;
         let context = || format!("invalid search file {}", path.display());
