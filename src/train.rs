@@ -201,7 +201,25 @@ pub fn run_experiments(
     experiments
         .iter()
         .zip(outcomes)
-        .map(|((config, dir), runs)| summarize(dir, config, runs))
+        .map(|((config, dir), runs)| {
+            let failures: Vec<String> = runs
+                .iter()
+                .flatten()
+                .filter_map(|o| match o {
+                    RunOutcome::Failed { failure, .. } => Some(failure.describe()),
+                    _ => None,
+                })
+                .collect();
+            // Without a summary (a full disk, say) the caller reports only that error: the
+            // runs' failures, which `-q` kept off the progress board, come first.
+            summarize(dir, config, runs).inspect_err(|_| {
+                if options.quiet {
+                    for f in &failures {
+                        eprintln!("error: {}: {f}", dir.display());
+                    }
+                }
+            })
+        })
         .collect()
 }
 

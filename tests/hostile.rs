@@ -775,3 +775,30 @@ fn a_resume_with_an_edited_config_is_refused_unless_forced() {
         .assert()
         .success();
 }
+
+/// Item 5d: with `-q`, a run's failure is still printed when a later write fails (here
+/// `summary.json` cannot be replaced, as on a full disk), not only that write's error.
+#[test]
+fn failures_are_printed_with_quiet_when_the_summary_cannot_be_written() {
+    let tmp = common::tempdir();
+    let mut c = tiny_config("actor-critic");
+    c["episodes"] = 3.into();
+    c["runs"] = 1.into();
+    let cfg = write_config(tmp.path(), "c.json", &c);
+    let exp = tmp.path().join("e");
+    assert!(train(&cfg, Some(&exp), &[]).status.success());
+    // The next episodes diverge (continued with --force), and summary.json is a directory.
+    let mut edited = read_json(&exp.join("config.json"));
+    edited["actor_optimizer"] = serde_json::json!({"kind": "sgd", "lr": 1e30});
+    std::fs::write(exp.join("config.json"), edited.to_string()).unwrap();
+    std::fs::remove_file(exp.join("summary.json")).unwrap();
+    std::fs::create_dir_all(exp.join("summary.json/keep")).unwrap();
+    let out = pgrl()
+        .args(["resume", "-q", "--force", "--episodes", "6"])
+        .arg(&exp)
+        .assert();
+    let err = String::from_utf8_lossy(&out.get_output().stderr).to_string();
+    assert_eq!(out.get_output().status.code(), Some(1), "{err}");
+    assert!(err.contains("summary.json"), "{err}");
+    assert!(err.contains("run 0 failed in episode"), "{err}");
+}
