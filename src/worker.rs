@@ -40,6 +40,7 @@ pub fn serve(
     let job: WorkerJob = serde_json::from_str(&line).context("worker: bad job")?;
     // Ctrl-C on a terminal reaches the whole process group: stop like the parent does.
     signal::install_handler(false);
+    crate::env::gymnasium::silence_warnings();
     std::thread::spawn(move || {
         let mut line = String::new();
         loop {

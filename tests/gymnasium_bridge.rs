@@ -617,6 +617,36 @@ fn an_env_without_a_time_limit_gets_the_default_cap() {
     }
     let env = start("CliffWalking-v1", json!({"max_episode_steps": -1}));
     assert_eq!(env.max_episode_steps(), NO_TIME_LIMIT);
+
+    // `pgrl train` on two worker processes says so in one line.
+    let tmp = common::tempdir();
+    let mut c = common::tiny_config("reinforce");
+    c["env"] = json!({"gymnasium": "CliffWalking-v1"});
+    c["episodes"] = 1.into();
+    let cfg = common::write_config(tmp.path(), "c.json", &c);
+    let out = common::pgrl()
+        .env("PGRL_PYTHON", &pythons().gym)
+        .args([
+            "train",
+            "-q",
+            "--jobs",
+            "2",
+            "--batched",
+            "false",
+            "--config",
+        ])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(tmp.path().join("e"))
+        .assert()
+        .success();
+    let err = String::from_utf8_lossy(&out.get_output().stderr).to_string();
+    assert_eq!(
+        err.matches("has no registered time limit: episodes are truncated at 10000 steps")
+            .count(),
+        1,
+        "{err}"
+    );
 }
 
 /// A child that stops answering mid-episode (SIGSTOP) is killed after the reply timeout

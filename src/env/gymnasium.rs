@@ -249,11 +249,19 @@ pub struct GymnasiumEnv {
     timeout: Duration,
 }
 
+/// Set in worker processes: their parent, which made the env before training, has warned.
+static SILENT: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Leaves the default-cap warning to the parent process (a worker's).
+pub fn silence_warnings() {
+    SILENT.store(true, std::sync::atomic::Ordering::SeqCst);
+}
+
 /// Says once per process and id that episodes are capped at the default.
 fn warn_default_cap(id: &str) {
     static WARNED: Mutex<Vec<String>> = Mutex::new(Vec::new());
     let mut warned = WARNED.lock().unwrap_or_else(|e| e.into_inner());
-    if !warned.iter().any(|w| w == id) {
+    if !SILENT.load(std::sync::atomic::Ordering::SeqCst) && !warned.iter().any(|w| w == id) {
         warned.push(id.to_string());
         eprintln!(
             "pgrl: gymnasium env \"{id}\" has no registered time limit: episodes are truncated at {DEFAULT_MAX_EPISODE_STEPS} steps (set env.max_episode_steps to change it)"
