@@ -95,11 +95,17 @@ pub fn run(args: TrainArgs) -> Result<i32> {
     let _lock = DirLock::acquire(&dir)?;
     let removed = create_experiment(&dir, &config, args.force)?;
     if !removed.is_empty() {
+        let more = removed.len().saturating_sub(6);
         eprintln!(
-            "--force: removed {} file(s) pgrl wrote in {}: {}",
+            "--force: removed {} file(s) pgrl wrote in {}: {}{}",
             removed.len(),
             dir.display(),
-            removed.join(", ")
+            removed[..removed.len() - more].join(", "),
+            if more > 0 {
+                format!(" and {more} more")
+            } else {
+                String::new()
+            }
         );
     }
     signal::install_handler(true);
