@@ -303,7 +303,7 @@ fn the_readme_is_short() {
 }
 
 /// Pages that other branches add; a link to one is checked once the file exists.
-const WRITTEN_ELSEWHERE: &[&str] = &["docs/faults.md"];
+const WRITTEN_ELSEWHERE: &[&str] = &[];
 
 /// GitHub's anchor for a heading: lower case, spaces to hyphens, other punctuation dropped.
 fn slug(heading: &str) -> String {
