@@ -10,9 +10,8 @@
 //! line. Optionally, how many seeds a difference Δ needs, and a figure: performance
 //! profiles and IQM learning curves with bands.
 //!
-//! Everything is deterministic: the bootstrap streams come from `--seed` and the position
-//! of the experiment (or pair) in the command line, so the same inputs give the same
-//! output byte for byte.
+//! Everything is deterministic: the bootstrap streams come from `--seed` (and a pair's
+//! position on the command line), so the same inputs give the same output byte for byte.
 
 use crate::experiment::load_experiment_config;
 use crate::metrics::{FINAL_WINDOW, RunCurve, final_mean, for_each_run_curve};
@@ -264,7 +263,9 @@ pub struct Comparison {
     pub notes: Vec<String>,
 }
 
-/// Bootstrap stream numbers: one per experiment, one per pair, one for figures.
+/// Bootstrap stream numbers. Every experiment resamples with the stream `summary.json`
+/// uses (stream 0), so at seed 0 and 10,000 replicates their intervals are the same
+/// figures; each pair has its own stream, and the figure another.
 const STREAM_EXPERIMENT: u64 = 0;
 const STREAM_PAIR: u64 = 1 << 32;
 const STREAM_FIGURE: u64 = 2 << 32;
@@ -423,7 +424,7 @@ fn compare_keeping(
             ));
         }
         let scores: Vec<f64> = s.scored.iter().map(|&(_, v)| v).collect();
-        let mut rng = stream(options.seed, STREAM_EXPERIMENT + k as u64);
+        let mut rng = stream(options.seed, STREAM_EXPERIMENT);
         let summary = stats::summarize(&scores, s.optimum, options.reps, &mut rng);
         let std = mean_std(&scores).1;
         experiments.push(ExperimentStats {
