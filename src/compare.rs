@@ -399,7 +399,7 @@ fn compare_keeping(
     }
     let mut notes = Vec::new();
     let mut experiments = Vec::with_capacity(scored.len());
-    for (k, s) in scored.iter().enumerate() {
+    for s in &scored {
         let name = &s.input.label;
         for f in &s.failed {
             notes.push(format!(
