@@ -320,3 +320,39 @@ fn trained_experiments_reports_and_plots_carry_intervals() {
         .assert()
         .code(2);
 }
+
+#[test]
+fn a_sweep_root_stands_for_its_points_and_its_table_has_intervals() {
+    let tmp = tempdir();
+    let mut base = tiny_config("reinforce");
+    base["episodes"] = json!(10);
+    write_config(tmp.path(), "base.json", &base);
+    let sweep = json!({
+        "name": "two-rates", "base": "base.json",
+        "grid": {"actor_optimizer.lr": [3e-3, 1e-3]}
+    });
+    let file = write_config(tmp.path(), "sweep.json", &sweep);
+    let dir = tmp.path().join("sweep");
+    pgrl()
+        .args(["sweep", "-q"])
+        .arg(&file)
+        .arg("--out")
+        .arg(&dir)
+        .assert()
+        .success();
+    let table = std::fs::read_to_string(dir.join("SWEEP.md")).unwrap();
+    assert!(
+        table.contains("| runs | final mean ± std | 95 % CI | IQM [95 % CI] |"),
+        "{table}"
+    );
+    let got = compare_json(&[dir.to_str().unwrap(), "--reps", "100"]);
+    let experiments = got["experiments"].as_array().unwrap();
+    assert_eq!(experiments.len(), 2, "{got}");
+    assert_eq!(got["pairs"].as_array().unwrap().len(), 1);
+    // Both points trained the same seeds: the pair is paired.
+    assert_eq!(got["pairs"][0]["paired"], true);
+    pgrl()
+        .args(["compare", dir.to_str().unwrap(), "--labels", "only-one"])
+        .assert()
+        .code(2);
+}
