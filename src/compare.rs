@@ -904,7 +904,7 @@ fn episode_columns(runs: &[&RunCurve], smooth: usize) -> (Vec<f64>, Vec<Vec<f64>
 /// Per env-step count (at most [`CURVE_POINTS`] points up to the fewest steps any run
 /// took): every run's (smoothed) return of the last episode it finished by then, from the
 /// point on where every run has finished one.
-fn step_columns(runs: &[&RunCurve], smooth: usize) -> (Vec<f64>, Vec<Vec<f64>>) {
+pub fn step_columns(runs: &[&RunCurve], smooth: usize) -> (Vec<f64>, Vec<Vec<f64>>) {
     let ends: Vec<Vec<u64>> = runs
         .iter()
         .map(|r| {

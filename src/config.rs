@@ -348,22 +348,85 @@ pub struct OptimizerConfig {
     /// deterministic within one episode. Unset = no ramp.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub lr_warmup_episodes: Option<usize>,
+    /// `lr_decay_episodes` over env steps: the decay reaches `lr_end` after this many env
+    /// steps (counted when an episode starts: an episode keeps the rate it started with).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lr_decay_steps: Option<u64>,
+    /// `lr_warmup_episodes` over env steps (the env steps done when an episode starts).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lr_warmup_steps: Option<u64>,
 }
 
 impl OptimizerConfig {
-    /// The learning rate of the episode that follows `episodes_done` episodes.
-    pub fn lr_at(&self, episodes_done: usize) -> f64 {
-        let lr = match self.lr_decay_episodes {
-            Some(n) => {
+    /// The learning rate of the episode that follows `episodes_done` episodes of
+    /// `env_steps` env steps in all.
+    pub fn lr_at(&self, episodes_done: usize, env_steps: u64) -> f64 {
+        let decay = match (self.lr_decay_episodes, self.lr_decay_steps) {
+            (Some(n), _) => Some((episodes_done as f64 / n as f64).min(1.0)),
+            (None, Some(n)) => Some((env_steps as f64 / n as f64).min(1.0)),
+            (None, None) => None,
+        };
+        let lr = match decay {
+            Some(progress) => {
                 let end = self.lr_end.unwrap_or(0.0);
-                let progress = (episodes_done as f64 / n as f64).min(1.0);
                 self.lr * (1.0 - progress) + end * progress
             }
             None => self.lr,
         };
-        match self.lr_warmup_episodes {
-            Some(n) if episodes_done < n => lr * (episodes_done as f64 / n as f64),
+        match (self.lr_warmup_episodes, self.lr_warmup_steps) {
+            (Some(n), _) if episodes_done < n => lr * (episodes_done as f64 / n as f64),
+            (None, Some(n)) if env_steps < n => lr * (env_steps as f64 / n as f64),
             _ => lr,
+        }
+    }
+}
+
+/// How long each run trains: a number of episodes, or of env steps. Episodes are never cut
+/// short, so a run with a step budget stops at the end of the first episode at which its
+/// env steps reach the budget (it may overshoot by up to one episode).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Budget {
+    Episodes(usize),
+    EnvSteps(u64),
+}
+
+impl Budget {
+    /// Whether a run that has played `episodes_done` episodes of `env_steps` env steps in
+    /// all has reached the budget.
+    pub fn reached(self, episodes_done: usize, env_steps: u64) -> bool {
+        match self {
+            Budget::Episodes(n) => episodes_done >= n,
+            Budget::EnvSteps(n) => env_steps >= n,
+        }
+    }
+
+    /// Where such a run stands, in the budget's unit (for progress bars).
+    pub fn position(self, episodes_done: usize, env_steps: u64) -> u64 {
+        match self {
+            Budget::Episodes(_) => episodes_done as u64,
+            Budget::EnvSteps(_) => env_steps,
+        }
+    }
+
+    /// The budget in its unit.
+    pub fn total(self) -> u64 {
+        match self {
+            Budget::Episodes(n) => n as u64,
+            Budget::EnvSteps(n) => n,
+        }
+    }
+
+    /// Whether the budget counts env steps.
+    pub fn in_steps(self) -> bool {
+        matches!(self, Budget::EnvSteps(_))
+    }
+
+    /// "200 episodes", "50000 env steps".
+    pub fn describe(self) -> String {
+        match self {
+            Budget::Episodes(n) => format!("{n} episodes"),
+            Budget::EnvSteps(n) => format!("{n} env steps"),
         }
     }
 }
@@ -382,6 +445,7 @@ pub struct TextbookConfig {
 
 /// Limits that turn an absurd count into a one-line error instead of an allocation abort.
 pub const MAX_EPISODES: usize = 100_000_000;
+pub const MAX_ENV_STEPS: u64 = 1_000_000_000_000;
 pub const MAX_RUNS: usize = 10_000;
 pub const MAX_EPISODE_STEPS: usize = 100_000_000;
 pub const MAX_LAYER_UNITS: usize = 65_536;
@@ -404,7 +468,14 @@ pub struct Config {
     pub env: EnvConfig,
     pub algorithm: Algorithm,
     pub gamma: f64,
-    pub episodes: usize,
+    /// Episodes per run; exactly one of `episodes` and `env_steps` is given (the budget,
+    /// [`Config::budget`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub episodes: Option<usize>,
+    /// Env steps per run: a run stops at the end of the first episode at which its env
+    /// steps reach this (episodes are never cut short).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub env_steps: Option<u64>,
     #[serde(default = "default_runs")]
     pub runs: usize,
     /// Run k is seeded with `seed + k`.
@@ -425,6 +496,9 @@ pub struct Config {
     /// (explore early, converge to a near-deterministic policy later); unset = constant.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub entropy_decay_episodes: Option<usize>,
+    /// `entropy_decay_episodes` over env steps (the env steps done when an episode starts).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub entropy_decay_steps: Option<u64>,
     /// Train the runs as batched programs (`true`), each alone (`false`), or (unset)
     /// batched where that is faster and gives the same results bit for bit
     /// (`train::plan_tasks`).
@@ -486,6 +560,7 @@ impl Config {
                 "name",
                 "description",
                 "episodes",
+                "env_steps",
                 "runs",
                 "checkpoint_every",
                 "batched",
@@ -497,8 +572,25 @@ impl Config {
     }
 
     /// Applies `key.path=value` assignments (value parsed as JSON, else taken as a string).
+    /// Assigning `episodes` or `env_steps` replaces the budget (the other key goes); both
+    /// in one call are refused.
     pub fn with_overrides(&self, assignments: &[String]) -> Result<Self> {
         let mut value = self.to_value();
+        let budget_keys: Vec<&str> = assignments
+            .iter()
+            .filter_map(|a| a.split_once('=').map(|(k, _)| k))
+            .filter(|k| matches!(*k, "episodes" | "env_steps"))
+            .collect();
+        if budget_keys.contains(&"episodes") && budget_keys.contains(&"env_steps") {
+            bail!("episodes and env_steps: give one budget, not both");
+        }
+        if let (Some(key), Some(obj)) = (budget_keys.first(), value.as_object_mut()) {
+            obj.remove(if *key == "episodes" {
+                "env_steps"
+            } else {
+                "episodes"
+            });
+        }
         for assignment in assignments {
             let (key, raw) = assignment
                 .split_once('=')
@@ -515,11 +607,22 @@ impl Config {
         Self::from_value(value)
     }
 
-    /// The entropy coefficient of the episode that follows `episodes_done` episodes.
-    pub fn entropy_coef_at(&self, episodes_done: usize) -> f64 {
-        match self.entropy_decay_episodes {
-            Some(n) => self.entropy_coef * (1.0 - episodes_done as f64 / n as f64).max(0.0),
-            None => self.entropy_coef,
+    /// The entropy coefficient of the episode that follows `episodes_done` episodes of
+    /// `env_steps` env steps in all.
+    pub fn entropy_coef_at(&self, episodes_done: usize, env_steps: u64) -> f64 {
+        match (self.entropy_decay_episodes, self.entropy_decay_steps) {
+            (Some(n), _) => self.entropy_coef * (1.0 - episodes_done as f64 / n as f64).max(0.0),
+            (None, Some(n)) => self.entropy_coef * (1.0 - env_steps as f64 / n as f64).max(0.0),
+            (None, None) => self.entropy_coef,
+        }
+    }
+
+    /// How long each run trains (validation makes sure exactly one budget is given).
+    pub fn budget(&self) -> Budget {
+        match (self.episodes, self.env_steps) {
+            (_, Some(n)) => Budget::EnvSteps(n),
+            (Some(n), None) => Budget::Episodes(n),
+            (None, None) => Budget::Episodes(0),
         }
     }
 
@@ -533,11 +636,18 @@ impl Config {
     /// Checks value ranges that the types alone do not express.
     pub fn validate(&self) -> Result<()> {
         self.env.validate()?;
-        if self.episodes > MAX_EPISODES {
-            bail!(
-                "episodes: {} is above the limit {MAX_EPISODES}",
-                self.episodes
-            );
+        match (self.episodes, self.env_steps) {
+            (Some(_), Some(_)) => bail!("episodes and env_steps: give one budget, not both"),
+            (None, None) => bail!("a budget is missing: give `episodes` or `env_steps`"),
+            (Some(0), None) => bail!("episodes: must be at least 1"),
+            (None, Some(0)) => bail!("env_steps: must be at least 1"),
+            (Some(n), None) if n > MAX_EPISODES => {
+                bail!("episodes: {n} is above the limit {MAX_EPISODES}")
+            }
+            (None, Some(n)) if n > MAX_ENV_STEPS => {
+                bail!("env_steps: {n} is above the limit {MAX_ENV_STEPS}")
+            }
+            _ => {}
         }
         if self.runs > MAX_RUNS {
             bail!("runs: {} is above the limit {MAX_RUNS}", self.runs);
@@ -569,9 +679,6 @@ impl Config {
         if !(self.gamma > 0.0 && self.gamma <= 1.0) {
             bail!("gamma: {} is outside (0, 1]", self.gamma);
         }
-        if self.episodes == 0 {
-            bail!("episodes: must be at least 1");
-        }
         if self.runs == 0 {
             bail!("runs: must be at least 1");
         }
@@ -598,6 +705,12 @@ impl Config {
         }
         if self.entropy_decay_episodes == Some(0) {
             bail!("entropy_decay_episodes: must be at least 1");
+        }
+        if self.entropy_decay_steps == Some(0) {
+            bail!("entropy_decay_steps: must be at least 1");
+        }
+        if self.entropy_decay_episodes.is_some() && self.entropy_decay_steps.is_some() {
+            bail!("entropy_decay_episodes and entropy_decay_steps: give one, not both");
         }
         for (name, net) in [("policy", &self.policy), ("value", &self.value)] {
             if let Some(i) = net.hidden.iter().position(|&h| h == 0) {
@@ -637,11 +750,36 @@ impl Config {
             if opt.lr_decay_episodes == Some(0) {
                 bail!("{name}.lr_decay_episodes: must be at least 1");
             }
-            match (opt.lr_end, opt.lr_decay_episodes) {
+            if opt.lr_warmup_steps == Some(0) {
+                bail!("{name}.lr_warmup_steps: must be at least 1");
+            }
+            if opt.lr_decay_steps == Some(0) {
+                bail!("{name}.lr_decay_steps: must be at least 1");
+            }
+            for (episodes, steps, what) in [
+                (
+                    opt.lr_decay_episodes.is_some(),
+                    opt.lr_decay_steps.is_some(),
+                    "lr_decay",
+                ),
+                (
+                    opt.lr_warmup_episodes.is_some(),
+                    opt.lr_warmup_steps.is_some(),
+                    "lr_warmup",
+                ),
+            ] {
+                if episodes && steps {
+                    bail!("{name}.{what}_episodes and {name}.{what}_steps: give one, not both");
+                }
+            }
+            let decays = opt.lr_decay_episodes.is_some() || opt.lr_decay_steps.is_some();
+            match (opt.lr_end, decays) {
                 (Some(end), _) if !(end.is_finite() && end >= 0.0) => {
                     bail!("{name}.lr_end: {end} must be finite and >= 0")
                 }
-                (Some(_), None) => bail!("{name}.lr_end: needs {name}.lr_decay_episodes"),
+                (Some(_), false) => bail!(
+                    "{name}.lr_end: needs {name}.lr_decay_episodes (or {name}.lr_decay_steps)"
+                ),
                 _ => {}
             }
         }
@@ -814,15 +952,15 @@ mod tests {
             .unwrap()
             .with_overrides(&["entropy_coef=0.3".into()])
             .unwrap();
-        assert_eq!(c.entropy_coef_at(0), 0.3);
-        assert_eq!(c.entropy_coef_at(5000), 0.3, "constant without a decay");
+        assert_eq!(c.entropy_coef_at(0, 0), 0.3);
+        assert_eq!(c.entropy_coef_at(5000, 0), 0.3, "constant without a decay");
         let c = c
             .with_overrides(&["entropy_decay_episodes=100".into()])
             .unwrap();
-        assert_eq!(c.entropy_coef_at(0), 0.3);
-        assert!((c.entropy_coef_at(25) - 0.225).abs() < 1e-12);
-        assert_eq!(c.entropy_coef_at(100), 0.0);
-        assert_eq!(c.entropy_coef_at(150), 0.0);
+        assert_eq!(c.entropy_coef_at(0, 0), 0.3);
+        assert!((c.entropy_coef_at(25, 0) - 0.225).abs() < 1e-12);
+        assert_eq!(c.entropy_coef_at(100, 0), 0.0);
+        assert_eq!(c.entropy_coef_at(150, 0), 0.0);
         let err = c
             .with_overrides(&["entropy_decay_episodes=0".into()])
             .unwrap_err();
@@ -833,7 +971,7 @@ mod tests {
     fn learning_rates_anneal_linearly_to_their_end() {
         let c = Config::from_json_str(MINIMAL).unwrap();
         assert_eq!(
-            c.actor_optimizer.lr_at(10_000),
+            c.actor_optimizer.lr_at(10_000, 0),
             1e-3,
             "constant without a decay"
         );
@@ -850,18 +988,18 @@ mod tests {
             ..a.clone()
         };
         assert_eq!(
-            w.lr_at(0),
+            w.lr_at(0, 0),
             0.0,
             "the first episode only trains the other network"
         );
-        assert_eq!(w.lr_at(2), a.lr_at(2) * 0.5);
-        assert_eq!(w.lr_at(4), a.lr_at(4));
-        assert_eq!(a.lr_at(0), 1e-3);
-        assert!((a.lr_at(25) - 0.75e-3).abs() < 1e-15);
-        assert_eq!(a.lr_at(100), 0.0, "to 0 by default");
-        assert_eq!(a.lr_at(500), 0.0);
-        assert!((v.lr_at(5) - 5.5e-3).abs() < 1e-15);
-        assert_eq!(v.lr_at(10), 1e-3);
+        assert_eq!(w.lr_at(2, 0), a.lr_at(2, 0) * 0.5);
+        assert_eq!(w.lr_at(4, 0), a.lr_at(4, 0));
+        assert_eq!(a.lr_at(0, 0), 1e-3);
+        assert!((a.lr_at(25, 0) - 0.75e-3).abs() < 1e-15);
+        assert_eq!(a.lr_at(100, 0), 0.0, "to 0 by default");
+        assert_eq!(a.lr_at(500, 0), 0.0);
+        assert!((v.lr_at(5, 0) - 5.5e-3).abs() < 1e-15);
+        assert_eq!(v.lr_at(10, 0), 1e-3);
         for (bad, what) in [
             ("actor_optimizer.lr_decay_episodes=0", "lr_decay_episodes"),
             ("actor_optimizer.lr_end=-1", "lr_end"),
@@ -874,6 +1012,36 @@ mod tests {
             .with_overrides(&["actor_optimizer.lr_end=1e-4".into()])
             .unwrap_err();
         assert!(format!("{err:#}").contains("needs actor_optimizer.lr_decay_episodes"));
+    }
+
+    /// The step forms follow the env steps, not the episodes; unset, nothing changes.
+    #[test]
+    fn step_schedules_follow_env_steps() {
+        let c = Config::from_json_str(MINIMAL).unwrap();
+        assert_eq!(c.budget(), Budget::Episodes(10));
+        let s = c
+            .with_overrides(&[
+                "env_steps=5000".into(),
+                "actor_optimizer.lr_decay_steps=1000".into(),
+                "critic_optimizer.lr_warmup_steps=100".into(),
+                "entropy_coef=0.2".into(),
+                "entropy_decay_steps=400".into(),
+            ])
+            .unwrap();
+        assert_eq!(s.budget(), Budget::EnvSteps(5000));
+        assert_eq!(s.episodes, None, "a step budget replaces the episodes");
+        assert!(s.budget().reached(1, 5000) && !s.budget().reached(99, 4999));
+        let (a, v) = (&s.actor_optimizer, &s.critic_optimizer);
+        assert_eq!(a.lr_at(900, 0), 1e-3);
+        assert!((a.lr_at(0, 250) - 0.75e-3).abs() < 1e-15);
+        assert_eq!(a.lr_at(0, 2000), 0.0);
+        assert_eq!(v.lr_at(7, 0), 0.0);
+        assert_eq!(v.lr_at(0, 50), 1e-2 * 0.5);
+        assert_eq!(v.lr_at(0, 100), 1e-2);
+        assert_eq!(s.entropy_coef_at(50, 100), 0.2 * 0.75);
+        assert_eq!(s.entropy_coef_at(0, 400), 0.0);
+        let back = s.with_overrides(&["episodes=7".into()]).unwrap();
+        assert_eq!(back.budget(), Budget::Episodes(7));
     }
 
     #[test]

@@ -7,7 +7,7 @@
 //! holds an OS lock on its `.pgrl.lock` ([`DirLock`]); a second writer is refused at once.
 //! The lock dies with its process, so a crash never leaves a directory locked.
 
-use crate::config::Config;
+use crate::config::{Budget, Config};
 use crate::util::{Refused, read_json, write_json_atomic};
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
@@ -264,7 +264,13 @@ pub fn ensure_experiment(dir: &Path, config: &Config) -> Result<()> {
         let stored = load_experiment_config(dir)?;
         let mut extended = stored.clone();
         extended.episodes = config.episodes;
-        if extended == *config && config.episodes > stored.episodes {
+        extended.env_steps = config.env_steps;
+        let longer = match (stored.budget(), config.budget()) {
+            (Budget::Episodes(a), Budget::Episodes(b)) => b > a,
+            (Budget::EnvSteps(a), Budget::EnvSteps(b)) => b > a,
+            _ => false,
+        };
+        if extended == *config && longer {
             return write_json_atomic(&dir.join(CONFIG_FILE), config);
         }
         if stored != *config {

@@ -26,7 +26,7 @@ pub struct Task {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct WorkerJob {
     pub experiments: Vec<(Config, PathBuf)>,
-    pub target_episodes: Option<usize>,
+    pub target: Option<crate::config::Budget>,
     /// Progress labels name the experiment.
     pub labelled: bool,
     pub task: Task,

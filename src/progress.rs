@@ -22,12 +22,15 @@ pub enum ProgressEvent {
     Open {
         id: usize,
         label: String,
-        done: usize,
-        total: usize,
+        done: u64,
+        total: u64,
+        /// `done` and `total` count env steps (a step budget), not episodes.
+        #[serde(default)]
+        steps: bool,
     },
     Update {
         id: usize,
-        done: usize,
+        done: u64,
         last100: f64,
         /// Mean policy entropy of the last 100 episodes.
         #[serde(default)]
@@ -82,8 +85,9 @@ impl ProgressBoard {
                 label,
                 done,
                 total,
+                steps,
             } => {
-                bars.insert(id, self.run(label, done, total));
+                bars.insert(id, self.run(label, done, total, steps));
             }
             ProgressEvent::Update {
                 id,
@@ -106,7 +110,8 @@ impl ProgressBoard {
     }
 
     /// A progress handle for one run that has `done` of `total` episodes.
-    pub fn run(&self, label: String, done: usize, total: usize) -> RunProgress {
+    /// With `steps`, `done` and `total` count env steps (a step budget).
+    pub fn run(&self, label: String, done: u64, total: u64, steps: bool) -> RunProgress {
         if let Some(sink) = &self.forward {
             let id = self.next_id.fetch_add(1, Ordering::SeqCst);
             sink(ProgressEvent::Open {
@@ -114,28 +119,33 @@ impl ProgressBoard {
                 label: label.clone(),
                 done,
                 total,
+                steps,
             });
             return RunProgress {
                 bar: None,
                 plain: false,
                 label,
                 total,
+                steps,
                 last_line: Instant::now(),
                 forward: Some((id, sink.clone())),
                 unsent: None,
             };
         }
         let bar = self.multi.as_ref().map(|m| {
-            let bar = m.add(ProgressBar::new(total as u64));
+            let bar = m.add(ProgressBar::new(total));
+            let template = if steps {
+                "{prefix:>8} [{bar:30.cyan/blue}] {pos:>7}/{len} steps  {msg}  ETA {eta}"
+            } else {
+                "{prefix:>8} [{bar:30.cyan/blue}] {pos:>5}/{len} ep  {msg}  ETA {eta}"
+            };
             bar.set_style(
-                ProgressStyle::with_template(
-                    "{prefix:>8} [{bar:30.cyan/blue}] {pos:>5}/{len} ep  {msg}  ETA {eta}",
-                )
-                .expect("valid template")
-                .progress_chars("=> "),
+                ProgressStyle::with_template(template)
+                    .expect("valid template")
+                    .progress_chars("=> "),
             );
             bar.set_prefix(label.clone());
-            bar.set_position(done as u64);
+            bar.set_position(done);
             bar
         });
         RunProgress {
@@ -143,6 +153,7 @@ impl ProgressBoard {
             plain: !self.quiet && self.multi.is_none(),
             label,
             total,
+            steps,
             last_line: Instant::now(),
             forward: None,
             unsent: None,
@@ -166,20 +177,22 @@ pub struct RunProgress {
     bar: Option<ProgressBar>,
     plain: bool,
     label: String,
-    total: usize,
+    total: u64,
+    /// `total` and the positions count env steps.
+    steps: bool,
     last_line: Instant,
     /// In a worker process: the run's id and where its events go.
     forward: Option<(usize, ProgressSink)>,
     /// In a worker process: the last update not yet forwarded (sent by `finish`).
-    unsent: Option<(usize, f64, f64, f64)>,
+    unsent: Option<(u64, f64, f64, f64)>,
 }
 
 impl RunProgress {
-    /// Reports `done` episodes, the means of the last 100 returns and policy entropies,
-    /// and the env-step rate.
-    pub fn update(&mut self, done: usize, last100: f64, entropy: f64, steps_per_second: f64) {
+    /// Reports `done` episodes (env steps with a step budget), the means of the last 100
+    /// returns and policy entropies, and the env-step rate.
+    pub fn update(&mut self, done: u64, last100: f64, entropy: f64, steps_per_second: f64) {
         if let Some((id, sink)) = &self.forward {
-            if self.last_line.elapsed() >= FORWARD_INTERVAL || done == self.total {
+            if self.last_line.elapsed() >= FORWARD_INTERVAL || done >= self.total {
                 self.last_line = Instant::now();
                 self.unsent = None;
                 sink(ProgressEvent::Update {
@@ -199,11 +212,12 @@ impl RunProgress {
             steps_per_second
         );
         if let Some(bar) = &self.bar {
-            bar.set_position(done as u64);
+            bar.set_position(done);
             bar.set_message(msg);
-        } else if self.plain && (self.last_line.elapsed() >= PLAIN_INTERVAL || done == self.total) {
+        } else if self.plain && (self.last_line.elapsed() >= PLAIN_INTERVAL || done >= self.total) {
             self.last_line = Instant::now();
-            eprintln!("{}: {done}/{} episodes, {msg}", self.label, self.total);
+            let unit = if self.steps { "env steps" } else { "episodes" };
+            eprintln!("{}: {done}/{} {unit}, {msg}", self.label, self.total);
         }
     }
 

@@ -388,7 +388,10 @@ fn point_result(pdir: &Path, point: &Point) -> Result<PointResult> {
         .map(|f| format!("run {} (episode {}): {}", f.run, f.episode, f.error))
         .collect();
     let complete = summary.runs.len() == config.runs
-        && summary.runs.iter().all(|r| r.episodes >= config.episodes);
+        && summary
+            .runs
+            .iter()
+            .all(|r| config.budget().reached(r.episodes, r.env_steps));
     row.status = if !row.errors.is_empty() {
         PointStatus::Failed
     } else if complete {

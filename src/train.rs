@@ -6,7 +6,7 @@
 
 use crate::algo::{self, Agent, AgentSettings, Cohort, CohortRun, EpisodeResult};
 use crate::checkpoint::{self, RunState};
-use crate::config::{Algorithm, Config};
+use crate::config::{Algorithm, Budget, Config};
 use crate::env::Env;
 use crate::experiment::{
     CHECKPOINT_FILE, CONFIG_CHANGES_FILE, METRICS_FILE, SUMMARY_FILE, run_dir,
@@ -28,8 +28,8 @@ pub struct TrainOptions {
     pub jobs: usize,
     /// No progress output.
     pub quiet: bool,
-    /// Train each run up to this many episodes (default: the config's `episodes`).
-    pub target_episodes: Option<usize>,
+    /// Train each run up to this budget (default: the config's `episodes` or `env_steps`).
+    pub target: Option<Budget>,
     /// Train only this run (the others are left as they are).
     pub only_run: Option<usize>,
     /// Run parallel jobs as child processes of this `pgrl` binary (`worker.rs`: Burn's
@@ -65,7 +65,7 @@ impl Default for TrainOptions {
         Self {
             jobs: default_jobs(),
             quiet: true,
-            target_episodes: None,
+            target: None,
             only_run: None,
             worker_exe: None,
             accept_config_changes: false,
@@ -152,7 +152,7 @@ pub fn run_experiments(
         .filter(|_| jobs > 1 && tasks.len() > 1);
     let trainer = Trainer {
         experiments,
-        target_episodes: options.target_episodes,
+        target: options.target,
         board: &board,
         labelled,
     };
@@ -169,7 +169,7 @@ pub fn run_experiments(
                 exe,
                 &WorkerJob {
                     experiments: experiments.to_vec(),
-                    target_episodes: options.target_episodes,
+                    target: options.target,
                     labelled,
                     task: task.clone(),
                 },
@@ -227,7 +227,7 @@ pub fn run_experiments(
 pub fn train_job(job: &WorkerJob, board: &ProgressBoard) -> Vec<(Member, RunOutcome)> {
     Trainer {
         experiments: &job.experiments,
-        target_episodes: job.target_episodes,
+        target: job.target,
         board,
         labelled: job.labelled,
     }
@@ -300,6 +300,7 @@ impl CohortKey {
             "description",
             "gamma",
             "episodes",
+            "env_steps",
             "runs",
             "seed",
             "textbook",
@@ -307,6 +308,7 @@ impl CohortKey {
             "batched",
             "entropy_coef",
             "entropy_decay_episodes",
+            "entropy_decay_steps",
         ] {
             obj.remove(per_run);
         }
@@ -318,6 +320,7 @@ impl CohortKey {
                     "beta2",
                     "epsilon",
                     "lr_decay_episodes",
+                    "lr_decay_steps",
                     "lr_end",
                 ] {
                     o.remove(field);
@@ -331,7 +334,7 @@ impl CohortKey {
 /// Trains tasks; shared by the worker threads.
 struct Trainer<'a> {
     experiments: &'a [(Config, PathBuf)],
-    target_episodes: Option<usize>,
+    target: Option<Budget>,
     board: &'a ProgressBoard,
     /// Progress labels name the experiment (several experiments at once).
     labelled: bool,
@@ -350,8 +353,8 @@ impl Trainer<'_> {
         &self.experiments[m.exp].0
     }
 
-    fn target(&self, m: Member) -> usize {
-        self.target_episodes.unwrap_or(self.config(m).episodes)
+    fn target(&self, m: Member) -> Budget {
+        self.target.unwrap_or(self.config(m).budget())
     }
 
     /// Opens a run: a fresh agent for its config, restored from its checkpoint if any.
@@ -449,6 +452,7 @@ impl CohortRun for Slot {
         Some(AgentSettings::for_episode(
             &self.config,
             self.tracker.state.episodes_done,
+            self.tracker.state.env_steps,
         ))
     }
 
@@ -714,7 +718,7 @@ fn check_fits(ckpt: &Path, state: &RunState, config: &Config, run: usize) -> Res
 /// One run being trained: its state, checkpoint and metrics files and progress bar.
 pub struct RunTracker {
     pub state: RunState,
-    target: usize,
+    target: Budget,
     checkpoint_every: usize,
     rdir: PathBuf,
     ckpt: PathBuf,
@@ -741,7 +745,7 @@ impl RunTracker {
         dir: &Path,
         config: &Config,
         run: usize,
-        target: usize,
+        target: Budget,
         board: &ProgressBoard,
         label: String,
         agent: &mut Agent,
@@ -781,13 +785,18 @@ impl RunTracker {
         // From now on the checkpoint vouches for this config (preflight checked it).
         let mut state = state;
         state.config = Some(config.trained_value());
-        if state.episodes_done >= target {
+        if target.reached(state.episodes_done, state.env_steps) {
             return Ok(Opened::Done(Box::new(RunOutcome::AlreadyDone(
                 RunMetrics::from_state(&state, None),
             ))));
         }
         let mut tracker = RunTracker {
-            progress: board.run(label, state.episodes_done, target),
+            progress: board.run(
+                label,
+                target.position(state.episodes_done, state.env_steps),
+                target.total(),
+                target.in_steps(),
+            ),
             started: Instant::now(),
             wall_before: state.wall_seconds,
             steps_before: state.env_steps,
@@ -806,7 +815,13 @@ impl RunTracker {
 
     /// Whether the run should play another episode: below its target, and no stop signal.
     pub fn wants_episode(&self) -> bool {
-        self.state.episodes_done < self.target && !signal::stop_requested()
+        !self.reached() && !signal::stop_requested()
+    }
+
+    /// Whether the run has reached its target (a step budget at the end of an episode).
+    fn reached(&self) -> bool {
+        self.target
+            .reached(self.state.episodes_done, self.state.env_steps)
     }
 
     /// Records a finished episode; true if a checkpoint is due now.
@@ -820,13 +835,12 @@ impl RunTracker {
         let rate = (state.env_steps - self.steps_before) as f64
             / self.started.elapsed().as_secs_f64().max(1e-9);
         self.progress.update(
-            state.episodes_done,
+            self.target.position(state.episodes_done, state.env_steps),
             tail_mean(&state.returns, FINAL_WINDOW),
             tail_mean(&state.diagnostics.entropy, FINAL_WINDOW),
             rate,
         );
-        state.episodes_done.is_multiple_of(self.checkpoint_every)
-            || state.episodes_done == self.target
+        state.episodes_done.is_multiple_of(self.checkpoint_every) || self.reached()
     }
 
     /// Writes the checkpoint (the run's networks and optimisers are `agent`'s) and metrics.
@@ -877,7 +891,7 @@ impl RunTracker {
 
     /// Ends the run: at its target, or stopped by a signal (checkpointed first).
     pub fn finish(&mut self, agent: &Agent) -> Result<RunOutcome> {
-        let stopped = self.state.episodes_done < self.target;
+        let stopped = !self.reached();
         if stopped && self.saved_at != self.state.episodes_done {
             self.save(agent)?;
         }

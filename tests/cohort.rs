@@ -109,7 +109,7 @@ fn learning_rate_schedules_apply_in_both_modes() {
         let (a, b) = (tmp.path().join("batched"), tmp.path().join("alone"));
         assert_eq!(train(&a, &c, true), train(&b, &c, false), "{algorithm}");
         let short = Config {
-            episodes: 3,
+            episodes: Some(3),
             ..c.clone()
         };
         let s = tmp.path().join("short");
@@ -159,7 +159,7 @@ fn runs_in_a_batch_do_not_couple() {
             c.name = format!("{}-{i}", base.name);
             c.runs = 1;
             c.seed = 40 + i as u64;
-            c.episodes = episodes;
+            c.episodes = Some(episodes);
             c.actor_optimizer.lr = lr;
             c.batched = Some(true);
             c
@@ -177,7 +177,7 @@ fn runs_in_a_batch_do_not_couple() {
             assert!(outcomes.iter().all(|o| o.failures().is_empty()));
             experiments.iter().map(|(_, d)| returns(d, 1)).collect()
         };
-        let e = base.episodes;
+        let e = base.episodes.unwrap();
         let first = train_all(
             "a",
             vec![
@@ -241,7 +241,7 @@ fn resume_is_exact_in_and_across_modes() {
             part.batched = Some(first);
             create_experiment(&dir, &part, true).unwrap();
             let half = TrainOptions {
-                target_episodes: Some(6),
+                target: Some(pgrl::config::Budget::Episodes(6)),
                 ..options(1)
             };
             run_experiment(&dir, &part, &half).unwrap();

@@ -53,16 +53,16 @@ pub struct AgentSettings {
 }
 
 impl AgentSettings {
-    /// The settings of the episode that follows `episodes_done` episodes (learning rates
-    /// and entropy bonus follow their schedules).
-    pub fn for_episode(config: &Config, episodes_done: usize) -> Self {
+    /// The settings of the episode that follows `episodes_done` episodes of `env_steps` env
+    /// steps in all (learning rates and entropy bonus follow their schedules).
+    pub fn for_episode(config: &Config, episodes_done: usize, env_steps: u64) -> Self {
         Self {
             algorithm: config.algorithm,
             gamma: config.gamma,
-            actor_lr: config.actor_optimizer.lr_at(episodes_done),
-            critic_lr: config.critic_optimizer.lr_at(episodes_done),
+            actor_lr: config.actor_optimizer.lr_at(episodes_done, env_steps),
+            critic_lr: config.critic_optimizer.lr_at(episodes_done, env_steps),
             textbook: config.textbook,
-            entropy_coef: config.entropy_coef_at(episodes_done),
+            entropy_coef: config.entropy_coef_at(episodes_done, env_steps),
         }
     }
 }
@@ -109,7 +109,7 @@ impl Agent {
             value,
             actor_opt: NetOptimizer::new(vec![optimizer_rule(&config.actor_optimizer)]),
             critic_opt: NetOptimizer::new(vec![optimizer_rule(&config.critic_optimizer)]),
-            settings: AgentSettings::for_episode(config, 0),
+            settings: AgentSettings::for_episode(config, 0, 0),
             device,
             obs_dim,
             num_actions,

@@ -1,11 +1,14 @@
 //! `pgrl plot DIR...`: learning curves of experiments (mean ± std over runs, or a bootstrap
 //! interval of the mean or of the IQM), PNG or SVG.
 
-use crate::plot::{DEFAULT_HEIGHT, DEFAULT_WIDTH, Format, PlotOptions, load_metric_curve, plot};
+use crate::plot::{
+    Curve, DEFAULT_HEIGHT, DEFAULT_WIDTH, Format, PlotOptions, load_metric_curve, plot,
+};
+use crate::util::mean_std;
 use anyhow::{Result, bail};
 use clap::Args;
 use clap::builder::TypedValueParser;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 #[derive(Debug, Args)]
 pub struct PlotArgs {
@@ -39,6 +42,11 @@ pub struct PlotArgs {
     /// Seed of the bootstrap for --band ci / iqm (the same seed gives the same figure).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// The x axis: "episodes" (one point per episode) or "env-steps" (each run's return of
+    /// the last episode it finished by then, on a common grid of env steps up to the fewest
+    /// steps any run took, as `pgrl compare --x env-steps`); returns only.
+    #[arg(long, default_value = "episodes", value_parser = ["episodes", "env-steps"])]
+    pub x: String,
     /// Plot title [default: the env name(s)].
     #[arg(long)]
     pub title: Option<String>,
@@ -76,6 +84,14 @@ pub fn run(args: PlotArgs) -> Result<i32> {
         ))
         .into());
     }
+    let steps = args.x == "env-steps";
+    if steps && metric.is_some() {
+        return Err(crate::util::Refused(format!(
+            "--x env-steps: the step axis is drawn for the return only, not for --metric {}",
+            args.metric
+        ))
+        .into());
+    }
     Format::from_path(&out)?;
     if let Some(labels) = &args.labels
         && labels.len() != args.dirs.len()
@@ -98,15 +114,37 @@ pub fn run(args: PlotArgs) -> Result<i32> {
     }
     let mut smooth = args.smooth;
     let mut band_note = None;
-    if args.band != "std" {
+    let center = match args.band.as_str() {
+        "ci" => Some(crate::stats::Center::Mean),
+        "iqm" => Some(crate::stats::Center::Iqm),
+        _ => None,
+    };
+    if steps {
+        for (k, (curve, dir)) in curves.iter_mut().zip(&args.dirs).enumerate() {
+            let mut rng = crate::rng::stream(args.seed, k as u64);
+            set_step_axis(curve, dir, smooth, center.map(|c| (c, args.reps, &mut rng)))?;
+        }
+    }
+    if steps && args.band == "std" {
+        // Each run's returns were smoothed before the resampling.
+        smooth = 1;
+        if args.smooth > 1 {
+            band_note = Some(format!(
+                "each run's return smoothed over {} episodes, then resampled",
+                args.smooth
+            ));
+        }
+    } else if args.band != "std" {
         let center = if args.band == "ci" {
             crate::stats::Center::Mean
         } else {
             crate::stats::Center::Iqm
         };
-        for (k, (curve, dir)) in curves.iter_mut().zip(&args.dirs).enumerate() {
-            let mut rng = crate::rng::stream(args.seed, k as u64);
-            crate::plot::set_interval_band(curve, dir, center, smooth, args.reps, &mut rng)?;
+        if !steps {
+            for (k, (curve, dir)) in curves.iter_mut().zip(&args.dirs).enumerate() {
+                let mut rng = crate::rng::stream(args.seed, k as u64);
+                crate::plot::set_interval_band(curve, dir, center, smooth, args.reps, &mut rng)?;
+            }
         }
         // The runs' returns were smoothed before the statistics.
         smooth = 1;
@@ -133,7 +171,7 @@ pub fn run(args: PlotArgs) -> Result<i32> {
             }
             (None, _) => "return (undiscounted)".to_string(),
         },
-        x_label: "episode".to_string(),
+        x_label: if steps { "env steps" } else { "episode" }.to_string(),
         band_note,
         width: args.width,
         height: args.height,
@@ -141,4 +179,39 @@ pub fn run(args: PlotArgs) -> Result<i32> {
     plot(&curves, &opts)?;
     println!("wrote {}", opts.out.display());
     Ok(0)
+}
+
+/// Puts a curve on an env-step axis: each run's (smoothed) return of the last episode it
+/// finished by each step of a common grid (`compare::step_columns`), then per point the
+/// mean ± population std over the runs, or with `interval` the mean or IQM and its
+/// bootstrap interval.
+fn set_step_axis(
+    curve: &mut Curve,
+    dir: &Path,
+    smooth: usize,
+    interval: Option<(crate::stats::Center, usize, &mut crate::rng::PgrlRng)>,
+) -> Result<()> {
+    let runs: Vec<_> = crate::metrics::load_run_curves(dir)?
+        .into_iter()
+        .filter(|r| r.error.is_none())
+        .collect();
+    let (x, columns) = crate::compare::step_columns(&runs.iter().collect::<Vec<_>>(), smooth);
+    if x.is_empty() {
+        bail!("{}: no run has finished an episode", dir.display());
+    }
+    curve.runs = runs.len();
+    match interval {
+        None => {
+            (curve.mean, curve.std) = columns.iter().map(|c| mean_std(c)).unzip();
+            curve.band = None;
+        }
+        Some((center, reps, rng)) => {
+            let [line, lo, hi] = crate::stats::curve_with_interval(&columns, center, reps, rng);
+            curve.std = vec![0.0; line.len()];
+            curve.mean = line;
+            curve.band = Some((lo, hi));
+        }
+    }
+    curve.x = x;
+    Ok(())
 }

@@ -1,5 +1,6 @@
 //! `pgrl resume`: continue an experiment's (or one run's) unfinished runs exactly.
 
+use crate::config::Budget;
 use crate::experiment::{CONFIG_FILE, DirLock, add_wall_time, load_experiment_config};
 use crate::signal;
 use crate::train::{TrainOptions, run_experiment};
@@ -11,9 +12,13 @@ use std::path::PathBuf;
 pub struct ResumeArgs {
     /// Experiment directory (or one of its run-<k> directories).
     pub dir: PathBuf,
-    /// Train up to this many episodes per run (default: the config's).
-    #[arg(long)]
+    /// Train up to this many episodes per run (default: the config's budget).
+    #[arg(long, conflicts_with = "env_steps")]
     pub episodes: Option<usize>,
+    /// Train up to this many env steps per run: to the end of the first episode at which
+    /// its env steps reach it (default: the config's budget).
+    #[arg(long)]
+    pub env_steps: Option<u64>,
     /// Runs trained at the same time (default: the number of cores).
     #[arg(long, short)]
     pub jobs: Option<usize>,
@@ -29,8 +34,8 @@ pub struct ResumeArgs {
 pub fn run(args: ResumeArgs) -> Result<i32> {
     // A sweep directory continues the sweep (finished points are kept).
     if crate::sweep::is_sweep_dir(&args.dir) {
-        if args.episodes.is_some() {
-            bail!("--episodes does not apply to a sweep (its points' episodes are fixed)");
+        if args.episodes.is_some() || args.env_steps.is_some() {
+            bail!("--episodes/--env-steps do not apply to a sweep (its points' budgets are fixed)");
         }
         return super::sweep::run(super::sweep::SweepArgs::continue_dir(
             &args.dir, args.jobs, args.quiet,
@@ -38,8 +43,10 @@ pub fn run(args: ResumeArgs) -> Result<i32> {
     }
     // A tuning study continues the study.
     if crate::tune::is_tune_dir(&args.dir) {
-        if args.episodes.is_some() {
-            bail!("--episodes does not apply to a tuning study (its trials' episodes are fixed)");
+        if args.episodes.is_some() || args.env_steps.is_some() {
+            bail!(
+                "--episodes/--env-steps do not apply to a tuning study (its trials' budgets are fixed)"
+            );
         }
         return super::tune::run(super::tune::TuneArgs::continue_dir(
             &args.dir, args.jobs, args.quiet,
@@ -71,6 +78,22 @@ pub fn run(args: ResumeArgs) -> Result<i32> {
             crate::config::MAX_EPISODES
         );
     }
+    if args.env_steps == Some(0) {
+        bail!("--env-steps: must be at least 1");
+    }
+    if let Some(n) = args.env_steps
+        && n > crate::config::MAX_ENV_STEPS
+    {
+        bail!(
+            "--env-steps: {n} is above the limit {}",
+            crate::config::MAX_ENV_STEPS
+        );
+    }
+    let target = match (args.episodes, args.env_steps) {
+        (Some(n), _) => Some(Budget::Episodes(n)),
+        (None, Some(n)) => Some(Budget::EnvSteps(n)),
+        (None, None) => None,
+    };
     if let Some(k) = only_run
         && k >= config.runs
     {
@@ -79,7 +102,7 @@ pub fn run(args: ResumeArgs) -> Result<i32> {
     let _lock = DirLock::acquire(&dir)?;
     signal::install_handler(true);
     let options = TrainOptions {
-        target_episodes: args.episodes,
+        target,
         only_run,
         accept_config_changes: args.force,
         ..TrainOptions::for_cli(args.jobs, args.quiet)
@@ -99,10 +122,10 @@ pub fn run(args: ResumeArgs) -> Result<i32> {
             );
         }
         println!(
-            "{}: all {} runs have finished {} episodes; nothing to do (pass --episodes N to train further)",
+            "{}: all {} runs have finished {}; nothing to do (pass --episodes N or --env-steps N to train further)",
             dir.display(),
             config.runs,
-            args.episodes.unwrap_or(config.episodes)
+            target.unwrap_or(config.budget()).describe()
         );
         return Ok(0);
     }

@@ -102,12 +102,15 @@ pub fn run(args: SweepArgs) -> Result<i32> {
     let mine = sweep.shard_points(shard).len();
     if !args.quiet {
         eprintln!(
-            "sweep {}: {} of {} points ({} runs x {} episodes each) -> {}",
+            "sweep {}: {} of {} points ({} runs x {} each) -> {}",
             sweep.name,
             mine,
             sweep.points.len(),
             sweep.points.first().map_or(0, |p| p.config.runs),
-            sweep.points.first().map_or(0, |p| p.config.episodes),
+            sweep
+                .points
+                .first()
+                .map_or_else(String::new, |p| p.config.budget().describe()),
             dir.display()
         );
     }

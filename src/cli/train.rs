@@ -21,9 +21,13 @@ pub struct TrainArgs {
     /// Override the number of runs.
     #[arg(long)]
     pub runs: Option<usize>,
-    /// Override the number of episodes per run.
-    #[arg(long)]
+    /// Override the budget: this many episodes per run.
+    #[arg(long, conflicts_with = "env_steps")]
     pub episodes: Option<usize>,
+    /// Override the budget: this many env steps per run (each run stops at the end of the
+    /// first episode at which its env steps reach it).
+    #[arg(long)]
+    pub env_steps: Option<u64>,
     /// Override the base seed (run k uses seed + k).
     #[arg(long)]
     pub seed: Option<u64>,
@@ -56,6 +60,9 @@ pub fn resolve_config(args: &TrainArgs) -> Result<Config> {
     }
     if let Some(e) = args.episodes {
         sets.push(format!("episodes={e}"));
+    }
+    if let Some(n) = args.env_steps {
+        sets.push(format!("env_steps={n}"));
     }
     if let Some(s) = args.seed {
         sets.push(format!("seed={s}"));
@@ -112,12 +119,12 @@ pub fn run(args: TrainArgs) -> Result<i32> {
     let options = TrainOptions::for_cli(args.jobs, args.quiet);
     if !args.quiet {
         eprintln!(
-            "training {} ({} on {}, {} runs x {} episodes, device {}, {} jobs) -> {}",
+            "training {} ({} on {}, {} runs x {}, device {}, {} jobs) -> {}",
             config.name,
             config.algorithm.as_str(),
             config.env.label(),
             config.runs,
-            config.episodes,
+            config.budget().describe(),
             config.device.name(),
             options.jobs.min(config.runs),
             dir.display()

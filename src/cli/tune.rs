@@ -92,12 +92,12 @@ pub fn run(args: TuneArgs) -> Result<i32> {
     crate::signal::install_handler(true);
     let options = TrainOptions::for_cli(args.jobs, args.quiet);
     eprintln!(
-        "tune {}: {} trials in batches of {} ({} runs x {} episodes each; objective: {}) -> {}",
+        "tune {}: {} trials in batches of {} ({} runs x {} each; objective: {}) -> {}",
         tune.name,
         tune.trials,
         tune.batch,
         tune.base.runs,
-        tune.base.episodes,
+        tune.base.budget().describe(),
         tune.objective.describe(),
         dir.display()
     );

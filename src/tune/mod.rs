@@ -16,7 +16,7 @@
 pub mod journal;
 pub mod space;
 
-use crate::config::Config;
+use crate::config::{Budget, Config};
 use crate::experiment::{DirLock, add_wall_time, ensure_experiment, wall_time};
 use crate::shard::Shard;
 use crate::train::{self, TrainOptions};
@@ -273,16 +273,18 @@ impl Tune {
         let (marks, min_trials) = match &file.pruner {
             None => (Vec::new(), 0),
             Some(p) => {
+                let Budget::Episodes(episodes) = base.budget() else {
+                    bail!(
+                        "pruner: its marks count episodes; a step budget (env_steps) is tuned without a pruner"
+                    );
+                };
                 let mut marks = if p.marks.is_empty() {
-                    (1..4).map(|q| base.episodes * q / 4).collect()
+                    (1..4).map(|q| episodes * q / 4).collect()
                 } else {
                     p.marks.clone()
                 };
-                if let Some(m) = marks.iter().find(|&&m| m == 0 || m >= base.episodes) {
-                    bail!(
-                        "pruner.marks: {m} is not within the {} episodes",
-                        base.episodes
-                    );
+                if let Some(m) = marks.iter().find(|&&m| m == 0 || m >= episodes) {
+                    bail!("pruner.marks: {m} is not within the {episodes} episodes");
                 }
                 marks.sort_unstable();
                 marks.dedup();
@@ -618,10 +620,11 @@ fn train_held(
     outcome: &mut TuneOutcome,
     notify: &mut impl FnMut(Notice),
 ) -> Result<()> {
-    let episodes = tune.base.episodes;
+    let budget = tune.base.budget();
     let batch_start = tune.batch_of(held[0].trial).start;
-    let mut stages = tune.marks.clone();
-    stages.push(episodes);
+    // The marks count episodes (a pruner needs an episode budget, see `Tune`).
+    let mut stages: Vec<Budget> = tune.marks.iter().map(|&m| Budget::Episodes(m)).collect();
+    stages.push(budget);
     for target in stages {
         if held.is_empty() {
             break;
@@ -631,7 +634,7 @@ fn train_held(
             .map(|h| (h.config.clone(), h.dir.clone()))
             .collect();
         let stage_options = TrainOptions {
-            target_episodes: (target < episodes).then_some(target),
+            target: (target != budget).then_some(target),
             ..options.clone()
         };
         let start = Instant::now();
@@ -662,7 +665,7 @@ fn train_held(
             let ended = if let Some(failure) = result.failures().first() {
                 Some((TrialState::Failed, None, Some(failure.describe())))
             } else {
-                if target < episodes {
+                if let (true, Budget::Episodes(target)) = (target != budget, target) {
                     // The mark's first report is the study's record: a resumed stage (its
                     // runs may be past the mark, stopped in the next stage) reuses it, and a
                     // lost journal is rebuilt from the returns up to the mark, not beyond.
