@@ -130,7 +130,7 @@ pub fn run(args: PlotArgs) -> Result<i32> {
         smooth = 1;
         if args.smooth > 1 {
             band_note = Some(format!(
-                "each run's return smoothed over {} episodes, then resampled",
+                "shaded: ±1 std over runs, each run's return smoothed over {} episodes first",
                 args.smooth
             ));
         }
