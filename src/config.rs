@@ -348,6 +348,12 @@ pub struct OptimizerConfig {
     /// deterministic within one episode. Unset = no ramp.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub lr_warmup_episodes: Option<usize>,
+    /// Clip this network's gradient to a global L2 norm of at most this before each step, as
+    /// PyTorch's `clip_grad_norm_` (factor min(1, c/(‖g‖ + 1e-6)), per run): one bound per
+    /// optimiser, since each network takes its own step (SB3 and CleanRL clip the one
+    /// gradient of their joint loss); unset = no clipping.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_grad_norm: Option<f64>,
 }
 
 impl OptimizerConfig {
@@ -631,6 +637,11 @@ impl Config {
             if !(opt.epsilon.is_finite() && opt.epsilon > 0.0) {
                 bail!("{name}.epsilon: {} must be finite and > 0", opt.epsilon);
             }
+            if let Some(c) = opt.max_grad_norm
+                && !(c.is_finite() && c > 0.0)
+            {
+                bail!("{name}.max_grad_norm: {c} must be finite and > 0");
+            }
             if opt.lr_warmup_episodes == Some(0) {
                 bail!("{name}.lr_warmup_episodes: must be at least 1");
             }
@@ -874,6 +885,40 @@ mod tests {
             .with_overrides(&["actor_optimizer.lr_end=1e-4".into()])
             .unwrap_err();
         assert!(format!("{err:#}").contains("needs actor_optimizer.lr_decay_episodes"));
+    }
+
+    /// `max_grad_norm` is unset by default (and then not written), and must be finite and
+    /// > 0: a one-line error naming the key otherwise.
+    #[test]
+    fn max_grad_norm_is_positive_and_finite() {
+        let c = Config::from_json_str(MINIMAL).unwrap();
+        assert_eq!(c.actor_optimizer.max_grad_norm, None);
+        assert!(!c.to_value().to_string().contains("max_grad_norm"));
+        let d = c
+            .with_overrides(&["critic_optimizer.max_grad_norm=0.5".into()])
+            .unwrap();
+        assert_eq!(d.critic_optimizer.max_grad_norm, Some(0.5));
+        for (bad, key) in [
+            (
+                "actor_optimizer.max_grad_norm=0",
+                "actor_optimizer.max_grad_norm",
+            ),
+            (
+                "critic_optimizer.max_grad_norm=-1",
+                "critic_optimizer.max_grad_norm",
+            ),
+        ] {
+            let err = format!("{:#}", c.with_overrides(&[bad.into()]).unwrap_err());
+            assert!(
+                err.contains(key) && err.contains("must be finite and > 0"),
+                "{err}"
+            );
+            assert_eq!(err.lines().count(), 1, "{err}");
+        }
+        let mut e = c.clone();
+        e.actor_optimizer.max_grad_norm = Some(f64::INFINITY);
+        let err = e.validate().unwrap_err().to_string();
+        assert!(err.contains("actor_optimizer.max_grad_norm: inf"), "{err}");
     }
 
     #[test]

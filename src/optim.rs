@@ -10,6 +10,11 @@
 //! **bit-identical** to `AdamConfig::init()` / `SgdConfig::init()` (tests below), and the
 //! moments live on the host between steps.
 //!
+//! Each run may bound its gradient's global L2 norm (`max_grad_norm`), as PyTorch's
+//! `clip_grad_norm_`: before the step, the gradient of all of the network's parameters is
+//! multiplied by min(1, c / (‖g‖ + 1e-6)) ([`clip_coefficient`]). Per run, over that run's
+//! slices only, so that a run's update does not depend on the runs stacked with it.
+//!
 //! Checkpoints keep Burn's optimiser record format: [`NetOptimizer::run_record`] and
 //! [`NetOptimizer::load_run_record`] write and read one run's state as the record Burn's
 //! `Adam` would have saved for that run's single-run network, so old checkpoints resume and
@@ -161,6 +166,8 @@ pub struct NetOptimizer {
     params: Vec<ParamState>,
     /// Per run: the squared L2 norm of the gradient of the last step (a diagnostic).
     grad_sq_norms: Vec<f64>,
+    /// Per run: the bound on the gradient's global L2 norm (`max_grad_norm`), if any.
+    max_grad_norms: Vec<Option<f64>>,
 }
 
 impl NetOptimizer {
@@ -178,7 +185,16 @@ impl NetOptimizer {
             rules,
             params: Vec::new(),
             grad_sq_norms: vec![0.0; runs],
+            max_grad_norms: vec![None; runs],
         }
+    }
+
+    /// The same optimiser with each run's gradient clipped to a global L2 norm of at most
+    /// `bounds[run]` before each step (`None`: not clipped).
+    pub fn with_max_grad_norms(mut self, bounds: Vec<Option<f64>>) -> Self {
+        assert_eq!(bounds.len(), self.runs(), "one bound per run");
+        self.max_grad_norms = bounds;
+        self
     }
 
     /// Whether updating under [`crate::subnormals::FlushSubnormals`] is harmless for every
@@ -193,7 +209,8 @@ impl NetOptimizer {
         })
     }
 
-    /// The L2 norm of the gradient run `run` received in the last step.
+    /// The L2 norm of the gradient run `run` received in the last step, before any
+    /// clipping.
     pub fn last_grad_norm(&self, run: usize) -> f64 {
         self.grad_sq_norms[run].sqrt()
     }
@@ -208,8 +225,9 @@ impl NetOptimizer {
     }
 
     /// One step of `module`: each run `r` with `active[r]` moves its chunk of every
-    /// parameter that has a gradient, with learning rate `lrs[r]`; the other runs' values
-    /// and state are left exactly as they are.
+    /// parameter that has a gradient, with learning rate `lrs[r]` (its gradient clipped
+    /// first where the run has a `max_grad_norm`); the other runs' values and state are left
+    /// exactly as they are.
     pub fn step<M: Module>(
         &mut self,
         lrs: &[LearningRate],
@@ -219,26 +237,78 @@ impl NetOptimizer {
     ) -> M {
         assert!(lrs.len() == self.runs() && active.len() == self.runs());
         self.grad_sq_norms.iter_mut().for_each(|n| *n = 0.0);
+        let clipped = self.clip(&module, grads, active);
         module.map(&mut StepMapper {
             optimizer: self,
             lrs,
             active,
             grads,
+            clipped,
             index: 0,
         })
     }
 
-    fn update_tensor<const D: usize>(
+    /// Where an active run has a bound: every gradient on the host (the norm needs them all
+    /// before the first parameter moves) and each run's [`clip_coefficient`] (1 for runs
+    /// without a bound). `None` otherwise, and the step reads the gradients one by one.
+    fn clip(
+        &self,
+        module: &impl Module,
+        grads: &mut GradientsParams,
+        active: &[bool],
+    ) -> Option<Clipped> {
+        let bounded: Vec<Option<f64>> = (0..self.runs())
+            .map(|r| self.max_grad_norms[r].filter(|_| active[r]))
+            .collect();
+        if bounded.iter().all(Option::is_none) {
+            return None;
+        }
+        struct Take<'a> {
+            grads: &'a mut GradientsParams,
+            host: Vec<Option<TensorData>>,
+        }
+        impl ModuleVisitor for Take<'_> {
+            fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+                let grad = self.grads.remove::<D>(param.id).map(Tensor::into_data);
+                self.host.push(grad);
+            }
+        }
+        let mut take = Take {
+            grads,
+            host: Vec::new(),
+        };
+        module.visit(&mut take);
+        let runs = self.runs();
+        let mut sq_norms = vec![0.0f64; runs];
+        for grad in take.host.iter().flatten() {
+            let grad = grad.as_slice::<f32>().expect("pgrl gradients are f32");
+            let chunk = grad.len() / runs;
+            for (run, sq) in sq_norms.iter_mut().enumerate() {
+                if bounded[run].is_some() {
+                    *sq += sum_of_squares_f64(&grad[run * chunk..(run + 1) * chunk]);
+                }
+            }
+        }
+        let scales = bounded
+            .iter()
+            .zip(&sq_norms)
+            .map(|(bound, sq)| bound.map_or(1.0, |c| clip_coefficient(c, sq.sqrt())))
+            .collect();
+        Some(Clipped {
+            grads: take.host,
+            scales,
+        })
+    }
+
+    fn update_tensor(
         &mut self,
         index: usize,
         lrs: &[LearningRate],
         active: &[bool],
-        param: Tensor<D>,
-        grad: Tensor<D>,
-    ) -> Tensor<D> {
-        let device = param.device();
-        let mut param = param.into_data();
-        let grad = grad.into_data();
+        scales: Option<&[f32]>,
+        mut param: TensorData,
+        mut grad: TensorData,
+    ) -> TensorData {
         let numel = grad.num_elements();
         let runs = self.runs();
         let chunk = numel / runs;
@@ -249,11 +319,17 @@ impl NetOptimizer {
         let values = param
             .as_mut_slice::<f32>()
             .expect("pgrl parameters are f32");
-        let grad = grad.as_slice::<f32>().expect("pgrl gradients are f32");
+        let grad = grad.as_mut_slice::<f32>().expect("pgrl gradients are f32");
         for run in (0..runs).filter(|&r| active[r]) {
             let span = run * chunk..(run + 1) * chunk;
-            let (p, g) = (&mut values[span.clone()], &grad[span.clone()]);
+            let (p, g) = (&mut values[span.clone()], &mut grad[span.clone()]);
+            // The diagnostic is the norm before clipping.
             self.grad_sq_norms[run] += sum_of_squares(g);
+            if let Some(&scale) = scales.map(|s| &s[run])
+                && scale != 1.0
+            {
+                g.iter_mut().for_each(|x| *x *= scale);
+            }
             match &self.rules[run] {
                 Rule::Adam(hyper) => {
                     let (m, v) = (&mut state.m[span.clone()], &mut state.v[span]);
@@ -268,7 +344,7 @@ impl NetOptimizer {
             }
             state.steps[run] += 1;
         }
-        Tensor::from_data(param, &device)
+        param
     }
 
     /// Run `run`'s state alone: the optimiser of its one-run network.
@@ -290,6 +366,7 @@ impl NetOptimizer {
             rules: vec![self.rules[run]],
             params,
             grad_sq_norms: vec![self.grad_sq_norms[run]],
+            max_grad_norms: vec![self.max_grad_norms[run]],
         }
     }
 
@@ -303,8 +380,9 @@ impl NetOptimizer {
         {
             bail!("runs of one batch must all use Adam or all SGD");
         }
+        let bounds = runs.iter().map(|o| o.max_grad_norms[0]).collect();
         let Some(shape) = runs.iter().find(|o| !o.params.is_empty()) else {
-            return Ok(NetOptimizer::new(rules));
+            return Ok(NetOptimizer::new(rules).with_max_grad_norms(bounds));
         };
         let mut params = Vec::with_capacity(shape.params.len());
         for (i, template) in shape.params.iter().enumerate() {
@@ -335,6 +413,7 @@ impl NetOptimizer {
             rules,
             params,
             grad_sq_norms,
+            max_grad_norms: bounds,
         })
     }
 
@@ -464,12 +543,48 @@ fn sum_of_squares(values: &[f32]) -> f64 {
     lanes.iter().map(|&l| f64::from(l)).sum()
 }
 
+/// The factor PyTorch's `clip_grad_norm_` multiplies a gradient of global L2 norm
+/// `total_norm` by under the bound `max_norm`: min(1, max_norm / (total_norm + 1e-6)),
+/// here in f64 and rounded once to f32 (PyTorch works in the gradient's f32). The 1e-6
+/// means that a norm just below the bound (within 1e-6) is scaled too, by a factor a hair
+/// below 1, as in PyTorch; a NaN norm gives NaN, as `torch.clamp` does.
+pub fn clip_coefficient(max_norm: f64, total_norm: f64) -> f32 {
+    let coef = max_norm / (total_norm + 1e-6);
+    (if coef > 1.0 { 1.0 } else { coef }) as f32
+}
+
+/// Σ x² in f64 (each square exact), four lanes: the norm clipping divides by. In f64, not
+/// the diagnostic's f32 lanes, so that entries the subnormal flush drops cannot move it.
+fn sum_of_squares_f64(values: &[f32]) -> f64 {
+    let mut lanes = [0.0f64; 4];
+    let chunks = values.chunks_exact(4);
+    let rest = chunks.remainder();
+    for chunk in chunks {
+        for (lane, &x) in lanes.iter_mut().zip(chunk) {
+            *lane += f64::from(x) * f64::from(x);
+        }
+    }
+    for (lane, &x) in lanes.iter_mut().zip(rest) {
+        *lane += f64::from(x) * f64::from(x);
+    }
+    (lanes[0] + lanes[1]) + (lanes[2] + lanes[3])
+}
+
+/// A clipped step's gradients, taken to the host in module order (`None`: no gradient),
+/// and each run's factor.
+struct Clipped {
+    grads: Vec<Option<TensorData>>,
+    scales: Vec<f32>,
+}
+
 /// Walks a module's parameters in order and updates each one that has a gradient.
 struct StepMapper<'a> {
     optimizer: &'a mut NetOptimizer,
     lrs: &'a [LearningRate],
     active: &'a [bool],
     grads: &'a mut GradientsParams,
+    /// Set for a clipped step: the gradients come from here, not from `grads`.
+    clipped: Option<Clipped>,
     index: usize,
 }
 
@@ -478,12 +593,25 @@ impl ModuleMapper for StepMapper<'_> {
         let (id, tensor, mapper) = param.consume();
         let index = self.index;
         self.index += 1;
-        let Some(grad) = self.grads.remove::<D>(id) else {
+        let grad = match &mut self.clipped {
+            Some(c) => c.grads.get_mut(index).and_then(Option::take),
+            None => self.grads.remove::<D>(id).map(Tensor::into_data),
+        };
+        let Some(grad) = grad else {
             return Param::from_mapped_value(id, tensor, mapper);
         };
-        let updated =
-            self.optimizer
-                .update_tensor(index, self.lrs, self.active, tensor.inner(), grad);
+        let tensor = tensor.inner();
+        let device = tensor.device();
+        let scales = self.clipped.as_ref().map(|c| c.scales.as_slice());
+        let updated = self.optimizer.update_tensor(
+            index,
+            self.lrs,
+            self.active,
+            scales,
+            tensor.into_data(),
+            grad,
+        );
+        let updated = Tensor::<D>::from_data(updated, &device);
         Param::from_mapped_value(id, Tensor::from_inner(updated).require_grad(), mapper)
     }
 }
@@ -728,6 +856,178 @@ mod tests {
             controls(before),
             "controls restored"
         );
+    }
+
+    /// The gradient of a [`linear`]'s weight and bias, given on the host.
+    fn given_grads(l: &Linear, weight: &[f32], bias: &[f32], device: &Device) -> GradientsParams {
+        let plain = device.clone().without_autodiff();
+        let mut grads = GradientsParams::new();
+        let w = TensorData::new(weight.to_vec(), [4, 3]);
+        grads.register(l.weight.id, Tensor::<2>::from_data(w, &plain));
+        let b = TensorData::new(bias.to_vec(), [3]);
+        grads.register(
+            l.bias.as_ref().unwrap().id,
+            Tensor::<1>::from_data(b, &plain),
+        );
+        grads
+    }
+
+    /// A clipped step equals, bit for bit, the computation by hand: the global norm ‖g‖
+    /// over weight and bias in f64, g · min(1, c/(‖g‖ + 1e-6)) with the factor rounded to
+    /// f32, then the rule (SGD: p − g·lr; Adam: [`adam_update`], itself Burn's bit for bit)
+    /// — over several steps, on both devices. The gradients are multiples of 1/8, so that
+    /// Σg² is exact in any order. The diagnostic keeps the norm before clipping.
+    #[test]
+    fn clipped_step_is_the_hand_computation() {
+        let bound = 0.75;
+        for kind in [DeviceKind::Ndarray, DeviceKind::Flex] {
+            let device = kind.autodiff();
+            for rule in [Rule::Adam(HYPER), Rule::Sgd] {
+                let mut opt = NetOptimizer::new(vec![rule]).with_max_grad_norms(vec![Some(bound)]);
+                let mut l = linear(&device);
+                let mut expected: Vec<f32> = values(&l).into_iter().map(f32::from_bits).collect();
+                let (mut m, mut v) = (vec![0.0f32; 15], vec![0.0f32; 15]);
+                for step in 1..=4usize {
+                    let g: Vec<f32> = (0..15)
+                        .map(|i| ((i * 5 + step * 3) % 13) as f32 / 8.0 - 0.75)
+                        .collect();
+                    let norm = g.iter().map(|&x| f64::from(x).powi(2)).sum::<f64>().sqrt();
+                    let factor = (bound / (norm + 1e-6)).min(1.0) as f32;
+                    assert!(factor < 0.5, "the test should clip");
+                    let clipped: Vec<f32> = g.iter().map(|&x| x * factor).collect();
+                    let lr = 1e-2;
+                    match rule {
+                        Rule::Sgd => {
+                            for (p, &x) in expected.iter_mut().zip(&clipped) {
+                                *p -= x * lr as f32;
+                            }
+                        }
+                        Rule::Adam(h) => {
+                            // Weight and bias are separate tensors: one update each.
+                            for span in [0..12, 12..15] {
+                                let moments = match step {
+                                    1 => Moments::Init {
+                                        m: &mut m[span.clone()],
+                                        v: &mut v[span.clone()],
+                                    },
+                                    _ => Moments::Update {
+                                        m: &mut m[span.clone()],
+                                        v: &mut v[span.clone()],
+                                    },
+                                };
+                                adam_update(
+                                    &h,
+                                    lr,
+                                    step,
+                                    &mut expected[span.clone()],
+                                    &clipped[span],
+                                    moments,
+                                );
+                            }
+                        }
+                    }
+                    let mut grads = given_grads(&l, &g[..12], &g[12..], &device);
+                    l = opt.step(&[lr], &[true], l, &mut grads);
+                    let bits: Vec<u32> = expected.iter().map(|x| x.to_bits()).collect();
+                    assert_eq!(values(&l), bits, "{kind:?} {rule:?} step {step}");
+                    assert_eq!(opt.last_grad_norm(0), sum_of_squares(&g).sqrt());
+                }
+            }
+        }
+    }
+
+    /// A bound above the norm (by more than the 1e-6) changes nothing bit for bit, with
+    /// Burn's own gradients on both devices and both rules; a bound just below it scales.
+    #[test]
+    fn a_norm_below_the_bound_is_not_touched() {
+        for kind in [DeviceKind::Ndarray, DeviceKind::Flex] {
+            let device = kind.autodiff();
+            for rule in [Rule::Adam(HYPER), Rule::Sgd] {
+                let mut plain = NetOptimizer::new(vec![rule]);
+                let mut loose = NetOptimizer::new(vec![rule]);
+                let mut tight = NetOptimizer::new(vec![rule]);
+                let (mut a, mut b, mut c) = (linear(&device), linear(&device), linear(&device));
+                for step in 0..5 {
+                    let mut ga = grads(&a, step, &device);
+                    let norm = {
+                        let mut probe = NetOptimizer::new(vec![Rule::Sgd]);
+                        let _ =
+                            probe.step(&[0.0], &[true], a.clone(), &mut grads(&a, step, &device));
+                        probe.last_grad_norm(0)
+                    };
+                    loose = loose.with_max_grad_norms(vec![Some(norm * 1.001 + 1e-5)]);
+                    tight = tight.with_max_grad_norms(vec![Some(norm * 0.999)]);
+                    a = plain.step(&[3e-3], &[true], a, &mut ga);
+                    let (mut gb, mut gc) = (grads(&b, step, &device), grads(&c, step, &device));
+                    b = loose.step(&[3e-3], &[true], b, &mut gb);
+                    c = tight.step(&[3e-3], &[true], c, &mut gc);
+                    assert_eq!(values(&a), values(&b), "{kind:?} {rule:?} step {step}");
+                    // (Adam's step is nearly invariant to the gradient's scale: SGD shows it.)
+                    if rule == Rule::Sgd {
+                        assert_ne!(values(&a), values(&c), "{kind:?} step {step}");
+                    }
+                    assert_eq!(plain.last_grad_norm(0), loose.last_grad_norm(0));
+                }
+            }
+        }
+    }
+
+    /// Stacked runs are clipped each by its own norm: every run of a cohort (one clipped,
+    /// one under its bound, one without a bound, one sitting the step out) ends exactly
+    /// where it ends alone.
+    #[test]
+    fn clipping_is_per_run() {
+        let device = DeviceKind::Flex.autodiff();
+        let plain = device.clone().without_autodiff();
+        let param = |w: Vec<f32>, rows: usize| -> Param<Tensor<2>> {
+            Param::from_data(TensorData::new(w, [rows, 3]), &device)
+        };
+        let grads_for = |p: &Param<Tensor<2>>, g: Vec<f32>, rows: usize| {
+            let mut grads = GradientsParams::new();
+            grads.register(
+                p.id,
+                Tensor::<2>::from_data(TensorData::new(g, [rows, 3]), &plain),
+            );
+            grads
+        };
+        let w = [
+            [0.5f32, -1.0, 2.0],
+            [0.25, 0.75, -0.5],
+            [1.5, 0.1, -0.3],
+            [0.0, 0.2, 0.4],
+        ];
+        let g = [
+            [3.0f32, -4.0, 1.0],
+            [0.01, 0.02, -0.03],
+            [2.0, 2.0, -1.0],
+            [5.0, 5.0, 5.0],
+        ];
+        let bounds = vec![Some(0.5), Some(10.0), None, Some(0.1)];
+        let active = [true, true, true, false];
+        for rule in [Rule::Adam(HYPER), Rule::Sgd] {
+            let mut opt = NetOptimizer::new(vec![rule; 4]).with_max_grad_norms(bounds.clone());
+            let mut p = param(w.concat(), 4);
+            for _ in 0..3 {
+                let mut grads = grads_for(&p, g.concat(), 4);
+                p = opt.step(&[1e-2; 4], &active, p, &mut grads);
+            }
+            let stacked = host_vec(p.val());
+            for run in 0..4 {
+                let mut alone =
+                    NetOptimizer::new(vec![rule]).with_max_grad_norms(vec![bounds[run]]);
+                let mut q = param(w[run].to_vec(), 1);
+                for _ in 0..opt.steps(run) {
+                    let mut grads = grads_for(&q, g[run].to_vec(), 1);
+                    q = alone.step(&[1e-2], &[true], q, &mut grads);
+                }
+                assert_eq!(
+                    host_vec(q.val()),
+                    stacked[run * 3..run * 3 + 3],
+                    "{rule:?} run {run}"
+                );
+            }
+            assert_eq!(stacked[9..], w[3], "the idle run did not move");
+        }
     }
 
     /// Two runs stacked in one tensor: each moves as it would alone, an inactive run does

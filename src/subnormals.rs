@@ -21,6 +21,11 @@
 //! subnormal; docs/performance.md), and tests/lean_update.rs checks the
 //! host-side gradients against Burn's graph without it. `optim::tests` checks 20,000 Adam
 //! steps whose moments go subnormal against the exact loop bit for bit.
+//!
+//! Gradient-norm clipping (`max_grad_norm`) runs under the guard too. Its norm is summed in
+//! f64, where a flushed entry's square (< 2^-252) cannot move a norm above ~2^-99, let alone
+//! the bound it is compared with; the clipped entries are again perturbed by less than
+//! 2^-126 where the flush drops them, which the argument above covers.
 
 /// The smallest effective Adam ε (ε·√(1−β2), its value at the first step) for which
 /// flushing is harmless (see the module comment).

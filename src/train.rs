@@ -319,6 +319,7 @@ impl CohortKey {
                     "epsilon",
                     "lr_decay_episodes",
                     "lr_end",
+                    "max_grad_norm",
                 ] {
                     o.remove(field);
                 }

@@ -95,6 +95,12 @@ pub fn optimizer_rule(config: &OptimizerConfig) -> Rule {
     }
 }
 
+/// A fresh one-run optimiser of one network's optimiser config, with its gradient-norm
+/// bound.
+pub fn optimizer(config: &OptimizerConfig) -> NetOptimizer {
+    NetOptimizer::new(vec![optimizer_rule(config)]).with_max_grad_norms(vec![config.max_grad_norm])
+}
+
 impl Agent {
     /// A fresh agent for `config` on an env with the given sizes; initial weights come from
     /// the run's own init stream of `seed` (policy first, then value).
@@ -107,8 +113,8 @@ impl Agent {
         Self {
             policy,
             value,
-            actor_opt: NetOptimizer::new(vec![optimizer_rule(&config.actor_optimizer)]),
-            critic_opt: NetOptimizer::new(vec![optimizer_rule(&config.critic_optimizer)]),
+            actor_opt: optimizer(&config.actor_optimizer),
+            critic_opt: optimizer(&config.critic_optimizer),
             settings: AgentSettings::for_episode(config, 0),
             device,
             obs_dim,
@@ -256,8 +262,10 @@ impl Cohort {
 
     /// One backward pass through the sum of all runs' losses (no parameter is shared, so
     /// each run's slice gets exactly its own loss's gradient), then one optimiser step of
-    /// each run marked in `stepping`, with its own learning rates. Both under
-    /// [`FlushSubnormals`] where that is harmless (see `subnormals`).
+    /// each run marked in `stepping`, with its own learning rates and, where set, its own
+    /// gradient-norm bounds (each run's norm over its own slices of one network: clipping is
+    /// per run and per network). Both under [`FlushSubnormals`] where that is harmless (see
+    /// `subnormals`).
     pub fn step_networks(&mut self, loss: Tensor<1>, stepping: &[bool]) {
         let _flush = (self.actor_opt.flush_is_harmless() && self.critic_opt.flush_is_harmless())
             .then(FlushSubnormals::new);
