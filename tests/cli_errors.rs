@@ -76,6 +76,16 @@ fn config_errors() {
             json!({"critic_optimizer": {"kind": "sgd", "lr": -1.0}}),
             vec!["critic_optimizer.lr"],
         ),
+        (
+            "max-grad-norm-zero",
+            json!({"actor_optimizer": {"kind": "adam", "lr": 1e-3, "max_grad_norm": 0.0}}),
+            vec!["actor_optimizer.max_grad_norm", "finite and > 0"],
+        ),
+        (
+            "max-grad-norm-negative",
+            json!({"critic_optimizer": {"kind": "sgd", "lr": 1e-2, "max_grad_norm": -0.5}}),
+            vec!["critic_optimizer.max_grad_norm", "finite and > 0"],
+        ),
         ("gamma-high", json!({"gamma": 1.5}), vec!["gamma", "(0, 1]"]),
         ("gamma-zero", json!({"gamma": 0.0}), vec!["gamma"]),
         (

@@ -36,6 +36,10 @@ pub struct BenchArgs {
     /// first steps.
     #[arg(long, value_name = "DIR", conflicts_with = "config")]
     pub from: Option<PathBuf>,
+    /// Override a field of every measured config, as `pgrl train --set` (e.g.
+    /// actor_optimizer.max_grad_norm=0.5, to measure what an option costs).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
 }
 
 /// What `pgrl bench` writes.
@@ -73,7 +77,7 @@ pub fn run(args: BenchArgs) -> Result<i32> {
     };
     let configs = configs
         .iter()
-        .map(|path| Config::load(path))
+        .map(|path| Config::load(path)?.with_overrides(&args.set))
         .collect::<Result<Vec<_>>>()?;
     let mut rows: Vec<BenchRow> = Vec::new();
     if !args.json {
