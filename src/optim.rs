@@ -972,6 +972,95 @@ mod tests {
         }
     }
 
+    /// On pgrl's stacked network (two runs of a two-hidden-layer MLP, six parameter
+    /// tensors), the clipped step equals scaling each run's slice of every gradient by the
+    /// factor computed by hand from all six, then the unclipped step: the norm spans the
+    /// whole network, and only the run's own slices.
+    #[test]
+    fn stacked_network_clipping_equals_scaled_gradients() {
+        use crate::nets::{MlpConfig, StackedMlp};
+        struct Gather<'a>(&'a GradientsParams, Vec<Vec<f32>>);
+        impl ModuleVisitor for Gather<'_> {
+            fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+                self.1.push(host_vec(self.0.get::<D>(param.id).unwrap()));
+            }
+        }
+        struct Scale<'a>(&'a GradientsParams, &'a [f32], GradientsParams);
+        impl ModuleVisitor for Scale<'_> {
+            fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+                let g = self.0.get::<D>(param.id).unwrap();
+                let (shape, device) = (g.shape(), g.device());
+                let mut v = host_vec(g);
+                let chunk = v.len() / self.1.len();
+                for (i, x) in v.iter_mut().enumerate() {
+                    *x *= self.1[i / chunk];
+                }
+                let t = Tensor::<D>::from_data(TensorData::new(v, shape), &device);
+                self.2.register(param.id, t);
+            }
+        }
+        let bounds = [0.3, 1e6];
+        for kind in [DeviceKind::Ndarray, DeviceKind::Flex] {
+            let device = kind.autodiff();
+            let mlps: Vec<_> = (0..2)
+                .map(|k| {
+                    MlpConfig::new(4, vec![8, 6], 2).init(&device, &mut crate::rng::init_rng(k))
+                })
+                .collect();
+            let make = || StackedMlp::stack(&mlps.iter().collect::<Vec<_>>(), &device);
+            let (mut ours, mut reference) = (make(), make());
+            let mut clipped = NetOptimizer::new(vec![Rule::Adam(HYPER); 2])
+                .with_max_grad_norms(bounds.iter().map(|&b| Some(b)).collect());
+            let mut plain = NetOptimizer::new(vec![Rule::Adam(HYPER); 2]);
+            for step in 0..4 {
+                let x: Vec<f32> = (0..40)
+                    .map(|i| ((i * 7 + step) % 9) as f32 * 0.4 - 1.5)
+                    .collect();
+                let x = Tensor::<3>::from_data(TensorData::new(x, [2, 5, 4]), &device);
+                let loss = |net: &StackedMlp| net.forward(x.clone()).square().sum();
+                let mut g_ours = GradientsParams::from_grads(loss(&ours).backward(), &ours);
+                let g_ref = GradientsParams::from_grads(loss(&reference).backward(), &reference);
+                let mut gather = Gather(&g_ref, Vec::new());
+                reference.visit(&mut gather);
+                assert_eq!(gather.1.len(), 6);
+                let factors: Vec<f32> = (0..2)
+                    .map(|run| {
+                        let sq: f64 = gather
+                            .1
+                            .iter()
+                            .map(|g| {
+                                let chunk = g.len() / 2;
+                                g[run * chunk..(run + 1) * chunk]
+                                    .iter()
+                                    .map(|&x| f64::from(x).powi(2))
+                                    .sum::<f64>()
+                            })
+                            .sum();
+                        (bounds[run] / (sq.sqrt() + 1e-6)).min(1.0) as f32
+                    })
+                    .collect();
+                assert!(factors[0] < 1.0 && factors[1] == 1.0, "{factors:?}");
+                let mut scale = Scale(&g_ref, &factors, GradientsParams::new());
+                reference.visit(&mut scale);
+                let mut g_scaled = scale.2;
+                ours = clipped.step(&[1e-2; 2], &[true; 2], ours, &mut g_ours);
+                reference = plain.step(&[1e-2; 2], &[true; 2], reference, &mut g_scaled);
+                let params = |net: &StackedMlp| -> Vec<u32> {
+                    net.layers
+                        .iter()
+                        .flat_map(|l| {
+                            let mut v = host_vec(l.weight.val());
+                            v.extend(host_vec(l.bias.val()));
+                            v
+                        })
+                        .map(f32::to_bits)
+                        .collect()
+                };
+                assert_eq!(params(&ours), params(&reference), "{kind:?} step {step}");
+            }
+        }
+    }
+
     /// Stacked runs are clipped each by its own norm: every run of a cohort (one clipped,
     /// one under its bound, one without a bound, one sitting the step out) ends exactly
     /// where it ends alone.
