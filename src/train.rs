@@ -322,6 +322,7 @@ impl CohortKey {
                     "lr_decay_episodes",
                     "lr_decay_steps",
                     "lr_end",
+                    "max_grad_norm",
                 ] {
                     o.remove(field);
                 }
