@@ -242,7 +242,7 @@ fn resume_with_clipping_is_exact() {
             part.batched = Some(batched);
             create_experiment(&dir, &part, true).unwrap();
             let half = TrainOptions {
-                target_episodes: Some(6),
+                target: Some(pgrl::config::Budget::Episodes(6)),
                 ..options(1)
             };
             run_experiment(&dir, &part, &half).unwrap();
