@@ -1,10 +1,11 @@
 //! `pgrl bench`: single-threaded throughput of the environments, of policy rollouts and of
 //! training, per env × algorithm at the shipped configs' network sizes.
 
-use crate::algo::{Agent, Cohort, CohortRun, EpisodeResult, policy_logits, sample_action};
+use crate::algo::{Agent, Cohort, CohortRun, EpisodeResult};
 use crate::checkpoint;
 use crate::config::Config;
 use crate::device::DeviceKind;
+use crate::eval::play_episode;
 use crate::experiment::{CHECKPOINT_FILE, run_dir};
 use crate::rng::stream;
 use anyhow::{Result, bail};
@@ -65,6 +66,8 @@ pub fn bench_config(
 ) -> Result<BenchRow> {
     let mut config = config.clone();
     config.device = device;
+    // The env alone: as registered, without the checks and the observation scaling that
+    // training's env adds.
     let mut env = (config.env.spec()?.make)(config.env.options())?;
     let mut rng = stream(1, 0);
 
@@ -83,6 +86,10 @@ pub fn bench_config(
     }
     let env_rate = steps as f64 / start.elapsed().as_secs_f64();
 
+    // Rollouts (eval's episodes, sampling; actions from a stream of their own) and training
+    // on the env as training makes it.
+    drop(env);
+    let mut env = config.env.make()?;
     let agent = bench_agent(
         &config,
         env.observation_dim(),
@@ -92,19 +99,20 @@ pub fn bench_config(
     )?;
     let policy = agent.inference_policy();
     let plain = device.device();
+    let mut action_rng = stream(1, 1);
     let start = Instant::now();
     let mut steps = 0u64;
     while steps < budget_steps {
-        let mut obs = env.reset(&mut rng)?;
-        loop {
-            let a = sample_action(&policy_logits(&policy, &obs, &plain), &mut rng)?;
-            let s = env.step(a)?;
-            steps += 1;
-            obs = s.observation;
-            if s.terminated || s.truncated {
-                break;
-            }
-        }
+        let episode = play_episode(
+            env.as_mut(),
+            &policy,
+            &plain,
+            false,
+            &mut rng,
+            &mut action_rng,
+            |_| {},
+        )?;
+        steps += episode.length as u64;
     }
     let rollout_rate = steps as f64 / start.elapsed().as_secs_f64();
 

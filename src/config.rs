@@ -121,6 +121,16 @@ impl EnvConfig {
         }
     }
 
+    /// Undoes [`Self::scale_observation`] (to within rounding; exactly for a one-hot cell):
+    /// the observation as the env made it, for drawing.
+    pub fn unscale_observation(&self, obs: &mut [f32]) {
+        if let Some(scale) = &self.observation_scale {
+            for (x, s) in obs.iter_mut().zip(scale) {
+                *x /= *s as f32;
+            }
+        }
+    }
+
     /// The env's name as summaries and reports show it.
     pub fn label(&self) -> String {
         match (&self.name, &self.gymnasium) {

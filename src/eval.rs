@@ -1,12 +1,20 @@
 //! Evaluation of saved policies: N episodes without learning, sampling from π or greedy.
+//!
+//! [`play_episode`] is the one episode loop of a policy that does not learn: `eval` scores
+//! its episodes, `render` draws them and `bench` times them. [`greedy_grid_policy`] is the
+//! greedy action in each gridworld cell, which `eval` reports and `render` draws as arrows.
+//! Both feed the policy the observations training fed it (`env.observation_scale` applied).
 
 use crate::algo::{Agent, greedy_action, policy_logits, sample_action};
 use crate::checkpoint;
-use crate::config::Config;
+use crate::config::{Config, EnvConfig};
+use crate::env::{Env, GridWorld};
 use crate::experiment::CHECKPOINT_FILE;
-use crate::rng::stream;
+use crate::nets::InferenceMlp;
+use crate::rng::{PgrlRng, stream};
 use crate::util::mean_std;
 use anyhow::Result;
+use burn::tensor::Device;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -39,6 +47,93 @@ pub struct EvalResult {
     /// ... and its exact success probability, where the world has goal cells.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub exact_greedy_success: Option<f64>,
+}
+
+/// One moment of an episode, as [`play_episode`] shows it to its caller: after the reset
+/// (`t` = 0) and after each step.
+pub struct Moment<'a> {
+    /// Steps taken so far.
+    pub t: usize,
+    /// The observation the policy sees next (as the env gives it: scaled when the env was
+    /// made by [`EnvConfig::make`]).
+    pub observation: &'a [f32],
+    /// Sum of the rewards so far.
+    pub return_so_far: f64,
+}
+
+/// An episode's return (sum of rewards) and length (steps).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Episode {
+    pub total_return: f64,
+    pub length: usize,
+}
+
+/// Plays one episode of `policy` on `env` without learning: greedy (arg-max) or sampling
+/// from π with `action_rng` (unused when greedy); the initial state is drawn from `env_rng`.
+/// `env` should come from [`EnvConfig::make`], the constructor training uses, so that the
+/// policy sees what it was trained on (`env.observation_scale` included). `at` sees every
+/// [`Moment`] (render keeps them as frames).
+pub fn play_episode(
+    env: &mut dyn Env,
+    policy: &InferenceMlp,
+    device: &Device,
+    greedy: bool,
+    env_rng: &mut PgrlRng,
+    action_rng: &mut PgrlRng,
+    mut at: impl FnMut(Moment<'_>),
+) -> Result<Episode> {
+    let mut obs = env.reset(env_rng)?;
+    let (mut ret, mut len) = (0.0, 0usize);
+    at(Moment {
+        t: 0,
+        observation: &obs,
+        return_so_far: ret,
+    });
+    loop {
+        let logits = policy_logits(policy, &obs, device);
+        let a = if greedy {
+            greedy_action(&logits)
+        } else {
+            sample_action(&logits, action_rng)?
+        };
+        let step = env.step(a)?;
+        ret += step.reward;
+        len += 1;
+        obs = step.observation;
+        at(Moment {
+            t: len,
+            observation: &obs,
+            return_so_far: ret,
+        });
+        if step.terminated || step.truncated {
+            break;
+        }
+    }
+    Ok(Episode {
+        total_return: ret,
+        length: len,
+    })
+}
+
+/// The greedy action of `policy` in every cell of `world` where the agent acts (row-major,
+/// `None` elsewhere), from the cell's one-hot observation scaled as `env` scales it.
+pub fn greedy_grid_policy(
+    env: &EnvConfig,
+    world: &GridWorld,
+    policy: &InferenceMlp,
+    device: &Device,
+) -> Vec<Option<usize>> {
+    let n = world.num_cells();
+    (0..n)
+        .map(|i| {
+            world.cell_type(i).is_decision().then(|| {
+                let mut onehot = vec![0.0f32; n];
+                onehot[i] = 1.0;
+                env.scale_observation(&mut onehot);
+                greedy_action(&policy_logits(policy, &onehot, device))
+            })
+        })
+        .collect()
 }
 
 /// Loads the policy of a run directory's checkpoint into an agent built from `config`.
@@ -74,42 +169,24 @@ pub fn evaluate_run(
     let mut returns = Vec::with_capacity(episodes);
     let mut lengths = Vec::with_capacity(episodes);
     for _ in 0..episodes {
-        let mut obs = env.reset(&mut env_rng)?;
-        let (mut ret, mut len) = (0.0, 0usize);
-        loop {
-            let logits = policy_logits(&policy, &obs, &device);
-            let a = if greedy {
-                greedy_action(&logits)
-            } else {
-                sample_action(&logits, &mut action_rng)?
-            };
-            let step = env.step(a)?;
-            ret += step.reward;
-            len += 1;
-            obs = step.observation;
-            if step.terminated || step.truncated {
-                break;
-            }
-        }
-        returns.push(ret);
-        lengths.push(len as f64);
+        let episode = play_episode(
+            env.as_mut(),
+            &policy,
+            &device,
+            greedy,
+            &mut env_rng,
+            &mut action_rng,
+            |_| {},
+        )?;
+        returns.push(episode.total_return);
+        lengths.push(episode.length as f64);
     }
     let (mean_return, std_return) = mean_std(&returns);
     // Any gridworld: the greedy action in every cell where the agent acts.
     let world = grid_world(config);
-    let grid_policy: Option<Vec<Option<usize>>> = world.as_ref().map(|world| {
-        let n = world.num_cells();
-        (0..n)
-            .map(|i| {
-                world.cell_type(i).is_decision().then(|| {
-                    let mut onehot = vec![0.0f32; n];
-                    onehot[i] = 1.0;
-                    config.env.scale_observation(&mut onehot);
-                    greedy_action(&policy_logits(&policy, &onehot, &device))
-                })
-            })
-            .collect()
-    });
+    let grid_policy = world
+        .as_ref()
+        .map(|world| greedy_grid_policy(&config.env, world, &policy, &device));
     let exact = match (greedy, &grid_policy, &world) {
         (true, Some(policy), Some(world)) => world.mdp().evaluate_within_limit(policy),
         _ => None,
@@ -181,7 +258,7 @@ pub fn run_dirs_with_checkpoints(dir: &Path) -> Result<Vec<std::path::PathBuf>> 
 }
 
 /// The config's gridworld with the config's step cap (what its episodes run under).
-fn grid_world(config: &Config) -> Option<crate::env::GridWorld> {
+fn grid_world(config: &Config) -> Option<GridWorld> {
     let world = config.env.grid_world()?;
     Some(match config.env.max_episode_steps {
         Some(cap) => world.with_max_episode_steps(cap),

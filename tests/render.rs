@@ -114,3 +114,94 @@ fn bad_render_input_is_one_line() {
     }
     assert!(!tmp.path().join("x.gif").exists());
 }
+
+/// A policy trained with `env.observation_scale` is drawn as it acts: its greedy arrows and
+/// its episodes are those of `eval`, which feeds it the scaled observations training fed it.
+/// Checked against the same policy with the scale folded into its first layer (row i of the
+/// weights times factor i, so that both see the same products, bit for bit) and no scale
+/// in its config: the two GIFs are the same bytes, and so are the two `eval`s.
+#[test]
+fn renders_a_scaled_policy_as_eval_plays_it() {
+    use pgrl::algo::{tensor2, to_host};
+    let tmp = common::tempdir();
+    let n = pgrl::env::cat_monsters::NUM_CELLS;
+    // Factors far from 1 (some negative), so that the unscaled one-hot cells get other
+    // greedy actions than the scaled ones.
+    let scale: Vec<f64> = (0..n).map(|i| [-3.0, 0.25, 4.0, -0.5][i % 4]).collect();
+    let mut c = common::tiny_config("actor-critic");
+    c["runs"] = 1.into();
+    // Little training, so that the greedy actions still differ from cell to cell.
+    c["episodes"] = 3.into();
+    c["env"]["observation_scale"] = serde_json::json!(scale);
+    let cfg = write_config(tmp.path(), "scaled.json", &c);
+    let scaled = tmp.path().join("scaled");
+    common::train_ok(&cfg, &scaled, &[]);
+
+    // The same experiment without the scale: `folded` holds the folded weights, `bare`
+    // the trained ones as they are (what a drawing that skips the scale draws).
+    let config = pgrl::experiment::load_experiment_config(&scaled).unwrap();
+    let checkpoint = scaled.join("run-0").join("checkpoint.pgrl");
+    let state = pgrl::checkpoint::load_state(&checkpoint).unwrap();
+    let mut unscaled = common::read_json(&scaled.join("config.json"));
+    unscaled["env"]
+        .as_object_mut()
+        .unwrap()
+        .remove("observation_scale");
+    let experiment = |name: &str, fold: bool| {
+        let dir = tmp.path().join(name);
+        std::fs::create_dir_all(dir.join("run-0")).unwrap();
+        write_config(&dir, "config.json", &unscaled);
+        let (mut agent, _, _) = pgrl::eval::load_agent(&config, &scaled.join("run-0")).unwrap();
+        if fold {
+            let layer = &mut agent.policy.mlp.layers[0];
+            let [rows, cols] = layer.weight.val().dims();
+            assert_eq!(rows, n, "the first layer's weights are [inputs, outputs]");
+            let folded: Vec<f32> = to_host(layer.weight.val())
+                .chunks(cols)
+                .zip(&scale)
+                .flat_map(|(row, &s)| row.iter().map(move |w| w * s as f32))
+                .collect();
+            layer.weight =
+                burn::module::Param::from_tensor(tensor2(folded, rows, cols, &agent.device));
+        }
+        pgrl::checkpoint::save(&dir.join("run-0").join("checkpoint.pgrl"), &agent, &state).unwrap();
+        dir
+    };
+    let folded = experiment("folded", true);
+    let bare = experiment("bare", false);
+
+    let eval = |dir: &std::path::Path| {
+        let out = common::pgrl()
+            .arg("eval")
+            .arg(dir)
+            .args(["--greedy", "--episodes", "3", "--json"])
+            .assert()
+            .success();
+        let v: serde_json::Value = serde_json::from_slice(&out.get_output().stdout).unwrap();
+        v["runs"][0].clone()
+    };
+    let (scaled_eval, folded_eval) = (eval(&scaled), eval(&folded));
+    assert_eq!(scaled_eval["grid_policy"], folded_eval["grid_policy"]);
+    assert_eq!(scaled_eval["returns"], folded_eval["returns"]);
+    // The test can fail: skipping the scale changes the greedy policy.
+    assert_ne!(scaled_eval["grid_policy"], eval(&bare)["grid_policy"]);
+
+    let render = |dir: &std::path::Path, greedy: bool| {
+        let gif = dir.with_extension(if greedy { "greedy.gif" } else { "gif" });
+        common::pgrl()
+            .arg("render")
+            .arg(dir)
+            .args(["--episodes", "2", "--max-frames", "40", "--out"])
+            .arg(&gif)
+            .args(greedy.then_some("--greedy"))
+            .assert()
+            .success();
+        std::fs::read(&gif).unwrap()
+    };
+    for greedy in [true, false] {
+        assert!(
+            render(&scaled, greedy) == render(&folded, greedy),
+            "the GIF of the scaled policy (greedy: {greedy}) is not that of the folded one"
+        );
+    }
+}

@@ -3,11 +3,12 @@
 //! The scene of each step is read off the observation, which is enough for every env pgrl
 //! draws: CartPole's `[x, ẋ, θ, θ̇]`, Acrobot's `[cos θ1, sin θ1, cos θ2, sin θ2, …]`,
 //! MountainCar's `[position, velocity]`, and a gridworld's one-hot cell (its board, with the policy's greedy action in every cell).
+//! The episodes are `eval`'s ([`play_episode`]); the scene is drawn from the observation
+//! before `env.observation_scale`, the policy sees it after, as in training.
 
-use crate::algo::{greedy_action, policy_logits, sample_action};
 use crate::config::Config;
 use crate::env::GridWorld;
-use crate::eval::load_agent;
+use crate::eval::{greedy_grid_policy, load_agent, play_episode};
 use crate::experiment::{load_experiment_config, run_dir};
 use crate::nets::InferenceMlp;
 use crate::render::{
@@ -59,9 +60,8 @@ enum Drawing {
 impl Drawing {
     fn of(config: &Config, policy: &InferenceMlp, device: &Device) -> Result<Self> {
         if let Some(world) = config.env.grid_world() {
-            return Ok(Drawing::Grid(Box::new(grid_picture(
-                &world, policy, device,
-            ))));
+            let arrows = greedy_grid_policy(&config.env, &world, policy, device);
+            return Ok(Drawing::Grid(Box::new(grid_picture(&world, arrows))));
         }
         let label = config.env.label();
         match label.as_str() {
@@ -107,8 +107,8 @@ impl Drawing {
     }
 }
 
-/// The board of a gridworld with the policy's greedy action in each cell it acts in.
-fn grid_picture(world: &GridWorld, policy: &InferenceMlp, device: &Device) -> GridPicture {
+/// The board of a gridworld with `arrows`, the policy's greedy action in each cell it acts in.
+fn grid_picture(world: &GridWorld, arrows: Vec<Option<usize>>) -> GridPicture {
     let n = world.num_cells();
     let cells = (0..n)
         .map(|i| {
@@ -127,15 +127,6 @@ fn grid_picture(world: &GridWorld, policy: &InferenceMlp, device: &Device) -> Gr
             } else {
                 CellLook::Plain
             }
-        })
-        .collect();
-    let arrows = (0..n)
-        .map(|i| {
-            world.cell_type(i).is_decision().then(|| {
-                let mut obs = vec![0.0f32; n];
-                obs[i] = 1.0;
-                greedy_action(&policy_logits(policy, &obs, device))
-            })
         })
         .collect();
     GridPicture {
@@ -177,24 +168,21 @@ pub fn run(args: RenderArgs) -> Result<i32> {
     // The GIF has one frame delay: the first episode's (its skip factor k times a step).
     let mut delay = None;
     for episode in 1..=args.episodes {
-        let mut obs = env.reset(&mut env_rng)?;
-        let mut steps = vec![(obs.clone(), 0.0)];
-        let mut ret = 0.0;
-        loop {
-            let logits = policy_logits(&policy, &obs, &device);
-            let a = if args.greedy {
-                greedy_action(&logits)
-            } else {
-                sample_action(&logits, &mut action_rng)?
-            };
-            let step = env.step(a)?;
-            ret += step.reward;
-            obs = step.observation;
-            steps.push((obs.clone(), ret));
-            if step.terminated || step.truncated {
-                break;
-            }
-        }
+        // What the env made (drawn), with the return so far (the caption).
+        let mut steps = Vec::new();
+        play_episode(
+            env.as_mut(),
+            &policy,
+            &device,
+            args.greedy,
+            &mut env_rng,
+            &mut action_rng,
+            |m| {
+                let mut obs = m.observation.to_vec();
+                config.env.unscale_observation(&mut obs);
+                steps.push((obs, m.return_so_far));
+            },
+        )?;
         let k = every_nth(steps.len(), args.max_frames);
         delay.get_or_insert(drawing.step_ms() * k as u32);
         let last = steps.len() - 1;
