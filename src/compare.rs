@@ -14,12 +14,13 @@
 //! of the experiment (or pair) in the command line, so the same inputs give the same
 //! output byte for byte.
 
+use crate::error::Refused;
 use crate::experiment::load_experiment_config;
 use crate::metrics::{FINAL_WINDOW, RunCurve, final_mean, for_each_run_curve};
 use crate::plot::{Curve, PlotOptions};
 use crate::rng::{PgrlRng, stream};
 use crate::stats::{self, Center, Estimate};
-use crate::util::{Refused, mean_std, tail_mean};
+use crate::util::{mean_std, tail_mean};
 use anyhow::{Context, Result, bail};
 use serde::Serialize;
 use std::collections::BTreeMap;

@@ -4,7 +4,7 @@
 use crate::device::DeviceKind;
 use crate::env::gymnasium::GymnasiumEnv;
 use crate::env::{CheckedEnv, Env, EnvOptions, EnvSpec, GridWorld, Reference, ScaledObservations};
-use crate::util::Refused;
+use crate::error::{Refused, refused};
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
@@ -451,17 +451,19 @@ impl Config {
     /// A path that is not on disk may name a shipped config (`shipped.rs`).
     pub fn load(path: &Path) -> Result<Self> {
         let (path, text) = crate::shipped::read(path)
-            .with_context(|| format!("cannot read config {}", path.display()))?;
+            .with_context(|| format!("cannot read config {}", path.display()))
+            .map_err(refused)?;
         let path = path.as_path();
         let base = path.parent().unwrap_or_else(|| Path::new("."));
         Self::from_json_str_in(&text, base)
             .with_context(|| format!("invalid config {}", path.display()))
+            .map_err(refused)
     }
 
     /// Parses and validates a config from JSON text (a gridworld file relative to the
     /// working directory).
     pub fn from_json_str(text: &str) -> Result<Self> {
-        Self::from_json_str_in(text, Path::new("."))
+        Self::from_json_str_in(text, Path::new(".")).map_err(refused)
     }
 
     fn from_json_str_in(text: &str, base: &Path) -> Result<Self> {
@@ -476,8 +478,10 @@ impl Config {
 
     /// Parses and validates a config from a JSON value.
     pub fn from_value(value: Value) -> Result<Self> {
-        let config: Config = serde_path_to_error::deserialize(value).map_err(describe)?;
-        config.validate()?;
+        let config: Config = serde_path_to_error::deserialize(value)
+            .map_err(describe)
+            .map_err(refused)?;
+        config.validate().map_err(refused)?;
         Ok(config)
     }
 
@@ -508,6 +512,10 @@ impl Config {
 
     /// Applies `key.path=value` assignments (value parsed as JSON, else taken as a string).
     pub fn with_overrides(&self, assignments: &[String]) -> Result<Self> {
+        self.with_overrides_unrefused(assignments).map_err(refused)
+    }
+
+    fn with_overrides_unrefused(&self, assignments: &[String]) -> Result<Self> {
         let mut value = self.to_value();
         for assignment in assignments {
             let (key, raw) = assignment

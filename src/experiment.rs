@@ -8,8 +8,9 @@
 //! The lock dies with its process, so a crash never leaves a directory locked.
 
 use crate::config::Config;
-use crate::util::{Refused, read_json, write_json_atomic};
-use anyhow::{Context, Result, bail};
+use crate::error::Refused;
+use crate::util::{read_json, write_json_atomic};
+use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 use std::fs::{File, OpenOptions, TryLockError};
 use std::io::{Read, Seek, Write};
@@ -289,12 +290,13 @@ pub fn load_experiment_config(dir: &Path) -> Result<Config> {
             dir
         };
         if !shown.exists() {
-            bail!("{} does not exist", shown.display());
+            return Err(Refused(format!("{} does not exist", shown.display())).into());
         }
-        bail!(
+        return Err(Refused(format!(
             "{} is not a pgrl experiment (no {CONFIG_FILE})",
             shown.display()
-        );
+        ))
+        .into());
     }
     Config::load(&path)
 }

@@ -19,6 +19,7 @@ pub mod config;
 pub mod device;
 pub mod diagnostics;
 pub mod env;
+pub mod error;
 pub mod eval;
 pub mod experiment;
 pub mod jobs;

@@ -86,7 +86,7 @@ impl ShardArg {
         match self {
             ShardArg::Fixed(s) => Ok(s),
             ShardArg::Auto => Shard::from_environment(|name| std::env::var(name).ok())
-                .map_err(|e| crate::util::Refused(e).into()),
+                .map_err(|e| crate::error::Refused(e).into()),
         }
     }
 }

@@ -642,7 +642,7 @@ fn check_same_config(dir: &Path, state: &RunState, config: &Config, accept: bool
         .map(|(k, was, now)| format!("{k} (trained with {was}, now {now})"))
         .collect();
     if !accept {
-        return Err(crate::util::Refused(format!(
+        return Err(crate::error::Refused(format!(
             "{}: {} differs from the config run {}'s checkpoint was trained with: {}; restore it, or `pgrl resume --force` to continue with the new values",
             dir.display(),
             crate::experiment::CONFIG_FILE,

@@ -6,19 +6,6 @@ use std::fmt;
 use std::io::Write;
 use std::path::Path;
 
-/// An error that is the user's input or situation, not a failure: a bad config or file, a
-/// directory held by another writer. The CLI exits with status 2 for it (1 otherwise).
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Refused(pub String);
-
-impl fmt::Display for Refused {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(&self.0)
-    }
-}
-
-impl std::error::Error for Refused {}
-
 /// The test hook of the fault-injection tests: with `PGRL_FAULT_ABORT_BEFORE_RENAME=NAME:N`
 /// set, the process aborts at its N-th write (default 1) of a file called NAME, after
 /// writing the temp file and before renaming it, as a kill at the worst moment would.

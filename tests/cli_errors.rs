@@ -1,5 +1,7 @@
 //! Bad input from the command line: one line naming the file and the problem, exit status
-//! 2 for usage errors and 1 otherwise, no panic or backtrace, and no file changed.
+//! 2 for input refused before work starts (a bad config, a missing experiment, a usage
+//! error) and 1 for a failure during work (a damaged checkpoint, a diverged run), no panic
+//! or backtrace, and no file changed.
 
 mod common;
 use common::Assert;
@@ -16,7 +18,8 @@ fn fails_cleanly(assert: Assert, code: i32, needles: &[&str]) {
         !stderr.contains("panicked") && !stderr.contains("backtrace"),
         "{stderr}"
     );
-    if code != 2 {
+    // clap's usage errors (status 2) add a usage paragraph.
+    if code != 2 || !stderr.contains("Usage:") {
         assert_eq!(
             stderr.trim_end().lines().count(),
             1,
@@ -43,7 +46,7 @@ fn config_errors() {
     let out = tmp.path().join("never");
     fails_cleanly(
         train(&tmp.path().join("missing.json"), &out),
-        1,
+        2,
         &["missing.json", "cannot read config"],
     );
 
@@ -51,7 +54,7 @@ fn config_errors() {
     std::fs::write(&syntax, "{\n  \"name\": \"x\",\n  \"env\": {,\n}").unwrap();
     fails_cleanly(
         train(&syntax, &out),
-        1,
+        2,
         &["syntax.json", "line 3", "column"],
     );
 
@@ -118,7 +121,7 @@ fn config_errors() {
         let path = write_config(tmp.path(), &file, &c);
         let mut all = needles.clone();
         all.push(&file);
-        fails_cleanly(train(&path, &out), 1, &all);
+        fails_cleanly(train(&path, &out), 2, &all);
     }
     let good = write_config(tmp.path(), "good.json", &tiny_config("reinforce"));
     fails_cleanly(
@@ -128,7 +131,7 @@ fn config_errors() {
             .arg("--out")
             .arg(&out)
             .assert(),
-        1,
+        2,
         &["unknown field `lrr`"],
     );
     assert!(
@@ -248,7 +251,7 @@ fn checkpoint_errors_leave_files_untouched() {
     // Resuming something that is not an experiment.
     fails_cleanly(
         pgrl().args(["resume"]).arg(tmp.path()).assert(),
-        1,
+        2,
         &["is not a pgrl experiment"],
     );
     fails_cleanly(
@@ -256,12 +259,12 @@ fn checkpoint_errors_leave_files_untouched() {
             .args(["resume"])
             .arg(tmp.path().join("nowhere"))
             .assert(),
-        1,
+        2,
         &["nowhere", "does not exist"],
     );
     fails_cleanly(
         pgrl().args(["eval"]).arg(tmp.path()).assert(),
-        1,
+        2,
         &["not a pgrl experiment"],
     );
 }

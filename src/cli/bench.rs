@@ -71,6 +71,11 @@ pub fn run(args: BenchArgs) -> Result<i32> {
     } else {
         args.config.clone()
     };
+    if args.cohort_runs.contains(&0) {
+        return Err(
+            crate::error::Refused("--cohort-runs: a cohort needs at least one run".into()).into(),
+        );
+    }
     let configs = configs
         .iter()
         .map(|path| Config::load(path))
@@ -110,9 +115,6 @@ pub fn run(args: BenchArgs) -> Result<i32> {
     for config in configs.iter().filter(|_| !args.cohort_runs.is_empty()) {
         for &device in &devices {
             for &runs in &args.cohort_runs {
-                if runs == 0 {
-                    anyhow::bail!("--cohort-runs: a cohort needs at least one run");
-                }
                 let row = bench_cohort(config, device, runs, args.steps, args.from.as_deref())?;
                 if !args.json {
                     println!(

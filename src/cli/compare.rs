@@ -1,7 +1,8 @@
 //! `pgrl compare DIR...`: scores per run, intervals, pairwise verdicts, seeds needed.
 
 use crate::compare::{Axis, CompareOptions, ScoreMetric, compare, figure, inputs};
-use crate::util::{Refused, write_atomic};
+use crate::error::Refused;
+use crate::util::write_atomic;
 use anyhow::Result;
 use clap::Args;
 use clap::builder::TypedValueParser;

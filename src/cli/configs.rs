@@ -15,7 +15,7 @@ pub struct ConfigsArgs {
 pub fn run(args: ConfigsArgs) -> Result<i32> {
     if let Some(name) = args.show {
         let Some(text) = crate::shipped::get(std::path::Path::new(&name)) else {
-            return Err(crate::util::Refused(format!(
+            return Err(crate::error::Refused(format!(
                 "--show: no shipped file {name:?} (pgrl configs lists them)"
             ))
             .into());

@@ -53,7 +53,7 @@ struct EvalReport {
 
 pub fn run(args: EvalArgs) -> Result<i32> {
     if args.episodes == 0 || args.episodes > MAX_EVAL_EPISODES {
-        return Err(crate::util::Refused(format!(
+        return Err(crate::error::Refused(format!(
             "--episodes: {} is outside 1..={MAX_EVAL_EPISODES}",
             args.episodes
         ))
@@ -84,7 +84,7 @@ pub fn run(args: EvalArgs) -> Result<i32> {
     }
     let total = args.episodes.saturating_mul(run_dirs.len());
     if total > MAX_EVAL_RETURNS {
-        return Err(crate::util::Refused(format!(
+        return Err(crate::error::Refused(format!(
             "--episodes: {} episodes x {} runs is {total} returns, above the limit of {MAX_EVAL_RETURNS} (evaluate fewer episodes or one run)",
             args.episodes,
             run_dirs.len()

@@ -20,7 +20,8 @@ use clap::{Parser, Subcommand};
 #[command(
     name = "pgrl",
     version,
-    about = "Policy-gradient RL on Burn: REINFORCE with baseline and one-step actor-critic"
+    about = "Policy-gradient RL on Burn: REINFORCE with baseline and one-step actor-critic",
+    after_help = crate::error::EXIT_CODES_HELP
 )]
 pub struct Cli {
     #[command(subcommand)]
@@ -80,7 +81,7 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
 
 /// The whole `pgrl` command line for a program that adds its own environments: parses the
 /// arguments, runs the command with `registry` (e.g. `Registry::builtin().with(...)`), and
-/// exits with one line on error (status 2 for bad input, 1 otherwise). `pgrl`'s own `main`
+/// exits with one line on error (the statuses of `error.rs`). `pgrl`'s own `main`
 /// is `main_with(Registry::builtin())`.
 pub fn main_with(registry: crate::env::Registry) -> ! {
     // A bug must still end in one readable line, not a backtrace.
@@ -106,8 +107,7 @@ pub fn main_with(registry: crate::env::Registry) -> ! {
         }
         Err(e) => {
             eprintln!("error: {e:#}");
-            let refused = e.chain().any(|c| c.is::<crate::util::Refused>());
-            std::process::exit(if refused { 2 } else { 1 });
+            std::process::exit(crate::error::exit_code(&e));
         }
     }
 }

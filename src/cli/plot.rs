@@ -2,7 +2,7 @@
 //! interval of the mean or of the IQM), PNG or SVG.
 
 use crate::plot::{DEFAULT_HEIGHT, DEFAULT_WIDTH, Format, PlotOptions, load_metric_curve, plot};
-use anyhow::{Result, bail};
+use anyhow::Result;
 use clap::Args;
 use clap::builder::TypedValueParser;
 use std::path::PathBuf;
@@ -63,33 +63,34 @@ pub fn run(args: PlotArgs) -> Result<i32> {
     if let Some(name) = metric
         && !crate::diagnostics::NAMES.contains(&name)
     {
-        return Err(crate::util::Refused(format!(
+        return Err(crate::error::Refused(format!(
             "--metric: unknown metric {name:?} (valid: return, {})",
             crate::diagnostics::NAMES.join(", ")
         ))
         .into());
     }
     if args.band != "std" && metric.is_some() {
-        return Err(crate::util::Refused(format!(
+        return Err(crate::error::Refused(format!(
             "--band {}: intervals are drawn for the return only, not for --metric {}",
             args.band, args.metric
         ))
         .into());
     }
-    Format::from_path(&out)?;
+    Format::from_path(&out).map_err(crate::error::refused)?;
     if let Some(labels) = &args.labels
         && labels.len() != args.dirs.len()
     {
-        bail!(
+        return Err(crate::error::Refused(format!(
             "--labels: {} label(s) for {} experiment(s)",
             labels.len(),
             args.dirs.len()
-        );
+        ))
+        .into());
     }
     let mut curves = args
         .dirs
         .iter()
-        .map(|d| load_metric_curve(d, metric))
+        .map(|d| load_metric_curve(d, metric).map_err(crate::error::refused))
         .collect::<Result<Vec<_>>>()?;
     if let Some(labels) = args.labels {
         for (curve, label) in curves.iter_mut().zip(labels) {

@@ -8,6 +8,7 @@
 
 use crate::config::Config;
 use crate::env::GridWorld;
+use crate::error::Refused;
 use crate::eval::{greedy_grid_policy, load_agent, play_episode};
 use crate::experiment::{load_experiment_config, run_dir};
 use crate::nets::InferenceMlp;
@@ -15,7 +16,6 @@ use crate::render::{
     CellLook, DEFAULT_MAX_FRAMES, Frame, GridPicture, Scene, default_size, every_nth, write_gif,
 };
 use crate::rng::stream;
-use crate::util::Refused;
 use anyhow::{Result, bail};
 use burn::tensor::Device;
 use clap::Args;

@@ -1,9 +1,10 @@
 //! `pgrl resume`: continue an experiment's (or one run's) unfinished runs exactly.
 
+use crate::error::Refused;
 use crate::experiment::{CONFIG_FILE, DirLock, add_wall_time, load_experiment_config};
 use crate::signal;
 use crate::train::{TrainOptions, run_experiment};
-use anyhow::{Result, bail};
+use anyhow::Result;
 use clap::Args;
 use std::path::PathBuf;
 
@@ -30,7 +31,10 @@ pub fn run(args: ResumeArgs) -> Result<i32> {
     // A sweep directory continues the sweep (finished points are kept).
     if crate::sweep::is_sweep_dir(&args.dir) {
         if args.episodes.is_some() {
-            bail!("--episodes does not apply to a sweep (its points' episodes are fixed)");
+            return Err(Refused(
+                "--episodes does not apply to a sweep (its points' episodes are fixed)".into(),
+            )
+            .into());
         }
         return super::sweep::run(super::sweep::SweepArgs::continue_dir(
             &args.dir, args.jobs, args.quiet,
@@ -39,7 +43,11 @@ pub fn run(args: ResumeArgs) -> Result<i32> {
     // A tuning study continues the study.
     if crate::tune::is_tune_dir(&args.dir) {
         if args.episodes.is_some() {
-            bail!("--episodes does not apply to a tuning study (its trials' episodes are fixed)");
+            return Err(Refused(
+                "--episodes does not apply to a tuning study (its trials' episodes are fixed)"
+                    .into(),
+            )
+            .into());
         }
         return super::tune::run(super::tune::TuneArgs::continue_dir(
             &args.dir, args.jobs, args.quiet,
@@ -61,20 +69,26 @@ pub fn run(args: ResumeArgs) -> Result<i32> {
     };
     let config = load_experiment_config(&dir)?;
     if args.episodes == Some(0) {
-        bail!("--episodes: must be at least 1");
+        return Err(Refused("--episodes: must be at least 1".into()).into());
     }
     if let Some(n) = args.episodes
         && n > crate::config::MAX_EPISODES
     {
-        bail!(
+        return Err(Refused(format!(
             "--episodes: {n} is above the limit {}",
             crate::config::MAX_EPISODES
-        );
+        ))
+        .into());
     }
     if let Some(k) = only_run
         && k >= config.runs
     {
-        bail!("{} has runs 0..{}, not run {k}", dir.display(), config.runs);
+        return Err(Refused(format!(
+            "{} has runs 0..{}, not run {k}",
+            dir.display(),
+            config.runs
+        ))
+        .into());
     }
     let _lock = DirLock::acquire(&dir)?;
     signal::install_handler(true);

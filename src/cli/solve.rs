@@ -4,7 +4,7 @@
 use crate::env::GridWorld;
 use crate::env::cat_monsters::GridModel;
 use crate::env::grid_solution::solve;
-use crate::util::Refused;
+use crate::error::Refused;
 use anyhow::Result;
 use clap::Args;
 use std::path::Path;

@@ -2,11 +2,11 @@
 
 use crate::config::Config;
 use crate::device::DeviceKind;
+use crate::error::Refused;
 use crate::experiment::{DirLock, add_wall_time, create_experiment, refuse_foreign};
 use crate::signal;
 use crate::train::{ExperimentOutcome, TrainOptions, run_experiment};
-use crate::util::Refused;
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::Args;
 use std::path::{Path, PathBuf};
 
@@ -69,7 +69,7 @@ pub fn resolve_config(args: &TrainArgs) -> Result<Config> {
     let config = Config::load(&args.config)?;
     config
         .with_overrides(&sets)
-        .map_err(|e| anyhow::anyhow!("{}: {e:#}", args.config.display()))
+        .with_context(|| args.config.display().to_string())
 }
 
 pub fn run(args: TrainArgs) -> Result<i32> {

@@ -67,7 +67,7 @@ pub fn run(args: TuneArgs) -> Result<i32> {
         // overwrite the last good TUNE.md and tune.json.
         let journal = dir.join(tune::journal::JOURNAL_FILE);
         if std::fs::metadata(&journal).map_or(true, |m| m.len() == 0) {
-            return Err(crate::util::Refused(format!(
+            return Err(crate::error::Refused(format!(
                 "{}: no journal ({} is missing or empty), so nothing says how the trials ended; TUNE.md and tune.json left as they are (`pgrl tune {}` rebuilds the journal from the trials)",
                 dir.display(),
                 journal.display(),
