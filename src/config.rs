@@ -543,9 +543,9 @@ impl Config {
 
     /// The seed of run `run`: `seed + run`, refused where that overflows.
     pub fn run_seed(&self, run: usize) -> Result<u64> {
-        self.seed
-            .checked_add(run as u64)
-            .with_context(|| format!("seed: {} + run {run} overflows a u64", self.seed))
+        self.seed.checked_add(run as u64).ok_or_else(|| {
+            Refused(format!("seed: {} + run {run} overflows a u64", self.seed)).into()
+        })
     }
 
     /// Checks value ranges that the types alone do not express.

@@ -328,14 +328,14 @@ fn limits_instead_of_aborts() {
         .arg("--out")
         .arg(tmp.path().join("big"))
         .assert();
-    one_line_error(big.get_output(), 1, &["policy.hidden[0]", "limit"]);
+    one_line_error(big.get_output(), 2, &["policy.hidden[0]", "limit"]);
     let runs = common::pgrl()
         .args(["train", "-q", "--runs", "100000", "--config"])
         .arg(&cfg)
         .arg("--out")
         .arg(tmp.path().join("many"))
         .assert();
-    one_line_error(runs.get_output(), 1, &["runs", "limit"]);
+    one_line_error(runs.get_output(), 2, &["runs", "limit"]);
     assert!(!tmp.path().join("many").exists());
 
     let mut summary = read_json(&out.join("summary.json"));
@@ -364,9 +364,9 @@ fn input_is_strict_and_messages_clear() {
         .args(["eval", "notexp"])
         .current_dir(tmp.path())
         .assert();
-    one_line_error(eval.get_output(), 1, &["notexp does not exist"]);
+    one_line_error(eval.get_output(), 2, &["notexp does not exist"]);
     let eval = common::pgrl().args(["eval", "/nonexistent"]).assert();
-    one_line_error(eval.get_output(), 1, &["/nonexistent does not exist"]);
+    one_line_error(eval.get_output(), 2, &["/nonexistent does not exist"]);
     let out = tmp.path().join("x");
     let big = common::pgrl()
         .args([
@@ -380,7 +380,7 @@ fn input_is_strict_and_messages_clear() {
         .arg("--out")
         .arg(&out)
         .assert();
-    one_line_error(big.get_output(), 1, &["1e400", "out of range for f64"]);
+    one_line_error(big.get_output(), 2, &["1e400", "out of range for f64"]);
     let doubled = tmp.path().join("doubled.json");
     let text = serde_json::to_string(&c).unwrap();
     std::fs::write(&doubled, format!("{text}\n{text}\n")).unwrap();
@@ -390,14 +390,14 @@ fn input_is_strict_and_messages_clear() {
         .arg("--out")
         .arg(&out)
         .assert();
-    one_line_error(twice.get_output(), 1, &["trailing"]);
+    one_line_error(twice.get_output(), 2, &["trailing"]);
     let seed = common::pgrl()
         .args(["train", "-q", "--seed", "18446744073709551615", "--config"])
         .arg(&cfg)
         .arg("--out")
         .arg(&out)
         .assert();
-    one_line_error(seed.get_output(), 1, &["seed", "overflows"]);
+    one_line_error(seed.get_output(), 2, &["seed", "overflows"]);
     assert!(!out.exists());
 
     // Leftover temp files of a killed writer go when the directory is next locked; a

@@ -60,7 +60,7 @@ pub fn run(args: EvalArgs) -> Result<i32> {
         .into());
     }
     if !args.dir.exists() {
-        bail!("{} does not exist", args.dir.display());
+        return Err(crate::error::Refused(format!("{} does not exist", args.dir.display())).into());
     }
     let is_run_dir = args
         .dir
