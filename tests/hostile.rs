@@ -52,7 +52,7 @@ fn names_that_are_not_a_plain_file_name_are_refused() {
             .arg(&cfg)
             .current_dir(&work)
             .assert();
-        one_line_error(out.get_output(), 1, &["name"]);
+        one_line_error(out.get_output(), 2, &["name"]);
         assert_eq!(
             std::fs::read_to_string(work.join("summary.json")).unwrap(),
             "mine"
@@ -373,7 +373,7 @@ fn a_fifo_as_config_is_refused() {
             .arg(tmp.path().join("e")),
     );
     let out = wait_within(&mut child, Duration::from_secs(10));
-    one_line_error(&out, 1, &["fifo.json", "not a regular file"]);
+    one_line_error(&out, 2, &["fifo.json", "not a regular file"]);
 }
 
 /// Item 3d: a second Ctrl-C that reaches the worker processes first (as two quick Ctrl-C
@@ -714,7 +714,7 @@ fn messages_name_the_file_and_the_cause() {
     std::fs::write(&dup, doubled).unwrap();
     one_line_error(
         &train(&dup, Some(&tmp.path().join("d")), &[]),
-        1,
+        2,
         &["dup.json", "duplicate key \"episodes\""],
     );
     let world = tmp.path().join("w.json");
