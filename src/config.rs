@@ -4,7 +4,7 @@
 use crate::device::DeviceKind;
 use crate::env::gymnasium::GymnasiumEnv;
 use crate::env::{CheckedEnv, Env, EnvOptions, EnvSpec, GridWorld, Reference, ScaledObservations};
-use crate::util::Refused;
+use crate::error::{Refused, refused};
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
@@ -117,6 +117,16 @@ impl EnvConfig {
         if let Some(scale) = &self.observation_scale {
             for (x, s) in obs.iter_mut().zip(scale) {
                 *x *= *s as f32;
+            }
+        }
+    }
+
+    /// Undoes [`Self::scale_observation`] (to within rounding; exactly for a one-hot cell):
+    /// the observation as the env made it, for drawing.
+    pub fn unscale_observation(&self, obs: &mut [f32]) {
+        if let Some(scale) = &self.observation_scale {
+            for (x, s) in obs.iter_mut().zip(scale) {
+                *x /= *s as f32;
             }
         }
     }
@@ -521,17 +531,19 @@ impl Config {
     /// A path that is not on disk may name a shipped config (`shipped.rs`).
     pub fn load(path: &Path) -> Result<Self> {
         let (path, text) = crate::shipped::read(path)
-            .with_context(|| format!("cannot read config {}", path.display()))?;
+            .with_context(|| format!("cannot read config {}", path.display()))
+            .map_err(refused)?;
         let path = path.as_path();
         let base = path.parent().unwrap_or_else(|| Path::new("."));
         Self::from_json_str_in(&text, base)
             .with_context(|| format!("invalid config {}", path.display()))
+            .map_err(refused)
     }
 
     /// Parses and validates a config from JSON text (a gridworld file relative to the
     /// working directory).
     pub fn from_json_str(text: &str) -> Result<Self> {
-        Self::from_json_str_in(text, Path::new("."))
+        Self::from_json_str_in(text, Path::new(".")).map_err(refused)
     }
 
     fn from_json_str_in(text: &str, base: &Path) -> Result<Self> {
@@ -546,8 +558,10 @@ impl Config {
 
     /// Parses and validates a config from a JSON value.
     pub fn from_value(value: Value) -> Result<Self> {
-        let config: Config = serde_path_to_error::deserialize(value).map_err(describe)?;
-        config.validate()?;
+        let config: Config = serde_path_to_error::deserialize(value)
+            .map_err(describe)
+            .map_err(refused)?;
+        config.validate().map_err(refused)?;
         Ok(config)
     }
 
@@ -581,6 +595,10 @@ impl Config {
     /// Assigning `episodes` or `env_steps` replaces the budget (the other key goes); both
     /// in one call are refused.
     pub fn with_overrides(&self, assignments: &[String]) -> Result<Self> {
+        self.with_overrides_unrefused(assignments).map_err(refused)
+    }
+
+    fn with_overrides_unrefused(&self, assignments: &[String]) -> Result<Self> {
         let mut value = self.to_value();
         let budget_keys: Vec<&str> = assignments
             .iter()
@@ -634,9 +652,9 @@ impl Config {
 
     /// The seed of run `run`: `seed + run`, refused where that overflows.
     pub fn run_seed(&self, run: usize) -> Result<u64> {
-        self.seed
-            .checked_add(run as u64)
-            .with_context(|| format!("seed: {} + run {run} overflows a u64", self.seed))
+        self.seed.checked_add(run as u64).ok_or_else(|| {
+            Refused(format!("seed: {} + run {run} overflows a u64", self.seed)).into()
+        })
     }
 
     /// Checks value ranges that the types alone do not express.

@@ -1,10 +1,11 @@
 //! `pgrl resume`: continue an experiment's (or one run's) unfinished runs exactly.
 
 use crate::config::Budget;
+use crate::error::Refused;
 use crate::experiment::{CONFIG_FILE, DirLock, add_wall_time, load_experiment_config};
 use crate::signal;
 use crate::train::{TrainOptions, run_experiment};
-use anyhow::{Result, bail};
+use anyhow::Result;
 use clap::Args;
 use std::path::PathBuf;
 
@@ -35,7 +36,11 @@ pub fn run(args: ResumeArgs) -> Result<i32> {
     // A sweep directory continues the sweep (finished points are kept).
     if crate::sweep::is_sweep_dir(&args.dir) {
         if args.episodes.is_some() || args.env_steps.is_some() {
-            bail!("--episodes/--env-steps do not apply to a sweep (its points' budgets are fixed)");
+            return Err(Refused(
+                "--episodes/--env-steps do not apply to a sweep (its points' budgets are fixed)"
+                    .into(),
+            )
+            .into());
         }
         return super::sweep::run(super::sweep::SweepArgs::continue_dir(
             &args.dir, args.jobs, args.quiet,
@@ -44,9 +49,11 @@ pub fn run(args: ResumeArgs) -> Result<i32> {
     // A tuning study continues the study.
     if crate::tune::is_tune_dir(&args.dir) {
         if args.episodes.is_some() || args.env_steps.is_some() {
-            bail!(
+            return Err(Refused(
                 "--episodes/--env-steps do not apply to a tuning study (its trials' budgets are fixed)"
-            );
+                    .into(),
+            )
+            .into());
         }
         return super::tune::run(super::tune::TuneArgs::continue_dir(
             &args.dir, args.jobs, args.quiet,
@@ -68,26 +75,28 @@ pub fn run(args: ResumeArgs) -> Result<i32> {
     };
     let config = load_experiment_config(&dir)?;
     if args.episodes == Some(0) {
-        bail!("--episodes: must be at least 1");
+        return Err(Refused("--episodes: must be at least 1".into()).into());
     }
     if let Some(n) = args.episodes
         && n > crate::config::MAX_EPISODES
     {
-        bail!(
+        return Err(Refused(format!(
             "--episodes: {n} is above the limit {}",
             crate::config::MAX_EPISODES
-        );
+        ))
+        .into());
     }
     if args.env_steps == Some(0) {
-        bail!("--env-steps: must be at least 1");
+        return Err(Refused("--env-steps: must be at least 1".into()).into());
     }
     if let Some(n) = args.env_steps
         && n > crate::config::MAX_ENV_STEPS
     {
-        bail!(
+        return Err(Refused(format!(
             "--env-steps: {n} is above the limit {}",
             crate::config::MAX_ENV_STEPS
-        );
+        ))
+        .into());
     }
     let target = match (args.episodes, args.env_steps) {
         (Some(n), _) => Some(Budget::Episodes(n)),
@@ -97,7 +106,12 @@ pub fn run(args: ResumeArgs) -> Result<i32> {
     if let Some(k) = only_run
         && k >= config.runs
     {
-        bail!("{} has runs 0..{}, not run {k}", dir.display(), config.runs);
+        return Err(Refused(format!(
+            "{} has runs 0..{}, not run {k}",
+            dir.display(),
+            config.runs
+        ))
+        .into());
     }
     let _lock = DirLock::acquire(&dir)?;
     signal::install_handler(true);
