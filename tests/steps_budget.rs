@@ -139,7 +139,7 @@ fn both_budgets_or_both_schedule_forms_are_refused() {
             .arg("--out")
             .arg(&out)
             .assert()
-            .code(1);
+            .code(2);
         let err = String::from_utf8_lossy(&assert.get_output().stderr).to_string();
         assert_eq!(err.trim_end().lines().count(), 1, "{name}: {err}");
         assert!(err.contains(needle), "{name}: {err}");
