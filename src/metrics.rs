@@ -101,6 +101,33 @@ pub struct RunSummary {
     pub error: Option<String>,
 }
 
+/// What `summary.json` says of the spread of the per-run final figures beyond ± std, and
+/// what every report row that shows them carries (flattened: the same keys everywhere).
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
+pub struct FinalIntervals {
+    /// The 95 % bootstrap interval of the mean of the per-run figures ([`SUMMARY_REPS`]
+    /// replicates, seed 0: the same runs give the same interval); none below two runs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_mean_ci: Option<[f64; 2]>,
+    /// The interquartile mean of the per-run figures (the mean of their middle half), and
+    /// its 95 % bootstrap interval.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_iqm: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_iqm_ci: Option<[f64; 2]>,
+}
+
+impl FinalIntervals {
+    /// The two table cells: the mean's interval "[lo, hi]" and "IQM [lo, hi]" ("–" where
+    /// absent).
+    pub fn cells(&self) -> (String, String) {
+        (
+            crate::stats::format_ci(self.final_mean_ci),
+            crate::stats::format_value_ci(self.final_iqm, self.final_iqm_ci),
+        )
+    }
+}
+
 /// A curve's per-episode mean and population std across runs.
 #[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
 pub struct MeanStd {
@@ -130,16 +157,9 @@ pub struct Summary {
     /// The number of runs `final_mean` is over.
     #[serde(default)]
     pub final_runs: usize,
-    /// The 95 % bootstrap interval of `final_mean` over those runs ([`SUMMARY_REPS`]
-    /// replicates, seed 0: the same runs give the same interval); none below two runs.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub final_mean_ci: Option<[f64; 2]>,
-    /// The interquartile mean of those per-run figures (the mean of their middle half),
-    /// and its 95 % bootstrap interval.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub final_iqm: Option<f64>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub final_iqm_ci: Option<[f64; 2]>,
+    /// The intervals of the final figures (`final_mean_ci`, `final_iqm`, `final_iqm_ci`).
+    #[serde(flatten)]
+    pub intervals: FinalIntervals,
     /// Runs that failed: which episode, and why. They are in `runs` and the curves up to
     /// their failure, but not in `final_mean`.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
@@ -229,9 +249,11 @@ impl Summary {
             final_mean,
             final_std,
             final_runs: finals.len(),
-            final_mean_ci: figures.and_then(|f| f.mean.ci),
-            final_iqm: figures.map(|f| f.iqm.value),
-            final_iqm_ci: figures.and_then(|f| f.iqm.ci),
+            intervals: FinalIntervals {
+                final_mean_ci: figures.and_then(|f| f.mean.ci),
+                final_iqm: figures.map(|f| f.iqm.value),
+                final_iqm_ci: figures.and_then(|f| f.iqm.ci),
+            },
             failed_runs: runs
                 .iter()
                 .filter_map(|r| {

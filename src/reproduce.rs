@@ -86,12 +86,8 @@ pub struct Row {
     pub final_std: Option<f64>,
     /// The 95 % bootstrap interval of `final_mean`, the IQM of the per-run figures and its
     /// interval (`summary.json`).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub final_mean_ci: Option<[f64; 2]>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub final_iqm: Option<f64>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub final_iqm_ci: Option<[f64; 2]>,
+    #[serde(flatten)]
+    pub intervals: crate::metrics::FinalIntervals,
     /// Mean over runs of the greedy policy's mean return over `eval_episodes` episodes.
     pub greedy_mean: f64,
     pub greedy_std: f64,
@@ -239,9 +235,7 @@ fn row(
         episodes: summary.runs.iter().map(|r| r.episodes).max().unwrap_or(0),
         final_mean: summary.final_mean,
         final_std: summary.final_std,
-        final_mean_ci: summary.final_mean_ci,
-        final_iqm: summary.final_iqm,
-        final_iqm_ci: summary.final_iqm_ci,
+        intervals: summary.intervals,
         greedy_mean,
         greedy_std,
         optimum,
@@ -370,8 +364,8 @@ impl Report {
                     ),
                     _ => "all runs failed".to_string(),
                 },
-                crate::stats::format_ci(r.final_mean_ci),
-                crate::stats::format_value_ci(r.final_iqm, r.final_iqm_ci),
+                r.intervals.cells().0,
+                r.intervals.cells().1,
                 r.greedy_mean,
                 r.greedy_std,
                 opt(r.optimum, 2),

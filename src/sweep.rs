@@ -323,12 +323,8 @@ pub struct PointResult {
     pub final_std: Option<f64>,
     /// The 95 % bootstrap interval of `final_mean`, the IQM of the per-run figures and its
     /// interval, and how many runs they are over (`summary.json`).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub final_mean_ci: Option<[f64; 2]>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub final_iqm: Option<f64>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub final_iqm_ci: Option<[f64; 2]>,
+    #[serde(flatten)]
+    pub intervals: crate::metrics::FinalIntervals,
     #[serde(default)]
     pub final_runs: usize,
     /// Area under the mean learning curve, normalised by the number of episodes (i.e. the
@@ -376,9 +372,7 @@ fn point_result(pdir: &Path, point: &Point) -> Result<PointResult> {
         status: PointStatus::NotRun,
         final_mean: None,
         final_std: None,
-        final_mean_ci: None,
-        final_iqm: None,
-        final_iqm_ci: None,
+        intervals: Default::default(),
         final_runs: 0,
         auc: None,
         wall_seconds: None,
@@ -411,9 +405,7 @@ fn point_result(pdir: &Path, point: &Point) -> Result<PointResult> {
     };
     row.final_mean = summary.final_mean;
     row.final_std = summary.final_std;
-    row.final_mean_ci = summary.final_mean_ci;
-    row.final_iqm = summary.final_iqm;
-    row.final_iqm_ci = summary.final_iqm_ci;
+    row.intervals = summary.intervals;
     row.final_runs = summary.final_runs;
     row.auc = Some(mean_std(&summary.mean_returns).0);
     row.wall_seconds = wall_time(pdir)?;
@@ -449,8 +441,8 @@ impl SweepReport {
                     (Some(m), Some(s)) => format!("{m:.2} ± {s:.2}"),
                     _ => "–".to_string(),
                 },
-                crate::stats::format_ci(row.final_mean_ci),
-                crate::stats::format_value_ci(row.final_iqm, row.final_iqm_ci),
+                row.intervals.cells().0,
+                row.intervals.cells().1,
                 row.auc.map_or("–".to_string(), |a| format!("{a:.2}")),
                 row.wall_seconds
                     .map_or("–".to_string(), |w| format!("{w:.0}")),

@@ -840,12 +840,8 @@ pub struct TrialResult {
     pub final_std: Option<f64>,
     /// The 95 % bootstrap interval of `final_mean`, the IQM of the per-run figures and its
     /// interval, and how many runs they are over (`summary.json`).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub final_mean_ci: Option<[f64; 2]>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub final_iqm: Option<f64>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub final_iqm_ci: Option<[f64; 2]>,
+    #[serde(flatten)]
+    pub intervals: crate::metrics::FinalIntervals,
     #[serde(default)]
     pub final_runs: usize,
     pub worst_run: Option<f64>,
@@ -901,9 +897,7 @@ pub fn report(dir: &Path, tune: &Tune) -> Result<TuneReport> {
             params,
             final_mean: summary.as_ref().and_then(|s| s.final_mean),
             final_std: summary.as_ref().and_then(|s| s.final_std),
-            final_mean_ci: summary.as_ref().and_then(|s| s.final_mean_ci),
-            final_iqm: summary.as_ref().and_then(|s| s.final_iqm),
-            final_iqm_ci: summary.as_ref().and_then(|s| s.final_iqm_ci),
+            intervals: summary.as_ref().map(|s| s.intervals).unwrap_or_default(),
             final_runs: summary.as_ref().map_or(0, |s| s.final_runs),
             worst_run: finals.iter().copied().reduce(f64::min),
             wall_seconds: if tdir.exists() {
@@ -976,8 +970,8 @@ impl TuneReport {
                     (Some(m), Some(s)) => format!("{m:.2} ± {s:.2}"),
                     _ => "–".to_string(),
                 },
-                crate::stats::format_ci(t.final_mean_ci),
-                crate::stats::format_value_ci(t.final_iqm, t.final_iqm_ci),
+                t.intervals.cells().0,
+                t.intervals.cells().1,
                 f(t.worst_run),
                 state,
                 t.wall_seconds
