@@ -7,11 +7,12 @@
 
 mod common;
 use common::{pgrl, saved_weights, write_config};
+use common::{run_returns, train_batched, train_options, weight_bits};
 use pgrl::config::Config;
 use pgrl::experiment::create_experiment;
 use pgrl::train::{TrainOptions, run_experiment, run_experiments};
 use serde_json::json;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 /// A small config of the shipped shapes' kind (hidden layers shrunk where it does not matter).
 fn config(env: &str, algorithm: &str, device: &str, hidden: usize, episodes: usize) -> Config {
@@ -31,36 +32,6 @@ fn config(env: &str, algorithm: &str, device: &str, hidden: usize, episodes: usi
         "checkpoint_every": 4
     }))
     .unwrap()
-}
-
-fn options(jobs: usize) -> TrainOptions {
-    TrainOptions {
-        jobs,
-        ..TrainOptions::default()
-    }
-}
-
-/// Trains `config` in a fresh `dir` with `batched` forced on (one batch: 1 job) or off.
-fn train(dir: &Path, config: &Config, batched: bool) -> Vec<Vec<f64>> {
-    let mut c = config.clone();
-    c.batched = Some(batched);
-    create_experiment(dir, &c, true).unwrap();
-    let outcome = run_experiment(dir, &c, &options(1)).unwrap();
-    assert!(outcome.failures().is_empty(), "{:?}", outcome.failures());
-    returns(dir, c.runs)
-}
-
-fn returns(dir: &Path, runs: usize) -> Vec<Vec<f64>> {
-    (0..runs)
-        .map(|k| common::returns_of(&dir.join(format!("run-{k}"))))
-        .collect()
-}
-
-fn bits(dir: &Path, run: usize) -> Vec<Vec<u32>> {
-    saved_weights(dir, run)
-        .into_iter()
-        .map(|p| p.into_iter().map(f32::to_bits).collect())
-        .collect()
 }
 
 #[test]
@@ -87,9 +58,19 @@ fn batched_runs_are_bit_identical_to_runs_alone() {
             .unwrap(),
     ] {
         let (a, b) = (tmp.path().join("batched"), tmp.path().join("alone"));
-        assert_eq!(train(&a, &c, true), train(&b, &c, false), "{}", c.name);
+        assert_eq!(
+            train_batched(&a, &c, true),
+            train_batched(&b, &c, false),
+            "{}",
+            c.name
+        );
         for k in 0..c.runs {
-            assert_eq!(bits(&a, k), bits(&b, k), "{} run {k}: weights", c.name);
+            assert_eq!(
+                weight_bits(&a, k),
+                weight_bits(&b, k),
+                "{} run {k}: weights",
+                c.name
+            );
         }
     }
 }
@@ -107,18 +88,26 @@ fn learning_rate_schedules_apply_in_both_modes() {
             ])
             .unwrap();
         let (a, b) = (tmp.path().join("batched"), tmp.path().join("alone"));
-        assert_eq!(train(&a, &c, true), train(&b, &c, false), "{algorithm}");
+        assert_eq!(
+            train_batched(&a, &c, true),
+            train_batched(&b, &c, false),
+            "{algorithm}"
+        );
         let short = Config {
             episodes: Some(3),
             ..c.clone()
         };
         let s = tmp.path().join("short");
-        train(&s, &short, false);
+        train_batched(&s, &short, false);
         for k in 0..c.runs {
-            assert_eq!(bits(&a, k), bits(&b, k), "{algorithm} run {k}: weights");
             assert_eq!(
-                bits(&a, k),
-                bits(&s, k),
+                weight_bits(&a, k),
+                weight_bits(&b, k),
+                "{algorithm} run {k}: weights"
+            );
+            assert_eq!(
+                weight_bits(&a, k),
+                weight_bits(&s, k),
                 "{algorithm} run {k}: lr 0 after 3"
             );
         }
@@ -132,7 +121,11 @@ fn batched_reinforce_on_flex_matches_to_rounding() {
     let tmp = common::tempdir();
     let c = config("cartpole", "reinforce", "flex", 256, 6);
     let (a, b) = (tmp.path().join("batched"), tmp.path().join("alone"));
-    assert_eq!(train(&a, &c, true), train(&b, &c, false), "same episodes");
+    assert_eq!(
+        train_batched(&a, &c, true),
+        train_batched(&b, &c, false),
+        "same episodes"
+    );
     for k in 0..c.runs {
         for (x, y) in saved_weights(&a, k).iter().zip(saved_weights(&b, k)) {
             for (x, y) in x.iter().zip(y) {
@@ -173,9 +166,9 @@ fn runs_in_a_batch_do_not_couple() {
                     (c, dir)
                 })
                 .collect();
-            let outcomes = run_experiments(&experiments, &options(1)).unwrap();
+            let outcomes = run_experiments(&experiments, &train_options(1)).unwrap();
             assert!(outcomes.iter().all(|o| o.failures().is_empty()));
-            experiments.iter().map(|(_, d)| returns(d, 1)).collect()
+            experiments.iter().map(|(_, d)| run_returns(d, 1)).collect()
         };
         let e = base.episodes.unwrap();
         let first = train_all(
@@ -214,9 +207,9 @@ fn runs_in_a_batch_do_not_couple() {
         let mut c = variant(2, 2e-3, e / 2);
         c.batched = Some(false);
         create_experiment(&alone, &c, true).unwrap();
-        run_experiment(&alone, &c, &options(1)).unwrap();
+        run_experiment(&alone, &c, &train_options(1)).unwrap();
         assert_eq!(
-            returns(&alone, 1),
+            run_returns(&alone, 1),
             first[2],
             "{}: batched run vs alone",
             base.name
@@ -234,7 +227,7 @@ fn resume_is_exact_in_and_across_modes() {
         config("cat-monsters", "reinforce", "ndarray", 32, 12),
     ] {
         let straight = tmp.path().join("straight");
-        let expected = train(&straight, &c, true);
+        let expected = train_batched(&straight, &c, true);
         for (first, then) in [(true, true), (true, false), (false, true)] {
             let dir = tmp.path().join(format!("{first}-{then}"));
             let mut part = c.clone();
@@ -242,21 +235,21 @@ fn resume_is_exact_in_and_across_modes() {
             create_experiment(&dir, &part, true).unwrap();
             let half = TrainOptions {
                 target: Some(pgrl::config::Budget::Episodes(6)),
-                ..options(1)
+                ..train_options(1)
             };
             run_experiment(&dir, &part, &half).unwrap();
             part.batched = Some(then);
-            run_experiment(&dir, &part, &options(1)).unwrap();
+            run_experiment(&dir, &part, &train_options(1)).unwrap();
             assert_eq!(
-                returns(&dir, c.runs),
+                run_returns(&dir, c.runs),
                 expected,
                 "{} {first}->{then}",
                 c.name
             );
             for k in 0..c.runs {
                 assert_eq!(
-                    bits(&dir, k),
-                    bits(&straight, k),
+                    weight_bits(&dir, k),
+                    weight_bits(&straight, k),
                     "{} {first}->{then} run {k}",
                     c.name
                 );
@@ -303,8 +296,8 @@ fn batched_resume_after_sigint_is_exact() {
         .arg(&split)
         .assert()
         .success();
-    assert_eq!(returns(&straight, 3), returns(&split, 3));
+    assert_eq!(run_returns(&straight, 3), run_returns(&split, 3));
     for k in 0..3 {
-        assert_eq!(bits(&straight, k), bits(&split, k), "run {k}");
+        assert_eq!(weight_bits(&straight, k), weight_bits(&split, k), "run {k}");
     }
 }

@@ -5,6 +5,7 @@
 
 mod common;
 use common::{returns_of, saved_weights};
+use common::{run_returns, train_batched, train_options, weight_bits};
 use pgrl::algo::Agent;
 use pgrl::config::Config;
 use pgrl::experiment::create_experiment;
@@ -37,36 +38,6 @@ fn clipped(c: &Config, actor: f64, critic: f64) -> Config {
         format!("critic_optimizer.max_grad_norm={critic}"),
     ])
     .unwrap()
-}
-
-fn options(jobs: usize) -> TrainOptions {
-    TrainOptions {
-        jobs,
-        ..TrainOptions::default()
-    }
-}
-
-/// Trains `config` in a fresh `dir`, batched or each run alone; the runs' returns.
-fn train(dir: &Path, config: &Config, batched: bool) -> Vec<Vec<f64>> {
-    let mut c = config.clone();
-    c.batched = Some(batched);
-    create_experiment(dir, &c, true).unwrap();
-    let outcome = run_experiment(dir, &c, &options(1)).unwrap();
-    assert!(outcome.failures().is_empty(), "{:?}", outcome.failures());
-    returns(dir, c.runs)
-}
-
-fn returns(dir: &Path, runs: usize) -> Vec<Vec<f64>> {
-    (0..runs)
-        .map(|k| returns_of(&dir.join(format!("run-{k}"))))
-        .collect()
-}
-
-fn bits(dir: &Path, run: usize) -> Vec<Vec<u32>> {
-    saved_weights(dir, run)
-        .into_iter()
-        .map(|p| p.into_iter().map(f32::to_bits).collect())
-        .collect()
 }
 
 /// One run's diagnostic `name` per episode.
@@ -119,8 +90,8 @@ fn a_tiny_bound_trains_and_bounds_each_sgd_step() {
     let base = config("cat-monsters", "reinforce", "ndarray", 1, "sgd");
     let tight = clipped(&base, actor_c, critic_c);
     let (a, b) = (tmp.path().join("tight"), tmp.path().join("free"));
-    train(&a, &tight, true);
-    train(&b, &base, true);
+    train_batched(&a, &tight, true);
+    train_batched(&b, &base, true);
     for run in 0..tight.runs {
         let (policy, value) = moved(&tight, &a, run);
         let (lr_a, lr_c) = (tight.actor_optimizer.lr, tight.critic_optimizer.lr);
@@ -146,9 +117,13 @@ fn a_tiny_bound_trains_and_bounds_each_sgd_step() {
     for algorithm in ["reinforce", "actor-critic"] {
         let base = config("cat-monsters", algorithm, "flex", 8, "adam");
         let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
-        let clipped_returns = train(&a, &clipped(&base, 1e-3, 1e-3), true);
+        let clipped_returns = train_batched(&a, &clipped(&base, 1e-3, 1e-3), true);
         assert!(clipped_returns.iter().all(|r| r.len() == 8));
-        assert_ne!(clipped_returns, train(&b, &base, true), "{algorithm}");
+        assert_ne!(
+            clipped_returns,
+            train_batched(&b, &base, true),
+            "{algorithm}"
+        );
     }
 }
 
@@ -176,9 +151,19 @@ fn batched_runs_with_clipping_are_bit_identical_to_runs_alone() {
         ),
     ] {
         let (a, b) = (tmp.path().join("batched"), tmp.path().join("alone"));
-        assert_eq!(train(&a, &c, true), train(&b, &c, false), "{}", c.name);
+        assert_eq!(
+            train_batched(&a, &c, true),
+            train_batched(&b, &c, false),
+            "{}",
+            c.name
+        );
         for k in 0..c.runs {
-            assert_eq!(bits(&a, k), bits(&b, k), "{} run {k}: weights", c.name);
+            assert_eq!(
+                weight_bits(&a, k),
+                weight_bits(&b, k),
+                "{} run {k}: weights",
+                c.name
+            );
         }
     }
     let base = config("cartpole", "actor-critic", "flex", 8, "adam");
@@ -204,16 +189,24 @@ fn batched_runs_with_clipping_are_bit_identical_to_runs_alone() {
             (c, dir)
         })
         .collect();
-    let outcomes = run_experiments(&experiments, &options(1)).unwrap();
+    let outcomes = run_experiments(&experiments, &train_options(1)).unwrap();
     assert!(outcomes.iter().all(|o| o.failures().is_empty()));
     for (i, &bound) in bounds.iter().enumerate() {
         let alone = tmp.path().join(format!("alone-{i}"));
         let c = variant(i, bound, false);
         create_experiment(&alone, &c, true).unwrap();
-        run_experiment(&alone, &c, &options(1)).unwrap();
+        run_experiment(&alone, &c, &train_options(1)).unwrap();
         let together = &experiments[i].1;
-        assert_eq!(returns(&alone, 1), returns(together, 1), "bound {bound:?}");
-        assert_eq!(bits(&alone, 0), bits(together, 0), "bound {bound:?}");
+        assert_eq!(
+            run_returns(&alone, 1),
+            run_returns(together, 1),
+            "bound {bound:?}"
+        );
+        assert_eq!(
+            weight_bits(&alone, 0),
+            weight_bits(together, 0),
+            "bound {bound:?}"
+        );
     }
 }
 
@@ -235,7 +228,7 @@ fn resume_with_clipping_is_exact() {
         ),
     ] {
         let straight = tmp.path().join("straight");
-        let expected = train(&straight, &c, true);
+        let expected = train_batched(&straight, &c, true);
         for batched in [true, false] {
             let dir = tmp.path().join(format!("split-{batched}"));
             let mut part = c.clone();
@@ -243,14 +236,19 @@ fn resume_with_clipping_is_exact() {
             create_experiment(&dir, &part, true).unwrap();
             let half = TrainOptions {
                 target: Some(pgrl::config::Budget::Episodes(6)),
-                ..options(1)
+                ..train_options(1)
             };
             run_experiment(&dir, &part, &half).unwrap();
             assert_eq!(returns_of(&dir.join("run-0")).len(), 6);
-            run_experiment(&dir, &part, &options(1)).unwrap();
-            assert_eq!(returns(&dir, c.runs), expected, "{} {batched}", c.name);
+            run_experiment(&dir, &part, &train_options(1)).unwrap();
+            assert_eq!(run_returns(&dir, c.runs), expected, "{} {batched}", c.name);
             for k in 0..c.runs {
-                assert_eq!(bits(&dir, k), bits(&straight, k), "{} run {k}", c.name);
+                assert_eq!(
+                    weight_bits(&dir, k),
+                    weight_bits(&straight, k),
+                    "{} run {k}",
+                    c.name
+                );
             }
         }
     }
@@ -298,8 +296,8 @@ fn resume_after_sigint_with_clipping_is_exact() {
         .arg(&split)
         .assert()
         .success();
-    assert_eq!(returns(&straight, 2), returns(&split, 2));
+    assert_eq!(run_returns(&straight, 2), run_returns(&split, 2));
     for k in 0..2 {
-        assert_eq!(bits(&straight, k), bits(&split, k), "run {k}");
+        assert_eq!(weight_bits(&straight, k), weight_bits(&split, k), "run {k}");
     }
 }

@@ -275,3 +275,37 @@ pub fn interrupt(
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
 }
+
+/// `TrainOptions` with `jobs` worker processes, the rest default.
+pub fn train_options(jobs: usize) -> pgrl::train::TrainOptions {
+    pgrl::train::TrainOptions {
+        jobs,
+        ..pgrl::train::TrainOptions::default()
+    }
+}
+
+/// Trains `config` in a fresh `dir` in process with `batched` forced on (the runs as one
+/// cohort on one job) or off (each run alone); every run's returns.
+pub fn train_batched(dir: &Path, config: &pgrl::config::Config, batched: bool) -> Vec<Vec<f64>> {
+    let mut c = config.clone();
+    c.batched = Some(batched);
+    pgrl::experiment::create_experiment(dir, &c, true).unwrap();
+    let outcome = pgrl::train::run_experiment(dir, &c, &train_options(1)).unwrap();
+    assert!(outcome.failures().is_empty(), "{:?}", outcome.failures());
+    run_returns(dir, c.runs)
+}
+
+/// The returns of runs 0..runs of an experiment.
+pub fn run_returns(dir: &Path, runs: usize) -> Vec<Vec<f64>> {
+    (0..runs)
+        .map(|k| returns_of(&dir.join(format!("run-{k}"))))
+        .collect()
+}
+
+/// A run's saved parameters as f32 bit patterns (for bit-for-bit comparisons).
+pub fn weight_bits(dir: &Path, run: usize) -> Vec<Vec<u32>> {
+    saved_weights(dir, run)
+        .into_iter()
+        .map(|p| p.into_iter().map(f32::to_bits).collect())
+        .collect()
+}
