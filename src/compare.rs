@@ -371,11 +371,8 @@ fn score_runs(input: &Input, options: &CompareOptions, keep_curves: bool) -> Res
 }
 
 /// Compares the experiments of `inputs` (scored, figures, pairs, notes).
-pub fn compare(
-    inputs: &[Input],
-    options: &CompareOptions,
-) -> Result<(Comparison, Vec<Vec<RunCurve>>)> {
-    compare_keeping(inputs, options, false)
+pub fn compare(inputs: &[Input], options: &CompareOptions) -> Result<Comparison> {
+    Ok(compare_keeping(inputs, options, false)?.0)
 }
 
 fn compare_keeping(
@@ -881,15 +878,13 @@ fn profiles(comparison: &Comparison, reps: usize, rng: &mut PgrlRng) -> Vec<Curv
         .collect()
 }
 
-/// A run's returns smoothed by a trailing mean of `w` episodes.
-fn smoothed(returns: &[f64], w: usize) -> Vec<f64> {
-    crate::plot::smooth(returns, w)
-}
-
 /// Per episode (thinned to at most [`CURVE_POINTS`] points): every run's (smoothed) return
 /// at that episode, over the runs that reached it.
 fn episode_columns(runs: &[&RunCurve], smooth: usize) -> (Vec<f64>, Vec<Vec<f64>>) {
-    let curves: Vec<Vec<f64>> = runs.iter().map(|r| smoothed(&r.returns, smooth)).collect();
+    let curves: Vec<Vec<f64>> = runs
+        .iter()
+        .map(|r| crate::plot::smooth(&r.returns, smooth))
+        .collect();
     let longest = curves.iter().map(Vec::len).max().unwrap_or(0);
     let every = longest.div_ceil(CURVE_POINTS).max(1);
     let mut x = Vec::new();
@@ -919,7 +914,10 @@ pub fn step_columns(runs: &[&RunCurve], smooth: usize) -> (Vec<f64>, Vec<Vec<f64
                 .collect()
         })
         .collect();
-    let curves: Vec<Vec<f64>> = runs.iter().map(|r| smoothed(&r.returns, smooth)).collect();
+    let curves: Vec<Vec<f64>> = runs
+        .iter()
+        .map(|r| crate::plot::smooth(&r.returns, smooth))
+        .collect();
     let first = ends
         .iter()
         .filter_map(|e| e.first().copied())

@@ -83,7 +83,7 @@ pub fn run(args: CompareArgs) -> Result<i32> {
             };
             figure(&inputs, &options, path, axis, args.smooth)?
         }
-        None => compare(&inputs, &options)?.0,
+        None => compare(&inputs, &options)?,
     };
     let markdown = comparison.markdown();
     if let Some(out) = &args.out {
