@@ -1,9 +1,10 @@
 //! `pgrl bench`: single-threaded throughput of the environments, of policy rollouts and of
 //! training, per env × algorithm at the shipped configs' network sizes.
 
-use crate::algo::{Agent, Cohort, CohortRun, EpisodeResult};
+use crate::algo::rollout::{RolloutRun, RolloutState};
+use crate::algo::{Agent, AgentSettings, Cohort, CohortRun, EpisodeResult};
 use crate::checkpoint;
-use crate::config::Config;
+use crate::config::{Config, RolloutSettings};
 use crate::device::DeviceKind;
 use crate::eval::play_episode;
 use crate::experiment::{CHECKPOINT_FILE, run_dir};
@@ -118,14 +119,8 @@ pub fn bench_config(
 
     // Training: a cohort of one run, as `pgrl train` trains a run alone.
     let mut cohort = Cohort::from_agents(&[&agent])?;
-    let mut runs = [BenchRun {
-        env,
-        rngs: crate::rng::RunRngs::new(0),
-        steps: 0,
-        episodes: 0,
-        budget: budget_steps,
-        error: None,
-    }];
+    drop(env);
+    let mut runs = [BenchRun::new(&config, 0, budget_steps)?];
     let start = Instant::now();
     train_for(&mut cohort, &mut runs)?;
     let elapsed = start.elapsed().as_secs_f64();
@@ -138,6 +133,7 @@ pub fn bench_config(
     let updates = match config.algorithm {
         crate::config::Algorithm::Reinforce => episodes,
         crate::config::Algorithm::ActorCritic => steps,
+        crate::config::Algorithm::A2c | crate::config::Algorithm::Ppo => run.updates,
     };
     // Update time: training time minus what the same steps cost as a pure rollout.
     let us_per_update = ((elapsed - steps as f64 / rollout_rate).max(0.0) * 1e6) / updates as f64;
@@ -157,7 +153,13 @@ pub fn bench_config(
 /// (`valgrind --tool=callgrind --toggle-collect=pgrl::bench::train_for ...`).
 #[inline(never)]
 pub fn train_for(cohort: &mut Cohort, runs: &mut [BenchRun]) -> Result<()> {
-    crate::algo::train(cohort, runs)
+    match runs.first().and_then(|r| r.rollout.as_ref()) {
+        Some((settings, _)) => {
+            let settings = *settings;
+            crate::algo::train_rollouts(cohort, runs, &settings)
+        }
+        None => crate::algo::train(cohort, runs),
+    }
 }
 
 /// Training throughput of a cohort: `runs` runs (seeds 0, 1, …) of `config` trained
@@ -175,17 +177,79 @@ pub struct CohortBenchRow {
 
 /// A bench run of a cohort: trains until it has done `budget` env steps.
 pub struct BenchRun {
-    env: Box<dyn crate::env::Env>,
+    /// One env, or a rollout run's `n_envs`.
+    envs: Vec<Box<dyn crate::env::Env>>,
     rngs: crate::rng::RunRngs,
+    /// A rollout algorithm's settings and the run's rollout state.
+    rollout: Option<(RolloutSettings, RolloutState)>,
+    settings: AgentSettings,
     steps: u64,
     episodes: u64,
+    /// Updates made (rollouts; for the other algorithms counted from episodes and steps).
+    updates: u64,
     budget: u64,
     error: Option<anyhow::Error>,
 }
 
+impl BenchRun {
+    /// Run `seed` of `config` with fresh envs.
+    fn new(config: &Config, seed: u64, budget: u64) -> Result<Self> {
+        let rollout = config.rollout();
+        let n_envs = rollout.map_or(1, |r| r.n_envs);
+        let envs = (0..n_envs)
+            .map(|_| config.env.make())
+            .collect::<Result<Vec<_>>>()?;
+        let obs_dim = envs[0].observation_dim();
+        Ok(Self {
+            rollout: rollout.map(|r| (r, RolloutState::new(seed, &r, obs_dim))),
+            envs,
+            rngs: crate::rng::RunRngs::new(seed),
+            settings: AgentSettings::for_episode(config, 0, 0),
+            steps: 0,
+            episodes: 0,
+            updates: 0,
+            budget,
+            error: None,
+        })
+    }
+}
+
+impl RolloutRun for BenchRun {
+    fn parts(
+        &mut self,
+    ) -> (
+        &mut [Box<dyn crate::env::Env>],
+        &mut crate::rng::RunRngs,
+        &mut RolloutState,
+    ) {
+        let (_, state) = self.rollout.as_mut().expect("a rollout bench run");
+        (&mut self.envs, &mut self.rngs, state)
+    }
+    fn wants_rollout(&self) -> bool {
+        self.steps < self.budget && self.error.is_none()
+    }
+    fn settings(&self) -> AgentSettings {
+        self.settings
+    }
+    fn episode_done(&mut self, _: EpisodeResult) {
+        self.episodes += 1;
+    }
+    fn rollout_done(&mut self, steps: u64, _: &Cohort, _: usize) {
+        self.steps += steps;
+        self.updates += 1;
+    }
+    fn failed(&mut self, error: anyhow::Error) {
+        self.error = Some(error);
+    }
+    fn interrupted(&mut self) {
+        self.error = Some(crate::signal::Stopped.into());
+    }
+    fn leave(&mut self, _: &Cohort, _: usize) {}
+}
+
 impl CohortRun for BenchRun {
     fn env_rngs(&mut self) -> (&mut dyn crate::env::Env, &mut crate::rng::RunRngs) {
-        (self.env.as_mut(), &mut self.rngs)
+        (self.envs[0].as_mut(), &mut self.rngs)
     }
     fn wants_episode(&self) -> bool {
         self.steps < self.budget && self.error.is_none()
@@ -221,16 +285,7 @@ pub fn bench_cohort(
         .collect::<Result<_>>()?;
     let mut cohort = Cohort::from_agents(&agents.iter().collect::<Vec<_>>())?;
     let mut bench_runs = (0..runs)
-        .map(|k| {
-            Ok(BenchRun {
-                env: make()?,
-                rngs: crate::rng::RunRngs::new(k as u64),
-                steps: 0,
-                episodes: 0,
-                budget: budget_steps,
-                error: None,
-            })
-        })
+        .map(|k| BenchRun::new(&config, k as u64, budget_steps))
         .collect::<Result<Vec<_>>>()?;
     let start = Instant::now();
     train_for(&mut cohort, &mut bench_runs)?;

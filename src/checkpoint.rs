@@ -10,6 +10,7 @@
 //! moment leaves the previous complete checkpoint or the new one.
 
 use crate::algo::Agent;
+use crate::algo::rollout::RolloutState;
 use crate::diagnostics::DiagnosticSeries;
 use crate::rng::RunRngs;
 use crate::util::write_atomic;
@@ -54,6 +55,10 @@ pub struct RunState {
     /// recorded): a resume refuses a `config.json` edited since.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub config: Option<serde_json::Value>,
+    /// An a2c or ppo run: its envs' places in their episodes, normalisation statistics and
+    /// updates (`algo::rollout`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rollout: Option<RolloutState>,
 }
 
 fn fnv1a(bytes: &[u8]) -> u64 {

@@ -256,6 +256,11 @@ pub enum Algorithm {
     Reinforce,
     /// One-step actor-critic (Sutton & Barto §13.5).
     ActorCritic,
+    /// Synchronous advantage actor-critic (Mnih et al. 2016, synchronous form): rollouts of
+    /// `n_steps` from `n_envs` envs, one update each.
+    A2c,
+    /// Proximal policy optimisation with the clipped surrogate (Schulman et al. 2017).
+    Ppo,
 }
 
 impl Algorithm {
@@ -263,8 +268,67 @@ impl Algorithm {
         match self {
             Algorithm::Reinforce => "reinforce",
             Algorithm::ActorCritic => "actor-critic",
+            Algorithm::A2c => "a2c",
+            Algorithm::Ppo => "ppo",
         }
     }
+
+    /// Whether it learns from rollouts of `n_steps` × `n_envs` (`algo::rollout`), not from
+    /// one env's episodes or steps.
+    pub fn uses_rollouts(self) -> bool {
+        matches!(self, Algorithm::A2c | Algorithm::Ppo)
+    }
+}
+
+/// How a rollout's advantages are estimated (`"advantage"`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AdvantageConfig {
+    pub kind: AdvantageKind,
+    /// GAE's λ (`kind: "gae"` only; default 0.95).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lambda: Option<f64>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AdvantageKind {
+    /// Generalised advantage estimation, GAE(λ).
+    Gae,
+    /// The n-step return to the end of the rollout minus v̂(S_t) (GAE with λ = 1).
+    NStep,
+}
+
+/// Running normalisation (`"normalize"`, see `normalize.rs`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NormalizeConfig {
+    #[serde(default)]
+    pub observations: bool,
+    #[serde(default)]
+    pub rewards: bool,
+}
+
+impl NormalizeConfig {
+    fn is_off(&self) -> bool {
+        *self == Self::default()
+    }
+}
+
+/// The rollout settings of an a2c or ppo config, with the defaults filled in.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RolloutSettings {
+    pub n_envs: usize,
+    pub n_steps: usize,
+    /// GAE's λ (1 for n-step returns).
+    pub lambda: f64,
+    pub epochs: usize,
+    pub minibatches: usize,
+    /// PPO's ε (`None`: A2C, no ratio).
+    pub clip_range: Option<f64>,
+    pub clip_range_value: Option<f64>,
+    pub normalize_advantages: bool,
+    pub normalize: NormalizeConfig,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -466,6 +530,10 @@ pub const MAX_RUNS: usize = 10_000;
 pub const MAX_EPISODE_STEPS: usize = 100_000_000;
 pub const MAX_LAYER_UNITS: usize = 65_536;
 pub const MAX_HIDDEN_WEIGHTS: usize = 100_000_000;
+/// Envs one run steps at once (each may be a Python child process).
+pub const MAX_ROLLOUT_ENVS: usize = 1024;
+/// Transitions one rollout holds (`n_steps × n_envs`).
+pub const MAX_ROLLOUT_STEPS: usize = 1 << 20;
 
 fn default_runs() -> usize {
     5
@@ -523,6 +591,40 @@ pub struct Config {
     /// Write a checkpoint every this many episodes (and always at the end).
     #[serde(default = "default_checkpoint_every")]
     pub checkpoint_every: usize,
+    /// Envs per run, stepped in lockstep (a2c and ppo; default 1).
+    #[serde(default = "default_n_envs", skip_serializing_if = "is_one_env")]
+    pub n_envs: usize,
+    /// Steps per env in one rollout (a2c: default 5, ppo: default 128).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub n_steps: Option<usize>,
+    /// How advantages are estimated (a2c: default n-step, ppo: default GAE λ = 0.95).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub advantage: Option<AdvantageConfig>,
+    /// PPO: passes over each rollout (default 4).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub epochs: Option<usize>,
+    /// PPO: minibatches per pass (default 4; they must divide `n_steps × n_envs`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub minibatches: Option<usize>,
+    /// PPO: the ratio's clip range ε (default 0.2).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clip_range: Option<f64>,
+    /// PPO: clip v̂ to within this of its value at collection (default: no clipping).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clip_range_value: Option<f64>,
+    /// Standardise the advantages of each minibatch (ppo: default true, a2c: false).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub normalize_advantages: Option<bool>,
+    /// Running observation / reward normalisation (a2c and ppo; off by default).
+    #[serde(default, skip_serializing_if = "NormalizeConfig::is_off")]
+    pub normalize: NormalizeConfig,
+}
+
+fn default_n_envs() -> usize {
+    1
+}
+fn is_one_env(n: &usize) -> bool {
+    *n == 1
 }
 
 impl Config {
@@ -658,8 +760,133 @@ impl Config {
     }
 
     /// Checks value ranges that the types alone do not express.
+    /// The rollout settings of an a2c or ppo config (`None` for the other algorithms).
+    pub fn rollout(&self) -> Option<RolloutSettings> {
+        let ppo = match self.algorithm {
+            Algorithm::Ppo => true,
+            Algorithm::A2c => false,
+            _ => return None,
+        };
+        let advantage = self.advantage.unwrap_or(AdvantageConfig {
+            kind: if ppo {
+                AdvantageKind::Gae
+            } else {
+                AdvantageKind::NStep
+            },
+            lambda: None,
+        });
+        Some(RolloutSettings {
+            n_envs: self.n_envs,
+            n_steps: self.n_steps.unwrap_or(if ppo { 128 } else { 5 }),
+            lambda: match advantage.kind {
+                AdvantageKind::Gae => advantage.lambda.unwrap_or(0.95),
+                AdvantageKind::NStep => 1.0,
+            },
+            epochs: self.epochs.unwrap_or(if ppo { 4 } else { 1 }),
+            minibatches: self.minibatches.unwrap_or(if ppo { 4 } else { 1 }),
+            clip_range: ppo.then(|| self.clip_range.unwrap_or(0.2)),
+            clip_range_value: self.clip_range_value,
+            normalize_advantages: self.normalize_advantages.unwrap_or(ppo),
+            normalize: self.normalize,
+        })
+    }
+
+    /// Refuses rollout keys an algorithm does not use, and checks their values.
+    fn validate_rollout(&self) -> Result<()> {
+        let Some(r) = self.rollout() else {
+            let given = [
+                ("n_envs", self.n_envs != 1),
+                ("n_steps", self.n_steps.is_some()),
+                ("advantage", self.advantage.is_some()),
+                ("normalize", !self.normalize.is_off()),
+            ];
+            if let Some((key, _)) = given.iter().find(|(_, g)| *g) {
+                bail!(
+                    "{key}: only for \"algorithm\": \"a2c\" or \"ppo\" (this config trains {})",
+                    self.algorithm.as_str()
+                );
+            }
+            return self.refuse_ppo_keys();
+        };
+        if self.algorithm != Algorithm::Ppo {
+            self.refuse_ppo_keys()?;
+        }
+        if self.episodes.is_some() {
+            bail!(
+                "episodes: {} learns from rollouts, so its budget is in env steps: give `env_steps`",
+                self.algorithm.as_str()
+            );
+        }
+        if !(1..=MAX_ROLLOUT_ENVS).contains(&r.n_envs) {
+            bail!("n_envs: {} is outside 1..={MAX_ROLLOUT_ENVS}", r.n_envs);
+        }
+        if r.n_steps == 0 {
+            bail!("n_steps: must be at least 1");
+        }
+        if r.n_steps * r.n_envs > MAX_ROLLOUT_STEPS {
+            bail!(
+                "n_steps × n_envs: {} is above the limit {MAX_ROLLOUT_STEPS}",
+                r.n_steps * r.n_envs
+            );
+        }
+        if let Some(a) = self.advantage {
+            match (a.kind, a.lambda) {
+                (AdvantageKind::NStep, Some(_)) => {
+                    bail!("advantage.lambda: only for \"kind\": \"gae\" (n-step is λ = 1)")
+                }
+                (AdvantageKind::Gae, Some(l)) if !(0.0..=1.0).contains(&l) => {
+                    bail!("advantage.lambda: {l} is outside [0, 1]")
+                }
+                _ => {}
+            }
+        }
+        if r.epochs == 0 || r.epochs > 1000 {
+            bail!("epochs: {} is outside 1..=1000", r.epochs);
+        }
+        let batch = r.n_steps * r.n_envs;
+        if r.minibatches == 0 || !batch.is_multiple_of(r.minibatches) {
+            bail!(
+                "minibatches: {} must divide the rollout's n_steps × n_envs = {batch}",
+                r.minibatches
+            );
+        }
+        for (key, v) in [
+            ("clip_range", r.clip_range),
+            ("clip_range_value", r.clip_range_value),
+        ] {
+            if let Some(v) = v
+                && !(v.is_finite() && v > 0.0)
+            {
+                bail!("{key}: {v} must be finite and > 0");
+            }
+        }
+        Ok(())
+    }
+
+    /// The PPO-only keys are refused for every other algorithm.
+    fn refuse_ppo_keys(&self) -> Result<()> {
+        let given = [
+            ("epochs", self.epochs.is_some()),
+            ("minibatches", self.minibatches.is_some()),
+            ("clip_range", self.clip_range.is_some()),
+            ("clip_range_value", self.clip_range_value.is_some()),
+            (
+                "normalize_advantages",
+                self.normalize_advantages.is_some() && !self.algorithm.uses_rollouts(),
+            ),
+        ];
+        if let Some((key, _)) = given.iter().find(|(_, g)| *g) {
+            bail!(
+                "{key}: only for \"algorithm\": \"ppo\" (this config trains {})",
+                self.algorithm.as_str()
+            );
+        }
+        Ok(())
+    }
+
     pub fn validate(&self) -> Result<()> {
         self.env.validate()?;
+        self.validate_rollout()?;
         match (self.episodes, self.env_steps) {
             (Some(_), Some(_)) => bail!("episodes and env_steps: give one budget, not both"),
             (None, None) => bail!("a budget is missing: give `episodes` or `env_steps`"),

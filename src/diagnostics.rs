@@ -23,7 +23,7 @@ pub const NAMES: [&str; 9] = [
 ];
 
 /// One episode's diagnostics (means over its updates).
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeDiagnostics {
     pub entropy: f64,
     pub actor_loss: f64,

@@ -26,6 +26,7 @@ pub mod jobs;
 pub mod logs;
 pub mod metrics;
 pub mod nets;
+pub mod normalize;
 pub mod optim;
 pub mod plot;
 pub mod progress;

@@ -16,6 +16,9 @@ pub type PgrlRng = ChaCha8Rng;
 const STREAM_ENV: u64 = 0;
 const STREAM_ACTIONS: u64 = 1;
 const STREAM_INIT: u64 = 2;
+/// Env i ≥ 1 of a run with several envs draws from stream `STREAM_ROLLOUT_ENVS + i` (above
+/// every other stream pgrl uses).
+const STREAM_ROLLOUT_ENVS: u64 = 1 << 32;
 
 /// One generator on stream `stream` of `seed`.
 pub fn stream(seed: u64, stream: u64) -> PgrlRng {
@@ -37,6 +40,15 @@ impl RunRngs {
             env: stream(seed, STREAM_ENV),
             actions: stream(seed, STREAM_ACTIONS),
         }
+    }
+}
+
+/// The random stream of env `i` of a run with `n_envs` envs (a2c, ppo): env 0 draws from
+/// the run's env stream, as a run's one env does; the others from streams of their own.
+pub fn env_stream(seed: u64, i: usize) -> PgrlRng {
+    match i {
+        0 => stream(seed, STREAM_ENV),
+        i => stream(seed, STREAM_ROLLOUT_ENVS + i as u64),
     }
 }
 

@@ -4,6 +4,7 @@
 //! own env, RNG streams, optimiser state and files, so that its metrics depend only on its
 //! config and seed, not on the tasks or the number of jobs.
 
+use crate::algo::rollout::{RolloutRun, RolloutState};
 use crate::algo::{self, Agent, AgentSettings, Cohort, CohortRun, EpisodeResult};
 use crate::checkpoint::{self, RunState};
 use crate::config::{Algorithm, Budget, Config};
@@ -332,6 +333,9 @@ impl CohortKey {
     }
 }
 
+/// A run's envs: one, or a rollout run's `n_envs`.
+type Envs = Vec<Box<dyn Env>>;
+
 /// Trains tasks; shared by the worker threads.
 struct Trainer<'a> {
     experiments: &'a [(Config, PathBuf)],
@@ -358,12 +362,17 @@ impl Trainer<'_> {
         self.target.unwrap_or(self.config(m).budget())
     }
 
-    /// Opens a run: a fresh agent for its config, restored from its checkpoint if any.
-    fn open(&self, m: Member) -> Result<(Agent, Box<dyn Env>, Opened)> {
+    /// Opens a run: a fresh agent for its config, restored from its checkpoint if any, and
+    /// its envs (one, or a rollout run's `n_envs`).
+    fn open(&self, m: Member) -> Result<(Agent, Envs, Opened)> {
         let config = self.config(m);
-        let env = config.env.make()?;
+        let n_envs = config.rollout().map_or(1, |r| r.n_envs);
+        let envs = (0..n_envs)
+            .map(|_| config.env.make())
+            .collect::<Result<Vec<_>>>()?;
         let seed = config.run_seed(m.run)?;
-        let mut agent = Agent::new(config, env.observation_dim(), env.num_actions(), seed);
+        let (obs_dim, actions) = (envs[0].observation_dim(), envs[0].num_actions());
+        let mut agent = Agent::new(config, obs_dim, actions, seed);
         let dir = &self.experiments[m.exp].1;
         let opened = RunTracker::open(
             dir,
@@ -374,7 +383,7 @@ impl Trainer<'_> {
             self.label(m),
             &mut agent,
         )?;
-        Ok((agent, env, opened))
+        Ok((agent, envs, opened))
     }
 
     /// Trains the runs of a task as one cohort, each up to its own target.
@@ -383,13 +392,13 @@ impl Trainer<'_> {
         let (mut agents, mut slots) = (Vec::new(), Vec::new());
         for &m in &task.members {
             match self.open(m) {
-                Ok((agent, env, Opened::Train(tracker))) => {
+                Ok((agent, envs, Opened::Train(tracker))) => {
                     agents.push(agent);
                     slots.push(Slot {
                         member: m,
                         config: self.config(m).clone(),
                         tracker,
-                        env,
+                        envs,
                         failure: None,
                         outcome: None,
                     });
@@ -413,7 +422,11 @@ impl Trainer<'_> {
         }
         let cohort = Cohort::from_agents(&agents.iter().collect::<Vec<_>>());
         drop(agents);
-        let trained = cohort.and_then(|mut cohort| algo::train(&mut cohort, &mut slots));
+        let rollout = self.config(task.members[0]).rollout();
+        let trained = cohort.and_then(|mut cohort| match &rollout {
+            Some(settings) => algo::train_rollouts(&mut cohort, &mut slots, settings),
+            None => algo::train(&mut cohort, &mut slots),
+        });
         let error = trained.err().map(|e| format!("{e:#}"));
         for mut slot in slots {
             let outcome = match (slot.outcome.take(), &error) {
@@ -433,7 +446,8 @@ struct Slot {
     /// The run's config (for its schedules).
     config: Config,
     tracker: Box<RunTracker>,
-    env: Box<dyn Env>,
+    /// One env, or a rollout run's `n_envs`.
+    envs: Vec<Box<dyn Env>>,
     /// Why the run wants no more episodes before its target.
     failure: Option<String>,
     /// Set when the run has left the cohort.
@@ -442,7 +456,7 @@ struct Slot {
 
 impl CohortRun for Slot {
     fn env_rngs(&mut self) -> (&mut dyn Env, &mut RunRngs) {
-        (self.env.as_mut(), &mut self.tracker.state.rngs)
+        (self.envs[0].as_mut(), &mut self.tracker.state.rngs)
     }
 
     fn wants_episode(&self) -> bool {
@@ -485,6 +499,53 @@ impl CohortRun for Slot {
                 .finish(&cohort.agent(index))
                 .unwrap_or_else(|e| self.tracker.failed_outcome(format!("{e:#}"))),
         });
+    }
+}
+
+impl RolloutRun for Slot {
+    fn parts(&mut self) -> (&mut [Box<dyn Env>], &mut RunRngs, &mut RolloutState) {
+        let state = &mut self.tracker.state;
+        let rollout = state
+            .rollout
+            .as_mut()
+            .expect("a rollout run's state has its rollout");
+        (&mut self.envs, &mut state.rngs, rollout)
+    }
+
+    fn wants_rollout(&self) -> bool {
+        self.failure.is_none() && self.outcome.is_none() && self.tracker.wants_episode()
+    }
+
+    fn settings(&self) -> AgentSettings {
+        AgentSettings::for_episode(
+            &self.config,
+            self.tracker.state.episodes_done,
+            self.tracker.state.env_steps,
+        )
+    }
+
+    fn episode_done(&mut self, episode: EpisodeResult) {
+        self.tracker.record_episode(episode, false);
+    }
+
+    fn rollout_done(&mut self, steps: u64, cohort: &Cohort, index: usize) {
+        if self.tracker.record_steps(steps)
+            && let Err(e) = self.tracker.save(&cohort.agent(index))
+        {
+            self.failure = Some(format!("{e:#}"));
+        }
+    }
+
+    fn failed(&mut self, error: anyhow::Error) {
+        CohortRun::failed(self, error);
+    }
+
+    fn interrupted(&mut self) {
+        CohortRun::interrupted(self);
+    }
+
+    fn leave(&mut self, cohort: &Cohort, index: usize) {
+        CohortRun::leave(self, cohort, index);
     }
 }
 
@@ -727,8 +788,9 @@ pub struct RunTracker {
     started: Instant,
     wall_before: f64,
     steps_before: u64,
-    /// Episodes in the last checkpoint written.
+    /// Episodes and env steps in the last checkpoint written.
     saved_at: usize,
+    saved_steps: u64,
 }
 
 /// A run opened for training.
@@ -781,6 +843,10 @@ impl RunTracker {
                 algorithm: Some(config.algorithm.as_str().to_string()),
                 diagnostics: Default::default(),
                 config: None,
+                rollout: config.rollout().map(|r| {
+                    let obs_dim = agent.obs_dim;
+                    RolloutState::new(seed, &r, obs_dim)
+                }),
             }
         };
         // From now on the checkpoint vouches for this config (preflight checked it).
@@ -802,6 +868,7 @@ impl RunTracker {
             wall_before: state.wall_seconds,
             steps_before: state.env_steps,
             saved_at: state.episodes_done,
+            saved_steps: state.env_steps,
             state,
             target,
             checkpoint_every: config.checkpoint_every,
@@ -827,12 +894,38 @@ impl RunTracker {
 
     /// Records a finished episode; true if a checkpoint is due now.
     pub fn record(&mut self, episode: EpisodeResult) -> bool {
+        self.record_episode(episode, true);
+        self.state
+            .episodes_done
+            .is_multiple_of(self.checkpoint_every)
+            || self.reached()
+    }
+
+    /// Records a finished episode, counting its steps (`with_steps`) or not (a rollout run
+    /// counts its steps by rollout, [`RunTracker::record_steps`]).
+    pub fn record_episode(&mut self, episode: EpisodeResult, with_steps: bool) {
         let state = &mut self.state;
         state.returns.push(episode.ret);
         state.lengths.push(episode.length);
         state.diagnostics.push(&episode.diagnostics);
         state.episodes_done += 1;
-        state.env_steps += episode.length as u64;
+        if with_steps {
+            state.env_steps += episode.length as u64;
+        }
+        self.show_progress();
+    }
+
+    /// Records a rollout's `steps` env steps; true if a checkpoint is due now: every
+    /// `checkpoint_every` episodes (at the first update after), and at the target.
+    pub fn record_steps(&mut self, steps: u64) -> bool {
+        self.state.env_steps += steps;
+        self.show_progress();
+        self.state.episodes_done / self.checkpoint_every > self.saved_at / self.checkpoint_every
+            || self.reached()
+    }
+
+    fn show_progress(&mut self) {
+        let state = &self.state;
         let rate = (state.env_steps - self.steps_before) as f64
             / self.started.elapsed().as_secs_f64().max(1e-9);
         self.progress.update(
@@ -841,7 +934,6 @@ impl RunTracker {
             tail_mean(&state.diagnostics.entropy, FINAL_WINDOW),
             rate,
         );
-        state.episodes_done.is_multiple_of(self.checkpoint_every) || self.reached()
     }
 
     /// Writes the checkpoint (the run's networks and optimisers are `agent`'s) and metrics.
@@ -854,6 +946,7 @@ impl RunTracker {
         )?;
         crate::logs::write_run_logs(&self.rdir, &self.state)?;
         self.saved_at = self.state.episodes_done;
+        self.saved_steps = self.state.env_steps;
         Ok(())
     }
 
@@ -893,7 +986,9 @@ impl RunTracker {
     /// Ends the run: at its target, or stopped by a signal (checkpointed first).
     pub fn finish(&mut self, agent: &Agent) -> Result<RunOutcome> {
         let stopped = !self.reached();
-        if stopped && self.saved_at != self.state.episodes_done {
+        if stopped
+            && (self.saved_at, self.saved_steps) != (self.state.episodes_done, self.state.env_steps)
+        {
             self.save(agent)?;
         }
         self.progress.finish();

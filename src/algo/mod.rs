@@ -14,8 +14,13 @@
 //! [`Agent`] ([`Cohort::agent`]): a run's results depend only on its config and seed, not
 //! on which runs share its cohort (tests/cohort.rs says how exactly on each device).
 
+pub mod a2c;
 pub mod actor_critic;
+pub mod advantage;
+pub mod minibatch;
+pub mod ppo;
 pub mod reinforce;
+pub mod rollout;
 
 use crate::config::{Algorithm, Config, OptimizerConfig, OptimizerKind, TextbookConfig};
 use crate::diagnostics::EpisodeDiagnostics;
@@ -182,7 +187,24 @@ pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
     match cohort.settings[0].algorithm {
         Algorithm::Reinforce => reinforce::train(cohort, runs),
         Algorithm::ActorCritic => actor_critic::train(cohort, runs),
+        Algorithm::A2c | Algorithm::Ppo => {
+            unreachable!("a2c and ppo train through rollout::train")
+        }
     }
+}
+
+/// Trains every run of a cohort of `a2c` or `ppo` runs until none wants another rollout.
+pub fn train_rollouts(
+    cohort: &mut Cohort,
+    runs: &mut [impl rollout::RolloutRun],
+    settings: &crate::config::RolloutSettings,
+) -> Result<()> {
+    let update: rollout::Update = match cohort.settings[0].algorithm {
+        Algorithm::A2c => a2c::update,
+        Algorithm::Ppo => ppo::update,
+        other => bail!("{} does not learn from rollouts", other.as_str()),
+    };
+    rollout::train(cohort, runs, settings, update)
 }
 
 impl Cohort {
@@ -327,11 +349,12 @@ fn all_positions(cohort: &Cohort, runs: &[impl CohortRun]) -> Vec<usize> {
 /// them from the cohort, since a run that stays in it still costs its share of every
 /// stacked op. `positions[i]` is the index in `runs` of the cohort's run `i`; `playing`
 /// holds one entry per cohort run. Returns false once no run is left.
-fn drop_idle<R: CohortRun, P>(
+fn drop_idle<R, P>(
     cohort: &mut Cohort,
     runs: &mut [R],
     positions: &mut Vec<usize>,
     playing: &mut Vec<Option<P>>,
+    mut leave: impl FnMut(&mut R, &Cohort, usize),
 ) -> Result<bool> {
     let keep: Vec<bool> = playing.iter().map(Option::is_some).collect();
     if keep.iter().all(|&k| k) {
@@ -339,7 +362,7 @@ fn drop_idle<R: CohortRun, P>(
     }
     for (i, &k) in positions.iter().enumerate() {
         if !keep[i] {
-            runs[k].leave(cohort, i);
+            leave(&mut runs[k], cohort, i);
         }
     }
     let mut i = 0;

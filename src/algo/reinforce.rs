@@ -129,7 +129,9 @@ pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
             });
             playing.push(p);
         }
-        if !drop_idle(cohort, runs, &mut positions, &mut playing)? {
+        if !drop_idle(cohort, runs, &mut positions, &mut playing, |r, c, i| {
+            r.leave(c, i)
+        })? {
             return Ok(());
         }
         let r_len = positions.len();

@@ -1,0 +1,91 @@
+//! Advantages of a rollout: GAE(λ) (Schulman et al. 2016) and n-step returns.
+//!
+//! For one env's steps t = 0 … T−1 of a rollout:
+//! δ_t = R_{t+1} + γ (1 − terminated_t) v̂(S′_t) − v̂(S_t), where S′_t is the state the step
+//! led to — the next state of the rollout, the state after the rollout for its last step,
+//! or the final observation of an episode the time limit **truncated** (not terminal: it is
+//! bootstrapped from, as every pgrl algorithm does). Then
+//! Â_t = δ_t + γλ (1 − ended_t) Â_{t+1}, where an episode ends by termination or truncation,
+//! and the value target is Â_t + v̂(S_t). λ = 1 is the n-step return from t to the end of the
+//! rollout (or of the episode) minus v̂(S_t): the A2C paper's advantage.
+
+/// One env's rollout, as the advantage needs it (index t = step).
+pub struct EnvSteps<'a> {
+    pub rewards: &'a [f64],
+    /// v̂(S_t).
+    pub values: &'a [f32],
+    /// v̂(S′_t) (see the module docs; anything after a termination, it is not used).
+    pub next_values: &'a [f32],
+    pub terminated: &'a [bool],
+    /// Terminated or truncated.
+    pub ended: &'a [bool],
+}
+
+/// Â_t and the value targets Â_t + v̂(S_t) of one env's rollout, in f64 (then f32).
+pub fn gae(steps: &EnvSteps<'_>, gamma: f64, lambda: f64) -> (Vec<f32>, Vec<f32>) {
+    let n = steps.rewards.len();
+    let (mut advantages, mut targets) = (vec![0.0f32; n], vec![0.0f32; n]);
+    let mut next_advantage = 0.0f64;
+    for t in (0..n).rev() {
+        let bootstrap = if steps.terminated[t] {
+            0.0
+        } else {
+            gamma * f64::from(steps.next_values[t])
+        };
+        let value = f64::from(steps.values[t]);
+        let delta = steps.rewards[t] + bootstrap - value;
+        let carry = if steps.ended[t] { 0.0 } else { next_advantage };
+        let advantage = delta + gamma * lambda * carry;
+        advantages[t] = advantage as f32;
+        targets[t] = (advantage + value) as f32;
+        next_advantage = advantage;
+    }
+    (advantages, targets)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Worked by hand: three steps, the second ends its episode by truncation (bootstrapped
+    /// from its final observation's value) and cuts the trace.
+    #[test]
+    fn gae_by_hand() {
+        let steps = EnvSteps {
+            rewards: &[1.0, 2.0, 0.5],
+            values: &[0.5, 1.0, 2.0],
+            next_values: &[1.0, 4.0, 3.0],
+            terminated: &[false, false, false],
+            ended: &[false, true, false],
+        };
+        let (g, l) = (0.9, 0.5);
+        let (adv, targets) = gae(&steps, g, l);
+        let d2 = 0.5 + 0.9 * 3.0 - 2.0;
+        let d1 = 2.0 + 0.9 * 4.0 - 1.0;
+        let d0 = 1.0 + 0.9 * 1.0 - 0.5;
+        let expected = [d0 + g * l * d1, d1, d2];
+        for t in 0..3 {
+            assert!((f64::from(adv[t]) - expected[t]).abs() < 1e-6, "t={t}");
+            assert!((f64::from(targets[t]) - (expected[t] + steps.values[t] as f64)).abs() < 1e-6);
+        }
+    }
+
+    /// λ = 1 is the discounted return to the end of the rollout, bootstrapped there, minus
+    /// v̂(S_t); a termination bootstraps from nothing.
+    #[test]
+    fn lambda_one_is_the_n_step_return() {
+        let steps = EnvSteps {
+            rewards: &[1.0, 1.0, 1.0, 1.0],
+            values: &[0.2, 0.4, 0.6, 0.8],
+            next_values: &[0.4, 0.6, 9.0, 5.0],
+            terminated: &[false, false, true, false],
+            ended: &[false, false, true, false],
+        };
+        let (adv, targets) = gae(&steps, 0.5, 1.0);
+        let returns = [1.0 + 0.5 + 0.25, 1.0 + 0.5, 1.0, 1.0 + 0.5 * 5.0];
+        for t in 0..4 {
+            assert!((f64::from(targets[t]) - returns[t]).abs() < 1e-6, "t={t}");
+            assert!((f64::from(adv[t]) - (returns[t] - steps.values[t] as f64)).abs() < 1e-6);
+        }
+    }
+}

@@ -1,0 +1,228 @@
+//! What A2C's and PPO's updates share: the rows of a minibatch of every run of a cohort as
+//! tensors `[R, B, ·]`, the networks' outputs on them, one optimiser step on the runs'
+//! summed losses, and the update's diagnostics.
+//!
+//! Each run's loss is a mean over its own B rows; the cohort's loss is their sum, so each
+//! run's parameter slice gets exactly its own loss's gradient (no parameter is shared), and
+//! the actor's and the critic's optimisers step separately on their own networks' slices.
+
+use super::rollout::Batch;
+use super::{Cohort, tensor3, to_host};
+use crate::diagnostics::EpisodeDiagnostics;
+use burn::tensor::Tensor;
+use burn::tensor::activation::log_softmax;
+
+/// One minibatch of every run of the cohort (zero rows for a run without a batch).
+pub struct Minibatch {
+    pub states: Tensor<3>,
+    /// One-hot rows of the actions taken, `[R, B, actions]`.
+    pub taken: Tensor<3>,
+    /// ln π_old(A|S), Â (standardised per run where asked), value targets and v̂_old, `[R, B]`.
+    pub old_log_probs: Tensor<2>,
+    pub advantages: Tensor<2>,
+    pub targets: Tensor<2>,
+    pub old_values: Tensor<2>,
+    /// 1 for a run with a batch, 0 for one without, `[R, 1]`.
+    pub mask: Tensor<2>,
+    /// Each run's entropy coefficient β, `[R, 1]`.
+    pub entropy_coefs: Tensor<2>,
+    /// The runs that have a batch (their optimisers step).
+    pub stepping: Vec<bool>,
+    /// Mean |Â| of each run's rows (before standardisation).
+    pub abs_advantage: Vec<f64>,
+}
+
+/// The networks' outputs on a minibatch, `[R, B]` each.
+pub struct Outputs {
+    /// ln π(A|S) of the actions taken.
+    pub log_probs: Tensor<2>,
+    /// H(π(·|S)) of each row.
+    pub entropy: Tensor<2>,
+    pub values: Tensor<2>,
+}
+
+fn rows_of<T: Copy>(xs: &[T], width: usize, rows: &[usize], out: &mut Vec<T>) {
+    for &r in rows {
+        out.extend_from_slice(&xs[r * width..(r + 1) * width]);
+    }
+}
+
+impl Minibatch {
+    /// Rows `rows[k]` of run k's batch, for every run (the same count B for each).
+    pub fn gather(
+        cohort: &Cohort,
+        batches: &[Option<Batch>],
+        rows: &[Vec<usize>],
+        normalize_advantages: bool,
+    ) -> Self {
+        let (r_len, obs_dim, actions) = (cohort.runs(), cohort.obs_dim, cohort.num_actions);
+        let b = rows.iter().map(Vec::len).max().unwrap_or(0);
+        let device = &cohort.device;
+        let mut states = Vec::with_capacity(r_len * b * obs_dim);
+        let mut taken = vec![0.0f32; r_len * b * actions];
+        let (mut old_lp, mut adv, mut targets, mut old_v) = (
+            Vec::with_capacity(r_len * b),
+            Vec::with_capacity(r_len * b),
+            Vec::with_capacity(r_len * b),
+            Vec::with_capacity(r_len * b),
+        );
+        let mut abs_advantage = vec![0.0; r_len];
+        for (k, batch) in batches.iter().enumerate() {
+            let Some(batch) = batch else {
+                states.resize(states.len() + b * obs_dim, 0.0);
+                for column in [&mut old_lp, &mut adv, &mut targets, &mut old_v] {
+                    column.resize(column.len() + b, 0.0);
+                }
+                continue;
+            };
+            let rows = &rows[k];
+            rows_of(&batch.states, obs_dim, rows, &mut states);
+            for (j, &r) in rows.iter().enumerate() {
+                taken[(k * b + j) * actions + batch.actions[r]] = 1.0;
+            }
+            rows_of(&batch.log_probs, 1, rows, &mut old_lp);
+            rows_of(&batch.targets, 1, rows, &mut targets);
+            rows_of(&batch.values, 1, rows, &mut old_v);
+            let first = adv.len();
+            rows_of(&batch.advantages, 1, rows, &mut adv);
+            let mine = &mut adv[first..];
+            abs_advantage[k] = mine.iter().map(|a| f64::from(a.abs())).sum::<f64>() / b as f64;
+            if normalize_advantages {
+                standardize(mine);
+            }
+        }
+        let stepping: Vec<bool> = batches.iter().map(Option::is_some).collect();
+        let column = |v: Vec<f32>| tensor3(v, r_len, b, 1, device).reshape([r_len, b]);
+        let per_run = |v: Vec<f32>| tensor3(v, r_len, 1, 1, device).reshape([r_len, 1]);
+        Self {
+            states: tensor3(states, r_len, b, obs_dim, device),
+            taken: tensor3(taken, r_len, b, actions, device),
+            old_log_probs: column(old_lp),
+            advantages: column(adv),
+            targets: column(targets),
+            old_values: column(old_v),
+            mask: per_run(stepping.iter().map(|&s| f32::from(u8::from(s))).collect()),
+            entropy_coefs: per_run(
+                cohort
+                    .settings
+                    .iter()
+                    .map(|s| s.entropy_coef as f32)
+                    .collect(),
+            ),
+            stepping,
+            abs_advantage,
+        }
+    }
+
+    /// ln π(A|S), H(π(·|S)) and v̂(S) of every row (with the graph).
+    pub fn forward(&self, cohort: &Cohort) -> Outputs {
+        let log_probs = log_softmax(cohort.policy.forward(self.states.clone()), 2);
+        let taken = (log_probs.clone() * self.taken.clone()).sum_dim(2);
+        let entropy = (log_probs.clone().exp() * log_probs).sum_dim(2).neg();
+        let [r, b, _] = taken.dims();
+        let values = cohort.value.forward(self.states.clone());
+        Outputs {
+            log_probs: taken.reshape([r, b]),
+            entropy: entropy.reshape([r, b]),
+            values: values.reshape([r, b]),
+        }
+    }
+
+    /// ½ mean (v̂(S) − target)² of each run, `[R, 1]`; with `clip` (PPO's value clipping)
+    /// the larger of that and the loss of v̂ clipped to within `clip` of v̂_old.
+    pub fn value_loss(&self, values: Tensor<2>, clip: Option<f64>) -> Tensor<2> {
+        let unclipped = (values.clone() - self.targets.clone()).square();
+        let squared = match clip {
+            None => unclipped,
+            Some(c) => {
+                let old = self.old_values.clone();
+                let clipped = old.clone() + (values - old).clamp(-c, c);
+                unclipped.max_pair((clipped - self.targets.clone()).square())
+            }
+        };
+        squared.mean_dim(1).mul_scalar(0.5)
+    }
+
+    /// One optimiser step of each run with a batch on Σ_runs (actor + critic loss), both
+    /// `[R, 1]` (the actor's without its entropy bonus, which is added here: −β·mean H);
+    /// adds the step's figures to `sums`.
+    pub fn step(
+        &self,
+        cohort: &mut Cohort,
+        actor_loss: Tensor<2>,
+        critic_loss: Tensor<2>,
+        entropy: Tensor<2>,
+        sums: &mut [UpdateSums],
+    ) {
+        let mean_entropy = entropy.mean_dim(1);
+        let actor = actor_loss - mean_entropy.clone() * self.entropy_coefs.clone();
+        let host = |t: &Tensor<2>| to_host(t.clone());
+        let (a, c, h) = (host(&actor), host(&critic_loss), host(&mean_entropy));
+        let loss = ((actor + critic_loss) * self.mask.clone()).sum();
+        cohort.step_networks(loss, &self.stepping);
+        for (k, s) in sums.iter_mut().enumerate() {
+            if !self.stepping[k] {
+                continue;
+            }
+            s.steps += 1;
+            s.actor_loss += f64::from(a[k]);
+            s.critic_loss += f64::from(c[k]);
+            s.entropy += f64::from(h[k]);
+            s.abs_advantage += self.abs_advantage[k];
+            s.actor_grad_norm += cohort.actor_opt.last_grad_norm(k);
+            s.critic_grad_norm += cohort.critic_opt.last_grad_norm(k);
+        }
+    }
+}
+
+/// Standardises values in place: (x − mean) / (std + 1e-8), with the unbiased std
+/// (PyTorch's `std()`, as SB3 and CleanRL use it); a single value is only centred.
+pub fn standardize(xs: &mut [f32]) {
+    let n = xs.len();
+    if n == 0 {
+        return;
+    }
+    let mean = xs.iter().map(|&x| f64::from(x)).sum::<f64>() / n as f64;
+    let var = if n > 1 {
+        xs.iter()
+            .map(|&x| (f64::from(x) - mean).powi(2))
+            .sum::<f64>()
+            / (n - 1) as f64
+    } else {
+        0.0
+    };
+    let scale = 1.0 / (var.sqrt() + 1e-8);
+    for x in xs {
+        *x = ((f64::from(*x) - mean) * scale) as f32;
+    }
+}
+
+/// One run's update figures, summed over its optimiser steps.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct UpdateSums {
+    pub steps: usize,
+    pub actor_loss: f64,
+    pub critic_loss: f64,
+    pub entropy: f64,
+    pub abs_advantage: f64,
+    pub actor_grad_norm: f64,
+    pub critic_grad_norm: f64,
+}
+
+impl UpdateSums {
+    /// The update's diagnostics (means over its steps), with the run's rates in force.
+    pub fn finish(&self, settings: &super::AgentSettings) -> EpisodeDiagnostics {
+        let mean = |v: f64| v / self.steps.max(1) as f64;
+        EpisodeDiagnostics {
+            entropy: mean(self.entropy),
+            actor_loss: mean(self.actor_loss),
+            critic_loss: mean(self.critic_loss),
+            abs_td_error: mean(self.abs_advantage),
+            actor_grad_norm: mean(self.actor_grad_norm),
+            critic_grad_norm: mean(self.critic_grad_norm),
+            actor_lr: settings.actor_lr,
+            critic_lr: settings.critic_lr,
+            entropy_coef: settings.entropy_coef,
+        }
+    }
+}

@@ -1,0 +1,87 @@
+//! Proximal policy optimisation with the clipped surrogate objective (Schulman et al.
+//! 2017), over the R runs of a cohort, in CleanRL's and SB3's form.
+//!
+//! Each run collects a rollout of `n_steps` from each of its `n_envs` envs
+//! ([`rollout`](super::rollout)) with GAE(λ) advantages ([`advantage`](super::advantage)).
+//! Then `epochs` passes over it, each in `minibatches` minibatches of a fresh shuffle (drawn
+//! from the run's action stream). On a minibatch, with r_t = π(A_t|S_t) / π_old(A_t|S_t) and
+//! Â_t standardised over the minibatch (`normalize_advantages`, default on):
+//! actor: −mean_t min(r_t Â_t, clip(r_t, 1 − ε, 1 + ε) Â_t) − β mean_t H(π(·|S_t));
+//! critic: ½ mean_t (v̂(S_t) − Ĝ_t)², or with `clip_range_value` c the larger of that and
+//! ½ (v̂_old + clip(v̂ − v̂_old, −c, c) − Ĝ_t)². Each network steps on its own optimiser.
+
+use super::Cohort;
+use super::minibatch::{Minibatch, UpdateSums};
+use super::rollout::Batch;
+use crate::config::RolloutSettings;
+use crate::diagnostics::EpisodeDiagnostics;
+use crate::rng::PgrlRng;
+use anyhow::Result;
+use rand::RngExt;
+
+/// A uniform shuffle of `0..n` (Fisher–Yates from the back).
+pub fn permutation(n: usize, rng: &mut PgrlRng) -> Vec<usize> {
+    let mut p: Vec<usize> = (0..n).collect();
+    for i in (1..n).rev() {
+        let j = rng.random_range(0..=i);
+        p.swap(i, j);
+    }
+    p
+}
+
+/// The PPO update of every run with a batch (see the module docs).
+pub fn update(
+    cohort: &mut Cohort,
+    batches: &[Option<Batch>],
+    rngs: &mut [PgrlRng],
+    settings: &RolloutSettings,
+) -> Result<Vec<EpisodeDiagnostics>> {
+    let rows = settings.n_steps * settings.n_envs;
+    let size = rows / settings.minibatches;
+    let clip = settings.clip_range.expect("a ppo config has a clip range");
+    let mut sums = vec![UpdateSums::default(); cohort.runs()];
+    for _ in 0..settings.epochs {
+        let orders: Vec<Vec<usize>> = batches
+            .iter()
+            .zip(rngs.iter_mut())
+            .map(|(b, rng)| match b {
+                Some(_) => permutation(rows, rng),
+                None => (0..rows).collect(),
+            })
+            .collect();
+        for m in 0..settings.minibatches {
+            let picked: Vec<Vec<usize>> = orders
+                .iter()
+                .map(|o| o[m * size..(m + 1) * size].to_vec())
+                .collect();
+            let mb = Minibatch::gather(cohort, batches, &picked, settings.normalize_advantages);
+            let out = mb.forward(cohort);
+            let ratio = (out.log_probs - mb.old_log_probs.clone()).exp();
+            let surrogate = mb.advantages.clone() * ratio.clone();
+            let clipped = mb.advantages.clone() * ratio.clamp(1.0 - clip, 1.0 + clip);
+            let actor_loss = surrogate.min_pair(clipped).mean_dim(1).neg();
+            let critic_loss = mb.value_loss(out.values, settings.clip_range_value);
+            mb.step(cohort, actor_loss, critic_loss, out.entropy, &mut sums);
+        }
+    }
+    Ok(sums
+        .iter()
+        .zip(&cohort.settings)
+        .map(|(s, settings)| s.finish(settings))
+        .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn permutation_is_a_shuffle_of_all_rows() {
+        let mut rng = crate::rng::stream(3, 1);
+        let p = permutation(100, &mut rng);
+        let mut sorted = p.clone();
+        sorted.sort_unstable();
+        assert_eq!(sorted, (0..100).collect::<Vec<_>>());
+        assert_ne!(p, sorted);
+    }
+}
