@@ -191,5 +191,9 @@ pub fn load_into(path: &Path, agent: &mut Agent) -> Result<RunState> {
         .critic_opt
         .load_run_record(0, &agent.value, &s[4])
         .map_err(|e| opt_fit("critic optimiser", e))?;
+    agent.observation_stats = state
+        .rollout
+        .as_ref()
+        .and_then(|r| r.observation_stats.clone());
     Ok(state)
 }

@@ -5,12 +5,11 @@
 //! greedy action in each gridworld cell, which `eval` reports and `render` draws as arrows.
 //! Both feed the policy the observations training fed it (`env.observation_scale` applied).
 
-use crate::algo::{Agent, greedy_action, policy_logits, sample_action};
+use crate::algo::{Agent, InferencePolicy, greedy_action, sample_action};
 use crate::checkpoint;
 use crate::config::{Config, EnvConfig};
 use crate::env::{Env, GridWorld};
 use crate::experiment::CHECKPOINT_FILE;
-use crate::nets::InferenceMlp;
 use crate::rng::{PgrlRng, stream};
 use crate::util::mean_std;
 use anyhow::Result;
@@ -75,7 +74,7 @@ pub struct Episode {
 /// [`Moment`] (render keeps them as frames).
 pub fn play_episode(
     env: &mut dyn Env,
-    policy: &InferenceMlp,
+    policy: &InferencePolicy,
     device: &Device,
     greedy: bool,
     env_rng: &mut PgrlRng,
@@ -90,7 +89,7 @@ pub fn play_episode(
         return_so_far: ret,
     });
     loop {
-        let logits = policy_logits(policy, &obs, device);
+        let logits = policy.logits(&obs, device);
         let a = if greedy {
             greedy_action(&logits)
         } else {
@@ -120,7 +119,7 @@ pub fn play_episode(
 pub fn greedy_grid_policy(
     env: &EnvConfig,
     world: &GridWorld,
-    policy: &InferenceMlp,
+    policy: &InferencePolicy,
     device: &Device,
 ) -> Vec<Option<usize>> {
     let n = world.num_cells();
@@ -130,7 +129,7 @@ pub fn greedy_grid_policy(
                 let mut onehot = vec![0.0f32; n];
                 onehot[i] = 1.0;
                 env.scale_observation(&mut onehot);
-                greedy_action(&policy_logits(policy, &onehot, device))
+                greedy_action(&policy.logits(&onehot, device))
             })
         })
         .collect()

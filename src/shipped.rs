@@ -25,6 +25,10 @@ pub const FILES: &[(&str, &str)] = &[
         include_str!("../configs/cartpole-reinforce.json"),
     ),
     (
+        "configs/cartpole-ppo.json",
+        include_str!("../configs/cartpole-ppo.json"),
+    ),
+    (
         "configs/cat-monsters-actor-critic.json",
         include_str!("../configs/cat-monsters-actor-critic.json"),
     ),

@@ -26,6 +26,7 @@ use crate::config::{Algorithm, Config, OptimizerConfig, OptimizerKind, TextbookC
 use crate::diagnostics::EpisodeDiagnostics;
 use crate::env::Env;
 use crate::nets::{InferenceMlp, PolicyNet, PolicyNetConfig, StackedMlp, ValueNet, ValueNetConfig};
+use crate::normalize::RunningMeanStd;
 use crate::optim::{AdamHyper, NetOptimizer, Rule};
 use crate::rng::{PgrlRng, RunRngs, init_rng};
 use crate::subnormals::FlushSubnormals;
@@ -85,6 +86,28 @@ pub struct Agent {
     pub device: Device,
     pub obs_dim: usize,
     pub num_actions: usize,
+    /// The observation statistics of a run that normalises observations (a2c, ppo), as its
+    /// checkpoint holds them: what the policy was trained to see.
+    pub observation_stats: Option<RunningMeanStd>,
+}
+
+/// A policy that does not learn (evaluation, rendering, benchmarks): the network without
+/// autodiff, and the run's observation normalisation, if it has one.
+pub struct InferencePolicy {
+    pub net: InferenceMlp,
+    pub observation_stats: Option<RunningMeanStd>,
+}
+
+impl InferencePolicy {
+    /// The logits of one observation (as the env gives it).
+    pub fn logits(&self, obs: &[f32], device: &Device) -> Vec<f32> {
+        let mut seen = obs.to_vec();
+        if let Some(stats) = &self.observation_stats {
+            stats.normalize(&mut seen);
+        }
+        let n = seen.len();
+        to_host(self.net.forward(tensor2(seen, 1, n, device)))
+    }
 }
 
 /// The update rule of one network's optimiser config (Adam's hyperparameters in f32, as
@@ -124,12 +147,16 @@ impl Agent {
             device,
             obs_dim,
             num_actions,
+            observation_stats: None,
         }
     }
 
     /// The policy without autodiff, for evaluation (no graph is built).
-    pub fn inference_policy(&self) -> InferenceMlp {
-        InferenceMlp::new(&self.policy.mlp)
+    pub fn inference_policy(&self) -> InferencePolicy {
+        InferencePolicy {
+            net: InferenceMlp::new(&self.policy.mlp),
+            observation_stats: self.observation_stats.clone(),
+        }
     }
 }
 
@@ -258,6 +285,7 @@ impl Cohort {
             device: self.device.clone(),
             obs_dim: self.obs_dim,
             num_actions: self.num_actions,
+            observation_stats: None,
         }
     }
 
@@ -494,9 +522,4 @@ pub fn greedy_action(logits: &[f32]) -> usize {
         }
     }
     best
-}
-
-/// Logits of one observation under an inference (non-autodiff) policy.
-pub fn policy_logits(policy: &InferenceMlp, obs: &[f32], device: &Device) -> Vec<f32> {
-    to_host(policy.forward(tensor2(obs.to_vec(), 1, obs.len(), device)))
 }

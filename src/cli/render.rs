@@ -6,12 +6,12 @@
 //! The episodes are `eval`'s ([`play_episode`]); the scene is drawn from the observation
 //! before `env.observation_scale`, the policy sees it after, as in training.
 
+use crate::algo::InferencePolicy;
 use crate::config::Config;
 use crate::env::GridWorld;
 use crate::error::Refused;
 use crate::eval::{greedy_grid_policy, load_agent, play_episode};
 use crate::experiment::{load_experiment_config, run_dir};
-use crate::nets::InferenceMlp;
 use crate::render::{
     CellLook, DEFAULT_MAX_FRAMES, Frame, GridPicture, Scene, default_size, every_nth, write_gif,
 };
@@ -58,7 +58,7 @@ enum Drawing {
 }
 
 impl Drawing {
-    fn of(config: &Config, policy: &InferenceMlp, device: &Device) -> Result<Self> {
+    fn of(config: &Config, policy: &InferencePolicy, device: &Device) -> Result<Self> {
         if let Some(world) = config.env.grid_world() {
             let arrows = greedy_grid_policy(&config.env, &world, policy, device);
             return Ok(Drawing::Grid(Box::new(grid_picture(&world, arrows))));
