@@ -132,7 +132,9 @@ pub fn bench_config(
     let train_rate = steps as f64 / elapsed;
     let updates = match config.algorithm {
         crate::config::Algorithm::Reinforce => episodes,
-        crate::config::Algorithm::ActorCritic => steps,
+        crate::config::Algorithm::ActorCritic | crate::config::Algorithm::ActorCriticTraces => {
+            steps
+        }
         crate::config::Algorithm::A2c | crate::config::Algorithm::Ppo => run.updates,
     };
     // Update time: training time minus what the same steps cost as a pure rollout.

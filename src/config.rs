@@ -256,6 +256,9 @@ pub enum Algorithm {
     Reinforce,
     /// One-step actor-critic (Sutton & Barto §13.5).
     ActorCritic,
+    /// Actor-critic with eligibility traces (Sutton & Barto §13.6): one-step TD errors,
+    /// accumulating traces for actor and critic (`traces`).
+    ActorCriticTraces,
     /// Synchronous advantage actor-critic (Mnih et al. 2016, synchronous form): rollouts of
     /// `n_steps` from `n_envs` envs, one update each.
     A2c,
@@ -268,6 +271,7 @@ impl Algorithm {
         match self {
             Algorithm::Reinforce => "reinforce",
             Algorithm::ActorCritic => "actor-critic",
+            Algorithm::ActorCriticTraces => "actor-critic-traces",
             Algorithm::A2c => "a2c",
             Algorithm::Ppo => "ppo",
         }
@@ -278,6 +282,16 @@ impl Algorithm {
     pub fn uses_rollouts(self) -> bool {
         matches!(self, Algorithm::A2c | Algorithm::Ppo)
     }
+}
+
+/// The trace-decay rates of `actor-critic-traces` (`"traces"`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TracesConfig {
+    /// λ_θ, the actor's trace decay, in [0, 1].
+    pub lambda_actor: f64,
+    /// λ_w, the critic's trace decay, in [0, 1].
+    pub lambda_critic: f64,
 }
 
 /// How a rollout's advantages are estimated (`"advantage"`).
@@ -591,6 +605,9 @@ pub struct Config {
     /// Write a checkpoint every this many episodes (and always at the end).
     #[serde(default = "default_checkpoint_every")]
     pub checkpoint_every: usize,
+    /// actor-critic-traces: the traces' decay rates (required there, refused elsewhere).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub traces: Option<TracesConfig>,
     /// Envs per run, stepped in lockstep (a2c and ppo; default 1).
     #[serde(default = "default_n_envs", skip_serializing_if = "is_one_env")]
     pub n_envs: usize,
@@ -887,6 +904,31 @@ impl Config {
     pub fn validate(&self) -> Result<()> {
         self.env.validate()?;
         self.validate_rollout()?;
+        match (self.algorithm, self.traces) {
+            (Algorithm::ActorCriticTraces, None) => bail!(
+                "traces: actor-critic-traces needs {{\"lambda_actor\": λ, \"lambda_critic\": λ}}"
+            ),
+            (Algorithm::ActorCriticTraces, Some(t)) => {
+                for (key, l) in [
+                    ("lambda_actor", t.lambda_actor),
+                    ("lambda_critic", t.lambda_critic),
+                ] {
+                    if !(0.0..=1.0).contains(&l) {
+                        bail!("traces.{key}: {l} is outside [0, 1]");
+                    }
+                }
+                if self.entropy_coef != 0.0 {
+                    bail!(
+                        "entropy_coef: actor-critic-traces has no entropy bonus (Sutton & Barto §13.6 traces ∇ln π only)"
+                    );
+                }
+            }
+            (_, Some(_)) => bail!(
+                "traces: only for \"algorithm\": \"actor-critic-traces\" (this config trains {})",
+                self.algorithm.as_str()
+            ),
+            (_, None) => {}
+        }
         match (self.episodes, self.env_steps) {
             (Some(_), Some(_)) => bail!("episodes and env_steps: give one budget, not both"),
             (None, None) => bail!("a budget is missing: give `episodes` or `env_steps`"),

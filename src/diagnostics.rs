@@ -9,8 +9,10 @@
 
 use serde::{Deserialize, Serialize};
 
-/// The diagnostics' names, in column order (CSV, TensorBoard tags `train/<name>`).
-pub const NAMES: [&str; 9] = [
+/// The diagnostics' names, in column order (CSV, TensorBoard tags `train/<name>`). The last
+/// three are the rollout algorithms' (`approx_kl` and `clip_fraction` PPO's only); a run of
+/// another algorithm has no such series.
+pub const NAMES: [&str; 12] = [
     "entropy",
     "actor_loss",
     "critic_loss",
@@ -20,6 +22,9 @@ pub const NAMES: [&str; 9] = [
     "actor_lr",
     "critic_lr",
     "entropy_coef",
+    "approx_kl",
+    "clip_fraction",
+    "explained_variance",
 ];
 
 /// One episode's diagnostics (means over its updates).
@@ -34,21 +39,35 @@ pub struct EpisodeDiagnostics {
     pub actor_lr: f64,
     pub critic_lr: f64,
     pub entropy_coef: f64,
+    /// PPO: the mean over the update's minibatches of CleanRL's estimate of
+    /// KL(π_old ‖ π), mean((r − 1) − ln r).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub approx_kl: Option<f64>,
+    /// PPO: the fraction of rows whose ratio r was outside [1 − ε, 1 + ε].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clip_fraction: Option<f64>,
+    /// A2C and PPO: 1 − Var(Ĝ − v̂_old) / Var(Ĝ) over the rollout (1: the critic predicts
+    /// the value targets; ≤ 0: no better than their mean).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub explained_variance: Option<f64>,
 }
 
 impl EpisodeDiagnostics {
-    /// The values in [`NAMES`] order.
-    pub fn values(&self) -> [f64; 9] {
+    /// The values in [`NAMES`] order (`None`: does not apply to the algorithm).
+    pub fn values(&self) -> [Option<f64>; 12] {
         [
-            self.entropy,
-            self.actor_loss,
-            self.critic_loss,
-            self.abs_td_error,
-            self.actor_grad_norm,
-            self.critic_grad_norm,
-            self.actor_lr,
-            self.critic_lr,
-            self.entropy_coef,
+            Some(self.entropy),
+            Some(self.actor_loss),
+            Some(self.critic_loss),
+            Some(self.abs_td_error),
+            Some(self.actor_grad_norm),
+            Some(self.critic_grad_norm),
+            Some(self.actor_lr),
+            Some(self.critic_lr),
+            Some(self.entropy_coef),
+            self.approx_kl,
+            self.clip_fraction,
+            self.explained_variance,
         ]
     }
 }
@@ -105,6 +124,7 @@ impl EpisodeAccumulator {
             actor_lr,
             critic_lr,
             entropy_coef,
+            ..EpisodeDiagnostics::default()
         }
     }
 }
@@ -133,13 +153,21 @@ pub struct DiagnosticSeries {
     pub critic_lr: Vec<f64>,
     #[serde(default)]
     pub entropy_coef: Vec<f64>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub approx_kl: Vec<f64>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub clip_fraction: Vec<f64>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub explained_variance: Vec<f64>,
 }
 
 impl DiagnosticSeries {
-    /// Appends an episode.
+    /// Appends an episode (to the series that apply to its algorithm).
     pub fn push(&mut self, d: &EpisodeDiagnostics) {
         for (series, v) in self.series_mut().into_iter().zip(d.values()) {
-            series.push(v);
+            if let Some(v) = v {
+                series.push(v);
+            }
         }
     }
 
@@ -153,7 +181,7 @@ impl DiagnosticSeries {
     }
 
     /// The series in [`NAMES`] order.
-    pub fn series(&self) -> [&Vec<f64>; 9] {
+    pub fn series(&self) -> [&Vec<f64>; 12] {
         [
             &self.entropy,
             &self.actor_loss,
@@ -164,10 +192,13 @@ impl DiagnosticSeries {
             &self.actor_lr,
             &self.critic_lr,
             &self.entropy_coef,
+            &self.approx_kl,
+            &self.clip_fraction,
+            &self.explained_variance,
         ]
     }
 
-    fn series_mut(&mut self) -> [&mut Vec<f64>; 9] {
+    fn series_mut(&mut self) -> [&mut Vec<f64>; 12] {
         [
             &mut self.entropy,
             &mut self.actor_loss,
@@ -178,6 +209,9 @@ impl DiagnosticSeries {
             &mut self.actor_lr,
             &mut self.critic_lr,
             &mut self.entropy_coef,
+            &mut self.approx_kl,
+            &mut self.clip_fraction,
+            &mut self.explained_variance,
         ]
     }
 

@@ -190,6 +190,13 @@ impl Summary {
         }
         let mut diagnostics = BTreeMap::new();
         for name in NAMES {
+            let recorded = runs
+                .iter()
+                .any(|r| r.diagnostics.get(name).is_some_and(|s| !s.is_empty()));
+            if !recorded {
+                // A diagnostic of another algorithm.
+                continue;
+            }
             let longest = runs
                 .iter()
                 .map(|r| r.diagnostics.first_episode + r.diagnostics.len())

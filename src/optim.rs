@@ -21,7 +21,7 @@
 //! batched and one-run training read each other's checkpoints.
 
 use anyhow::{Context, Result, bail};
-use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
 use burn::optim::{
     AdamState, AdaptiveMomentumState, GradientsParams, LearningRate, ModuleOptimizer, Optimizer,
     SgdConfig,
@@ -622,6 +622,63 @@ struct HostMoments {
     time: usize,
     m: Vec<f32>,
     v: Vec<f32>,
+}
+
+/// Hands `edit` the gradient of every parameter of `module` that has one, as host vectors in
+/// module order, and puts the edited values back (same shapes, same device).
+pub fn edit_gradients(
+    module: &impl Module,
+    grads: &mut GradientsParams,
+    edit: impl FnOnce(&mut [Vec<f32>]),
+) {
+    struct Take<'a> {
+        grads: &'a mut GradientsParams,
+        taken: Vec<(ParamId, Vec<usize>, Device)>,
+        host: Vec<Vec<f32>>,
+    }
+    impl ModuleVisitor for Take<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            if let Some(grad) = self.grads.remove::<D>(param.id) {
+                self.taken
+                    .push((param.id, grad.dims().to_vec(), grad.device()));
+                self.host.push(host_vec(grad));
+            }
+        }
+    }
+    let mut take = Take {
+        grads,
+        taken: Vec::new(),
+        host: Vec::new(),
+    };
+    module.visit(&mut take);
+    let Take {
+        grads,
+        taken,
+        mut host,
+    } = take;
+    edit(&mut host);
+    struct Put<'a> {
+        grads: &'a mut GradientsParams,
+        values: std::vec::IntoIter<((ParamId, Vec<usize>, Device), Vec<f32>)>,
+    }
+    impl ModuleVisitor for Put<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            if let Some(((id, shape, device), values)) = self.values.as_slice().first().cloned() {
+                if id != param.id {
+                    return;
+                }
+                self.values.next();
+                let data = TensorData::new(values, shape);
+                self.grads
+                    .register(id, Tensor::<D>::from_data(data, &device));
+            }
+        }
+    }
+    let values: Vec<_> = taken.into_iter().zip(host).collect();
+    module.visit(&mut Put {
+        grads,
+        values: values.into_iter(),
+    });
 }
 
 /// Zero gradients for every parameter of `module` (to make Burn visit each one).

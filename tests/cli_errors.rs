@@ -108,8 +108,8 @@ fn config_errors() {
         ),
         (
             "bad-algo",
-            json!({"algorithm": "ppo"}),
-            vec!["ppo", "reinforce", "actor-critic"],
+            json!({"algorithm": "sac"}),
+            vec!["sac", "reinforce", "actor-critic", "ppo"],
         ),
         (
             "goal-velocity-not-mountaincar",

@@ -51,8 +51,25 @@ fn same_runs(a: &Path, b: &Path, runs: usize) {
             read_json(&a.join(&run).join("metrics.json")),
             read_json(&b.join(&run).join("metrics.json")),
         );
-        for key in ["env_steps", "episodes", "lengths", "entropy", "critic_loss"] {
+        for key in [
+            "env_steps",
+            "episodes",
+            "lengths",
+            "entropy",
+            "critic_loss",
+            "explained_variance",
+        ] {
             assert_eq!(ma[key], mb[key], "{run} {key}");
+        }
+        // Every series has one value per episode (also those before the first update).
+        let episodes = ma["returns"].as_array().unwrap().len();
+        for name in pgrl::diagnostics::NAMES {
+            let len = ma[name].as_array().map(Vec::len);
+            let ppo_only = matches!(name, "approx_kl" | "clip_fraction");
+            if ppo_only && ma["clip_fraction"].is_null() {
+                continue; // a2c
+            }
+            assert_eq!(len, Some(episodes), "{run} {name}");
         }
     }
 }

@@ -8,7 +8,7 @@
 //! with Ĝ_t = Â_t + v̂_old(S_t) — each on its own optimiser (the losses share no parameter).
 
 use super::Cohort;
-use super::minibatch::{Minibatch, UpdateSums};
+use super::minibatch::{Minibatch, update_sums};
 use super::rollout::Batch;
 use crate::config::RolloutSettings;
 use crate::diagnostics::EpisodeDiagnostics;
@@ -28,7 +28,7 @@ pub fn update(
     let out = mb.forward(cohort);
     let actor_loss = (mb.advantages.clone() * out.log_probs).mean_dim(1).neg();
     let critic_loss = mb.value_loss(out.values, None);
-    let mut sums = vec![UpdateSums::default(); cohort.runs()];
+    let mut sums = update_sums(batches);
     mb.step(cohort, actor_loss, critic_loss, out.entropy, &mut sums);
     Ok(sums
         .iter()

@@ -1,4 +1,5 @@
-//! One-step actor-critic (Sutton & Barto 2nd ed., §13.5), over the R runs of a cohort.
+//! One-step actor-critic (Sutton & Barto 2nd ed., §13.5), and its form with eligibility
+//! traces (§13.6, `actor-critic-traces`), over the R runs of a cohort.
 //!
 //! At every step: δ = R + γ v̂(S′) − v̂(S), with v̂(S′) = 0 only when the step **terminated**
 //! (on truncation by the time limit S′ is not terminal, so the critic bootstraps from it).
@@ -13,6 +14,13 @@
 //! logits of S, and v̂(S), v̂(S′)) is a handful of floats computed on the host; Burn
 //! backpropagates it from the surrogate Σ logits·g_π + Σ values·g_v — the gradients of the
 //! loss graph [`losses`] bit for bit (tests/lean_update.rs), with a fraction of its ops.
+//!
+//! With traces (§13.6): z_θ ← γλ_θ z_θ + I ∇ln π(A|S), z_w ← γλ_w z_w + ∇v̂(S) at every step
+//! (zero at an episode's start), and each optimiser steps on the gradient −δ z — with SGD
+//! exactly the book's θ ← θ + α_θ δ z_θ, w ← w + α_w δ z_w; with Adam, Adam on that
+//! direction. The surrogate's output gradients are then those of I ln π(A|S) and v̂(S);
+//! the traces live on the host, per run ([`accumulate_traces`]). λ = 0 is one-step
+//! actor-critic without its entropy bonus (to rounding).
 //!
 //! Runs keep their own episodes: a run whose episode ended starts the next one at the next
 //! step, or leaves the cohort when it wants no more episodes (or failed). A run that fails
@@ -34,6 +42,9 @@ struct Playing {
     /// The textbook factor I (γ^t).
     i_factor: f64,
     diagnostics: EpisodeAccumulator,
+    /// actor-critic-traces: the run's eligibility traces z_θ and z_w (one vector per
+    /// parameter, in module order; empty until the first step), zero at the episode's start.
+    traces: [Vec<Vec<f32>>; 2],
 }
 
 /// Trains every run of the cohort until none wants another episode.
@@ -57,6 +68,7 @@ pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
                             episode: EpisodeResult::default(),
                             i_factor: 1.0,
                             diagnostics: EpisodeAccumulator::default(),
+                            traces: Default::default(),
                         })
                     }
                     Err(e) => run.interrupts(e),
@@ -126,6 +138,8 @@ pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
         let mut g_logits = vec![0.0f32; r_len * actions];
         let mut g_values = vec![0.0f32; r_len * 2];
         let mut sums = vec![StepSums::default(); r_len];
+        // actor-critic-traces: each run's δ, and its decays γλ_θ, γλ_w.
+        let mut traced: Vec<Option<(f32, [f32; 2])>> = vec![None; r_len];
         let stepping: Vec<bool> = steps.iter().map(Option::is_some).collect();
         for (k, step) in steps.iter().enumerate() {
             let (Some(p), Some((a, s))) = (&playing[k], step) else {
@@ -147,13 +161,45 @@ pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
                 actor_weight,
                 settings.entropy_coef,
             );
-            g_logits[k * actions..(k + 1) * actions].copy_from_slice(&gl);
-            g_values[2 * k..2 * k + 2].copy_from_slice(&gv);
+            match settings.traces {
+                None => {
+                    g_logits[k * actions..(k + 1) * actions].copy_from_slice(&gl);
+                    g_values[2 * k..2 * k + 2].copy_from_slice(&gv);
+                }
+                Some((lambda_actor, lambda_critic)) => {
+                    // The surrogate's gradient is ∇(I ln π(A|S)) and ∇v̂(S): what the
+                    // traces accumulate (the δ-weighted step is taken from them below).
+                    let mut upstream = vec![0.0f32; actions];
+                    upstream[*a] = actor_weight as f32;
+                    let mut g = Vec::with_capacity(actions);
+                    log_softmax_backward(
+                        &host_logits[k * actions..(k + 1) * actions],
+                        &upstream,
+                        &mut g,
+                    );
+                    g_logits[k * actions..(k + 1) * actions].copy_from_slice(&g);
+                    g_values[2 * k] = 1.0;
+                    let decay = |l: f64| (settings.gamma * l) as f32;
+                    traced[k] = Some((-gv[0], [decay(lambda_actor), decay(lambda_critic)]));
+                }
+            }
             sums[k] = step_sums;
         }
         let loss = (logits * tensor3(g_logits, r_len, 1, actions, &device)).sum()
             + (values * tensor3(g_values, r_len, 2, 1, &device)).sum();
-        cohort.step_networks(loss, &stepping);
+        if traced.iter().any(Option::is_some) {
+            let mut with_traces = |actor: bool, grads: &mut [Vec<f32>]| {
+                let net = usize::from(!actor);
+                for (k, p) in playing.iter_mut().enumerate() {
+                    if let (Some(p), Some((delta, decays))) = (p, traced[k]) {
+                        accumulate_traces(&mut p.traces[net], grads, k, r_len, decays[net], delta);
+                    }
+                }
+            };
+            cohort.step_networks_with(loss, &stepping, Some(&mut with_traces));
+        } else {
+            cohort.step_networks(loss, &stepping);
+        }
 
         for (k, step) in steps.into_iter().enumerate() {
             let (Some(mut p), Some((_, s))) = (playing[k].take(), step) else {
@@ -179,6 +225,30 @@ pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
                 p.obs = s.observation;
                 playing[k] = Some(p);
             }
+        }
+    }
+}
+
+/// Sutton & Barto §13.6's trace step of run `run` of a cohort of `runs` on one network:
+/// `grads` holds ∇ (of I ln π(A|S), or of v̂(S)) for every run (each parameter's runs in
+/// equal consecutive chunks); the run's traces become z ← decay·z + ∇ (decay = γλ), and its
+/// chunk of `grads` −δ·z, the gradient whose descent step is the book's θ ← θ + α δ z.
+pub fn accumulate_traces(
+    traces: &mut Vec<Vec<f32>>,
+    grads: &mut [Vec<f32>],
+    run: usize,
+    runs: usize,
+    decay: f32,
+    delta: f32,
+) {
+    if traces.is_empty() {
+        *traces = grads.iter().map(|g| vec![0.0; g.len() / runs]).collect();
+    }
+    for (z, g) in traces.iter_mut().zip(grads.iter_mut()) {
+        let chunk = z.len();
+        for (z, g) in z.iter_mut().zip(&mut g[run * chunk..(run + 1) * chunk]) {
+            *z = decay * *z + *g;
+            *g = -delta * *z;
         }
     }
 }

@@ -175,6 +175,39 @@ impl Minibatch {
     }
 }
 
+/// 1 − Var(targets − values) / Var(targets) (SB3's `explained_variance`; NaN-free: 0 when
+/// the targets do not vary).
+pub fn explained_variance(values: &[f32], targets: &[f32]) -> f64 {
+    let var = |xs: &mut dyn Iterator<Item = f64>| {
+        let xs: Vec<f64> = xs.collect();
+        let n = xs.len().max(1) as f64;
+        let mean = xs.iter().sum::<f64>() / n;
+        xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n
+    };
+    let of_targets = var(&mut targets.iter().map(|&t| f64::from(t)));
+    if of_targets == 0.0 {
+        return 0.0;
+    }
+    let residual = var(&mut targets
+        .iter()
+        .zip(values)
+        .map(|(&t, &v)| f64::from(t) - f64::from(v)));
+    1.0 - residual / of_targets
+}
+
+/// The summed figures of a fresh update of each run: the explained variance of its batch.
+pub fn update_sums(batches: &[Option<Batch>]) -> Vec<UpdateSums> {
+    batches
+        .iter()
+        .map(|b| UpdateSums {
+            explained_variance: b
+                .as_ref()
+                .map_or(0.0, |b| explained_variance(&b.values, &b.targets)),
+            ..UpdateSums::default()
+        })
+        .collect()
+}
+
 /// Standardises values in place: (x − mean) / (std + 1e-8), with the unbiased std
 /// (PyTorch's `std()`, as SB3 and CleanRL use it); a single value is only centred.
 pub fn standardize(xs: &mut [f32]) {
@@ -201,6 +234,11 @@ pub fn standardize(xs: &mut [f32]) {
 #[derive(Debug, Clone, Copy, Default)]
 pub struct UpdateSums {
     pub steps: usize,
+    /// PPO's ratio figures (summed per step), where the update has a ratio.
+    pub approx_kl: Option<f64>,
+    pub clip_fraction: Option<f64>,
+    /// Of the update's whole rollout.
+    pub explained_variance: f64,
     pub actor_loss: f64,
     pub critic_loss: f64,
     pub entropy: f64,
@@ -223,6 +261,9 @@ impl UpdateSums {
             actor_lr: settings.actor_lr,
             critic_lr: settings.critic_lr,
             entropy_coef: settings.entropy_coef,
+            approx_kl: self.approx_kl.map(mean),
+            clip_fraction: self.clip_fraction.map(mean),
+            explained_variance: Some(self.explained_variance),
         }
     }
 }

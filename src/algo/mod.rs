@@ -56,6 +56,8 @@ pub struct AgentSettings {
     pub critic_lr: f64,
     pub textbook: TextbookConfig,
     pub entropy_coef: f64,
+    /// actor-critic-traces: (λ_θ, λ_w).
+    pub traces: Option<(f64, f64)>,
 }
 
 impl AgentSettings {
@@ -69,6 +71,7 @@ impl AgentSettings {
             critic_lr: config.critic_optimizer.lr_at(episodes_done, env_steps),
             textbook: config.textbook,
             entropy_coef: config.entropy_coef_at(episodes_done, env_steps),
+            traces: config.traces.map(|t| (t.lambda_actor, t.lambda_critic)),
         }
     }
 }
@@ -213,7 +216,7 @@ pub trait CohortRun {
 pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
     match cohort.settings[0].algorithm {
         Algorithm::Reinforce => reinforce::train(cohort, runs),
-        Algorithm::ActorCritic => actor_critic::train(cohort, runs),
+        Algorithm::ActorCritic | Algorithm::ActorCriticTraces => actor_critic::train(cohort, runs),
         Algorithm::A2c | Algorithm::Ppo => {
             unreachable!("a2c and ppo train through rollout::train")
         }
@@ -317,11 +320,27 @@ impl Cohort {
     /// per run and per network). Both under [`FlushSubnormals`] where that is harmless (see
     /// `subnormals`).
     pub fn step_networks(&mut self, loss: Tensor<1>, stepping: &[bool]) {
+        self.step_networks_with(loss, stepping, None);
+    }
+
+    /// [`Cohort::step_networks`], with `edit` (where given) handed the gradients of the
+    /// policy (`true`) and of the value network (`false`), one host vector per parameter in
+    /// module order, to change before the optimisers step on them.
+    pub fn step_networks_with(
+        &mut self,
+        loss: Tensor<1>,
+        stepping: &[bool],
+        mut edit: Option<&mut dyn FnMut(bool, &mut [Vec<f32>])>,
+    ) {
         let _flush = (self.actor_opt.flush_is_harmless() && self.critic_opt.flush_is_harmless())
             .then(FlushSubnormals::new);
         let mut grads = loss.backward();
         let mut actor_grads = GradientsParams::from_module(&mut grads, &self.policy);
         let mut critic_grads = GradientsParams::from_module(&mut grads, &self.value);
+        if let Some(edit) = edit.as_mut() {
+            crate::optim::edit_gradients(&self.policy, &mut actor_grads, |g| edit(true, g));
+            crate::optim::edit_gradients(&self.value, &mut critic_grads, |g| edit(false, g));
+        }
         let actor_lrs: Vec<f64> = self.settings.iter().map(|s| s.actor_lr).collect();
         let critic_lrs: Vec<f64> = self.settings.iter().map(|s| s.critic_lr).collect();
         // By value, not cloned: see `Mlp::placeholder`.

@@ -11,8 +11,9 @@
 //! ½ (v̂_old + clip(v̂ − v̂_old, −c, c) − Ĝ_t)². Each network steps on its own optimiser.
 
 use super::Cohort;
-use super::minibatch::{Minibatch, UpdateSums};
+use super::minibatch::{Minibatch, update_sums};
 use super::rollout::Batch;
+use super::to_host;
 use crate::config::RolloutSettings;
 use crate::diagnostics::EpisodeDiagnostics;
 use crate::rng::PgrlRng;
@@ -39,7 +40,10 @@ pub fn update(
     let rows = settings.n_steps * settings.n_envs;
     let size = rows / settings.minibatches;
     let clip = settings.clip_range.expect("a ppo config has a clip range");
-    let mut sums = vec![UpdateSums::default(); cohort.runs()];
+    let mut sums = update_sums(batches);
+    for s in &mut sums {
+        (s.approx_kl, s.clip_fraction) = (Some(0.0), Some(0.0));
+    }
     for _ in 0..settings.epochs {
         let orders: Vec<Vec<usize>> = batches
             .iter()
@@ -56,7 +60,21 @@ pub fn update(
                 .collect();
             let mb = Minibatch::gather(cohort, batches, &picked, settings.normalize_advantages);
             let out = mb.forward(cohort);
-            let ratio = (out.log_probs - mb.old_log_probs.clone()).exp();
+            let log_ratio = out.log_probs - mb.old_log_probs.clone();
+            let host_log_ratio = to_host(log_ratio.clone());
+            for (k, s) in sums.iter_mut().enumerate().filter(|(k, _)| mb.stepping[*k]) {
+                let rows = &host_log_ratio[k * size..(k + 1) * size];
+                let (kl, clipped) = rows.iter().fold((0.0, 0usize), |(kl, n), &lr| {
+                    let r = f64::from(lr).exp();
+                    (
+                        kl + (r - 1.0) - f64::from(lr),
+                        n + usize::from((r - 1.0).abs() > clip),
+                    )
+                });
+                *s.approx_kl.as_mut().expect("set above") += kl / size as f64;
+                *s.clip_fraction.as_mut().expect("set above") += clipped as f64 / size as f64;
+            }
+            let ratio = log_ratio.exp();
             let surrogate = mb.advantages.clone() * ratio.clone();
             let clipped = mb.advantages.clone() * ratio.clamp(1.0 - clip, 1.0 + clip);
             let actor_loss = surrogate.min_pair(clipped).mean_dim(1).neg();

@@ -71,7 +71,13 @@ impl RolloutState {
                 .then(|| RunningMeanStd::new(obs_dim)),
             reward_scaler: settings.normalize.rewards.then(RewardScaler::default),
             updates: 0,
-            last: EpisodeDiagnostics::default(),
+            // Before the first update: zeros, in every series the algorithm records.
+            last: EpisodeDiagnostics {
+                approx_kl: settings.clip_range.map(|_| 0.0),
+                clip_fraction: settings.clip_range.map(|_| 0.0),
+                explained_variance: Some(0.0),
+                ..EpisodeDiagnostics::default()
+            },
         }
     }
 
