@@ -828,12 +828,6 @@ impl Config {
         if self.algorithm != Algorithm::Ppo {
             self.refuse_ppo_keys()?;
         }
-        if self.episodes.is_some() {
-            bail!(
-                "episodes: {} learns from rollouts, so its budget is in env steps: give `env_steps`",
-                self.algorithm.as_str()
-            );
-        }
         if !(1..=MAX_ROLLOUT_ENVS).contains(&r.n_envs) {
             bail!("n_envs: {} is outside 1..={MAX_ROLLOUT_ENVS}", r.n_envs);
         }

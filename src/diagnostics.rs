@@ -27,6 +27,9 @@ pub const NAMES: [&str; 12] = [
     "explained_variance",
 ];
 
+/// How many of [`NAMES`], from the first, every algorithm records.
+pub const COMMON: usize = 9;
+
 /// One episode's diagnostics (means over its updates).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeDiagnostics {
@@ -169,6 +172,18 @@ impl DiagnosticSeries {
                 series.push(v);
             }
         }
+    }
+
+    /// The names of the series this run records, in [`NAMES`] order: the [`COMMON`] ones and
+    /// those of its algorithm.
+    pub fn names(&self) -> Vec<&'static str> {
+        NAMES
+            .iter()
+            .zip(self.series())
+            .enumerate()
+            .filter(|(i, (_, s))| *i < COMMON || !s.is_empty())
+            .map(|(_, (n, _))| *n)
+            .collect()
     }
 
     /// Episodes recorded.

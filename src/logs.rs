@@ -5,7 +5,6 @@
 //! episodes, never one twice.
 
 use crate::checkpoint::RunState;
-use crate::diagnostics::NAMES;
 use crate::experiment::{PROGRESS_FILE, TENSORBOARD_FILE};
 use crate::tensorboard::{Scalar, encode_events};
 use crate::util::write_atomic;
@@ -13,10 +12,11 @@ use anyhow::Result;
 use std::fmt::Write;
 use std::path::Path;
 
-/// The CSV's header: `episode, env_steps, return, length` and the diagnostics.
-pub fn csv_header() -> String {
+/// The CSV's header: `episode, env_steps, return, length` and the diagnostics the run
+/// records (`names`).
+pub fn csv_header(names: &[&str]) -> String {
     let mut header = String::from("episode,env_steps,return,length");
-    for name in NAMES {
+    for name in names {
         header.push(',');
         header.push_str(name);
     }
@@ -27,13 +27,14 @@ pub fn csv_header() -> String {
 /// diagnostics cells are empty for episodes before they were recorded. Numbers are written
 /// in Rust's shortest round-trip form, so the CSV holds the same values as `metrics.json`.
 pub fn progress_csv(state: &RunState) -> String {
-    let mut out = csv_header();
+    let names = state.diagnostics.names();
+    let mut out = csv_header(&names);
     out.push('\n');
     let mut steps = 0u64;
     for (e, (ret, len)) in state.returns.iter().zip(&state.lengths).enumerate() {
         steps += *len as u64;
         let _ = write!(out, "{},{steps},{ret},{len}", e + 1);
-        for name in NAMES {
+        for name in &names {
             out.push(',');
             if let Some(v) = state.diagnostics.at(name, e) {
                 let _ = write!(out, "{v}");
@@ -51,7 +52,8 @@ pub fn tensorboard_scalars(state: &RunState, now: f64) -> Vec<Scalar> {
     let episodes = state.returns.len();
     let start = now - state.wall_seconds;
     let wall = |e: usize| start + state.wall_seconds * (e + 1) as f64 / episodes.max(1) as f64;
-    let mut scalars = Vec::with_capacity(episodes * (2 + NAMES.len()));
+    let names = state.diagnostics.names();
+    let mut scalars = Vec::with_capacity(episodes * (2 + names.len()));
     for e in 0..episodes {
         let mut push = |tag: &str, value: f64| {
             scalars.push(Scalar {
@@ -63,7 +65,7 @@ pub fn tensorboard_scalars(state: &RunState, now: f64) -> Vec<Scalar> {
         };
         push("episode/return", state.returns[e]);
         push("episode/length", state.lengths[e] as f64);
-        for name in NAMES {
+        for name in &names {
             if let Some(v) = state.diagnostics.at(name, e) {
                 push(&format!("train/{name}"), v);
             }

@@ -4,7 +4,7 @@
 
 mod common;
 use common::{read_json, write_config};
-use pgrl::diagnostics::NAMES;
+use pgrl::diagnostics::{COMMON, NAMES};
 use serde_json::Value;
 use std::path::Path;
 
@@ -44,7 +44,7 @@ fn diagnostics_are_the_same_at_any_jobs_and_after_resume() {
             .success();
         for k in 0..3 {
             let run = format!("run-{k}");
-            for name in NAMES {
+            for name in &NAMES[..COMMON] {
                 let a = series(&one.join(&run), name);
                 assert_eq!(a.len(), 24, "{algorithm} {run} {name}");
                 assert_eq!(
@@ -83,7 +83,7 @@ fn diagnostics_are_the_same_at_any_jobs_and_after_resume() {
             assert!(get("critic_lr").iter().all(|&r| r == 1e-2));
         }
         let summary = read_json(&one.join("summary.json"));
-        for name in NAMES {
+        for name in &NAMES[..COMMON] {
             assert_eq!(
                 summary["diagnostics"][name]["mean"]
                     .as_array()
@@ -110,7 +110,7 @@ fn progress_csv_and_tensorboard_hold_the_metrics() {
     let mut lines = csv.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
     let mut expected = vec!["episode", "env_steps", "return", "length"];
-    expected.extend(NAMES);
+    expected.extend(&NAMES[..COMMON]);
     assert_eq!(header, expected);
     let rows: Vec<Vec<f64>> = lines
         .map(|l| l.split(',').map(|c| c.parse().unwrap()).collect())
@@ -124,7 +124,7 @@ fn progress_csv_and_tensorboard_hold_the_metrics() {
         assert_eq!(row[1], steps);
         assert_eq!(row[2].to_bits(), column(&metrics, "returns")[e].to_bits());
         assert_eq!(row[3], lengths[e]);
-        for (i, name) in NAMES.iter().enumerate() {
+        for (i, name) in NAMES[..COMMON].iter().enumerate() {
             assert_eq!(
                 row[4 + i].to_bits(),
                 column(&metrics, name)[e].to_bits(),
@@ -136,12 +136,12 @@ fn progress_csv_and_tensorboard_hold_the_metrics() {
     // The event file, through pgrl's own reader (CRCs checked): every scalar, as f32.
     let bytes = std::fs::read(run.join("events.out.tfevents.pgrl")).unwrap();
     let scalars = pgrl::tensorboard::read_scalars(&bytes).unwrap();
-    assert_eq!(scalars.len(), 24 * (2 + NAMES.len()));
+    assert_eq!(scalars.len(), 24 * (2 + COMMON));
     let mut tags = vec![
         ("episode/return".to_string(), "returns"),
         ("episode/length".to_string(), "lengths"),
     ];
-    tags.extend(NAMES.iter().map(|n| (format!("train/{n}"), *n)));
+    tags.extend(NAMES[..COMMON].iter().map(|n| (format!("train/{n}"), *n)));
     for (tag, name) in tags {
         let values: Vec<(i64, f32)> = scalars
             .iter()

@@ -221,13 +221,6 @@ fn rollout_settings_are_checked() {
         assert!(err.contains(needle), "{err:?} should mention {needle:?}");
     };
     refused(
-        &|c| {
-            c.as_object_mut().unwrap().remove("env_steps");
-            c["episodes"] = 10.into();
-        },
-        "give `env_steps`",
-    );
-    refused(
         &|c| c["minibatches"] = 7.into(),
         "minibatches: 7 must divide",
     );
@@ -306,4 +299,34 @@ fn ppo_learns_cartpole() {
         let mean = tail.iter().sum::<f64>() / 20.0;
         assert!(mean >= 400.0, "run {k}: last-20 mean {mean}");
     }
+}
+
+/// An episode budget works too (`--set algorithm=ppo` on an episode config): a run stops
+/// after the first update at which it has finished that many episodes.
+#[test]
+fn an_episode_budget_stops_at_the_first_update_past_it() {
+    let tmp = common::tempdir();
+    let mut c = rollout_config("a2c", 0);
+    c.as_object_mut().unwrap().remove("env_steps");
+    c["episodes"] = 12.into();
+    c["runs"] = 1.into();
+    let cfg = write_config(tmp.path(), "c.json", &c);
+    let dir = tmp.path().join("e");
+    common::train_ok(&cfg, &dir, &[]);
+    let m = read_json(&dir.join("run-0/metrics.json"));
+    let lengths: Vec<u64> = serde_json::from_value(m["lengths"].clone()).unwrap();
+    let steps = m["env_steps"].as_u64().unwrap();
+    assert!(lengths.len() >= 12, "{} episodes", lengths.len());
+    assert_eq!(steps % 60, 0, "stops between updates");
+    // The same run one update shorter had not finished 12 episodes.
+    let earlier = tmp.path().join("earlier");
+    let budget = (steps - 60).to_string();
+    common::train_ok(&cfg, &earlier, &["--env-steps", &budget]);
+    let returns = returns_of(&earlier.join("run-0"));
+    assert!(
+        returns.len() < 12,
+        "{} episodes one update earlier",
+        returns.len()
+    );
+    assert_eq!(returns[..], returns_of(&dir.join("run-0"))[..returns.len()]);
 }
