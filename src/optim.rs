@@ -631,9 +631,11 @@ pub fn edit_gradients(
     grads: &mut GradientsParams,
     edit: impl FnOnce(&mut [Vec<f32>]),
 ) {
+    /// A gradient's parameter, shape and device.
+    type Place = (ParamId, Vec<usize>, Device);
     struct Take<'a> {
         grads: &'a mut GradientsParams,
-        taken: Vec<(ParamId, Vec<usize>, Device)>,
+        taken: Vec<Place>,
         host: Vec<Vec<f32>>,
     }
     impl ModuleVisitor for Take<'_> {
@@ -659,7 +661,7 @@ pub fn edit_gradients(
     edit(&mut host);
     struct Put<'a> {
         grads: &'a mut GradientsParams,
-        values: std::vec::IntoIter<((ParamId, Vec<usize>, Device), Vec<f32>)>,
+        values: std::vec::IntoIter<(Place, Vec<f32>)>,
     }
     impl ModuleVisitor for Put<'_> {
         fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {

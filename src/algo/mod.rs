@@ -330,7 +330,7 @@ impl Cohort {
         &mut self,
         loss: Tensor<1>,
         stepping: &[bool],
-        mut edit: Option<&mut dyn FnMut(bool, &mut [Vec<f32>])>,
+        mut edit: Option<&mut EditGradients<'_>>,
     ) {
         let _flush = (self.actor_opt.flush_is_harmless() && self.critic_opt.flush_is_harmless())
             .then(FlushSubnormals::new);
@@ -354,6 +354,11 @@ impl Cohort {
             .step(&critic_lrs, stepping, value, &mut critic_grads);
     }
 }
+
+/// A change to a cohort's gradients before its optimisers step (see
+/// [`Cohort::step_networks_with`]): `true` for the policy's, `false` for the value
+/// network's, one host vector per parameter.
+pub type EditGradients<'a> = dyn FnMut(bool, &mut [Vec<f32>]) + 'a;
 
 /// A cohort's policies for rollouts (see [`Cohort::inference_policy`]).
 pub enum CohortInference {
