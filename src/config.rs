@@ -217,6 +217,9 @@ impl EnvConfig {
     }
 }
 
+/// The keys of `env` that say which env it is (exactly one is given).
+const ENV_KINDS: [&str; 4] = ["name", "file", "grid", "gymnasium"];
+
 /// Reads the gridworld file a config's env names (relative to `base`, the config file's
 /// folder) into its `grid`, so that the config is self-contained from then on.
 fn resolve_env_file(value: &mut Value, base: &Path) -> Result<()> {
@@ -745,8 +748,22 @@ impl Config {
                 }
                 Err(_) => Value::String(raw.to_string()),
             };
+            if let Some(kind) = key.strip_prefix("env.").filter(|k| ENV_KINDS.contains(k))
+                && let Some(env) = value.get_mut("env").and_then(Value::as_object_mut)
+            {
+                // Naming another kind of env switches to it: the old kind's keys go.
+                for other in ENV_KINDS {
+                    env.remove(other);
+                }
+                if kind != "gymnasium" {
+                    env.remove("kwargs");
+                }
+            }
             set_path(&mut value, key, parsed).with_context(|| format!("--set {assignment}"))?;
         }
+        // A gridworld file named by an override is read now, relative to the working
+        // directory (a file named in a config file is read relative to that file).
+        resolve_env_file(&mut value, Path::new("."))?;
         Self::from_value(value)
     }
 
@@ -1400,5 +1417,52 @@ mod tests {
         assert!(c.with_overrides(&["actor_optimizer.lrr=1".into()]).is_err());
         assert!(c.with_overrides(&["nope.lr=1".into()]).is_err());
         assert!(c.with_overrides(&["gamma=1.5".into()]).is_err());
+    }
+
+    /// `--set` switches the env to any kind, from any kind: a built-in, a gridworld file
+    /// (read relative to the working directory), an inline grid, a Gymnasium id.
+    #[test]
+    fn set_switches_the_env_to_every_kind() {
+        let cartpole = Config::load(Path::new("configs/cartpole-reinforce.json")).unwrap();
+        let grid = cartpole
+            .with_overrides(&["env.file=configs/envs/cat-monsters.json".into()])
+            .unwrap();
+        assert!(grid.env.grid.is_some() && grid.env.name.is_none());
+        assert_eq!(grid.env.label(), "cat-monsters");
+        let whole = cartpole
+            .with_overrides(&[r#"env={"file": "configs/envs/cliffwalking.json"}"#.into()])
+            .unwrap();
+        assert!(whole.env.grid.is_some(), "{:?}", whole.env);
+        let back = grid.with_overrides(&["env.name=acrobot".into()]).unwrap();
+        assert_eq!(
+            (back.env.name.as_deref(), back.env.grid.is_none()),
+            (Some("acrobot"), true)
+        );
+        let gym = grid
+            .with_overrides(&["env.gymnasium=CartPole-v1".into()])
+            .unwrap();
+        assert_eq!(gym.env.gymnasium.as_deref(), Some("CartPole-v1"));
+        assert!(gym.env.grid.is_none() && gym.env.file.is_none());
+        let off_gym = gym
+            .with_overrides(&["env.kwargs={\"sutton_barto_reward\": true}".into()])
+            .unwrap()
+            .with_overrides(&["env.name=cartpole".into()])
+            .unwrap();
+        assert!(
+            off_gym.env.kwargs.is_none(),
+            "kwargs go with the Gymnasium env"
+        );
+        // Other env keys are overrides of the env in place.
+        let capped = grid
+            .with_overrides(&["env.max_episode_steps=50".into()])
+            .unwrap();
+        assert_eq!(capped.env.grid, grid.env.grid);
+        let err = cartpole
+            .with_overrides(&["env.file=configs/envs/nope.json".into()])
+            .unwrap_err();
+        assert!(
+            format!("{err:#}").contains("cannot read gridworld file"),
+            "{err:#}"
+        );
     }
 }

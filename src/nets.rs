@@ -10,7 +10,7 @@ use crate::rng::PgrlRng;
 use burn::config::Config;
 use burn::module::{Module, Param};
 use burn::nn::Linear;
-use burn::tensor::activation::{relu, tanh};
+use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::RngExt;
 
@@ -123,11 +123,18 @@ impl Mlp {
     }
 }
 
-/// The hidden-layer activation, for tensors of any rank.
+/// The hidden-layer activation, for tensors of any rank. tanh is computed as
+/// 1 − 2 / (e^{2x} + 1): Burn's CPU devices call the C library's scalar `tanhf` per
+/// element, which made tanh most of a PPO update's time (docs/performance.md, "Rollout
+/// algorithms"); `exp` is several times cheaper, and the composition is exact to within a
+/// few ulp of tanh (saturating correctly: e^{2x} = ∞ gives 1, 0 gives −1).
 pub fn activate<const D: usize>(activation: Activation, x: Tensor<D>) -> Tensor<D> {
     match activation {
         Activation::Relu => relu(x),
-        Activation::Tanh => tanh(x),
+        Activation::Tanh => {
+            let e = x.mul_scalar(2.0).exp().add_scalar(1.0);
+            e.recip().mul_scalar(-2.0).add_scalar(1.0)
+        }
     }
 }
 
