@@ -2,7 +2,7 @@
 //! training, per env × algorithm at the shipped configs' network sizes.
 
 use crate::algo::rollout::{RolloutRun, RolloutState};
-use crate::algo::{Agent, AgentSettings, Cohort, CohortRun, EpisodeResult};
+use crate::algo::{Agent, AgentSettings, Cohort, CohortRun, EpisodeResult, RunEvents};
 use crate::checkpoint;
 use crate::config::{Config, RolloutSettings};
 use crate::device::DeviceKind;
@@ -240,6 +240,9 @@ impl RolloutRun for BenchRun {
         self.steps += steps;
         self.updates += 1;
     }
+}
+
+impl RunEvents for BenchRun {
     fn failed(&mut self, error: anyhow::Error) {
         self.error = Some(error);
     }
@@ -260,10 +263,6 @@ impl CohortRun for BenchRun {
         self.steps += episode.length as u64;
         self.episodes += 1;
     }
-    fn failed(&mut self, error: anyhow::Error) {
-        self.error = Some(error);
-    }
-    fn leave(&mut self, _: &Cohort, _: usize) {}
 }
 
 /// Measures `runs` runs of `config` trained as one cohort (see [`CohortBenchRow`]), from

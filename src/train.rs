@@ -5,7 +5,7 @@
 //! config and seed, not on the tasks or the number of jobs.
 
 use crate::algo::rollout::{RolloutRun, RolloutState};
-use crate::algo::{self, Agent, AgentSettings, Cohort, CohortRun, EpisodeResult};
+use crate::algo::{self, Agent, AgentSettings, Cohort, CohortRun, EpisodeResult, RunEvents};
 use crate::checkpoint::{self, RunState};
 use crate::config::{Algorithm, Budget, Config};
 use crate::env::Env;
@@ -478,7 +478,9 @@ impl CohortRun for Slot {
             self.failure = Some(format!("{e:#}"));
         }
     }
+}
 
+impl RunEvents for Slot {
     fn failed(&mut self, error: anyhow::Error) {
         self.failure = Some(format!("{error:#}"));
     }
@@ -534,18 +536,6 @@ impl RolloutRun for Slot {
         {
             self.failure = Some(format!("{e:#}"));
         }
-    }
-
-    fn failed(&mut self, error: anyhow::Error) {
-        CohortRun::failed(self, error);
-    }
-
-    fn interrupted(&mut self) {
-        CohortRun::interrupted(self);
-    }
-
-    fn leave(&mut self, cohort: &Cohort, index: usize) {
-        CohortRun::leave(self, cohort, index);
     }
 }
 

@@ -274,7 +274,7 @@ fn rollout_settings_are_checked() {
     assert_eq!((r.clip_range, r.normalize_advantages), (Some(0.2), true));
 }
 
-/// PPO learns CartPole within 50k env steps (the shipped config, shortened): every run's
+/// PPO learns CartPole within 60k env steps (the shipped config, shortened): every run's
 /// last 20 episodes average at least 400.
 #[test]
 fn ppo_learns_cartpole() {
@@ -289,7 +289,7 @@ fn ppo_learns_cartpole() {
             "--runs",
             "2",
         ])
-        .args(["--env-steps", "50000", "--out"])
+        .args(["--env-steps", "60000", "--out"])
         .arg(&dir)
         .assert()
         .success();

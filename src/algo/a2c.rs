@@ -8,12 +8,10 @@
 //! with Ĝ_t = Â_t + v̂_old(S_t) — each on its own optimiser (the losses share no parameter).
 
 use super::Cohort;
-use super::minibatch::{Minibatch, update_sums};
+use super::minibatch::{Minibatch, UpdateSums, update_sums};
 use super::rollout::Batch;
 use crate::config::RolloutSettings;
-use crate::diagnostics::EpisodeDiagnostics;
 use crate::rng::PgrlRng;
-use anyhow::Result;
 
 /// One A2C update of every run with a batch (see the module docs).
 pub fn update(
@@ -21,7 +19,7 @@ pub fn update(
     batches: &[Option<Batch>],
     _rngs: &mut [PgrlRng],
     settings: &RolloutSettings,
-) -> Result<Vec<EpisodeDiagnostics>> {
+) -> Vec<UpdateSums> {
     let rows = settings.n_steps * settings.n_envs;
     let all: Vec<Vec<usize>> = batches.iter().map(|_| (0..rows).collect()).collect();
     let mb = Minibatch::gather(cohort, batches, &all, settings.normalize_advantages);
@@ -30,9 +28,5 @@ pub fn update(
     let critic_loss = mb.value_loss(out.values, None);
     let mut sums = update_sums(batches);
     mb.step(cohort, actor_loss, critic_loss, out.entropy, &mut sums);
-    Ok(sums
-        .iter()
-        .zip(&cohort.settings)
-        .map(|(s, settings)| s.finish(settings))
-        .collect())
+    sums
 }

@@ -177,26 +177,16 @@ pub struct Cohort {
     pub num_actions: usize,
 }
 
-/// A run of a cohort as the algorithms see it; the trainer (and the benchmark) implement it.
-pub trait CohortRun {
-    /// The run's env and random streams.
-    fn env_rngs(&mut self) -> (&mut dyn Env, &mut RunRngs);
-    /// Whether the run should play another episode (else it leaves the cohort).
-    fn wants_episode(&self) -> bool;
-    /// The run's settings for the episode it starts next, where they follow a schedule;
-    /// `None` keeps them as they are.
-    fn next_episode_settings(&self) -> Option<AgentSettings> {
-        None
-    }
-    /// Records a finished episode; run `index` of `cohort` holds its networks (to
-    /// checkpoint; a run that cannot save leaves the cohort).
-    fn episode_done(&mut self, episode: EpisodeResult, cohort: &Cohort, index: usize);
+/// What happens to a run of a cohort besides its episodes, whatever its algorithm: the
+/// trainer (and the benchmark) implement it once for [`CohortRun`] and
+/// [`RolloutRun`](rollout::RolloutRun).
+pub trait RunEvents {
     /// The run failed (its networks diverged, or its env failed): it wants no more
     /// episodes.
     fn failed(&mut self, error: anyhow::Error);
-    /// A stop interrupted the run's episode (`signal::interrupt_episodes`), which is
-    /// dropped: the run leaves the cohort at its last checkpoint, since its networks or
-    /// random streams are mid-episode. [`CohortRun::leave`] follows.
+    /// A stop interrupted the run's episode or rollout (`signal::interrupt_episodes`),
+    /// which is dropped: the run leaves the cohort at its last checkpoint, since its
+    /// networks or random streams are mid-way. [`RunEvents::leave`] follows.
     fn interrupted(&mut self) {}
     /// Whether an episode's error is a stop's doing (an env call a stop cut short), not the
     /// run's failure.
@@ -210,6 +200,23 @@ pub trait CohortRun {
     /// The run leaves the cohort for good (done, stopped or failed); run `index` of
     /// `cohort` holds its final networks (to checkpoint).
     fn leave(&mut self, cohort: &Cohort, index: usize);
+}
+
+/// A run of a cohort as the episode algorithms see it; the trainer (and the benchmark)
+/// implement it.
+pub trait CohortRun: RunEvents {
+    /// The run's env and random streams.
+    fn env_rngs(&mut self) -> (&mut dyn Env, &mut RunRngs);
+    /// Whether the run should play another episode (else it leaves the cohort).
+    fn wants_episode(&self) -> bool;
+    /// The run's settings for the episode it starts next, where they follow a schedule;
+    /// `None` keeps them as they are.
+    fn next_episode_settings(&self) -> Option<AgentSettings> {
+        None
+    }
+    /// Records a finished episode; run `index` of `cohort` holds its networks (to
+    /// checkpoint; a run that cannot save leaves the cohort).
+    fn episode_done(&mut self, episode: EpisodeResult, cohort: &Cohort, index: usize);
 }
 
 /// Trains every run until none wants another episode, with the runs' algorithm.

@@ -11,13 +11,11 @@
 //! ½ (v̂_old + clip(v̂ − v̂_old, −c, c) − Ĝ_t)². Each network steps on its own optimiser.
 
 use super::Cohort;
-use super::minibatch::{Minibatch, update_sums};
+use super::minibatch::{Minibatch, UpdateSums, update_sums};
 use super::rollout::Batch;
 use super::to_host;
 use crate::config::RolloutSettings;
-use crate::diagnostics::EpisodeDiagnostics;
 use crate::rng::PgrlRng;
-use anyhow::Result;
 use rand::RngExt;
 
 /// A uniform shuffle of `0..n` (Fisher–Yates from the back).
@@ -36,7 +34,7 @@ pub fn update(
     batches: &[Option<Batch>],
     rngs: &mut [PgrlRng],
     settings: &RolloutSettings,
-) -> Result<Vec<EpisodeDiagnostics>> {
+) -> Vec<UpdateSums> {
     let rows = settings.n_steps * settings.n_envs;
     let size = rows / settings.minibatches;
     let clip = settings.clip_range.expect("a ppo config has a clip range");
@@ -82,11 +80,7 @@ pub fn update(
             mb.step(cohort, actor_loss, critic_loss, out.entropy, &mut sums);
         }
     }
-    Ok(sums
-        .iter()
-        .zip(&cohort.settings)
-        .map(|(s, settings)| s.finish(settings))
-        .collect())
+    sums
 }
 
 #[cfg(test)]

@@ -17,7 +17,10 @@
 //! its last checkpoint, as an interrupted episode does for the other algorithms.
 
 use super::advantage::{EnvSteps, gae};
-use super::{AgentSettings, Cohort, EpisodeResult, drop_idle, log_softmax_host, sample_action};
+use super::minibatch::UpdateSums;
+use super::{
+    AgentSettings, Cohort, EpisodeResult, RunEvents, drop_idle, log_softmax_host, sample_action,
+};
 use super::{tensor3, to_host};
 use crate::config::RolloutSettings;
 use crate::diagnostics::EpisodeDiagnostics;
@@ -112,8 +115,9 @@ impl Batch {
     }
 }
 
-/// A run of a cohort as the rollout driver sees it; the trainer implements it.
-pub trait RolloutRun {
+/// A run of a cohort as the rollout driver sees it; the trainer (and the benchmark)
+/// implement it.
+pub trait RolloutRun: RunEvents {
     /// The run's envs, random streams and rollout state.
     fn parts(&mut self) -> (&mut [Box<dyn Env>], &mut RunRngs, &mut RolloutState);
     /// Whether the run should collect another rollout (else it leaves the cohort).
@@ -125,30 +129,13 @@ pub trait RolloutRun {
     /// Records a rollout's update of `steps` env steps; run `index` of `cohort` holds its
     /// networks, and its state is between updates (to checkpoint).
     fn rollout_done(&mut self, steps: u64, cohort: &Cohort, index: usize);
-    fn failed(&mut self, error: anyhow::Error);
-    /// A stop dropped the rollout in progress: the run leaves at its last checkpoint.
-    fn interrupted(&mut self);
-    /// An error that is a stop's doing interrupts the run; any other fails it.
-    fn interrupts(&mut self, error: anyhow::Error) {
-        if error.is::<crate::signal::Stopped>() {
-            self.interrupted();
-        } else {
-            self.failed(error);
-        }
-    }
-    /// The run leaves the cohort for good; run `index` of `cohort` holds its final networks.
-    fn leave(&mut self, cohort: &Cohort, index: usize);
 }
 
 /// An algorithm's update of the cohort on its runs' batches (`None`: a run that failed
 /// during the rollout, left out); `rngs` are the runs' action streams (minibatch shuffles
-/// draw from them). Returns each updated run's diagnostics.
-pub type Update = fn(
-    &mut Cohort,
-    &[Option<Batch>],
-    &mut [PgrlRng],
-    &RolloutSettings,
-) -> Result<Vec<EpisodeDiagnostics>>;
+/// draw from them). Returns each run's update figures.
+pub type Update =
+    fn(&mut Cohort, &[Option<Batch>], &mut [PgrlRng], &RolloutSettings) -> Vec<UpdateSums>;
 
 /// One env of a run in the middle of its episode.
 struct LiveEnv {
@@ -466,7 +453,7 @@ pub fn train(
             .iter()
             .map(|&r| runs[r].parts().1.actions.clone())
             .collect();
-        let diagnostics = update(cohort, &batches, &mut rngs, settings)?;
+        let sums = update(cohort, &batches, &mut rngs, settings);
         for (k, &r) in positions.iter().enumerate() {
             if batches[k].is_none() {
                 continue;
@@ -475,7 +462,7 @@ pub fn train(
             let (_, run_rngs, state) = run.parts();
             run_rngs.actions = rngs[k].clone();
             state.updates += 1;
-            state.last = diagnostics[k];
+            state.last = sums[k].finish(&cohort.settings[k]);
             run.rollout_done(rows as u64, cohort, k);
         }
     }
