@@ -6,7 +6,7 @@ What it measures
     for SB3's A2C and/or PPO on ``CartPole-v1`` with 16 ``DummyVecEnv``
     environments (all in this one process), ``torch.set_num_threads(1)``,
     on the CPU.  It is the counterpart of pgrl's ``bench`` "train st/s"
-    column for /tmp/bench-bin/cartpole-{a2c,ppo}16.json.
+    column for scripts/bench-configs/cartpole-{a2c,ppo}-16envs.json.
 
     Networks: MlpPolicy, separate actor and critic MLPs of [64, 64] with tanh
     (``net_arch=dict(pi=[64, 64], vf=[64, 64])``).  SB3 still uses ONE
@@ -28,9 +28,14 @@ What it measures
     (``model.num_timesteps``) is used for the rate.
 
 How to run
-    /tmp/sb3bench/venv/bin/python /tmp/sb3bench/bench_sb3.py --algo ppo --steps 50000
-    /tmp/sb3bench/venv/bin/python /tmp/sb3bench/bench_sb3.py --algo a2c --steps 100000
-    /tmp/sb3bench/venv/bin/python /tmp/sb3bench/bench_sb3.py            # both, default steps
+    python3 -m venv venv && venv/bin/pip install stable-baselines3 gymnasium
+    venv/bin/python scripts/bench_sb3.py --algo ppo --steps 50000
+    venv/bin/python scripts/bench_sb3.py --algo a2c --steps 100000
+    venv/bin/python scripts/bench_sb3.py            # both, default steps
+    and, in turn on the same machine, the pgrl side:
+    pgrl bench --device flex --steps 100000 \
+        --config scripts/bench-configs/cartpole-ppo-16envs.json \
+        --config scripts/bench-configs/cartpole-a2c-16envs.json
     add --json to print one JSON line per algorithm instead of text;
     add --a2c-optimizer adam to time A2C with Adam (lr 3e-4) instead of RMSprop.
 """
