@@ -177,6 +177,10 @@ pub const FILES: &[(&str, &str)] = &[
         include_str!("../configs/tuned/acrobot-reinforce.json"),
     ),
     (
+        "configs/tuned/cartpole-a2c.json",
+        include_str!("../configs/tuned/cartpole-a2c.json"),
+    ),
+    (
         "configs/tuned/cartpole-actor-critic-500.json",
         include_str!("../configs/tuned/cartpole-actor-critic-500.json"),
     ),
