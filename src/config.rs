@@ -1458,7 +1458,7 @@ mod tests {
             .unwrap();
         assert_eq!(capped.env.grid, grid.env.grid);
         let err = cartpole
-            .with_overrides(&["env.file=configs/envs/nope.json".into()])
+            .with_overrides(&["env.file=no-such-gridworld.json".into()])
             .unwrap_err();
         assert!(
             format!("{err:#}").contains("cannot read gridworld file"),
