@@ -15,7 +15,7 @@ use crate::util::mean_std;
 use anyhow::Result;
 use burn::tensor::Device;
 use serde::{Deserialize, Serialize};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Stream number of the evaluation RNGs (distinct from the training streams).
 const STREAM_EVAL_ENV: u64 = 10;
@@ -254,6 +254,84 @@ pub fn run_dirs_with_checkpoints(dir: &Path) -> Result<Vec<std::path::PathBuf>> 
         }
     }
     Ok(found)
+}
+
+/// What `pgrl eval DIR` evaluates: DIR is an experiment (all its runs with a checkpoint)
+/// or one of its `run-<k>` directories (whose experiment is the parent, `.` for a bare
+/// `run-0`). Returns the experiment's directory and the run directories.
+pub fn eval_targets(dir: &Path) -> Result<(PathBuf, Vec<PathBuf>)> {
+    let is_run_dir = dir
+        .file_name()
+        .and_then(|n| n.to_str())
+        .and_then(|n| n.strip_prefix("run-"))
+        .is_some_and(|k| k.parse::<usize>().is_ok());
+    if dir.join(crate::experiment::CONFIG_FILE).exists() || !is_run_dir {
+        return Ok((dir.to_path_buf(), run_dirs_with_checkpoints(dir)?));
+    }
+    let parent = match dir.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    Ok((parent, vec![dir.to_path_buf()]))
+}
+
+/// An evaluation of several runs: each run's results, their means, and on a gridworld how
+/// each greedy policy agrees with the exact optimal one (`eval.json` of the experiment).
+#[derive(Debug, Serialize)]
+pub struct EvalReport {
+    pub runs: Vec<EvalResult>,
+    pub mean_return: f64,
+    pub std_of_run_means: f64,
+    pub mean_length: f64,
+    /// A gridworld, per run: the cells where the greedy action is the optimal one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub optimal_cells_agreeing: Option<Vec<usize>>,
+    /// A gridworld, per run: the cells the optimal policy reaches from the start where the
+    /// greedy action is not optimal (ties allowed) — the report's "cells off".
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reachable_cells_off: Option<Vec<Vec<(usize, usize)>>>,
+}
+
+impl EvalReport {
+    /// The report of `results` (runs of `config`), with the gridworld's exact solution it
+    /// was compared with.
+    pub fn of(
+        config: &Config,
+        results: Vec<EvalResult>,
+    ) -> Result<(Self, Option<crate::env::grid_solution::GridSolution>)> {
+        let means: Vec<f64> = results.iter().map(|r| r.mean_return).collect();
+        let (mean_return, std_of_run_means) = mean_std(&means);
+        let mean_length = mean_std(&results.iter().map(|r| r.mean_length).collect::<Vec<_>>()).0;
+        let solution = match config.env.grid_world() {
+            Some(world) => Some(crate::env::grid_solution::solve(&world, 1e-12)?),
+            None => None,
+        };
+        let agreeing = solution.as_ref().map(|sol| {
+            results
+                .iter()
+                .map(|r| {
+                    r.grid_policy.as_ref().map_or(0, |p| {
+                        p.iter()
+                            .zip(&sol.solution().policy)
+                            .filter(|(a, b)| a.is_some() && a == b)
+                            .count()
+                    })
+                })
+                .collect()
+        });
+        let cells_off = solution
+            .as_ref()
+            .map(|sol| results.iter().map(|r| cells_off(sol, r)).collect());
+        let report = Self {
+            runs: results,
+            mean_return,
+            std_of_run_means,
+            mean_length,
+            optimal_cells_agreeing: agreeing,
+            reachable_cells_off: cells_off,
+        };
+        Ok((report, solution))
+    }
 }
 
 /// The config's gridworld with the config's step cap (what its episodes run under).

@@ -1,12 +1,11 @@
 //! `pgrl eval`: evaluate saved policies without learning.
 
-use crate::eval::{EvalResult, cells_off, evaluate_runs, run_dirs_with_checkpoints};
-use crate::experiment::{CONFIG_FILE, DirLock, EVAL_FILE, load_experiment_config};
+use crate::eval::{EvalReport, eval_targets, evaluate_runs};
+use crate::experiment::{DirLock, EVAL_FILE, load_experiment_config};
 use crate::train::default_jobs;
 use crate::util::{mean_std, write_json_atomic};
 use anyhow::{Result, bail};
 use clap::Args;
-use serde::Serialize;
 use std::path::PathBuf;
 
 /// Episodes per run an evaluation may ask for (each episode's return is kept).
@@ -37,20 +36,6 @@ pub struct EvalArgs {
     pub jobs: Option<usize>,
 }
 
-#[derive(Debug, Serialize)]
-struct EvalReport {
-    runs: Vec<EvalResult>,
-    mean_return: f64,
-    std_of_run_means: f64,
-    mean_length: f64,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    optimal_cells_agreeing: Option<Vec<usize>>,
-    /// Cat-vs-Monsters, per run: the cells the optimal policy reaches from the start where
-    /// the greedy action is not optimal (ties allowed) — the report's "cells off".
-    #[serde(skip_serializing_if = "Option::is_none")]
-    reachable_cells_off: Option<Vec<Vec<(usize, usize)>>>,
-}
-
 pub fn run(args: EvalArgs) -> Result<i32> {
     if args.episodes == 0 || args.episodes > MAX_EVAL_EPISODES {
         return Err(crate::error::Refused(format!(
@@ -62,22 +47,7 @@ pub fn run(args: EvalArgs) -> Result<i32> {
     if !args.dir.exists() {
         return Err(crate::error::Refused(format!("{} does not exist", args.dir.display())).into());
     }
-    let is_run_dir = args
-        .dir
-        .file_name()
-        .and_then(|n| n.to_str())
-        .and_then(|n| n.strip_prefix("run-"))
-        .is_some_and(|k| k.parse::<usize>().is_ok());
-    let (exp_dir, run_dirs) = if args.dir.join(CONFIG_FILE).exists() || !is_run_dir {
-        (args.dir.clone(), run_dirs_with_checkpoints(&args.dir)?)
-    } else {
-        // A run directory: its experiment is the parent ("." for a bare `run-0`).
-        let parent = match args.dir.parent() {
-            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-            _ => PathBuf::from("."),
-        };
-        (parent, vec![args.dir.clone()])
-    };
+    let (exp_dir, run_dirs) = eval_targets(&args.dir)?;
     let config = load_experiment_config(&exp_dir)?;
     if run_dirs.is_empty() {
         bail!("{} has no run with a checkpoint", exp_dir.display());
@@ -112,41 +82,7 @@ pub fn run(args: EvalArgs) -> Result<i32> {
     for (dir, result) in run_dirs.iter().zip(&results) {
         write_if(writable.is_some(), &dir.join(EVAL_FILE), result);
     }
-    let means: Vec<f64> = results.iter().map(|r| r.mean_return).collect();
-    let (mean_return, std_of_run_means) = mean_std(&means);
-    let mean_length = mean_std(&results.iter().map(|r| r.mean_length).collect::<Vec<_>>()).0;
-    // Any gridworld: which reachable cells the greedy policies get right.
-    let solution = match config.env.grid_world() {
-        Some(world) => Some(crate::env::grid_solution::solve(&world, 1e-12)?),
-        None => None,
-    };
-    let agreeing = solution.as_ref().map(|sol| {
-        results
-            .iter()
-            .map(|r| {
-                r.grid_policy.as_ref().map_or(0, |p| {
-                    p.iter()
-                        .zip(&sol.solution().policy)
-                        .filter(|(a, b)| a.is_some() && a == b)
-                        .count()
-                })
-            })
-            .collect::<Vec<_>>()
-    });
-    let cells_off = solution.as_ref().map(|sol| {
-        results
-            .iter()
-            .map(|r| cells_off(sol, r))
-            .collect::<Vec<_>>()
-    });
-    let report = EvalReport {
-        runs: results,
-        mean_return,
-        std_of_run_means,
-        mean_length,
-        optimal_cells_agreeing: agreeing,
-        reachable_cells_off: cells_off,
-    };
+    let (report, solution) = EvalReport::of(&config, results)?;
     if run_dirs.len() > 1 {
         write_if(writable.is_some(), &exp_dir.join(EVAL_FILE), &report);
     }
@@ -208,9 +144,9 @@ pub fn run(args: EvalArgs) -> Result<i32> {
     println!(
         "over {} runs: mean return {:.3} ± {:.3} (std of run means), mean length {:.1}",
         report.runs.len(),
-        mean_return,
-        std_of_run_means,
-        mean_length
+        report.mean_return,
+        report.std_of_run_means,
+        report.mean_length
     );
     if let (Some(sol), Some(agree), Some(off)) = (
         &solution,
