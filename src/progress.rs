@@ -31,9 +31,12 @@ pub enum ProgressEvent {
     Update {
         id: usize,
         done: u64,
+        /// NaN (JSON `null`) before the run's first episode has ended (a rollout run's
+        /// first update can come first).
+        #[serde(with = "nan_as_null")]
         last100: f64,
         /// Mean policy entropy of the last 100 episodes.
-        #[serde(default)]
+        #[serde(default, with = "nan_as_null")]
         entropy: f64,
         steps_per_second: f64,
     },
@@ -41,6 +44,23 @@ pub enum ProgressEvent {
         id: usize,
     },
     Line(String),
+}
+
+/// An f64 that may be NaN, as JSON: `null` for NaN (JSON has no NaN), and back.
+mod nan_as_null {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+        if v.is_finite() {
+            s.serialize_f64(*v)
+        } else {
+            s.serialize_none()
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+    }
 }
 
 /// Where a forwarding board sends its events.
@@ -207,10 +227,14 @@ impl RunProgress {
             }
             return;
         }
-        let msg = format!(
-            "last-100 mean {last100:>8.2}  entropy {entropy:>5.3}  {:>7.0} steps/s",
-            steps_per_second
-        );
+        let msg = if last100.is_nan() {
+            format!("no episode ended yet  {steps_per_second:>7.0} steps/s")
+        } else {
+            format!(
+                "last-100 mean {last100:>8.2}  entropy {entropy:>5.3}  {:>7.0} steps/s",
+                steps_per_second
+            )
+        };
         if let Some(bar) = &self.bar {
             bar.set_position(done);
             bar.set_message(msg);
@@ -236,6 +260,39 @@ impl RunProgress {
         }
         if let Some(bar) = &self.bar {
             bar.finish();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::ProgressEvent;
+
+    /// A progress line before any episode ended (NaN means) crosses the worker pipe: JSON
+    /// `null`, read back as NaN (it was "unreadable message from a worker process").
+    #[test]
+    fn nan_progress_crosses_the_pipe() {
+        let event = ProgressEvent::Update {
+            id: 3,
+            done: 4096,
+            last100: f64::NAN,
+            entropy: f64::NAN,
+            steps_per_second: 1e4,
+        };
+        let line = serde_json::to_string(&event).unwrap();
+        assert!(line.contains("\"last100\":null"), "{line}");
+        match serde_json::from_str(&line).unwrap() {
+            ProgressEvent::Update {
+                last100, entropy, ..
+            } => assert!(last100.is_nan() && entropy.is_nan()),
+            other => panic!("{other:?}"),
+        }
+        let finite = r#"{"Update":{"id":1,"done":2,"last100":-77.5,"steps_per_second":3.0}}"#;
+        match serde_json::from_str(finite).unwrap() {
+            ProgressEvent::Update {
+                last100, entropy, ..
+            } => assert_eq!((last100, entropy), (-77.5, 0.0)),
+            other => panic!("{other:?}"),
         }
     }
 }

@@ -177,6 +177,18 @@ pub const FILES: &[(&str, &str)] = &[
         include_str!("../configs/tuned/acrobot-reinforce.json"),
     ),
     (
+        "configs/tuned/acrobot-ppo.json",
+        include_str!("../configs/tuned/acrobot-ppo.json"),
+    ),
+    (
+        "configs/tuned/cartpole-ppo.json",
+        include_str!("../configs/tuned/cartpole-ppo.json"),
+    ),
+    (
+        "configs/tuned/mountaincar-ppo.json",
+        include_str!("../configs/tuned/mountaincar-ppo.json"),
+    ),
+    (
         "configs/tuned/cartpole-a2c.json",
         include_str!("../configs/tuned/cartpole-a2c.json"),
     ),

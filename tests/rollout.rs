@@ -330,3 +330,24 @@ fn an_episode_budget_stops_at_the_first_update_past_it() {
     );
     assert_eq!(returns[..], returns_of(&dir.join("run-0"))[..returns.len()]);
 }
+
+/// Worker processes report a rollout run's progress before its first episode has ended
+/// (no last-100 mean yet) without garbling the pipe.
+#[test]
+fn parallel_rollout_runs_report_progress_cleanly() {
+    let tmp = common::tempdir();
+    let mut c = rollout_config("ppo", 1200);
+    c["env"] = json!({"name": "acrobot"});
+    c["n_steps"] = 64.into(); // the first update comes before any Acrobot episode can end
+    c["minibatches"] = 4.into();
+    let cfg = write_config(tmp.path(), "c.json", &c);
+    let out = pgrl()
+        .args(["train", "--jobs", "2", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(tmp.path().join("e"))
+        .assert()
+        .success();
+    let stderr = String::from_utf8_lossy(&out.get_output().stderr).to_string();
+    assert!(!stderr.contains("unreadable"), "{stderr}");
+}
