@@ -177,6 +177,14 @@ pub const FILES: &[(&str, &str)] = &[
         include_str!("../configs/tuned/acrobot-reinforce.json"),
     ),
     (
+        "configs/tuned/acrobot-a2c.json",
+        include_str!("../configs/tuned/acrobot-a2c.json"),
+    ),
+    (
+        "configs/tuned/mountaincar-a2c.json",
+        include_str!("../configs/tuned/mountaincar-a2c.json"),
+    ),
+    (
         "configs/tuned/acrobot-ppo.json",
         include_str!("../configs/tuned/acrobot-ppo.json"),
     ),
