@@ -65,6 +65,10 @@ pub const FILES: &[(&str, &str)] = &[
         include_str!("../configs/frozenlake-4x4-actor-critic.json"),
     ),
     (
+        "configs/frozenlake-8x8-ppo.json",
+        include_str!("../configs/frozenlake-8x8-ppo.json"),
+    ),
+    (
         "configs/frozenlake-8x8-reinforce.json",
         include_str!("../configs/frozenlake-8x8-reinforce.json"),
     ),
