@@ -272,13 +272,7 @@ fn batched_resume_after_sigint_is_exact() {
     let cfg = write_config(tmp.path(), "c.json", &c);
     let (straight, split) = (tmp.path().join("straight"), tmp.path().join("split"));
     common::train_ok(&cfg, &straight, &["--jobs", "1"]);
-    let mut child = std::process::Command::new(common::bin())
-        .args(["train", "-q", "--jobs", "1", "--config"])
-        .arg(&cfg)
-        .arg("--out")
-        .arg(&split)
-        .spawn()
-        .unwrap();
+    let mut child = common::spawn_train(&cfg, &split, &["--jobs", "1"]);
     common::wait_for_marker(&mut child, || {
         (0..3).all(|k| common::episodes_recorded(&split.join(format!("run-{k}"))) >= 20)
     });

@@ -273,15 +273,7 @@ fn resume_after_sigint_with_clipping_is_exact() {
     let mut extra = vec!["--jobs", "1"];
     extra.extend(sets);
     common::train_ok(&cfg, &straight, &extra);
-    let mut child = std::process::Command::new(common::bin())
-        .args(["train", "-q", "--jobs", "1"])
-        .args(sets)
-        .arg("--config")
-        .arg(&cfg)
-        .arg("--out")
-        .arg(&split)
-        .spawn()
-        .unwrap();
+    let mut child = common::spawn_train(&cfg, &split, &extra);
     common::wait_for_marker(&mut child, || {
         (0..2).all(|k| common::episodes_recorded(&split.join(format!("run-{k}"))) >= 20)
     });

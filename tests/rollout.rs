@@ -120,15 +120,7 @@ fn a_rollout_run_resumes_exactly_after_sigint() {
     c["checkpoint_every"] = 5.into();
     let cfg = write_config(tmp.path(), "c.json", &c);
     let stopped = tmp.path().join("stopped");
-    let mut child = std::process::Command::new(common::bin())
-        .args(["train", "-q", "--config"])
-        .arg(&cfg)
-        .arg("--out")
-        .arg(&stopped)
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut child = common::spawn_train(&cfg, &stopped, &[]);
     let metrics = stopped.join("run-0/metrics.json");
     common::wait_for_marker(&mut child, || {
         std::fs::read(&metrics)

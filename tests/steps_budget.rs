@@ -185,13 +185,7 @@ fn resume_after_a_signal_continues_a_step_budget_exactly() {
     stopped_at_budget(&straight, 3, 12_000);
     for signal in ["-INT", "-TERM"] {
         let split = tmp.path().join(format!("split{signal}"));
-        let mut child = std::process::Command::new(common::bin())
-            .args(["train", "-q", "--jobs", "2", "--config"])
-            .arg(&cfg)
-            .arg("--out")
-            .arg(&split)
-            .spawn()
-            .unwrap();
+        let mut child = common::spawn_train(&cfg, &split, &["--jobs", "2"]);
         common::wait_for_marker(&mut child, || {
             common::episodes_recorded(&split.join("run-0")) >= 10
         });

@@ -252,6 +252,21 @@ pub fn wait_for_marker(child: &mut std::process::Child, marker: impl Fn() -> boo
     }
 }
 
+/// Starts `pgrl train -q` on `cfg` into `out` with `extra` arguments, as a child to stop
+/// with a signal ([`wait_for_marker`], [`interrupt`]).
+pub fn spawn_train(cfg: &Path, out: &Path, extra: &[&str]) -> std::process::Child {
+    std::process::Command::new(bin())
+        .args(["train", "-q"])
+        .args(extra)
+        .arg("--config")
+        .arg(cfg)
+        .arg("--out")
+        .arg(out)
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
 /// Sends SIGINT to `child` after `after`, then waits (at most a minute) for it to exit.
 pub fn interrupt(
     child: &mut std::process::Child,
