@@ -26,6 +26,7 @@ pub use gridworld::GridWorld;
 pub use mountain_car::MountainCar;
 
 use rand::Rng;
+use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::sync::{Arc, OnceLock};
 
@@ -62,7 +63,52 @@ impl fmt::Display for InvalidAction {
 
 impl std::error::Error for InvalidAction {}
 
+/// An env's action space: Gymnasium's `Discrete(n)`, or a `Box` of d ≥ 1 real components
+/// with float32 bounds (possibly infinite), flattened.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ActionSpace {
+    Discrete(usize),
+    Box { low: Vec<f32>, high: Vec<f32> },
+}
+
+impl ActionSpace {
+    /// A box of `dim` components, each in `[low, high]`.
+    pub fn uniform_box(dim: usize, low: f32, high: f32) -> Self {
+        ActionSpace::Box {
+            low: vec![low; dim],
+            high: vec![high; dim],
+        }
+    }
+
+    /// How it reads in messages: "3 discrete actions", "a box of 1 component in [-2, 2]".
+    pub fn describe(&self) -> String {
+        match self {
+            ActionSpace::Discrete(n) => format!("{n} discrete actions"),
+            ActionSpace::Box { low, high } => {
+                let (lo, hi) = (
+                    low.iter().copied().fold(f32::INFINITY, f32::min),
+                    high.iter().copied().fold(f32::NEG_INFINITY, f32::max),
+                );
+                format!("a box of {} components in [{lo}, {hi}]", low.len())
+            }
+        }
+    }
+}
+
+/// One action, as an env takes it (and as a checkpoint stores the actions of an episode in
+/// progress: a number, or an array of numbers).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Action {
+    Discrete(usize),
+    Box(Vec<f32>),
+}
+
 /// A Gymnasium-style episodic environment.
+///
+/// Discrete envs implement [`Env::num_actions`] and [`Env::step`]; an env with a box action
+/// space implements [`Env::action_space`] and [`Env::step_box`] (its `num_actions` is 0 and
+/// its `step` refuses: [`box_env_step`]). Callers that handle both go through [`Env::act`].
 ///
 /// `reset` takes the caller's RNG (a trait object, so that `Box<dyn Env>` works): the
 /// initial state — and for stochastic environments the seed of the transition noise — is
@@ -70,8 +116,12 @@ impl std::error::Error for InvalidAction {}
 pub trait Env: Send {
     /// Length of the observation vector.
     fn observation_dim(&self) -> usize;
-    /// Number of discrete actions.
+    /// Number of discrete actions (0 for an env whose action space is a box).
     fn num_actions(&self) -> usize;
+    /// The action space: `num_actions()` discrete actions unless the env says otherwise.
+    fn action_space(&self) -> ActionSpace {
+        ActionSpace::Discrete(self.num_actions())
+    }
     /// Starts a new episode (step counter back to 0) and returns its first observation.
     /// Everything random about the episode must come from `rng` (the run's env stream,
     /// saved in its checkpoints): that is what makes a resumed run continue exactly. An
@@ -80,8 +130,46 @@ pub trait Env: Send {
     /// Applies `action`; an action outside `0..num_actions()` is an [`InvalidAction`] error
     /// and leaves the environment unchanged; any other error fails the run.
     fn step(&mut self, action: usize) -> anyhow::Result<Step>;
+    /// Applies a continuous action (one value per component of the box, the env clipping
+    /// it to its bounds as Gymnasium's envs do); an env with discrete actions refuses it.
+    fn step_box(&mut self, action: &[f32]) -> anyhow::Result<Step> {
+        anyhow::bail!(
+            "a continuous action {action:?} given to an env with {} discrete actions",
+            self.num_actions()
+        )
+    }
     /// The step cap after which episodes are truncated.
     fn max_episode_steps(&self) -> usize;
+    /// Applies `action`, discrete or continuous.
+    fn act(&mut self, action: &Action) -> anyhow::Result<Step> {
+        match action {
+            Action::Discrete(a) => self.step(*a),
+            Action::Box(a) => self.step_box(a),
+        }
+    }
+}
+
+/// What [`Env::step`] of an env with a box action space returns: the refusal of a discrete
+/// action.
+pub fn box_env_step(action: usize, space: &ActionSpace) -> anyhow::Result<Step> {
+    anyhow::bail!(
+        "the discrete action {action} given to an env with {}",
+        space.describe()
+    )
+}
+
+/// Checks a continuous action's length and values (an env calls it first in `step_box`).
+pub fn check_box_action(action: &[f32], dim: usize) -> anyhow::Result<()> {
+    if action.len() != dim {
+        anyhow::bail!(
+            "an action of {} components for an env whose actions have {dim}",
+            action.len()
+        );
+    }
+    if let Some(v) = action.iter().find(|v| v.is_nan()) {
+        anyhow::bail!("the action {action:?} has the component {v}");
+    }
+    Ok(())
 }
 
 /// Options an environment can be built with (from a config's `env` section).
@@ -307,8 +395,16 @@ impl Env for ScaledObservations {
         let obs = self.inner.reset(rng)?;
         Ok(self.apply(obs))
     }
+    fn action_space(&self) -> ActionSpace {
+        self.inner.action_space()
+    }
     fn step(&mut self, action: usize) -> anyhow::Result<Step> {
         let mut step = self.inner.step(action)?;
+        step.observation = self.apply(std::mem::take(&mut step.observation));
+        Ok(step)
+    }
+    fn step_box(&mut self, action: &[f32]) -> anyhow::Result<Step> {
+        let mut step = self.inner.step_box(action)?;
         step.observation = self.apply(std::mem::take(&mut step.observation));
         Ok(step)
     }
@@ -335,6 +431,12 @@ impl CheckedEnv {
             name: name.to_string(),
             elapsed: 0,
         }
+    }
+
+    fn checked(&mut self, step: Step) -> anyhow::Result<Step> {
+        self.elapsed += 1;
+        self.check(&step.observation, Some(step.reward))?;
+        Ok(step)
     }
 
     fn check(&self, obs: &[f32], reward: Option<f64>) -> anyhow::Result<()> {
@@ -382,11 +484,16 @@ impl Env for CheckedEnv {
         self.check(&obs, None)?;
         Ok(obs)
     }
+    fn action_space(&self) -> ActionSpace {
+        self.inner.action_space()
+    }
     fn step(&mut self, action: usize) -> anyhow::Result<Step> {
         let step = self.inner.step(action)?;
-        self.elapsed += 1;
-        self.check(&step.observation, Some(step.reward))?;
-        Ok(step)
+        self.checked(step)
+    }
+    fn step_box(&mut self, action: &[f32]) -> anyhow::Result<Step> {
+        let step = self.inner.step_box(action)?;
+        self.checked(step)
     }
     fn max_episode_steps(&self) -> usize {
         self.inner.max_episode_steps()
