@@ -6,6 +6,7 @@ use crate::algo::{Agent, AgentSettings, Cohort, CohortRun, EpisodeResult, RunEve
 use crate::checkpoint;
 use crate::config::{Config, RolloutSettings};
 use crate::device::DeviceKind;
+use crate::env::{Action, ActionSpace, Env};
 use crate::eval::play_episode;
 use crate::experiment::{CHECKPOINT_FILE, run_dir};
 use crate::rng::stream;
@@ -31,18 +32,28 @@ pub struct BenchRow {
     pub mean_episode_length: f64,
 }
 
+/// A uniformly random action (a box's infinite bounds read as ±1).
+fn random_action(space: &ActionSpace, rng: &mut crate::rng::PgrlRng) -> Action {
+    match space {
+        ActionSpace::Discrete(n) => Action::Discrete(rng.random_range(0..*n)),
+        ActionSpace::Box { low, high } => Action::Box(
+            low.iter()
+                .zip(high)
+                .map(|(&lo, &hi)| {
+                    let (lo, hi) = (lo.max(-1.0), hi.min(1.0));
+                    lo + (hi - lo) * rng.random::<f32>()
+                })
+                .collect(),
+        ),
+    }
+}
+
 /// The agent of run `k`: fresh from the config (seed k), or restored from run k's
 /// checkpoint in `trained` (an experiment directory of the same config), so that the
 /// rollout and training figures are those of a late stage of training — which can differ
 /// from a fresh network's (dead ReLU units, subnormal Adam moments, longer episodes).
-fn bench_agent(
-    config: &Config,
-    obs_dim: usize,
-    actions: usize,
-    k: usize,
-    trained: Option<&Path>,
-) -> Result<Agent> {
-    let mut agent = Agent::new(config, obs_dim, actions, k as u64);
+fn bench_agent(config: &Config, env: &dyn Env, k: usize, trained: Option<&Path>) -> Result<Agent> {
+    let mut agent = Agent::for_env(config, env, k as u64)?;
     if let Some(dir) = trained {
         let path = run_dir(dir, k).join(CHECKPOINT_FILE);
         if !path.exists() {
@@ -70,6 +81,7 @@ pub fn bench_config(
     // The env alone: as registered, without the checks and the observation scaling that
     // training's env adds.
     let mut env = (config.env.spec()?.make)(config.env.options())?;
+    let space = env.action_space();
     let mut rng = stream(1, 0);
 
     let start = Instant::now();
@@ -77,8 +89,7 @@ pub fn bench_config(
     while steps < budget_steps * 20 {
         env.reset(&mut rng)?;
         loop {
-            let a = rng.random_range(0..env.num_actions());
-            let s = env.step(a)?;
+            let s = env.act(&random_action(&space, &mut rng))?;
             steps += 1;
             if s.terminated || s.truncated {
                 break;
@@ -91,13 +102,7 @@ pub fn bench_config(
     // on the env as training makes it.
     drop(env);
     let mut env = config.env.make()?;
-    let agent = bench_agent(
-        &config,
-        env.observation_dim(),
-        env.num_actions(),
-        0,
-        trained,
-    )?;
+    let agent = bench_agent(&config, env.as_ref(), 0, trained)?;
     let policy = agent.inference_policy();
     let plain = device.device();
     let mut action_rng = stream(1, 1);
@@ -279,10 +284,7 @@ pub fn bench_cohort(
     let make = || config.env.make();
     let probe = make()?;
     let agents: Vec<Agent> = (0..runs)
-        .map(|k| {
-            let (obs_dim, actions) = (probe.observation_dim(), probe.num_actions());
-            bench_agent(&config, obs_dim, actions, k, trained)
-        })
+        .map(|k| bench_agent(&config, probe.as_ref(), k, trained))
         .collect::<Result<_>>()?;
     let mut cohort = Cohort::from_agents(&agents.iter().collect::<Vec<_>>())?;
     let mut bench_runs = (0..runs)

@@ -5,7 +5,7 @@
 //! greedy action in each gridworld cell, which `eval` reports and `render` draws as arrows.
 //! Both feed the policy the observations training fed it (`env.observation_scale` applied).
 
-use crate::algo::{Agent, InferencePolicy, greedy_action, sample_action};
+use crate::algo::{Agent, InferencePolicy, greedy_action};
 use crate::checkpoint;
 use crate::config::{Config, EnvConfig};
 use crate::env::{Env, GridWorld};
@@ -89,13 +89,8 @@ pub fn play_episode(
         return_so_far: ret,
     });
     loop {
-        let logits = policy.logits(&obs, device);
-        let a = if greedy {
-            greedy_action(&logits)
-        } else {
-            sample_action(&logits, action_rng)?
-        };
-        let step = env.step(a)?;
+        let action = policy.act(&obs, greedy, action_rng, device)?;
+        let step = env.act(&action)?;
         ret += step.reward;
         len += 1;
         obs = step.observation;
@@ -139,7 +134,7 @@ pub fn greedy_grid_policy(
 pub fn load_agent(config: &Config, run_dir: &Path) -> Result<(Agent, usize, usize)> {
     let env = config.env.make()?;
     // Any seed: the checkpoint replaces the initial weights.
-    let mut agent = Agent::new(config, env.observation_dim(), env.num_actions(), 0);
+    let mut agent = Agent::for_env(config, env.as_ref(), 0)?;
     let path = run_dir.join(CHECKPOINT_FILE);
     if !path.exists() {
         anyhow::bail!(

@@ -5,6 +5,7 @@
 //! which is process-global: parallel runs would otherwise race for it and a run's initial
 //! weights would depend on which other runs share the process.
 
+use crate::algo::distribution::PolicyHead;
 use crate::config::{Activation, NetworkConfig};
 use crate::rng::PgrlRng;
 use burn::config::Config;
@@ -180,17 +181,22 @@ impl InferenceMlp {
     }
 }
 
-/// π(a|s,θ): an MLP whose logits go through a softmax over the actions.
+/// π(a|s,θ): an MLP whose outputs parameterise the action distribution
+/// (`algo::distribution`: logits, or a Gaussian's mean and maybe log σ), and a Gaussian's
+/// state-independent log σ vector where it has one.
 #[derive(Module, Debug)]
 pub struct PolicyNet {
     pub mlp: Mlp,
+    /// `[d]`: the log σ of a Gaussian policy whose σ does not depend on the state.
+    pub log_std: Option<Param<Tensor<1>>>,
 }
 
 /// Shape of a [`PolicyNet`].
 #[derive(Config, Debug)]
 pub struct PolicyNetConfig {
     pub obs_dim: usize,
-    pub num_actions: usize,
+    /// Width of the output layer (`PolicyHead::outputs`).
+    pub outputs: usize,
     pub hidden: Vec<usize>,
     #[config(default = "Activation::Relu")]
     pub activation: Activation,
@@ -198,30 +204,60 @@ pub struct PolicyNetConfig {
     pub output_init_scale: f32,
     #[config(default = 0.0)]
     pub output_init_bias: f32,
+    /// A state-independent log σ vector: its length and initial value.
+    pub log_std: Option<(usize, f32)>,
+    /// A log σ head (the last d outputs): d and the initial log σ added to its biases.
+    pub log_std_head: Option<(usize, f32)>,
 }
 
 impl PolicyNetConfig {
-    pub fn from_network(obs_dim: usize, num_actions: usize, net: &NetworkConfig) -> Self {
-        Self::new(obs_dim, num_actions, net.hidden.clone())
+    /// The policy network of `head` (a state-dependent log σ head starts with its bias
+    /// offset by the initial log σ).
+    pub fn from_network(obs_dim: usize, head: &PolicyHead, net: &NetworkConfig) -> Self {
+        let gaussian = head.gaussian();
+        let config = Self::new(obs_dim, head.outputs(), net.hidden.clone())
             .with_activation(net.activation)
             .with_output_init_scale(net.output_init_scale as f32)
-            .with_output_init_bias(net.output_init_bias as f32)
+            .with_output_init_bias(net.output_init_bias as f32);
+        match gaussian {
+            Some(g) if g.state_dependent => config.with_log_std_head(Some((g.dim, g.log_std_init))),
+            Some(g) => config.with_log_std(Some((g.dim, g.log_std_init))),
+            None => config,
+        }
     }
 
     pub fn init(&self, device: &Device, rng: &mut PgrlRng) -> PolicyNet {
-        let mlp = MlpConfig::new(self.obs_dim, self.hidden.clone(), self.num_actions)
+        let mut mlp = MlpConfig::new(self.obs_dim, self.hidden.clone(), self.outputs)
             .with_activation(self.activation)
             .with_output_init_scale(self.output_init_scale)
             .with_output_init_bias(self.output_init_bias)
             .init(device, rng);
-        PolicyNet { mlp }
+        if let Some((d, init)) = self.log_std_head.filter(|&(_, init)| init != 0.0) {
+            let last = mlp.layers.last_mut().expect("an MLP has an output layer");
+            let bias = last.bias.as_ref().expect("pgrl layers have biases").val();
+            let mut b: Vec<f32> = bias.into_data().try_into_vec().expect("f32");
+            let n = b.len();
+            b[n - d..].iter_mut().for_each(|x| *x += init);
+            last.bias = Some(Param::from_data(TensorData::new(b, [n]), device));
+        }
+        let log_std = self
+            .log_std
+            .map(|(d, init)| Param::from_data(TensorData::new(vec![init; d], [d]), device));
+        PolicyNet { mlp, log_std }
     }
 }
 
 impl PolicyNet {
-    /// Action logits, `[batch, obs_dim] → [batch, num_actions]`.
+    /// The network's outputs, `[batch, obs_dim] → [batch, outputs]`.
     pub fn logits(&self, obs: Tensor<2>) -> Tensor<2> {
         self.mlp.forward(obs)
+    }
+
+    /// The state-independent log σ vector (before the clamp), if the policy has one.
+    pub fn log_std_host(&self) -> Vec<f32> {
+        self.log_std
+            .as_ref()
+            .map_or_else(Vec::new, |p| host(p.val()))
     }
 }
 
@@ -376,6 +412,64 @@ impl StackedMlp {
             }
         }
         x
+    }
+}
+
+/// R runs' copies of one [`PolicyNet`] shape: the stacked MLP, and the stacked log σ
+/// vectors `[R, 1, d]` of a Gaussian policy that has them.
+#[derive(Module, Debug)]
+pub struct StackedPolicy {
+    pub mlp: StackedMlp,
+    pub log_std: Option<Param<Tensor<3>>>,
+}
+
+impl StackedPolicy {
+    pub fn stack(policies: &[&PolicyNet], device: &Device) -> Self {
+        let mlps: Vec<&Mlp> = policies.iter().map(|p| &p.mlp).collect();
+        let log_std = policies[0].log_std.as_ref().map(|first| {
+            let d = first.val().dims()[0];
+            let values: Vec<f32> = policies.iter().flat_map(|p| p.log_std_host()).collect();
+            Param::from_data(TensorData::new(values, [policies.len(), 1, d]), device)
+        });
+        Self {
+            mlp: StackedMlp::stack(&mlps, device),
+            log_std,
+        }
+    }
+
+    pub fn unstack(&self, run: usize, device: &Device) -> PolicyNet {
+        PolicyNet {
+            mlp: self.mlp.unstack(run, device),
+            log_std: self.log_std.as_ref().map(|p| {
+                let [_, _, d] = p.val().dims();
+                let all = self.log_std_host();
+                Param::from_data(
+                    TensorData::new(all[run * d..(run + 1) * d].to_vec(), [d]),
+                    device,
+                )
+            }),
+        }
+    }
+
+    /// See [`Mlp::placeholder`].
+    pub fn placeholder() -> Self {
+        Self {
+            mlp: StackedMlp::placeholder(),
+            log_std: None,
+        }
+    }
+
+    /// `[R, rows, d_input] → [R, rows, outputs]`.
+    pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+        self.mlp.forward(x)
+    }
+
+    /// Every run's log σ vector (before the clamp), `[R·d]`; empty without one.
+    pub fn log_std_host(&self) -> Vec<f32> {
+        self.log_std.as_ref().map_or_else(Vec::new, |p| {
+            let [r, _, d] = p.val().dims();
+            host(p.val().reshape([r * d]))
+        })
     }
 }
 

@@ -371,8 +371,7 @@ impl Trainer<'_> {
             .map(|_| config.env.make())
             .collect::<Result<Vec<_>>>()?;
         let seed = config.run_seed(m.run)?;
-        let (obs_dim, actions) = (envs[0].observation_dim(), envs[0].num_actions());
-        let mut agent = Agent::new(config, obs_dim, actions, seed);
+        let mut agent = Agent::for_env(config, envs[0].as_ref(), seed)?;
         let dir = &self.experiments[m.exp].1;
         let opened = RunTracker::open(
             dir,
@@ -668,7 +667,7 @@ fn preflight(dir: &Path, config: &Config, accept_changes: bool) -> Result<()> {
         let rdir = run_dir(dir, run);
         let ckpt = rdir.join(CHECKPOINT_FILE);
         if ckpt.exists() {
-            let mut agent = Agent::new(config, env.observation_dim(), env.num_actions(), 0);
+            let mut agent = Agent::for_env(config, env.as_ref(), 0)?;
             let state = checkpoint::load_into(&ckpt, &mut agent)?;
             check_fits(&ckpt, &state, config, run)?;
             check_same_config(dir, &state, config, accept_changes)?;

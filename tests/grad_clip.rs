@@ -52,7 +52,7 @@ fn diagnostic(dir: &Path, run: usize, name: &str) -> Vec<f64> {
 fn moved(config: &Config, dir: &Path, run: usize) -> (f64, f64) {
     let env = config.env.make().unwrap();
     let seed = config.run_seed(run).unwrap();
-    let agent = Agent::new(config, env.observation_dim(), env.num_actions(), seed);
+    let agent = Agent::for_env(config, env.as_ref(), seed).unwrap();
     let mut initial = Vec::new();
     for mlp in [&agent.policy.mlp, &agent.value.mlp] {
         for l in &mlp.layers {

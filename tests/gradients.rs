@@ -110,6 +110,7 @@ fn batch() -> Trajectory {
             0.1, -0.4, 0.7, 0.9, 0.2, -0.3, -0.5, 0.5, 0.05, 0.3, 0.3, -0.8,
         ],
         actions: vec![0, 2, 1, 2],
+        raw: Vec::new(),
         returns: vec![1.5, -0.7, 2.0, 0.4],
         actor_weights: vec![1.0, 0.9, 0.81, 0.729],
     }
@@ -138,7 +139,10 @@ fn reinforce_actor_gradient_matches_finite_differences() {
         let analytic = burn_grads(&p.mlp, actor);
         // δ_t depends only on the value network: perturbing θ leaves it constant, as it should.
         check(&p.mlp, analytic, |m| {
-            let p2 = PolicyNet { mlp: m.clone() };
+            let p2 = PolicyNet {
+                mlp: m.clone(),
+                log_std: None,
+            };
             scalar(reinforce_losses(&p2, &v, &batch(), entropy, &dev).1)
         });
     }
@@ -182,7 +186,19 @@ fn actor_critic_gradients_match_finite_differences() {
         });
         let analytic = burn_grads(&p.mlp, actor);
         check(&p.mlp, analytic, |m| {
-            scalar(ac_losses(&PolicyNet { mlp: m.clone() }, &v, &s, &s2, bootstrap).1)
+            scalar(
+                ac_losses(
+                    &PolicyNet {
+                        mlp: m.clone(),
+                        log_std: None,
+                    },
+                    &v,
+                    &s,
+                    &s2,
+                    bootstrap,
+                )
+                .1,
+            )
         });
     }
 }

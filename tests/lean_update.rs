@@ -89,12 +89,14 @@ fn actor_critic_lean_gradients_equal_the_loss_graph() {
                 let host_values = to_host(values.clone());
                 let (g_logits, g_values, sums) = actor_critic::output_gradients(
                     &to_host(logits.clone()),
-                    [host_values[0], host_values[1]],
                     action,
-                    reward,
-                    bootstrap,
-                    weight,
-                    beta,
+                    &actor_critic::Transition {
+                        values: [host_values[0], host_values[1]],
+                        reward,
+                        bootstrap,
+                        actor_weight: weight,
+                        entropy_coef: beta,
+                    },
                 );
                 let surrogate = (logits * tensor2(g_logits, 1, actions, &dev)).sum()
                     + (values * tensor1(g_values.to_vec(), &dev)).sum();
@@ -139,6 +141,7 @@ fn reinforce_lean_gradients_equal_the_loss_graph() {
             let batch = Trajectory {
                 states: random_states(t_len, actions as u64),
                 actions: (0..t_len).map(|t| (t * 7 + 1) % actions).collect(),
+                raw: Vec::new(),
                 returns: (0..t_len).map(|_| rng.random_range(-5.0f32..5.0)).collect(),
                 actor_weights: (0..t_len).map(|t| 0.9f32.powi(t as i32)).collect(),
             };

@@ -26,11 +26,13 @@
 //! step, or leaves the cohort when it wants no more episodes (or failed). A run that fails
 //! mid-step is masked for that step (zero rows and gradients, skipped by the optimiser).
 
+use super::distribution::{Gaussian, PolicyHead, Sampled};
 use super::{
     Cohort, CohortRun, EpisodeResult, all_positions, drop_idle, entropy, entropy_upstream,
-    log_softmax_backward, log_softmax_host, sample_action, tensor3, to_host,
+    log_softmax_backward, log_softmax_host, tensor3, to_host,
 };
 use crate::diagnostics::{EpisodeAccumulator, StepSums};
+use crate::env::Action;
 use anyhow::Result;
 use burn::tensor::Tensor;
 use burn::tensor::activation::log_softmax;
@@ -49,7 +51,8 @@ struct Playing {
 
 /// Trains every run of the cohort until none wants another episode.
 pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
-    let (obs_dim, actions) = (cohort.obs_dim, cohort.num_actions);
+    let (obs_dim, actions) = (cohort.obs_dim, cohort.head.outputs());
+    let log_std_dim = cohort.head.log_std_param().unwrap_or(0);
     let device = cohort.device.clone();
     let mut positions = all_positions(cohort, runs);
     let mut playing: Vec<Option<Playing>> = positions.iter().map(|_| None).collect();
@@ -101,14 +104,17 @@ pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
             .policy
             .forward(tensor3(states, r_len, 1, obs_dim, &device));
         let host_logits = to_host(logits.clone());
+        let log_std = cohort.policy.log_std_host();
         let mut steps = Vec::with_capacity(r_len);
         for (k, &r) in positions.iter().enumerate() {
             let run = &mut runs[r];
             let step = playing[k].as_ref().map(|_| {
                 let row = &host_logits[k * actions..(k + 1) * actions];
                 let (env, rngs) = run.env_rngs();
-                let a = sample_action(row, &mut rngs.actions)?;
-                Ok::<_, anyhow::Error>((a, env.step(a)?))
+                let param = &log_std[k * log_std_dim..(k + 1) * log_std_dim];
+                let sampled = cohort.head.sample(row, param, &mut rngs.actions)?;
+                let step = env.act(&sampled.action)?;
+                Ok::<_, anyhow::Error>((sampled, step))
             });
             steps.push(match step {
                 Some(Err(e)) => {
@@ -136,6 +142,7 @@ pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
         let host_values = to_host(values.clone());
 
         let mut g_logits = vec![0.0f32; r_len * actions];
+        let mut g_log_std = vec![0.0f32; r_len * log_std_dim];
         let mut g_values = vec![0.0f32; r_len * 2];
         let mut sums = vec![StepSums::default(); r_len];
         // actor-critic-traces: each run's δ, and its decays γλ_θ, γλ_w.
@@ -152,32 +159,39 @@ pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
             } else {
                 1.0
             };
-            let (gl, gv, step_sums) = output_gradients(
-                &host_logits[k * actions..(k + 1) * actions],
-                [host_values[2 * k], host_values[2 * k + 1]],
-                *a,
-                s.reward,
+            let row = &host_logits[k * actions..(k + 1) * actions];
+            let param = &log_std[k * log_std_dim..(k + 1) * log_std_dim];
+            let transition = Transition {
+                values: [host_values[2 * k], host_values[2 * k + 1]],
+                reward: s.reward,
                 bootstrap,
                 actor_weight,
-                settings.entropy_coef,
-            );
+                entropy_coef: settings.entropy_coef,
+            };
+            let (gl, gs, gv, step_sums) = match (&cohort.head, &a.action) {
+                (PolicyHead::Gaussian(g), _) => {
+                    gaussian_output_gradients(g, row, param, &a.raw, &transition)
+                }
+                (PolicyHead::Categorical { .. }, &Action::Discrete(action)) => {
+                    let (gl, gv, sums) = output_gradients(row, action, &transition);
+                    (gl, Vec::new(), gv, sums)
+                }
+                (PolicyHead::Categorical { .. }, Action::Box(_)) => {
+                    unreachable!("a categorical policy samples discrete actions")
+                }
+            };
             match settings.traces {
                 None => {
                     g_logits[k * actions..(k + 1) * actions].copy_from_slice(&gl);
+                    g_log_std[k * log_std_dim..(k + 1) * log_std_dim].copy_from_slice(&gs);
                     g_values[2 * k..2 * k + 2].copy_from_slice(&gv);
                 }
                 Some((lambda_actor, lambda_critic)) => {
                     // The surrogate's gradient is ∇(I ln π(A|S)) and ∇v̂(S): what the
                     // traces accumulate (the δ-weighted step is taken from them below).
-                    let mut upstream = vec![0.0f32; actions];
-                    upstream[*a] = actor_weight as f32;
-                    let mut g = Vec::with_capacity(actions);
-                    log_softmax_backward(
-                        &host_logits[k * actions..(k + 1) * actions],
-                        &upstream,
-                        &mut g,
-                    );
+                    let (g, gs) = log_prob_gradients(&cohort.head, row, param, a, actor_weight);
                     g_logits[k * actions..(k + 1) * actions].copy_from_slice(&g);
+                    g_log_std[k * log_std_dim..(k + 1) * log_std_dim].copy_from_slice(&gs);
                     g_values[2 * k] = 1.0;
                     let decay = |l: f64| (settings.gamma * l) as f32;
                     traced[k] = Some((-gv[0], [decay(lambda_actor), decay(lambda_critic)]));
@@ -185,8 +199,11 @@ pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
             }
             sums[k] = step_sums;
         }
-        let loss = (logits * tensor3(g_logits, r_len, 1, actions, &device)).sum()
+        let mut loss = (logits * tensor3(g_logits, r_len, 1, actions, &device)).sum()
             + (values * tensor3(g_values, r_len, 2, 1, &device)).sum();
+        if let Some(p) = &cohort.policy.log_std {
+            loss = loss + (p.val() * tensor3(g_log_std, r_len, 1, log_std_dim, &device)).sum();
+        }
         if traced.iter().any(Option::is_some) {
             let mut with_traces = |actor: bool, grads: &mut [Vec<f32>]| {
                 let net = usize::from(!actor);
@@ -253,6 +270,85 @@ pub fn accumulate_traces(
     }
 }
 
+/// What one step's losses depend on besides the policy's outputs.
+#[derive(Debug, Clone, Copy)]
+pub struct Transition {
+    /// `[v̂(S), v̂(S′)]`.
+    pub values: [f32; 2],
+    pub reward: f64,
+    /// γ′: γ, or 0 after a termination.
+    pub bootstrap: f64,
+    /// I (γ^t) with the textbook switch, else 1.
+    pub actor_weight: f64,
+    pub entropy_coef: f64,
+}
+
+/// [`output_gradients`] for a Gaussian policy: the gradients with respect to the outputs of
+/// S (μ, and log σ where it is a head), to the run's log σ vector (where it has one) and to
+/// `[v̂(S), v̂(S′)]`, from [`Gaussian::gradients`] with q = −I·δ; and the step's diagnostics.
+pub fn gaussian_output_gradients(
+    g: &Gaussian,
+    row: &[f32],
+    param: &[f32],
+    raw: &[f32],
+    t: &Transition,
+) -> (Vec<f32>, Vec<f32>, [f32; 2], StepSums) {
+    let [v_s, v_next] = t.values;
+    let delta = (v_next * t.bootstrap as f32 + t.reward as f32) - v_s;
+    let q = (-t.actor_weight) as f32 * delta;
+    let (g_mean, g_log_std, entropy, log_prob) =
+        g.gradients(row, param, raw, q, t.entropy_coef as f32);
+    let (out, vector) = split_log_std(g, g_mean, g_log_std);
+    let (delta, entropy) = (f64::from(delta), f64::from(entropy));
+    let sums = StepSums {
+        steps: 1,
+        entropy,
+        actor_loss: -t.actor_weight * delta * f64::from(log_prob) - t.entropy_coef * entropy,
+        critic_loss: 0.5 * delta * delta,
+        abs_td_error: delta.abs(),
+    };
+    (out, vector, [-(delta as f32), 0.0], sums)
+}
+
+/// A Gaussian's gradients as the surrogate takes them: the outputs' row (∂/∂μ, then ∂/∂log σ
+/// where it is a head), and the log σ vector's (where the policy has one; else empty).
+pub fn split_log_std(g: &Gaussian, g_mean: Vec<f32>, g_log_std: Vec<f32>) -> (Vec<f32>, Vec<f32>) {
+    if g.state_dependent {
+        let mut out = g_mean;
+        out.extend(g_log_std);
+        (out, Vec::new())
+    } else {
+        (g_mean, g_log_std)
+    }
+}
+
+/// ∇(w·ln π(A|S)) with respect to the outputs of S and the log σ vector (the traces' term).
+fn log_prob_gradients(
+    head: &PolicyHead,
+    row: &[f32],
+    param: &[f32],
+    sampled: &Sampled,
+    weight: f64,
+) -> (Vec<f32>, Vec<f32>) {
+    match (head, &sampled.action) {
+        (PolicyHead::Gaussian(g), _) => {
+            let (g_mean, g_log_std, _, _) =
+                g.gradients(row, param, &sampled.raw, weight as f32, 0.0);
+            split_log_std(g, g_mean, g_log_std)
+        }
+        (PolicyHead::Categorical { .. }, &Action::Discrete(a)) => {
+            let mut upstream = vec![0.0f32; row.len()];
+            upstream[a] = weight as f32;
+            let mut g = Vec::with_capacity(row.len());
+            log_softmax_backward(row, &upstream, &mut g);
+            (g, Vec::new())
+        }
+        (PolicyHead::Categorical { .. }, Action::Box(_)) => {
+            unreachable!("a categorical policy samples discrete actions")
+        }
+    }
+}
+
 /// The critic loss ½δ² and the actor loss −I·δ·ln π(A|S) − β·H(π(·|S)) of one transition,
 /// with δ = R + γ′ v̂(S′) − v̂(S): `values` holds `[v̂(S), v̂(S′)]`, `bootstrap` is γ′ (γ, or 0
 /// after a termination); v̂(S′) is a constant and δ is a constant in the actor loss. The
@@ -300,14 +396,16 @@ pub fn losses(
 /// Also returns the step's diagnostics: H(π(·|S)), the two losses and |δ|.
 pub fn output_gradients(
     logits: &[f32],
-    values: [f32; 2],
     action: usize,
-    reward: f64,
-    bootstrap: f64,
-    actor_weight: f64,
-    entropy_coef: f64,
+    transition: &Transition,
 ) -> (Vec<f32>, [f32; 2], StepSums) {
-    let [v_s, v_next] = values;
+    let &Transition {
+        values: [v_s, v_next],
+        reward,
+        bootstrap,
+        actor_weight,
+        entropy_coef,
+    } = transition;
     let delta = (v_next * bootstrap as f32 + reward as f32) - v_s;
     let mut upstream = vec![0.0f32; logits.len()];
     upstream[action] = (-actor_weight) as f32 * delta;

@@ -6,6 +6,7 @@
 //! run's parameter slice gets exactly its own loss's gradient (no parameter is shared), and
 //! the actor's and the critic's optimisers step separately on their own networks' slices.
 
+use super::distribution::{PolicyHead, gaussian_entropy, gaussian_log_prob};
 use super::rollout::Batch;
 use super::{Cohort, tensor3, to_host};
 use crate::diagnostics::EpisodeDiagnostics;
@@ -15,7 +16,8 @@ use burn::tensor::activation::log_softmax;
 /// One minibatch of every run of the cohort (zero rows for a run without a batch).
 pub struct Minibatch {
     pub states: Tensor<3>,
-    /// One-hot rows of the actions taken, `[R, B, actions]`.
+    /// The actions taken, `[R, B, ·]`: one-hot rows for a categorical policy, the samples u
+    /// for a Gaussian.
     pub taken: Tensor<3>,
     /// ln π_old(A|S), Â (standardised per run where asked), value targets and v̂_old, `[R, B]`.
     pub old_log_probs: Tensor<2>,
@@ -55,11 +57,15 @@ impl Minibatch {
         rows: &[Vec<usize>],
         normalize_advantages: bool,
     ) -> Self {
-        let (r_len, obs_dim, actions) = (cohort.runs(), cohort.obs_dim, cohort.num_actions);
+        let (r_len, obs_dim) = (cohort.runs(), cohort.obs_dim);
+        let width = match &cohort.head {
+            PolicyHead::Categorical { actions } => *actions,
+            PolicyHead::Gaussian(g) => g.dim,
+        };
         let b = rows.iter().map(Vec::len).max().unwrap_or(0);
         let device = &cohort.device;
         let mut states = Vec::with_capacity(r_len * b * obs_dim);
-        let mut taken = vec![0.0f32; r_len * b * actions];
+        let mut taken = vec![0.0f32; r_len * b * width];
         let (mut old_lp, mut adv, mut targets, mut old_v) = (
             Vec::with_capacity(r_len * b),
             Vec::with_capacity(r_len * b),
@@ -78,7 +84,12 @@ impl Minibatch {
             let rows = &rows[k];
             rows_of(&batch.states, obs_dim, rows, &mut states);
             for (j, &r) in rows.iter().enumerate() {
-                taken[(k * b + j) * actions + batch.actions[r]] = 1.0;
+                let at = (k * b + j) * width;
+                if batch.raw.is_empty() {
+                    taken[at + batch.actions[r]] = 1.0;
+                } else {
+                    taken[at..at + width].copy_from_slice(&batch.raw[r * width..(r + 1) * width]);
+                }
             }
             rows_of(&batch.log_probs, 1, rows, &mut old_lp);
             rows_of(&batch.targets, 1, rows, &mut targets);
@@ -96,7 +107,7 @@ impl Minibatch {
         let per_run = |v: Vec<f32>| tensor3(v, r_len, 1, 1, device).reshape([r_len, 1]);
         Self {
             states: tensor3(states, r_len, b, obs_dim, device),
-            taken: tensor3(taken, r_len, b, actions, device),
+            taken: tensor3(taken, r_len, b, width, device),
             old_log_probs: column(old_lp),
             advantages: column(adv),
             targets: column(targets),
@@ -116,14 +127,32 @@ impl Minibatch {
 
     /// ln π(A|S), H(π(·|S)) and v̂(S) of every row (with the graph).
     pub fn forward(&self, cohort: &Cohort) -> Outputs {
-        let log_probs = log_softmax(cohort.policy.forward(self.states.clone()), 2);
-        let taken = (log_probs.clone() * self.taken.clone()).sum_dim(2);
-        let entropy = (log_probs.clone().exp() * log_probs).sum_dim(2).neg();
-        let [r, b, _] = taken.dims();
+        let outputs = cohort.policy.forward(self.states.clone());
+        let [r, b, _] = outputs.dims();
+        let (log_probs, entropy) = match &cohort.head {
+            PolicyHead::Categorical { .. } => {
+                let log_probs = log_softmax(outputs, 2);
+                let taken = (log_probs.clone() * self.taken.clone()).sum_dim(2);
+                let entropy = (log_probs.clone().exp() * log_probs).sum_dim(2).neg();
+                (taken.reshape([r, b]), entropy.reshape([r, b]))
+            }
+            PolicyHead::Gaussian(g) => {
+                let mean = outputs.clone().narrow(2, 0, g.dim);
+                let raw_log_std = match &cohort.policy.log_std {
+                    Some(p) => p.val(),
+                    None => outputs.narrow(2, g.dim, g.dim),
+                };
+                let log_std = raw_log_std.clamp(g.log_std_min, g.log_std_max);
+                (
+                    gaussian_log_prob(mean, log_std.clone(), self.taken.clone(), g.squash),
+                    gaussian_entropy(log_std, b),
+                )
+            }
+        };
         let values = cohort.value.forward(self.states.clone());
         Outputs {
-            log_probs: taken.reshape([r, b]),
-            entropy: entropy.reshape([r, b]),
+            log_probs,
+            entropy,
             values: values.reshape([r, b]),
         }
     }

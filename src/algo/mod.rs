@@ -17,6 +17,7 @@
 pub mod a2c;
 pub mod actor_critic;
 pub mod advantage;
+pub mod distribution;
 pub mod minibatch;
 pub mod ppo;
 pub mod reinforce;
@@ -24,8 +25,11 @@ pub mod rollout;
 
 use crate::config::{Algorithm, Config, OptimizerConfig, OptimizerKind, TextbookConfig};
 use crate::diagnostics::EpisodeDiagnostics;
+use crate::env::Action;
 use crate::env::Env;
-use crate::nets::{InferenceMlp, PolicyNet, PolicyNetConfig, StackedMlp, ValueNet, ValueNetConfig};
+use crate::nets::{
+    InferenceMlp, PolicyNet, PolicyNetConfig, StackedMlp, StackedPolicy, ValueNet, ValueNetConfig,
+};
 use crate::normalize::RunningMeanStd;
 use crate::optim::{AdamHyper, NetOptimizer, Rule};
 use crate::rng::{PgrlRng, RunRngs, init_rng};
@@ -34,6 +38,7 @@ use anyhow::{Result, bail};
 use burn::module::Module;
 use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor, TensorData};
+use distribution::PolicyHead;
 use rand::RngExt;
 
 /// The outcome of one training episode.
@@ -88,21 +93,26 @@ pub struct Agent {
     /// The autodiff device the networks train on.
     pub device: Device,
     pub obs_dim: usize,
-    pub num_actions: usize,
+    /// What the policy's outputs mean (its distribution over the env's actions).
+    pub head: PolicyHead,
     /// The observation statistics of a run that normalises observations (a2c, ppo), as its
     /// checkpoint holds them: what the policy was trained to see.
     pub observation_stats: Option<RunningMeanStd>,
 }
 
 /// A policy that does not learn (evaluation, rendering, benchmarks): the network without
-/// autodiff, and the run's observation normalisation, if it has one.
+/// autodiff, its distribution, and the run's observation normalisation, if it has one.
 pub struct InferencePolicy {
     pub net: InferenceMlp,
+    pub head: PolicyHead,
+    /// A Gaussian policy's state-independent log σ (empty otherwise).
+    pub log_std: Vec<f32>,
     pub observation_stats: Option<RunningMeanStd>,
 }
 
 impl InferencePolicy {
-    /// The logits of one observation (as the env gives it).
+    /// The network's outputs (logits, or a Gaussian's parameters) for one observation (as
+    /// the env gives it).
     pub fn logits(&self, obs: &[f32], device: &Device) -> Vec<f32> {
         let mut seen = obs.to_vec();
         if let Some(stats) = &self.observation_stats {
@@ -110,6 +120,22 @@ impl InferencePolicy {
         }
         let n = seen.len();
         to_host(self.net.forward(tensor2(seen, 1, n, device)))
+    }
+
+    /// The action for one observation: greedy, or drawn from `rng`.
+    pub fn act(
+        &self,
+        obs: &[f32],
+        greedy: bool,
+        rng: &mut PgrlRng,
+        device: &Device,
+    ) -> Result<Action> {
+        let row = self.logits(obs, device);
+        if greedy {
+            Ok(self.head.greedy(&row))
+        } else {
+            Ok(self.head.sample(&row, &self.log_std, rng)?.action)
+        }
     }
 }
 
@@ -133,13 +159,14 @@ pub fn optimizer(config: &OptimizerConfig) -> NetOptimizer {
 }
 
 impl Agent {
-    /// A fresh agent for `config` on an env with the given sizes; initial weights come from
-    /// the run's own init stream of `seed` (policy first, then value).
-    pub fn new(config: &Config, obs_dim: usize, num_actions: usize, seed: u64) -> Self {
+    /// A fresh agent for `config` on an env of `obs_dim` observations whose actions `head`
+    /// describes ([`PolicyHead::new`]); initial weights come from the run's own init stream
+    /// of `seed` (policy first, then value).
+    pub fn new(config: &Config, obs_dim: usize, head: PolicyHead, seed: u64) -> Self {
         let device = config.device.autodiff();
         let mut rng = init_rng(seed);
-        let policy = PolicyNetConfig::from_network(obs_dim, num_actions, &config.policy)
-            .init(&device, &mut rng);
+        let policy =
+            PolicyNetConfig::from_network(obs_dim, &head, &config.policy).init(&device, &mut rng);
         let value = ValueNetConfig::from_network(obs_dim, &config.value).init(&device, &mut rng);
         Self {
             policy,
@@ -149,15 +176,24 @@ impl Agent {
             settings: AgentSettings::for_episode(config, 0, 0),
             device,
             obs_dim,
-            num_actions,
+            head,
             observation_stats: None,
         }
+    }
+
+    /// A fresh agent for `config` on `env` (its sizes and action space); a policy
+    /// distribution that does not fit the env's actions is an error naming the key.
+    pub fn for_env(config: &Config, env: &dyn Env, seed: u64) -> Result<Self> {
+        let head = PolicyHead::new(&config.policy, &env.action_space())?;
+        Ok(Self::new(config, env.observation_dim(), head, seed))
     }
 
     /// The policy without autodiff, for evaluation (no graph is built).
     pub fn inference_policy(&self) -> InferencePolicy {
         InferencePolicy {
             net: InferenceMlp::new(&self.policy.mlp),
+            head: self.head.clone(),
+            log_std: self.policy.log_std_host(),
             observation_stats: self.observation_stats.clone(),
         }
     }
@@ -165,7 +201,7 @@ impl Agent {
 
 /// R runs' agents as one learner: stacked networks and optimisers, and each run's settings.
 pub struct Cohort {
-    pub policy: StackedMlp,
+    pub policy: StackedPolicy,
     pub value: StackedMlp,
     pub actor_opt: NetOptimizer,
     pub critic_opt: NetOptimizer,
@@ -174,7 +210,7 @@ pub struct Cohort {
     /// The autodiff device.
     pub device: Device,
     pub obs_dim: usize,
-    pub num_actions: usize,
+    pub head: PolicyHead,
 }
 
 /// What happens to a run of a cohort besides its episodes, whatever its algorithm: the
@@ -251,7 +287,7 @@ impl Cohort {
         for a in agents {
             if a.policy.mlp.hidden_sizes() != first.policy.mlp.hidden_sizes()
                 || a.value.mlp.hidden_sizes() != first.value.mlp.hidden_sizes()
-                || (a.obs_dim, a.num_actions) != (first.obs_dim, first.num_actions)
+                || (a.obs_dim, &a.head) != (first.obs_dim, &first.head)
             {
                 bail!("runs of one cohort must have the same network shapes");
             }
@@ -260,18 +296,18 @@ impl Cohort {
             }
         }
         let device = first.device.clone();
-        let policies: Vec<_> = agents.iter().map(|a| &a.policy.mlp).collect();
+        let policies: Vec<_> = agents.iter().map(|a| &a.policy).collect();
         let values: Vec<_> = agents.iter().map(|a| &a.value.mlp).collect();
         let actor_opts: Vec<_> = agents.iter().map(|a| &a.actor_opt).collect();
         let critic_opts: Vec<_> = agents.iter().map(|a| &a.critic_opt).collect();
         Ok(Self {
-            policy: StackedMlp::stack(&policies, &device),
+            policy: StackedPolicy::stack(&policies, &device),
             value: StackedMlp::stack(&values, &device),
             actor_opt: NetOptimizer::stack(&actor_opts)?,
             critic_opt: NetOptimizer::stack(&critic_opts)?,
             settings: agents.iter().map(|a| a.settings).collect(),
             obs_dim: first.obs_dim,
-            num_actions: first.num_actions,
+            head: first.head.clone(),
             device,
         })
     }
@@ -283,9 +319,7 @@ impl Cohort {
     /// Run `run` as a one-run agent (a copy: for checkpoints and evaluation).
     pub fn agent(&self, run: usize) -> Agent {
         Agent {
-            policy: PolicyNet {
-                mlp: self.policy.unstack(run, &self.device),
-            },
+            policy: self.policy.unstack(run, &self.device),
             value: ValueNet {
                 mlp: self.value.unstack(run, &self.device),
             },
@@ -294,7 +328,7 @@ impl Cohort {
             settings: self.settings[run],
             device: self.device.clone(),
             obs_dim: self.obs_dim,
-            num_actions: self.num_actions,
+            head: self.head.clone(),
             observation_stats: None,
         }
     }
@@ -304,9 +338,9 @@ impl Cohort {
     /// per forward than the stacked ones; the values are the same.
     pub fn inference_policy(&self) -> CohortInference {
         if self.runs() == 1 {
-            CohortInference::One(InferenceMlp::new(&self.policy.unstack(0, &self.device)))
+            CohortInference::One(InferenceMlp::new(&self.policy.mlp.unstack(0, &self.device)))
         } else {
-            CohortInference::Many(self.policy.valid())
+            CohortInference::Many(self.policy.mlp.valid())
         }
     }
 
@@ -351,7 +385,7 @@ impl Cohort {
         let actor_lrs: Vec<f64> = self.settings.iter().map(|s| s.actor_lr).collect();
         let critic_lrs: Vec<f64> = self.settings.iter().map(|s| s.critic_lr).collect();
         // By value, not cloned: see `Mlp::placeholder`.
-        let policy = std::mem::replace(&mut self.policy, StackedMlp::placeholder());
+        let policy = std::mem::replace(&mut self.policy, StackedPolicy::placeholder());
         self.policy = self
             .actor_opt
             .step(&actor_lrs, stepping, policy, &mut actor_grads);

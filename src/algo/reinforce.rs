@@ -19,12 +19,14 @@
 //! the gradients of the loss graph [`losses`] bit for bit (tests/lean_update.rs), with a
 //! fraction of its ops.
 
+use super::distribution::{Gaussian, PolicyHead, Sampled};
 use super::{
     Cohort, CohortRun, EpisodeResult, all_positions, drop_idle, entropy, entropy_upstream,
-    log_softmax_backward, log_softmax_host, sample_action, tensor1, tensor2, tensor3, to_host,
+    log_softmax_backward, log_softmax_host, tensor1, tensor2, tensor3, to_host,
 };
 use crate::algo::AgentSettings;
 use crate::diagnostics::{EpisodeAccumulator, StepSums};
+use crate::env::Action;
 use crate::nets::{PolicyNet, ValueNet};
 use anyhow::{Result, bail};
 use burn::module::Module;
@@ -35,7 +37,10 @@ use burn::tensor::{Device, Tensor};
 pub struct Trajectory {
     /// S_0 … S_{T-1}, row-major `[T, obs_dim]`.
     pub states: Vec<f32>,
+    /// A categorical policy's actions (empty for a Gaussian).
     pub actions: Vec<usize>,
+    /// A Gaussian policy's samples u, `[T, d]` (empty for a categorical).
+    pub raw: Vec<f32>,
     /// G_0 … G_{T-1}.
     pub returns: Vec<f32>,
     /// Weight of each actor term: γ^t (textbook) or 1.
@@ -47,13 +52,17 @@ pub struct Trajectory {
 pub struct Rollout {
     pub states: Vec<f32>,
     pub actions: Vec<usize>,
+    pub raw: Vec<f32>,
     pub rewards: Vec<f64>,
 }
 
 impl Rollout {
-    pub fn push(&mut self, state: &[f32], action: usize, reward: f64) {
+    pub fn push(&mut self, state: &[f32], sampled: &Sampled, reward: f64) {
         self.states.extend_from_slice(state);
-        self.actions.push(action);
+        match &sampled.action {
+            Action::Discrete(a) => self.actions.push(*a),
+            Action::Box(_) => self.raw.extend_from_slice(&sampled.raw),
+        }
         self.rewards.push(reward);
     }
 
@@ -63,16 +72,16 @@ impl Rollout {
     pub fn finish(self, bootstrap: f64, s: &AgentSettings) -> (Trajectory, EpisodeResult) {
         let episode = EpisodeResult {
             ret: self.rewards.iter().sum(),
-            length: self.actions.len(),
+            length: self.rewards.len(),
             ..EpisodeResult::default()
         };
         let mut g = bootstrap;
-        let mut returns = vec![0.0f32; self.actions.len()];
-        for t in (0..self.actions.len()).rev() {
+        let mut returns = vec![0.0f32; self.rewards.len()];
+        for t in (0..self.rewards.len()).rev() {
             g = self.rewards[t] + s.gamma * g;
             returns[t] = g as f32;
         }
-        let actor_weights = (0..self.actions.len())
+        let actor_weights = (0..self.rewards.len())
             .map(|t| {
                 if s.textbook.reinforce_gamma_t {
                     s.gamma.powi(t as i32) as f32
@@ -84,6 +93,7 @@ impl Rollout {
         let trajectory = Trajectory {
             states: self.states,
             actions: self.actions,
+            raw: self.raw,
             returns,
             actor_weights,
         };
@@ -101,7 +111,8 @@ struct Playing {
 
 /// Trains every run of the cohort until none wants another episode.
 pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
-    let (obs_dim, actions) = (cohort.obs_dim, cohort.num_actions);
+    let (obs_dim, actions) = (cohort.obs_dim, cohort.head.outputs());
+    let log_std_dim = cohort.head.log_std_param().unwrap_or(0);
     let device = cohort.device.clone();
     let plain = device.clone().without_autodiff();
     let mut positions = all_positions(cohort, runs);
@@ -139,6 +150,7 @@ pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
         // 1. Generate an episode S0, A0, R1, …, S_{T-1}, A_{T-1}, R_T following π(·|·, θ)
         //    in every playing run, with the inference copy of the policy (no graph).
         let policy = cohort.inference_policy();
+        let log_std = cohort.policy.log_std_host();
         while playing.iter().flatten().any(|p| p.ended.is_none()) {
             if crate::signal::interrupt_episodes() {
                 for (k, &r) in positions.iter().enumerate() {
@@ -162,12 +174,15 @@ pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
                     continue;
                 };
                 let row = &logits[k * actions..(k + 1) * actions];
+                let param = &log_std[k * log_std_dim..(k + 1) * log_std_dim];
                 let (env, rngs) = run.env_rngs();
-                let step =
-                    sample_action(row, &mut rngs.actions).and_then(|a| Ok((a, env.step(a)?)));
+                let step = cohort
+                    .head
+                    .sample(row, param, &mut rngs.actions)
+                    .and_then(|a| Ok((env.act(&a.action)?, a)));
                 match step {
-                    Ok((a, step)) => {
-                        p.rollout.push(&p.obs, a, step.reward);
+                    Ok((step, a)) => {
+                        p.rollout.push(&p.obs, &a, step.reward);
                         p.obs = step.observation;
                         if step.terminated || step.truncated {
                             p.ended = Some(!step.terminated);
@@ -215,7 +230,7 @@ pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
         let t_max = episodes
             .iter()
             .flatten()
-            .map(|(t, _)| t.actions.len())
+            .map(|(t, _)| t.returns.len())
             .max()
             .unwrap_or(0);
         if t_max == 0 {
@@ -235,32 +250,43 @@ pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
         let values = cohort.value.forward(states);
         let (host_logits, host_values) = (to_host(logits.clone()), to_host(values.clone()));
         let mut g_logits = vec![0.0f32; r_len * t_max * actions];
+        let mut g_log_std = vec![0.0f32; r_len * log_std_dim];
         let mut g_values = vec![0.0f32; r_len * t_max];
         let mut sums = vec![StepSums::default(); r_len];
         for (k, &r) in positions.iter().enumerate() {
             let Some((t, _)) = &episodes[k] else {
                 continue;
             };
-            let t_len = t.actions.len();
+            let t_len = t.returns.len();
             let (rows, vals) = (k * t_max * actions, k * t_max);
-            let g = output_gradients(
+            let (logits, values) = (
                 &host_logits[rows..rows + t_len * actions],
                 &host_values[vals..vals + t_len],
-                t,
-                cohort.settings[k].entropy_coef,
             );
+            let entropy_coef = cohort.settings[k].entropy_coef;
+            let g = match &cohort.head {
+                PolicyHead::Categorical { .. } => output_gradients(logits, values, t, entropy_coef),
+                PolicyHead::Gaussian(g) => {
+                    let param = &log_std[k * log_std_dim..(k + 1) * log_std_dim];
+                    gaussian_output_gradients(g, logits, param, values, t, entropy_coef)
+                }
+            };
             if let Err(e) = check_loss(g.loss) {
                 runs[r].failed(e);
                 episodes[k] = None;
                 continue;
             }
             g_logits[rows..rows + t_len * actions].copy_from_slice(&g.logits);
+            g_log_std[k * log_std_dim..(k + 1) * log_std_dim].copy_from_slice(&g.log_std);
             g_values[vals..vals + t_len].copy_from_slice(&g.values);
             sums[k] = g.sums;
         }
         let stepping: Vec<bool> = episodes.iter().map(Option::is_some).collect();
-        let loss = (logits * tensor3(g_logits, r_len, t_max, actions, &device)).sum()
+        let mut loss = (logits * tensor3(g_logits, r_len, t_max, actions, &device)).sum()
             + (values * tensor3(g_values, r_len, t_max, 1, &device)).sum();
+        if let Some(p) = &cohort.policy.log_std {
+            loss = loss + (p.val() * tensor3(g_log_std, r_len, 1, log_std_dim, &device)).sum();
+        }
         cohort.step_networks(loss, &stepping);
 
         for (k, episode) in episodes.into_iter().enumerate() {
@@ -294,6 +320,9 @@ pub struct OutputGradients {
     pub logits: Vec<f32>,
     /// With respect to v̂(S_t), `[T]`.
     pub values: Vec<f32>,
+    /// With respect to a Gaussian policy's log σ vector (summed over the steps; empty for a
+    /// policy without one).
+    pub log_std: Vec<f32>,
     /// The loss itself (f32, summed in order), for the divergence check.
     pub loss: f32,
     /// The episode's diagnostics: entropies, losses and |δ| summed over its steps.
@@ -357,9 +386,58 @@ pub fn output_gradients(
     OutputGradients {
         logits: g_logits,
         values: g_values,
+        log_std: Vec::new(),
         loss: critic * 0.5 - actor - beta * entropy_total,
         sums,
     }
+}
+
+/// [`output_gradients`] for a Gaussian policy (`Gaussian::gradients` with q = −w_t δ_t per
+/// step): the outputs' rows, the log σ vector's gradient summed over the steps (where the
+/// policy has one), the values', the loss and the diagnostics.
+pub fn gaussian_output_gradients(
+    g: &Gaussian,
+    outputs: &[f32],
+    param: &[f32],
+    values: &[f32],
+    trajectory: &Trajectory,
+    entropy_coef: f64,
+) -> OutputGradients {
+    let width = outputs.len() / values.len();
+    let beta = entropy_coef as f32;
+    let mut out = OutputGradients {
+        logits: Vec::with_capacity(outputs.len()),
+        values: Vec::with_capacity(values.len()),
+        log_std: vec![0.0; param.len()],
+        loss: 0.0,
+        sums: StepSums::default(),
+    };
+    let (mut critic, mut actor, mut entropy_total) = (0.0f32, 0.0f32, 0.0f32);
+    for (t, row) in outputs.chunks_exact(width).enumerate() {
+        let delta = trajectory.returns[t] - values[t];
+        let w = trajectory.actor_weights[t];
+        let raw = &trajectory.raw[t * g.dim..(t + 1) * g.dim];
+        let (g_mean, g_log_std, entropy, log_prob) = g.gradients(row, param, raw, -delta * w, beta);
+        let (g_row, g_vector) = super::actor_critic::split_log_std(g, g_mean, g_log_std);
+        out.logits.extend(g_row);
+        for (sum, x) in out.log_std.iter_mut().zip(g_vector) {
+            *sum += x;
+        }
+        out.values.push(-delta);
+        critic += delta * delta;
+        actor += delta * (log_prob * w);
+        entropy_total += entropy;
+        let (d, h) = (f64::from(delta), f64::from(entropy));
+        out.sums.add(&StepSums {
+            steps: 1,
+            entropy: h,
+            actor_loss: -f64::from(w) * d * f64::from(log_prob) - entropy_coef * h,
+            critic_loss: 0.5 * d * d,
+            abs_td_error: d.abs(),
+        });
+    }
+    out.loss = critic * 0.5 - actor - beta * entropy_total;
+    out
 }
 
 /// The critic loss Σ_t ½δ_t² and the actor loss −Σ_t w_t δ_t ln π(A_t|S_t) − β Σ_t H(π(·|S_t)),

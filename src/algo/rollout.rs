@@ -18,13 +18,11 @@
 
 use super::advantage::{EnvSteps, gae};
 use super::minibatch::UpdateSums;
-use super::{
-    AgentSettings, Cohort, EpisodeResult, RunEvents, drop_idle, log_softmax_host, sample_action,
-};
+use super::{AgentSettings, Cohort, EpisodeResult, RunEvents, drop_idle};
 use super::{tensor3, to_host};
 use crate::config::RolloutSettings;
 use crate::diagnostics::EpisodeDiagnostics;
-use crate::env::Env;
+use crate::env::{Action, Env};
 use crate::normalize::{RewardScaler, RunningMeanStd};
 use crate::rng::{PgrlRng, RunRngs, env_stream};
 use anyhow::{Result, bail};
@@ -36,7 +34,7 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EnvProgress {
     pub episode_rng: PgrlRng,
-    pub actions: Vec<usize>,
+    pub actions: Vec<Action>,
 }
 
 /// What a rollout run keeps between updates (saved in its checkpoints).
@@ -99,7 +97,11 @@ impl RolloutState {
 pub struct Batch {
     /// S_t as the networks saw it, `[rows, obs_dim]`.
     pub states: Vec<f32>,
+    /// A categorical policy's actions (empty for a Gaussian).
     pub actions: Vec<usize>,
+    /// A Gaussian policy's samples u (before clipping or squashing), `[rows, d]` (empty for
+    /// a categorical).
+    pub raw: Vec<f32>,
     /// ln π_old(A_t|S_t) at collection.
     pub log_probs: Vec<f32>,
     /// v̂_old(S_t) at collection.
@@ -111,7 +113,7 @@ pub struct Batch {
 
 impl Batch {
     pub fn rows(&self) -> usize {
-        self.actions.len()
+        self.log_probs.len()
     }
 }
 
@@ -164,8 +166,8 @@ fn restore(
             length: 0,
             discounted: 0.0,
         };
-        for &a in &progress.actions {
-            let step = env.step(a)?;
+        for a in &progress.actions {
+            let step = env.act(a)?;
             if step.terminated || step.truncated {
                 bail!(
                     "the env ended an episode at step {} while its checkpoint was replayed: it is not deterministic given its reset's randomness",
@@ -205,7 +207,8 @@ pub fn train(
     settings: &RolloutSettings,
     update: Update,
 ) -> Result<()> {
-    let (obs_dim, actions) = (cohort.obs_dim, cohort.num_actions);
+    let (obs_dim, outputs) = (cohort.obs_dim, cohort.head.outputs());
+    let log_std_dim = cohort.head.log_std_param().unwrap_or(0);
     let (n_envs, n_steps) = (settings.n_envs, settings.n_steps);
     let plain = cohort.device.clone().without_autodiff();
     let mut positions: Vec<usize> = (0..runs.len()).collect();
@@ -243,7 +246,8 @@ pub fn train(
         }
 
         // 1. n_steps of every env of every run: one stacked policy forward per step.
-        let policy = cohort.policy.valid();
+        let policy = cohort.policy.mlp.valid();
+        let log_std = cohort.policy.log_std_host();
         let rows = n_steps * n_envs;
         let mut collecting: Vec<Option<Collecting>> = (0..r_len)
             .map(|_| {
@@ -251,6 +255,7 @@ pub fn train(
                     batch: Batch {
                         states: Vec::with_capacity(rows * obs_dim),
                         actions: Vec::with_capacity(rows),
+                        raw: Vec::new(),
                         log_probs: Vec::with_capacity(rows),
                         values: Vec::new(),
                         advantages: Vec::new(),
@@ -263,7 +268,6 @@ pub fn train(
                 })
             })
             .collect();
-        let mut log_probs = Vec::with_capacity(actions);
         for _ in 0..n_steps {
             if crate::signal::interrupt_episodes() {
                 for (k, &r) in positions.iter().enumerate() {
@@ -299,18 +303,20 @@ pub fn train(
                 let mut finished = Vec::new();
                 let stepped = (|| -> Result<()> {
                     let (env_set, rngs, state) = run.parts();
+                    let run_log_std = &log_std[k * log_std_dim..(k + 1) * log_std_dim];
                     for (i, e) in envs.iter_mut().enumerate() {
                         let row =
-                            &logits[(k * n_envs + i) * actions..(k * n_envs + i + 1) * actions];
-                        let a = sample_action(row, &mut rngs.actions)?;
-                        log_probs.clear();
-                        log_softmax_host(row, &mut log_probs);
-                        let step = env_set[i].step(a)?;
+                            &logits[(k * n_envs + i) * outputs..(k * n_envs + i + 1) * outputs];
+                        let sampled = cohort.head.sample(row, run_log_std, &mut rngs.actions)?;
+                        let step = env_set[i].act(&sampled.action)?;
                         e.ret += step.reward;
                         e.length += 1;
                         e.discounted = e.discounted * gamma + step.reward;
-                        c.batch.actions.push(a);
-                        c.batch.log_probs.push(log_probs[a]);
+                        match &sampled.action {
+                            Action::Discrete(a) => c.batch.actions.push(*a),
+                            Action::Box(_) => c.batch.raw.extend_from_slice(&sampled.raw),
+                        }
+                        c.batch.log_probs.push(sampled.log_prob);
                         c.rewards.push(step.reward);
                         c.terminated.push(step.terminated);
                         let ended = step.terminated || step.truncated;
@@ -323,14 +329,14 @@ pub fn train(
                             });
                             if !step.terminated {
                                 c.truncated
-                                    .push((c.batch.actions.len() - 1, step.observation));
+                                    .push((c.batch.log_probs.len() - 1, step.observation));
                             }
                             state.envs[i].episode_rng = e.rng.clone();
                             state.envs[i].actions.clear();
                             e.obs = env_set[i].reset(&mut e.rng)?;
                             (e.ret, e.length) = (0.0, 0);
                         } else {
-                            state.envs[i].actions.push(a);
+                            state.envs[i].actions.push(sampled.action);
                             e.obs = step.observation;
                         }
                     }

@@ -81,6 +81,12 @@ pub fn resolve_config(args: &TrainArgs) -> Result<Config> {
 
 pub fn run(args: TrainArgs) -> Result<i32> {
     let config = resolve_config(&args)?;
+    // A policy distribution that does not fit the env's actions is refused before anything
+    // is written.
+    let env = config.env.make()?;
+    crate::algo::distribution::PolicyHead::new(&config.policy, &env.action_space())
+        .map_err(crate::error::refused)?;
+    drop(env);
     let dir = args
         .out
         .clone()

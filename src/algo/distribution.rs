@@ -1,0 +1,473 @@
+//! The policy's action distribution: what its network's outputs mean, and everything that
+//! follows from it — sampling, the greedy action, ln π and the entropy on the host (the
+//! episode algorithms' output gradients, the rollouts' stored ln π_old) and in the graph
+//! (the minibatch updates).
+//!
+//! - **Categorical** (discrete actions): the outputs are logits; π = softmax. The host-side
+//!   functions are in `algo/mod.rs` (`sample_action`, `log_softmax_host`, …).
+//! - **Gaussian** (a box of d continuous components; Sutton & Barto §13.7): the outputs are
+//!   the mean μ(s) (d values), followed by log σ(s) (d more) when `log_std.state_dependent`;
+//!   otherwise log σ is a learned vector of the policy independent of the state. log σ is
+//!   clamped to `[log_std.min, log_std.max]` (no gradient beyond). A sample is
+//!   u = μ + σ·ε, ε ~ N(0, 1) (Box–Muller on two uniform draws of the run's action stream
+//!   per component), and ln π(u|s) = Σ_j −½ z_j² − log σ_j − ½ ln 2π with z = (u − μ)/σ.
+//!   Without a squash the env gets u clipped to the box, and ln π is of the unclipped u
+//!   (the usual convention: SB3, CleanRL). With `"squash": "tanh"` the env gets
+//!   low + (tanh(u) + 1)·(high − low)/2, and ln π gains −Σ_j ln(1 − tanh(u_j)² + 10⁻⁶)
+//!   (SB3's change-of-variables correction; it does not depend on the parameters, so it
+//!   changes no gradient). The greedy action is the mean, mapped the same way. The
+//!   entropy is the Gaussian's, Σ_j log σ_j + ½(1 + ln 2π) (before any squash, which has no
+//!   closed form).
+
+use crate::config::{NetworkConfig, Squash};
+use crate::env::{Action, ActionSpace};
+use crate::rng::PgrlRng;
+use anyhow::{Result, bail};
+use burn::tensor::Tensor;
+use rand::RngExt;
+
+/// ½ ln 2π.
+pub const HALF_LN_2PI: f32 = 0.918_938_5;
+/// SB3's ε in the tanh correction ln(1 − tanh² + ε).
+const SQUASH_EPSILON: f32 = 1e-6;
+
+/// What the policy network's outputs mean.
+#[derive(Debug, Clone, PartialEq)]
+pub enum PolicyHead {
+    /// Logits of `actions` discrete actions.
+    Categorical {
+        actions: usize,
+    },
+    Gaussian(Gaussian),
+}
+
+/// A Gaussian policy over a box of `dim` components.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Gaussian {
+    pub dim: usize,
+    /// log σ is the network's second head (else a learned vector).
+    pub state_dependent: bool,
+    /// The initial log σ.
+    pub log_std_init: f32,
+    pub log_std_min: f32,
+    pub log_std_max: f32,
+    pub squash: bool,
+    /// The box's bounds (float32, as Gymnasium's spaces hold them).
+    pub low: Vec<f32>,
+    pub high: Vec<f32>,
+}
+
+/// One sampled action: what the env gets, and what the update needs of it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sampled {
+    pub action: Action,
+    /// The Gaussian's sample u (before clipping or squashing; empty for a categorical).
+    pub raw: Vec<f32>,
+    /// ln π of the sample.
+    pub log_prob: f32,
+}
+
+impl PolicyHead {
+    /// The head of `policy` (a config's policy network) on an env with `space`; a
+    /// distribution that does not fit the space is refused in one line naming the key.
+    pub fn new(policy: &NetworkConfig, space: &ActionSpace) -> Result<Self> {
+        match (policy.is_gaussian(), space) {
+            (false, ActionSpace::Discrete(n)) => Ok(PolicyHead::Categorical { actions: *n }),
+            (false, ActionSpace::Box { .. }) => bail!(
+                "policy.distribution: the env's actions are {}; give \"distribution\": \"gaussian\"",
+                space.describe()
+            ),
+            (true, ActionSpace::Discrete(n)) => bail!(
+                "policy.distribution: \"gaussian\" needs continuous actions, and the env has {n} discrete ones"
+            ),
+            (true, ActionSpace::Box { low, high }) => {
+                let log_std = policy.log_std.unwrap_or_default();
+                let squash = policy.squash == Some(Squash::Tanh);
+                if low.is_empty() {
+                    bail!("policy.distribution: the env's action box has no component");
+                }
+                if squash
+                    && let Some(j) =
+                        (0..low.len()).find(|&j| !(low[j].is_finite() && high[j].is_finite()))
+                {
+                    bail!(
+                        "policy.squash: \"tanh\" needs finite action bounds, and component {j} of the env's box is [{}, {}]",
+                        low[j],
+                        high[j]
+                    );
+                }
+                Ok(PolicyHead::Gaussian(Gaussian {
+                    dim: low.len(),
+                    state_dependent: log_std.state_dependent,
+                    log_std_init: log_std.init as f32,
+                    log_std_min: log_std.min as f32,
+                    log_std_max: log_std.max as f32,
+                    squash,
+                    low: low.clone(),
+                    high: high.clone(),
+                }))
+            }
+        }
+    }
+
+    /// Width of the policy network's output layer.
+    pub fn outputs(&self) -> usize {
+        match self {
+            PolicyHead::Categorical { actions } => *actions,
+            PolicyHead::Gaussian(g) if g.state_dependent => 2 * g.dim,
+            PolicyHead::Gaussian(g) => g.dim,
+        }
+    }
+
+    /// The length of the state-independent log σ vector the policy learns, if it has one.
+    pub fn log_std_param(&self) -> Option<usize> {
+        match self {
+            PolicyHead::Gaussian(g) if !g.state_dependent => Some(g.dim),
+            _ => None,
+        }
+    }
+
+    pub fn gaussian(&self) -> Option<&Gaussian> {
+        match self {
+            PolicyHead::Gaussian(g) => Some(g),
+            PolicyHead::Categorical { .. } => None,
+        }
+    }
+
+    /// Draws an action from one state's outputs `row` (and the run's log σ vector, where the
+    /// policy has one), with ln π of it; non-finite outputs (a diverged network) are an
+    /// error.
+    pub fn sample(&self, row: &[f32], log_std: &[f32], rng: &mut PgrlRng) -> Result<Sampled> {
+        match self {
+            PolicyHead::Categorical { .. } => {
+                let a = super::sample_action(row, rng)?;
+                let mut lp = Vec::with_capacity(row.len());
+                super::log_softmax_host(row, &mut lp);
+                Ok(Sampled {
+                    action: Action::Discrete(a),
+                    raw: Vec::new(),
+                    log_prob: lp[a],
+                })
+            }
+            PolicyHead::Gaussian(g) => g.sample(row, log_std, rng),
+        }
+    }
+
+    /// The greedy action of one state's outputs: the arg-max, or the Gaussian's mean.
+    pub fn greedy(&self, row: &[f32]) -> Action {
+        match self {
+            PolicyHead::Categorical { .. } => Action::Discrete(super::greedy_action(row)),
+            PolicyHead::Gaussian(g) => Action::Box(g.env_action(&row[..g.dim])),
+        }
+    }
+}
+
+/// A standard normal draw from two uniform draws (Box–Muller's cosine branch, in f64).
+pub fn standard_normal(rng: &mut PgrlRng) -> f64 {
+    let u1: f64 = rng.random();
+    let u2: f64 = rng.random();
+    (-2.0 * (1.0 - u1).ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
+impl Gaussian {
+    /// log σ of one state (clamped): from the row's second head, or the run's vector.
+    pub fn log_std_of<'a>(&self, row: &'a [f32], param: &'a [f32]) -> Vec<f32> {
+        let raw = if self.state_dependent {
+            &row[self.dim..2 * self.dim]
+        } else {
+            param
+        };
+        raw.iter()
+            .map(|&l| l.clamp(self.log_std_min, self.log_std_max))
+            .collect()
+    }
+
+    fn sample(&self, row: &[f32], param: &[f32], rng: &mut PgrlRng) -> Result<Sampled> {
+        let log_std = self.log_std_of(row, param);
+        let mean = &row[..self.dim];
+        if mean.iter().chain(&log_std).any(|v| !v.is_finite()) {
+            bail!(
+                "the policy produced a non-finite mean or log σ ({mean:?}, {log_std:?}; learning rate too high?)"
+            );
+        }
+        let raw: Vec<f32> = mean
+            .iter()
+            .zip(&log_std)
+            .map(|(&m, &l)| m + l.exp() * standard_normal(rng) as f32)
+            .collect();
+        let log_prob = self.log_prob(mean, &log_std, &raw);
+        Ok(Sampled {
+            action: Action::Box(self.env_action(&raw)),
+            raw,
+            log_prob,
+        })
+    }
+
+    /// ln π(u|s), f32, in the order of [`gaussian_log_prob`]'s graph (plus the tanh
+    /// correction, where squashed).
+    pub fn log_prob(&self, mean: &[f32], log_std: &[f32], raw: &[f32]) -> f32 {
+        let mut lp = 0.0f32;
+        for j in 0..self.dim {
+            let z = (raw[j] - mean[j]) / log_std[j].exp();
+            lp += (z * z) * -0.5 - log_std[j] - HALF_LN_2PI;
+        }
+        if self.squash {
+            lp += squash_correction(raw);
+        }
+        lp
+    }
+
+    /// The env's action for a sample (or the mean): clipped to the box, or squashed onto it.
+    pub fn env_action(&self, raw: &[f32]) -> Vec<f32> {
+        raw.iter()
+            .enumerate()
+            .map(|(j, &u)| {
+                let (lo, hi) = (self.low[j], self.high[j]);
+                if self.squash {
+                    lo + (u.tanh() + 1.0) * 0.5 * (hi - lo)
+                } else {
+                    u.clamp(lo, hi)
+                }
+            })
+            .collect()
+    }
+
+    /// The gradient with respect to one state's outputs (μ, and log σ where it is a head) and
+    /// to its log σ (before the clamp), of q·ln π(u|s) − β·H(π(·|s)): ∂ln π/∂μ_j = z_j/σ_j,
+    /// ∂ln π/∂log σ_j = z_j² − 1, ∂H/∂log σ_j = 1, zero where the clamp is active. Returns
+    /// (∂/∂μ, ∂/∂log σ, H, ln π).
+    pub fn gradients(
+        &self,
+        row: &[f32],
+        param: &[f32],
+        raw: &[f32],
+        q: f32,
+        beta: f32,
+    ) -> (Vec<f32>, Vec<f32>, f32, f32) {
+        let log_std = self.log_std_of(row, param);
+        let unclamped = if self.state_dependent {
+            &row[self.dim..2 * self.dim]
+        } else {
+            param
+        };
+        let mean = &row[..self.dim];
+        let (mut g_mean, mut g_log_std) =
+            (Vec::with_capacity(self.dim), Vec::with_capacity(self.dim));
+        for j in 0..self.dim {
+            let std = log_std[j].exp();
+            let z = (raw[j] - mean[j]) / std;
+            g_mean.push(q * (z / std));
+            let inside = (self.log_std_min..=self.log_std_max).contains(&unclamped[j]);
+            g_log_std.push(if inside {
+                q * (z * z - 1.0) - beta
+            } else {
+                0.0
+            });
+        }
+        let entropy = self.entropy(&log_std);
+        (
+            g_mean,
+            g_log_std,
+            entropy,
+            self.log_prob(mean, &log_std, raw),
+        )
+    }
+
+    /// H = Σ_j log σ_j + ½(1 + ln 2π).
+    pub fn entropy(&self, log_std: &[f32]) -> f32 {
+        log_std.iter().map(|&l| l + 0.5 + HALF_LN_2PI).sum()
+    }
+}
+
+/// −Σ_j ln(1 − tanh(u_j)² + 10⁻⁶).
+fn squash_correction(raw: &[f32]) -> f32 {
+    -raw.iter()
+        .map(|&u| {
+            let t = u.tanh();
+            (1.0 - t * t + SQUASH_EPSILON).ln()
+        })
+        .sum::<f32>()
+}
+
+/// ln π(u|s) of every row, `[R, B]`, in the graph: `mean` and `raw` `[R, B, d]`, `log_std`
+/// (clamped) `[R, B, d]` or `[R, 1, d]`.
+pub fn gaussian_log_prob(
+    mean: Tensor<3>,
+    log_std: Tensor<3>,
+    raw: Tensor<3>,
+    squash: bool,
+) -> Tensor<2> {
+    let [r, b, _] = raw.dims();
+    let z = (raw.clone() - mean) / log_std.clone().exp();
+    let terms = (z.clone() * z).mul_scalar(-0.5) - log_std;
+    let mut lp = terms.add_scalar(-HALF_LN_2PI).sum_dim(2).reshape([r, b]);
+    if squash {
+        let t = raw.tanh();
+        let correction = (t.clone() * t)
+            .neg()
+            .add_scalar(1.0 + SQUASH_EPSILON)
+            .log()
+            .sum_dim(2)
+            .reshape([r, b]);
+        lp = lp - correction.detach();
+    }
+    lp
+}
+
+/// H(π(·|s)) of every row, `[R, B]`, from log σ `[R, B, d]` or `[R, 1, d]` (broadcast to
+/// `rows` rows).
+pub fn gaussian_entropy(log_std: Tensor<3>, rows: usize) -> Tensor<2> {
+    let [r, b, _] = log_std.dims();
+    let h = log_std
+        .add_scalar(0.5 + HALF_LN_2PI)
+        .sum_dim(2)
+        .reshape([r, b]);
+    if b == rows { h } else { h.repeat_dim(1, rows) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn head(squash: bool, state_dependent: bool) -> Gaussian {
+        Gaussian {
+            dim: 2,
+            state_dependent,
+            log_std_init: 0.0,
+            log_std_min: -5.0,
+            log_std_max: 1.0,
+            squash,
+            low: vec![-2.0, -1.0],
+            high: vec![2.0, 1.0],
+        }
+    }
+
+    /// The samples of a unit Gaussian have mean 0 and variance 1 (to sampling error), and
+    /// ln π is the density's logarithm.
+    #[test]
+    fn samples_follow_the_gaussian_and_log_prob_is_its_density() {
+        let g = head(false, false);
+        let mut rng = crate::rng::stream(3, 1);
+        let (n, mut sum, mut sq) = (20_000, [0.0f64; 2], [0.0f64; 2]);
+        for _ in 0..n {
+            let s = g
+                .sample(&[0.5, -0.25], &[0.0, (0.5f32).ln()], &mut rng)
+                .unwrap();
+            for j in 0..2 {
+                sum[j] += f64::from(s.raw[j]);
+                sq[j] += f64::from(s.raw[j]).powi(2);
+            }
+            let Action::Box(a) = &s.action else { panic!() };
+            assert!(a[0].abs() <= 2.0 && a[1].abs() <= 1.0);
+            let density: f64 = [(0.5, 1.0), (-0.25, 0.5)]
+                .iter()
+                .zip(&s.raw)
+                .map(|(&(m, sd), &u): (&(f64, f64), &f32)| {
+                    let z = (f64::from(u) - m) / sd;
+                    (-0.5 * z * z).exp() / (sd * (std::f64::consts::TAU).sqrt())
+                })
+                .product();
+            assert!((f64::from(s.log_prob) - density.ln()).abs() < 1e-4);
+        }
+        let mean = [sum[0] / n as f64, sum[1] / n as f64];
+        let var = [
+            sq[0] / n as f64 - mean[0].powi(2),
+            sq[1] / n as f64 - mean[1].powi(2),
+        ];
+        assert!(
+            (mean[0] - 0.5).abs() < 0.03 && (mean[1] + 0.25).abs() < 0.015,
+            "{mean:?}"
+        );
+        assert!(
+            (var[0] - 1.0).abs() < 0.05 && (var[1] - 0.25).abs() < 0.0125,
+            "{var:?}"
+        );
+    }
+
+    /// The squashed action lies in the box, maps the mean 0 to the box's centre, and the
+    /// correction makes ln π the density of the squashed action (checked by finite
+    /// differences of the map).
+    #[test]
+    fn the_tanh_squash_maps_onto_the_box_with_the_change_of_variables() {
+        let g = head(true, false);
+        assert_eq!(g.env_action(&[0.0, 0.0]), vec![0.0, 0.0]);
+        let a = g.env_action(&[30.0, -30.0]);
+        assert_eq!(a, vec![2.0, -1.0]);
+        let u = [0.3f32, -0.7];
+        let lp = g.log_prob(&[0.0, 0.0], &[0.0, 0.0], &u);
+        let plain = head(false, false).log_prob(&[0.0, 0.0], &[0.0, 0.0], &u);
+        let jac: f32 = u.iter().map(|x| 1.0 - x.tanh().powi(2)).product();
+        assert!((lp - (plain - jac.ln())).abs() < 1e-5);
+    }
+
+    /// The host-side gradients equal Burn's autodiff through the graph forms.
+    #[test]
+    fn host_gradients_equal_the_graphs() {
+        use crate::device::DeviceKind;
+        for state_dependent in [false, true] {
+            let g = head(true, state_dependent);
+            let device = DeviceKind::Ndarray.device().autodiff();
+            let row: Vec<f32> = if state_dependent {
+                vec![0.2, -0.4, -0.3, 1.5] // the last log σ is clamped to 1
+            } else {
+                vec![0.2, -0.4]
+            };
+            let param = vec![-0.3f32, 0.7];
+            let raw = vec![0.9f32, -1.1];
+            let (q, beta) = (-1.7f32, 0.05f32);
+            let (g_mean, g_ls, h, lp) = g.gradients(&row, &param, &raw, q, beta);
+
+            let out = Tensor::<1>::from_floats(row.as_slice(), &device).require_grad();
+            let p = Tensor::<1>::from_floats(param.as_slice(), &device).require_grad();
+            let mean = out.clone().slice([0..2]).reshape([1, 1, 2]);
+            let ls_raw = if state_dependent {
+                out.clone().slice([2..4]).reshape([1, 1, 2])
+            } else {
+                p.clone().reshape([1, 1, 2])
+            };
+            let ls = ls_raw.clamp(g.log_std_min, g.log_std_max);
+            let u = Tensor::<1>::from_floats(raw.as_slice(), &device).reshape([1, 1, 2]);
+            let graph_lp = gaussian_log_prob(mean, ls.clone(), u, true);
+            let graph_h = gaussian_entropy(ls, 1);
+            let loss = (graph_lp.clone().mul_scalar(q) - graph_h.clone().mul_scalar(beta)).sum();
+            let grads = loss.backward();
+            let go = crate::algo::to_host(out.grad(&grads).unwrap());
+            let close = |a: f32, b: f32| (a - b).abs() <= 1e-6 * (1.0 + b.abs());
+            for j in 0..2 {
+                assert!(close(g_mean[j], go[j]), "{g_mean:?} {go:?}");
+            }
+            let g_param = if state_dependent {
+                go[2..4].to_vec()
+            } else {
+                crate::algo::to_host(p.grad(&grads).unwrap())
+            };
+            for j in 0..2 {
+                assert!(close(g_ls[j], g_param[j]), "{g_ls:?} {g_param:?}");
+            }
+            assert!(close(lp, crate::algo::to_host(graph_lp)[0]));
+            assert!(close(h, crate::algo::to_host(graph_h)[0]));
+            if state_dependent {
+                assert_eq!(g_ls[1], 0.0, "the clamp stops the gradient");
+            }
+        }
+    }
+
+    #[test]
+    fn a_distribution_that_does_not_fit_the_space_is_refused() {
+        let mut net: NetworkConfig =
+            serde_json::from_value(serde_json::json!({"hidden": [4]})).unwrap();
+        let boxed = ActionSpace::uniform_box(1, -2.0, 2.0);
+        let err = PolicyHead::new(&net, &boxed).unwrap_err().to_string();
+        assert!(err.starts_with("policy.distribution:"), "{err}");
+        net.distribution = Some(crate::config::DistributionKind::Gaussian);
+        let err = PolicyHead::new(&net, &ActionSpace::Discrete(3))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("3 discrete"), "{err}");
+        net.squash = Some(Squash::Tanh);
+        let open = ActionSpace::uniform_box(1, f32::NEG_INFINITY, f32::INFINITY);
+        let err = PolicyHead::new(&net, &open).unwrap_err().to_string();
+        assert!(err.starts_with("policy.squash:"), "{err}");
+        assert_eq!(PolicyHead::new(&net, &boxed).unwrap().outputs(), 1);
+    }
+}
