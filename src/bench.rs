@@ -208,7 +208,12 @@ impl BenchRun {
             .collect::<Result<Vec<_>>>()?;
         let obs_dim = envs[0].observation_dim();
         Ok(Self {
-            rollout: rollout.map(|r| (r, RolloutState::new(seed, &r, obs_dim))),
+            rollout: rollout.map(|r| {
+                (
+                    r,
+                    RolloutState::new(seed, &r, obs_dim, config.policy.is_gaussian()),
+                )
+            }),
             envs,
             rngs: crate::rng::RunRngs::new(seed),
             settings: AgentSettings::for_episode(config, 0, 0),

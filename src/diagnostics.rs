@@ -9,10 +9,10 @@
 
 use serde::{Deserialize, Serialize};
 
-/// The diagnostics' names, in column order (CSV, TensorBoard tags `train/<name>`). The last
-/// three are the rollout algorithms' (`approx_kl` and `clip_fraction` PPO's only); a run of
-/// another algorithm has no such series.
-pub const NAMES: [&str; 12] = [
+/// The diagnostics' names, in column order (CSV, TensorBoard tags `train/<name>`). After the
+/// [`COMMON`] ones: three of the rollout algorithms (`approx_kl` and `clip_fraction` PPO's
+/// only), then `action_std` of Gaussian policies; a run without them has no such series.
+pub const NAMES: [&str; 13] = [
     "entropy",
     "actor_loss",
     "critic_loss",
@@ -25,6 +25,7 @@ pub const NAMES: [&str; 12] = [
     "approx_kl",
     "clip_fraction",
     "explained_variance",
+    "action_std",
 ];
 
 /// How many of [`NAMES`], from the first, every algorithm records.
@@ -53,11 +54,14 @@ pub struct EpisodeDiagnostics {
     /// the value targets; ≤ 0: no better than their mean).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub explained_variance: Option<f64>,
+    /// A Gaussian policy: the mean σ of its action distribution (over steps and components).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub action_std: Option<f64>,
 }
 
 impl EpisodeDiagnostics {
     /// The values in [`NAMES`] order (`None`: does not apply to the algorithm).
-    pub fn values(&self) -> [Option<f64>; 12] {
+    pub fn values(&self) -> [Option<f64>; NAMES.len()] {
         [
             Some(self.entropy),
             Some(self.actor_loss),
@@ -71,6 +75,7 @@ impl EpisodeDiagnostics {
             self.approx_kl,
             self.clip_fraction,
             self.explained_variance,
+            self.action_std,
         ]
     }
 }
@@ -83,6 +88,8 @@ pub struct StepSums {
     pub actor_loss: f64,
     pub critic_loss: f64,
     pub abs_td_error: f64,
+    /// A Gaussian policy's σ, averaged over the action's components.
+    pub action_std: Option<f64>,
 }
 
 impl StepSums {
@@ -92,6 +99,9 @@ impl StepSums {
         self.actor_loss += other.actor_loss;
         self.critic_loss += other.critic_loss;
         self.abs_td_error += other.abs_td_error;
+        if let Some(std) = other.action_std {
+            *self.action_std.get_or_insert(0.0) += std;
+        }
     }
 }
 
@@ -127,6 +137,7 @@ impl EpisodeAccumulator {
             actor_lr,
             critic_lr,
             entropy_coef,
+            action_std: self.sums.action_std.map(per_step),
             ..EpisodeDiagnostics::default()
         }
     }
@@ -162,6 +173,8 @@ pub struct DiagnosticSeries {
     pub clip_fraction: Vec<f64>,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub explained_variance: Vec<f64>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub action_std: Vec<f64>,
 }
 
 impl DiagnosticSeries {
@@ -196,7 +209,7 @@ impl DiagnosticSeries {
     }
 
     /// The series in [`NAMES`] order.
-    pub fn series(&self) -> [&Vec<f64>; 12] {
+    pub fn series(&self) -> [&Vec<f64>; NAMES.len()] {
         [
             &self.entropy,
             &self.actor_loss,
@@ -210,10 +223,11 @@ impl DiagnosticSeries {
             &self.approx_kl,
             &self.clip_fraction,
             &self.explained_variance,
+            &self.action_std,
         ]
     }
 
-    fn series_mut(&mut self) -> [&mut Vec<f64>; 12] {
+    fn series_mut(&mut self) -> [&mut Vec<f64>; NAMES.len()] {
         [
             &mut self.entropy,
             &mut self.actor_loss,
@@ -227,6 +241,7 @@ impl DiagnosticSeries {
             &mut self.approx_kl,
             &mut self.clip_fraction,
             &mut self.explained_variance,
+            &mut self.action_std,
         ]
     }
 

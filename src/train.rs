@@ -834,7 +834,7 @@ impl RunTracker {
                 config: None,
                 rollout: config.rollout().map(|r| {
                     let obs_dim = agent.obs_dim;
-                    RolloutState::new(seed, &r, obs_dim)
+                    RolloutState::new(seed, &r, obs_dim, config.policy.is_gaussian())
                 }),
             }
         };

@@ -27,6 +27,13 @@ pub fn update(
     let actor_loss = (mb.advantages.clone() * out.log_probs).mean_dim(1).neg();
     let critic_loss = mb.value_loss(out.values, None);
     let mut sums = update_sums(batches);
-    mb.step(cohort, actor_loss, critic_loss, out.entropy, &mut sums);
+    mb.step(
+        cohort,
+        actor_loss,
+        critic_loss,
+        out.entropy,
+        out.action_std,
+        &mut sums,
+    );
     sums
 }

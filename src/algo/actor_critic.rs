@@ -298,6 +298,7 @@ pub fn gaussian_output_gradients(
     let q = (-t.actor_weight) as f32 * delta;
     let (g_mean, g_log_std, entropy, log_prob) =
         g.gradients(row, param, raw, q, t.entropy_coef as f32);
+    let action_std = g.mean_std(row, param);
     let (out, vector) = split_log_std(g, g_mean, g_log_std);
     let (delta, entropy) = (f64::from(delta), f64::from(entropy));
     let sums = StepSums {
@@ -306,6 +307,7 @@ pub fn gaussian_output_gradients(
         actor_loss: -t.actor_weight * delta * f64::from(log_prob) - t.entropy_coef * entropy,
         critic_loss: 0.5 * delta * delta,
         abs_td_error: delta.abs(),
+        action_std: Some(action_std),
     };
     (out, vector, [-(delta as f32), 0.0], sums)
 }
@@ -426,6 +428,7 @@ pub fn output_gradients(
         actor_loss: -actor_weight * delta * f64::from(log_probs[action]) - entropy_coef * entropy,
         critic_loss: 0.5 * delta * delta,
         abs_td_error: delta.abs(),
+        action_std: None,
     };
     (g_logits, g_values, sums)
 }

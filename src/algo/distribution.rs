@@ -273,6 +273,13 @@ impl Gaussian {
         )
     }
 
+    /// The mean σ over the components of one state's distribution (the `action_std`
+    /// diagnostic).
+    pub fn mean_std(&self, row: &[f32], param: &[f32]) -> f64 {
+        let log_std = self.log_std_of(row, param);
+        log_std.iter().map(|&l| f64::from(l).exp()).sum::<f64>() / self.dim as f64
+    }
+
     /// H = Σ_j log σ_j + ½(1 + ln 2π).
     pub fn entropy(&self, log_std: &[f32]) -> f32 {
         log_std.iter().map(|&l| l + 0.5 + HALF_LN_2PI).sum()

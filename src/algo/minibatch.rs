@@ -41,6 +41,8 @@ pub struct Outputs {
     /// H(π(·|S)) of each row.
     pub entropy: Tensor<2>,
     pub values: Tensor<2>,
+    /// A Gaussian policy's mean σ (over rows and components) of each run, `[R, 1]`.
+    pub action_std: Option<Tensor<2>>,
 }
 
 fn rows_of<T: Copy>(xs: &[T], width: usize, rows: &[usize], out: &mut Vec<T>) {
@@ -129,12 +131,12 @@ impl Minibatch {
     pub fn forward(&self, cohort: &Cohort) -> Outputs {
         let outputs = cohort.policy.forward(self.states.clone());
         let [r, b, _] = outputs.dims();
-        let (log_probs, entropy) = match &cohort.head {
+        let (log_probs, entropy, action_std) = match &cohort.head {
             PolicyHead::Categorical { .. } => {
                 let log_probs = log_softmax(outputs, 2);
                 let taken = (log_probs.clone() * self.taken.clone()).sum_dim(2);
                 let entropy = (log_probs.clone().exp() * log_probs).sum_dim(2).neg();
-                (taken.reshape([r, b]), entropy.reshape([r, b]))
+                (taken.reshape([r, b]), entropy.reshape([r, b]), None)
             }
             PolicyHead::Gaussian(g) => {
                 let mean = outputs.clone().narrow(2, 0, g.dim);
@@ -143,9 +145,11 @@ impl Minibatch {
                     None => outputs.narrow(2, g.dim, g.dim),
                 };
                 let log_std = raw_log_std.clamp(g.log_std_min, g.log_std_max);
+                let std = log_std.clone().detach().exp().mean_dim(2).mean_dim(1);
                 (
                     gaussian_log_prob(mean, log_std.clone(), self.taken.clone(), g.squash),
                     gaussian_entropy(log_std, b),
+                    Some(std.reshape([r, 1])),
                 )
             }
         };
@@ -154,6 +158,7 @@ impl Minibatch {
             log_probs,
             entropy,
             values: values.reshape([r, b]),
+            action_std,
         }
     }
 
@@ -181,8 +186,10 @@ impl Minibatch {
         actor_loss: Tensor<2>,
         critic_loss: Tensor<2>,
         entropy: Tensor<2>,
+        action_std: Option<Tensor<2>>,
         sums: &mut [UpdateSums],
     ) {
+        let action_std = action_std.map(|t| to_host(t));
         let mean_entropy = entropy.mean_dim(1);
         let actor = actor_loss - mean_entropy.clone() * self.entropy_coefs.clone();
         let host = |t: &Tensor<2>| to_host(t.clone());
@@ -200,6 +207,9 @@ impl Minibatch {
             s.abs_advantage += self.abs_advantage[k];
             s.actor_grad_norm += cohort.actor_opt.last_grad_norm(k);
             s.critic_grad_norm += cohort.critic_opt.last_grad_norm(k);
+            if let Some(std) = &action_std {
+                *s.action_std.get_or_insert(0.0) += f64::from(std[k]);
+            }
         }
     }
 }
@@ -274,6 +284,8 @@ pub struct UpdateSums {
     pub abs_advantage: f64,
     pub actor_grad_norm: f64,
     pub critic_grad_norm: f64,
+    /// A Gaussian policy's mean σ (summed per step).
+    pub action_std: Option<f64>,
 }
 
 impl UpdateSums {
@@ -293,6 +305,7 @@ impl UpdateSums {
             approx_kl: self.approx_kl.map(mean),
             clip_fraction: self.clip_fraction.map(mean),
             explained_variance: Some(self.explained_variance),
+            action_std: self.action_std.map(mean),
         }
     }
 }

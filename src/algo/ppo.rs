@@ -77,7 +77,14 @@ pub fn update(
             let clipped = mb.advantages.clone() * ratio.clamp(1.0 - clip, 1.0 + clip);
             let actor_loss = surrogate.min_pair(clipped).mean_dim(1).neg();
             let critic_loss = mb.value_loss(out.values, settings.clip_range_value);
-            mb.step(cohort, actor_loss, critic_loss, out.entropy, &mut sums);
+            mb.step(
+                cohort,
+                actor_loss,
+                critic_loss,
+                out.entropy,
+                out.action_std,
+                &mut sums,
+            );
         }
     }
     sums

@@ -381,6 +381,7 @@ pub fn output_gradients(
                 - entropy_coef * h,
             critic_loss: 0.5 * d * d,
             abs_td_error: d.abs(),
+            action_std: None,
         });
     }
     OutputGradients {
@@ -434,6 +435,7 @@ pub fn gaussian_output_gradients(
             actor_loss: -f64::from(w) * d * f64::from(log_prob) - entropy_coef * h,
             critic_loss: 0.5 * d * d,
             abs_td_error: d.abs(),
+            action_std: Some(g.mean_std(row, param)),
         });
     }
     out.loss = critic * 0.5 - actor - beta * entropy_total;

@@ -56,8 +56,8 @@ pub struct RolloutState {
 }
 
 impl RolloutState {
-    /// A run's state before its first rollout.
-    pub fn new(seed: u64, settings: &RolloutSettings, obs_dim: usize) -> Self {
+    /// A run's state before its first rollout (`gaussian`: the policy records `action_std`).
+    pub fn new(seed: u64, settings: &RolloutSettings, obs_dim: usize, gaussian: bool) -> Self {
         Self {
             envs: (0..settings.n_envs)
                 .map(|i| EnvProgress {
@@ -77,6 +77,7 @@ impl RolloutState {
                 approx_kl: settings.clip_range.map(|_| 0.0),
                 clip_fraction: settings.clip_range.map(|_| 0.0),
                 explained_variance: Some(0.0),
+                action_std: gaussian.then_some(0.0),
                 ..EpisodeDiagnostics::default()
             },
         }
