@@ -8,7 +8,7 @@
 use crate::algo::{Agent, InferencePolicy, greedy_action};
 use crate::checkpoint;
 use crate::config::{Config, EnvConfig};
-use crate::env::{Env, GridWorld};
+use crate::env::{Action, Env, GridWorld};
 use crate::experiment::CHECKPOINT_FILE;
 use crate::rng::{PgrlRng, stream};
 use crate::util::mean_std;
@@ -58,6 +58,8 @@ pub struct Moment<'a> {
     pub observation: &'a [f32],
     /// Sum of the rewards so far.
     pub return_so_far: f64,
+    /// The action that led here (none at the episode's start).
+    pub action: Option<&'a Action>,
 }
 
 /// An episode's return (sum of rewards) and length (steps).
@@ -87,6 +89,7 @@ pub fn play_episode(
         t: 0,
         observation: &obs,
         return_so_far: ret,
+        action: None,
     });
     loop {
         let action = policy.act(&obs, greedy, action_rng, device)?;
@@ -98,6 +101,7 @@ pub fn play_episode(
             t: len,
             observation: &obs,
             return_so_far: ret,
+            action: Some(&action),
         });
         if step.terminated || step.truncated {
             break;

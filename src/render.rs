@@ -36,8 +36,12 @@ pub enum Scene {
     /// Gymnasium Acrobot: `theta1` of the first link from hanging down, `theta2` of the
     /// second relative to the first (rad).
     Acrobot { theta1: f64, theta2: f64 },
-    /// Gymnasium MountainCar: the car's `position` on the track (m, −1.2 to 0.6).
-    MountainCar { position: f64 },
+    /// Gymnasium MountainCar (and MountainCarContinuous): the car's `position` on the track
+    /// (m, −1.2 to 0.6) and the flag's (`goal`: 0.5, and 0.45 for the continuous task).
+    MountainCar { position: f64, goal: f64 },
+    /// Gymnasium Pendulum: the rod's angle `theta` from upright (rad, positive
+    /// counter-clockwise) and the torque applied to reach it (N m, ±2), drawn as an arc.
+    Pendulum { theta: f64, torque: Option<f64> },
     /// A gridworld with the agent in cell `agent` (row-major, row 0 at the top).
     Grid { grid: GridPicture, agent: usize },
 }
@@ -90,6 +94,7 @@ pub fn default_size(scene: &Scene) -> (u32, u32) {
         Scene::CartPole { .. } => (480, 320),
         Scene::Acrobot { .. } => (400, 430),
         Scene::MountainCar { .. } => (480, 340),
+        Scene::Pendulum { .. } => (360, 360),
         Scene::Grid { grid, .. } => {
             let longest = grid.rows.max(grid.cols).max(1) as u32;
             let cell = (600 / longest).clamp(16, 64);
@@ -244,7 +249,8 @@ fn draw_frame(root: &Area, font: &FontRef, frame: &Frame) -> Result<()> {
     match &frame.scene {
         Scene::CartPole { x, theta } => draw_cartpole(root, scene, *x, *theta),
         Scene::Acrobot { theta1, theta2 } => draw_acrobot(root, font, scene, *theta1, *theta2),
-        Scene::MountainCar { position } => draw_mountain_car(root, scene, *position),
+        Scene::MountainCar { position, goal } => draw_mountain_car(root, scene, *position, *goal),
+        Scene::Pendulum { theta, torque } => draw_pendulum(root, scene, *theta, *torque),
         Scene::Grid { grid, agent } => draw_grid(root, font, scene, grid, *agent),
     }
 }
@@ -371,11 +377,58 @@ fn draw_acrobot(
     Ok(())
 }
 
+/// Gymnasium's pendulum picture: a rod of length 1 (0.2 wide, Gymnasium's 204, 77, 77) from
+/// a pivot at the centre, upright at θ = 0, a disc at the pivot, and the torque as an arc
+/// around it whose length grows with |u| (Gymnasium draws an arrow image there).
+fn draw_pendulum(
+    root: &Area,
+    (x0, y0, x1, y1): Bounds,
+    theta: f64,
+    torque: Option<f64>,
+) -> Result<()> {
+    let (w, h) = (f64::from(x1 - x0), f64::from(y1 - y0));
+    let scale = w.min(h) / 2.4;
+    let pivot = (f64::from(x0) + w / 2.0, f64::from(y0) + h / 2.0);
+    let half = 0.1 * scale;
+    // Screen y points down: the rod upright at θ = 0, turning counter-clockwise for θ > 0.
+    polygon(
+        root,
+        rotated_box((-half, half, -half, scale), theta, pivot),
+        RGBColor(204, 77, 77),
+    )?;
+    let tip = (pivot.0 - scale * theta.sin(), pivot.1 - scale * theta.cos());
+    disc(
+        root,
+        (px(tip.0), px(tip.1)),
+        px(half),
+        RGBColor(204, 77, 77),
+    )?;
+    disc(root, (px(pivot.0), px(pivot.1)), px(0.05 * scale), BLACK)?;
+    if let Some(u) = torque.filter(|u| u.abs() > 1e-3) {
+        let r = 0.35 * scale;
+        let sweep = (u.abs() / 2.0).min(1.0) * std::f64::consts::PI;
+        let points: Vec<(i32, i32)> = (0..=24)
+            .map(|i| {
+                let a = u.signum() * sweep * f64::from(i) / 24.0;
+                (px(pivot.0 - r * a.sin()), px(pivot.1 + r * a.cos()))
+            })
+            .collect();
+        root.draw(&PathElement::new(points, BLACK.stroke_width(2)))
+            .map_err(drawing_error)?;
+    }
+    Ok(())
+}
+
 /// Gymnasium's mountain-car picture: the track `sin(3x) * 0.45 + 0.55` over x in
 /// [−1.2, 0.6] (100 points), the car 0.12 × 0.06 m on wheels 0.03 m above the track, tilted
-/// by `cos(3x)` rad as Gymnasium tilts it, and the flag at x = 0.5 on a 0.15 m pole (Gymnasium
+/// by `cos(3x)` rad as Gymnasium tilts it, and the flag at `goal` on a 0.15 m pole (Gymnasium
 /// draws at 600 px for the track's 1.8 m: a car of 40 × 20 px, wheels of radius 8 px).
-fn draw_mountain_car(root: &Area, (x0, y0, x1, y1): Bounds, position: f64) -> Result<()> {
+fn draw_mountain_car(
+    root: &Area,
+    (x0, y0, x1, y1): Bounds,
+    position: f64,
+    goal: f64,
+) -> Result<()> {
     use crate::env::MountainCar;
     use crate::env::mountain_car::height;
     let (min, max) = MountainCar::POSITION_RANGE;
@@ -395,10 +448,7 @@ fn draw_mountain_car(root: &Area, (x0, y0, x1, y1): Bounds, position: f64) -> Re
     root.draw(&PathElement::new(track, BLACK.stroke_width(2)))
         .map_err(drawing_error)?;
 
-    let flag = to_screen(
-        MountainCar::GOAL_POSITION,
-        height(MountainCar::GOAL_POSITION),
-    );
+    let flag = to_screen(goal, height(goal));
     let top = flag.1 - 0.15 * scale;
     line(
         root,
@@ -813,6 +863,17 @@ mod tests {
                 frames_of(
                     |t| Scene::MountainCar {
                         position: -1.2 + 0.3 * t as f64,
+                        goal: 0.5,
+                    },
+                    7,
+                ),
+            ),
+            (
+                "pendulum.gif",
+                frames_of(
+                    |t| Scene::Pendulum {
+                        theta: 0.7 * t as f64,
+                        torque: Some(0.6 * t as f64 - 2.0),
                     },
                     7,
                 ),
@@ -912,7 +973,14 @@ mod tests {
                         theta1: v,
                         theta2: v,
                     },
-                    Scene::MountainCar { position: v },
+                    Scene::MountainCar {
+                        position: v,
+                        goal: v,
+                    },
+                    Scene::Pendulum {
+                        theta: v,
+                        torque: Some(v),
+                    },
                 ]
             })
             .map(|scene| Frame {

@@ -8,7 +8,7 @@
 
 use crate::algo::InferencePolicy;
 use crate::config::Config;
-use crate::env::GridWorld;
+use crate::env::{Action, GridWorld};
 use crate::error::Refused;
 use crate::eval::{greedy_grid_policy, load_agent, play_episode};
 use crate::experiment::{load_experiment_config, run_dir};
@@ -53,9 +53,13 @@ pub struct RenderArgs {
 enum Drawing {
     CartPole,
     Acrobot,
-    MountainCar,
+    MountainCar { goal: f64 },
+    Pendulum,
     Grid(Box<GridPicture>),
 }
+
+/// MountainCarContinuous-v0's flag (`goal_position`).
+const MOUNTAIN_CAR_CONTINUOUS_GOAL: f64 = 0.45;
 
 impl Drawing {
     fn of(config: &Config, policy: &InferencePolicy, device: &Device) -> Result<Self> {
@@ -67,15 +71,23 @@ impl Drawing {
         match label.as_str() {
             "cartpole" | "CartPole-v1" => Ok(Drawing::CartPole),
             "acrobot" | "Acrobot-v1" => Ok(Drawing::Acrobot),
-            "mountaincar" | "MountainCar-v0" => Ok(Drawing::MountainCar),
+            "mountaincar" | "MountainCar-v0" => Ok(Drawing::MountainCar {
+                goal: crate::env::MountainCar::GOAL_POSITION,
+            }),
+            "mountaincar-continuous" | "MountainCarContinuous-v0" => Ok(Drawing::MountainCar {
+                goal: MOUNTAIN_CAR_CONTINUOUS_GOAL,
+            }),
+            "pendulum" | "Pendulum-v1" => Ok(Drawing::Pendulum),
             other => Err(Refused(format!(
-                "pgrl render draws CartPole, Acrobot, MountainCar and gridworlds, not {other}"
+                "pgrl render draws CartPole, Acrobot, MountainCar, MountainCarContinuous, Pendulum and gridworlds, not {other}"
             ))
             .into()),
         }
     }
 
-    fn scene(&self, obs: &[f32]) -> Scene {
+    /// The scene of one observation (as the env made it), and the continuous action that
+    /// led to it, where there is one.
+    fn scene(&self, obs: &[f32], torque: Option<f64>) -> Scene {
         let f = |i: usize| f64::from(obs[i]);
         match self {
             Drawing::CartPole => Scene::CartPole {
@@ -86,7 +98,14 @@ impl Drawing {
                 theta1: f(1).atan2(f(0)),
                 theta2: f(3).atan2(f(2)),
             },
-            Drawing::MountainCar => Scene::MountainCar { position: f(0) },
+            Drawing::MountainCar { goal } => Scene::MountainCar {
+                position: f(0),
+                goal: *goal,
+            },
+            Drawing::Pendulum => Scene::Pendulum {
+                theta: f(1).atan2(f(0)),
+                torque: torque.map(|u| u.clamp(-2.0, 2.0)),
+            },
             Drawing::Grid(grid) => Scene::Grid {
                 grid: grid.as_ref().clone(),
                 agent: obs.iter().position(|&v| v == 1.0).unwrap_or(0),
@@ -94,14 +113,15 @@ impl Drawing {
         }
     }
 
-    /// Real time between steps (CartPole and Acrobot: their `tau`/`dt`; MountainCar, which
+    /// Real time between steps (CartPole, Acrobot, Pendulum: their `tau`/`dt`; MountainCar, which
     /// has no time step: Gymnasium's 30 frames/s, as near as GIF delays allow; grid:
     /// readable).
     fn step_ms(&self) -> u32 {
         match self {
             Drawing::CartPole => 20,
             Drawing::Acrobot => 200,
-            Drawing::MountainCar => 30,
+            Drawing::MountainCar { .. } => 30,
+            Drawing::Pendulum => 50,
             Drawing::Grid(_) => 300,
         }
     }
@@ -180,16 +200,20 @@ pub fn run(args: RenderArgs) -> Result<i32> {
             |m| {
                 let mut obs = m.observation.to_vec();
                 config.env.unscale_observation(&mut obs);
-                steps.push((obs, m.return_so_far));
+                let torque = match m.action {
+                    Some(Action::Box(a)) => Some(f64::from(a[0])),
+                    _ => None,
+                };
+                steps.push((obs, torque, m.return_so_far));
             },
         )?;
         let k = every_nth(steps.len(), args.max_frames);
         delay.get_or_insert(drawing.step_ms() * k as u32);
         let last = steps.len() - 1;
-        for (t, (obs, ret)) in steps.iter().enumerate() {
+        for (t, (obs, torque, ret)) in steps.iter().enumerate() {
             if t % k == 0 || t == last {
                 frames.push(Frame {
-                    scene: drawing.scene(obs),
+                    scene: drawing.scene(obs, *torque),
                     caption: format!("episode {episode}  step {t}  return {ret:.2}"),
                 });
             }
