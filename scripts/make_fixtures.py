@@ -701,6 +701,321 @@ def mountaincar_checks(data):
 
 
 # ----------------------------------------------------------------------------
+# box-action envs: Pendulum-v1 and MountainCarContinuous-v0
+# ----------------------------------------------------------------------------
+F32 = np.float32
+
+
+def f32_up(x):
+    return F32(np.nextafter(F32(x), F32(np.inf)))
+
+
+def f32_down(x):
+    return F32(np.nextafter(F32(x), F32(-np.inf)))
+
+
+def run_box_episode(env, description, seed, policy, initial_state=None, state_dtype=np.float64,
+                    obs_fn=None, extra_after_done=0, extra_after_trunc=0, post_policy=None,
+                    max_len=10_000):
+    """run_episode for a Box(1,) action space: policy(i, state) -> a float (made float32);
+    the action is recorded as a list of one float (the float32 value, widened exactly)."""
+    obs, _ = env.reset(seed=seed)
+    if initial_state is not None:
+        env.unwrapped.state = np.array(initial_state, dtype=state_dtype)
+        obs = obs_fn(env)
+    init_state = f64list(env.unwrapped.state)
+    init_obs = obslist(obs)
+    steps = []
+    done_at = None
+    extra = 0
+    i = 0
+    while i < max_len:
+        pol = post_policy if (done_at is not None and post_policy is not None) else policy
+        a = F32(pol(i, np.array(env.unwrapped.state, dtype=np.float64)))
+        obs, reward, terminated, truncated, _ = env.step(np.array([a], dtype=np.float32))
+        st = f64list(env.unwrapped.state)
+        check_finite(st)
+        steps.append({
+            "action": [float(a)],
+            "state": st,
+            "observation": obslist(obs),
+            "reward": float(reward),
+            "terminated": bool(terminated),
+            "truncated": bool(truncated),
+        })
+        i += 1
+        if done_at is None and (terminated or truncated):
+            done_at = i
+            extra = extra_after_done if terminated else extra_after_trunc
+        if done_at is not None and i >= done_at + extra:
+            break
+    first_term = next((j for j, x in enumerate(steps) if x["terminated"]), None)
+    first_trunc = next((j for j, x in enumerate(steps) if x["truncated"]), None)
+    outcome = [f"{len(steps)} steps"]
+    if first_term is not None:
+        outcome.append(f"first terminated at step {first_term + 1}")
+    if first_trunc is not None:
+        outcome.append(f"truncated from step {first_trunc + 1}")
+    return {
+        "description": description + " [" + "; ".join(outcome) + "]",
+        "initial_state": init_state,
+        "initial_observation": init_obs,
+        "steps": steps,
+    }
+
+
+def box_random(seed, low, high):
+    rng = np.random.default_rng(seed)
+    return lambda i, s: F32(rng.uniform(low, high))
+
+
+def box_cycle(actions):
+    return lambda i, s: actions[i % len(actions)]
+
+
+# Pendulum -------------------------------------------------------------------
+PD_MAX_EPISODE_STEPS = 200
+# actions at and around the clipping boundary (float32), and outside the box
+PD_EDGE_ACTIONS = [F32(3.0), F32(-3.0), F32(2.5), F32(-2.5), F32(2.0), F32(-2.0), f32_up(2.0),
+                   f32_down(-2.0), f32_down(2.0), f32_up(-2.0), F32(0.0), F32(-0.0), F32(1e30),
+                   F32(-1e30), F32(0.1), F32(-1.7)]
+
+
+def pd_obs_from_state(env):
+    return env.unwrapped._get_obs()
+
+
+def pd_pump(i, s):
+    return 2.0 if s[1] >= 0 else -2.0
+
+
+def pendulum_episodes(env, g=None):
+    tag = "" if g is None else f"g={g}, "
+    episodes = []
+    if g is None:
+        for k in range(5):
+            episodes.append(run_box_episode(
+                env, f"reset seed {k}, uniformly random float32 actions in [-2, 2] (rng seed {9000 + k})",
+                k, box_random(9000 + k, -2.0, 2.0), extra_after_trunc=3 if k == 0 else 0))
+        for k in range(5, 8):
+            episodes.append(run_box_episode(
+                env, f"reset seed {k}, uniformly random float32 actions in [-4, 4] (rng seed {9000 + k}): "
+                     "about half clipped", k, box_random(9000 + k, -4.0, 4.0)))
+        episodes.append(run_box_episode(
+            env, "reset seed 8, actions cycling through the clipping edges "
+                 "(+-3, +-2.5, +-2, one float32 ulp beyond and inside +-2, +-0, +-1e30, 0.1, -1.7)",
+            8, box_cycle(PD_EDGE_ACTIONS)))
+    seeds = (20, 21) if g is None else (30,)
+    for k in seeds:
+        episodes.append(run_box_episode(
+            env, f"{tag}reset seed {k}, energy pumping (2 if thetadot >= 0 else -2): swings up and "
+                 "spins at the speed limit 8", k, pd_pump))
+    sets = [
+        ([np.pi, 0.0], "hanging down exactly at pi, at rest", box_cycle(PD_EDGE_ACTIONS)),
+        ([-np.pi, 0.0], "exactly at -pi, at rest", pd_pump),
+        ([float(np.nextafter(np.pi, 0)), 8.0], "just below pi at the speed limit", lambda i, s: 2.0),
+        ([float(np.nextafter(-np.pi, 0)), -8.0], "just above -pi at -8", lambda i, s: -2.0),
+        ([3.1, 7.99], "near pi near the speed limit", box_random(9100, -3.0, 3.0)),
+        ([25.0, -6.0], "theta far outside [-pi, pi]", box_random(9101, -2.0, 2.0)),
+        ([0.0, 0.0], "upright at rest", lambda i, s: 0.0),
+    ]
+    if g is not None:
+        sets = sets[:2]
+    for n, (st, what, pol) in enumerate(sets):
+        episodes.append(run_box_episode(
+            env, f"{tag}set state {st} ({what})", 500 + n, pol, initial_state=st,
+            obs_fn=pd_obs_from_state, max_len=60 if n >= 2 else 10_000))
+    return episodes
+
+
+def make_pendulum():
+    env = gym.make("Pendulum-v1")
+    assert env.spec.max_episode_steps == PD_MAX_EPISODE_STEPS
+    assert env.spec.reward_threshold is None
+    episodes = pendulum_episodes(env)
+    g = 9.81
+    g_episodes = pendulum_episodes(gym.make("Pendulum-v1", g=g), g=g)
+    u = gym.make("Pendulum-v1").unwrapped
+    rng = np.random.default_rng(97531)
+    one = []
+
+    def do_one(state, action):
+        u.reset(seed=0)
+        state = np.array(state, dtype=np.float64)
+        u.state = state.copy()
+        obs, reward, terminated, truncated, _ = u.step(np.array([action], dtype=np.float32))
+        assert not terminated and not truncated
+        one.append({"state": f64list(state), "action": [float(F32(action))],
+                    "next_state": f64list(u.state), "observation": obslist(obs),
+                    "reward": float(reward), "terminated": bool(terminated)})
+
+    for _ in range(2500):
+        do_one([rng.uniform(-4 * np.pi, 4 * np.pi), rng.uniform(-8, 8)], F32(rng.uniform(-3, 3)))
+    for a in PD_EDGE_ACTIONS:
+        for _ in range(8):
+            do_one([rng.uniform(-np.pi, np.pi), rng.uniform(-8, 8)], a)
+    for th in (np.pi, -np.pi, float(np.nextafter(np.pi, 0)), float(np.nextafter(-np.pi, 0)),
+               float(np.nextafter(np.pi, 4)), 3 * np.pi, -3 * np.pi, 0.0, -0.0):
+        for v in (8.0, -8.0, 0.0, 7.9, -7.9):
+            do_one([th, v], F32(rng.uniform(-2.5, 2.5)))
+    return {
+        "gymnasium_version": gym.__version__,
+        "numpy_version": np.__version__,
+        "env_id": "Pendulum-v1",
+        "max_episode_steps": PD_MAX_EPISODE_STEPS,
+        "episodes": episodes,
+        "one_step": one,
+        "g_episodes": {"g": g, "episodes": g_episodes},
+    }
+
+
+def pendulum_checks(data):
+    clipped = sum(1 for e in data["episodes"] for x in e["steps"] if abs(x["action"][0]) > 2.0)
+    at_speed_limit = sum(1 for e in data["episodes"] for x in e["steps"]
+                         if abs(x["state"][1]) == 8.0)
+    for e in data["episodes"] + data["g_episodes"]["episodes"]:
+        for x in e["steps"]:
+            assert not x["terminated"] and -16.2736045 <= x["reward"] <= 0.0
+    return {"episode_steps_with_clipped_action": clipped,
+            "episode_states_at_speed_limit": at_speed_limit,
+            "g_episodes": len(data["g_episodes"]["episodes"])}
+
+
+# MountainCarContinuous ------------------------------------------------------
+MCC_MAX_EPISODE_STEPS = 999
+MCC_GOAL_POSITION = 0.45
+MCC_EDGE_ACTIONS = [F32(3.0), F32(-3.0), F32(1.5), F32(-1.5), F32(1.0), F32(-1.0), f32_up(1.0),
+                    f32_down(-1.0), f32_down(1.0), f32_up(-1.0), F32(0.0), F32(-0.0), F32(0.3),
+                    F32(-0.7)]
+
+
+def mcc_obs_from_state(env):
+    return np.array(env.unwrapped.state, dtype=np.float32)
+
+
+def mcc_pump(scale):
+    return lambda i, s: scale if s[1] >= 0 else -scale
+
+
+def mcc_pump_left(scale):
+    return lambda i, s: -scale if s[1] < 0 else 0.0
+
+
+def mcc_episodes(env, goal_velocity=None):
+    tag = "" if goal_velocity is None else f"goal_velocity={goal_velocity}, "
+    episodes = []
+    if goal_velocity is None:
+        episodes.append(run_box_episode(
+            env, "reset seed 0, uniformly random float32 actions in [-1, 1] (rng seed 9500), "
+                 "3 extra steps after truncation",
+            0, box_random(9500, -1.0, 1.0), extra_after_trunc=3))
+        episodes.append(run_box_episode(
+            env, "reset seed 1, actions cycling through the clipping edges (+-3, +-1.5, +-1, one "
+                 "float32 ulp beyond and inside +-1, +-0, 0.3, -0.7), until truncation",
+            1, box_cycle(MCC_EDGE_ACTIONS)))
+        for n, k in enumerate(range(60, 63)):
+            scale = [1.0, 1.5, 0.9][n]
+            episodes.append(run_box_episode(
+                env, f"reset seed {k}, push left ({-scale}) while moving left, else 0, for 150 "
+                     f"steps, then energy pumping with {scale} to the flag",
+                k, lambda i, s, sc=scale: (mcc_pump_left(sc) if i < 150 else mcc_pump(sc))(i, s),
+                extra_after_done=4))
+    pumps = [1.0, 3.0, 0.8, float(f32_up(1.0)), 0.6, 2.0] if goal_velocity is None else [1.0, 0.75]
+    for n, scale in enumerate(pumps):
+        k = 100 + n if goal_velocity is None else 120 + n
+        extra = 3 + (n * 5) % 11
+        episodes.append(run_box_episode(
+            env, f"{tag}reset seed {k}, energy pumping (+-{scale} by the velocity's sign) until done, "
+                 f"then {extra} random actions in [-2, 2] (rng seed {9600 + k})",
+            k, mcc_pump(scale), extra_after_done=extra, post_policy=box_random(9600 + k, -2.0, 2.0)))
+    sets = [
+        ([-1.19, -0.06], "near the left wall moving left", lambda i, s: -1.0),
+        ([-1.2, -0.07], "at the left wall, full speed left", box_cycle(MCC_EDGE_ACTIONS)),
+        ([0.44, 0.02], "just below the flag moving right", lambda i, s: 0.0),
+        ([0.45, 0.0], "exactly at the flag at rest", lambda i, s: 1.0),
+        ([0.58, 0.07], "near the right end at full speed", lambda i, s: 3.0),
+        ([-0.5, 0.07], "valley floor at full speed right", lambda i, s: 1.0),
+    ]
+    if goal_velocity is not None:
+        sets = sets[2:4]
+    for n, (st, what, pol) in enumerate(sets):
+        episodes.append(run_box_episode(
+            env, f"{tag}set state {st} (float64, as after reset; {what}), at most 80 steps",
+            400 + n, pol, initial_state=st, obs_fn=mcc_obs_from_state, extra_after_done=5,
+            max_len=80))
+    return episodes
+
+
+def make_mountaincar_continuous():
+    env = gym.make("MountainCarContinuous-v0")
+    assert env.spec.max_episode_steps == MCC_MAX_EPISODE_STEPS
+    assert env.spec.reward_threshold == 90.0
+    episodes = mcc_episodes(env)
+    gv = 0.05
+    gv_episodes = mcc_episodes(gym.make("MountainCarContinuous-v0", goal_velocity=gv),
+                               goal_velocity=gv)
+    u = gym.make("MountainCarContinuous-v0").unwrapped
+    rng = np.random.default_rng(13579)
+    one = []
+
+    def do_one(state, action, dtype=np.float32):
+        u.reset(seed=0)
+        state = np.array(state, dtype=dtype)
+        u.state = state.copy()
+        obs, reward, terminated, truncated, _ = u.step(np.array([action], dtype=np.float32))
+        assert truncated is False
+        one.append({"state": f64list(state),
+                    "state_dtype": np.dtype(dtype).name, "action": [float(F32(action))],
+                    "next_state": f64list(u.state), "observation": obslist(obs),
+                    "reward": float(reward), "terminated": bool(terminated)})
+
+    for n in range(2000):
+        s = [rng.uniform(-1.2, 0.6), rng.uniform(-0.07, 0.07)]
+        do_one(s, F32(rng.uniform(-2, 2)), np.float32 if n % 4 else np.float64)
+
+    def around32(v):
+        return [float(F32(v)), float(f32_up(v)), float(f32_down(v))]
+
+    poss = around32(-1.2) + around32(0.6) + around32(0.45) + [-1.2, 0.6, 0.45, -1.19, 0.44, 0.0]
+    vels = around32(0.07) + around32(-0.07) + [0.07, -0.07, 0.0, -0.0, 0.001, -0.001]
+    for p in poss:
+        for v in vels:
+            for a in (MCC_EDGE_ACTIONS[n % len(MCC_EDGE_ACTIONS)] for n in range(3)):
+                do_one([p, v], F32(rng.choice(MCC_EDGE_ACTIONS)))
+                do_one([p, v], F32(rng.choice(MCC_EDGE_ACTIONS)), np.float64)
+    # one step away from the flag or the left wall
+    for _ in range(300):
+        v = float(F32(rng.uniform(-0.07, 0.07)))
+        p = float(rng.choice([-1.2, 0.45])) - v
+        do_one([p, v], F32(rng.uniform(-1.2, 1.2)), np.float32 if rng.integers(2) else np.float64)
+    return {
+        "gymnasium_version": gym.__version__,
+        "numpy_version": np.__version__,
+        "env_id": "MountainCarContinuous-v0",
+        "max_episode_steps": MCC_MAX_EPISODE_STEPS,
+        "episodes": episodes,
+        "one_step": one,
+        "goal_velocity_episodes": {"goal_velocity": gv, "episodes": gv_episodes},
+    }
+
+
+def mountaincar_continuous_checks(data):
+    eps = data["episodes"]
+    walls = 0
+    for e in eps:
+        prev = e["initial_state"]
+        for x in e["steps"]:
+            walls += int(x["state"][1] == 0.0 and prev[1] < 0 and abs(x["state"][0] + 1.2) < 1e-6)
+            prev = x["state"]
+    flagged = [e for e in eps if any(x["terminated"] for x in e["steps"])]
+    clipped = sum(1 for e in eps for x in e["steps"] if abs(x["action"][0]) > 1.0)
+    return {"episodes_reaching_the_flag": len(flagged), "left_wall_hits": walls,
+            "episode_steps_with_clipped_action": clipped,
+            "one_step_terminated_float32": sum(1 for o in data["one_step"]
+                                               if o["terminated"] and o["state_dtype"] == "float32")}
+
+
+# ----------------------------------------------------------------------------
 # auxiliary: numpy float32 trig (used by Acrobot's reset observation)
 # ----------------------------------------------------------------------------
 def make_f32_trig(acro):
@@ -826,7 +1141,7 @@ def write_json(name, data):
     return path
 
 
-ENVS = ("cartpole", "acrobot", "mountaincar")
+ENVS = ("cartpole", "acrobot", "mountaincar", "pendulum", "mountaincar-continuous")
 
 
 def main():
@@ -859,6 +1174,20 @@ def main():
         assert mc_sum["episodes_hitting_the_left_wall"] >= 3, mc_sum
         assert mc_sum["episode_velocity_clips"] > 0 and mc_sum["episode_right_clips"] > 0, mc_sum
         outputs.append(("mountaincar.json", mc, mc_sum))
+    if "pendulum" in wanted:
+        pd = make_pendulum()
+        pd_sum = summarize(pd)
+        pd_sum.update(pendulum_checks(pd))
+        assert pd_sum["truncated_at_200"] >= 5 and pd_sum["episode_states_at_speed_limit"] > 0, pd_sum
+        assert pd_sum["episode_steps_with_clipped_action"] > 100, pd_sum
+        outputs.append(("pendulum.json", pd, pd_sum))
+    if "mountaincar-continuous" in wanted:
+        mcc = make_mountaincar_continuous()
+        mcc_sum = summarize(mcc)
+        mcc_sum.update(mountaincar_continuous_checks(mcc))
+        assert mcc_sum["episodes_reaching_the_flag"] >= 5 and mcc_sum["left_wall_hits"] >= 2, mcc_sum
+        assert mcc_sum["truncated_at_999"] >= 1, mcc_sum
+        outputs.append(("mountaincar_continuous.json", mcc, mcc_sum))
     for name, data, summ in outputs:
         path = write_json(name, data)
         print(f"{path}: {os.path.getsize(path)} bytes")

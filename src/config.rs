@@ -42,9 +42,14 @@ pub struct EnvConfig {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub observation_scale: Option<Vec<f64>>,
     /// MountainCar's `goal_velocity` (Gymnasium's keyword, default 0): the velocity the car
-    /// needs at the flag for the episode to end. Only for `"name": "mountaincar"`.
+    /// needs at the flag for the episode to end. Only for `"name": "mountaincar"` and
+    /// `"mountaincar-continuous"`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub goal_velocity: Option<f64>,
+    /// Pendulum's `g` (Gymnasium's keyword, default 10): the acceleration of gravity. Only
+    /// for `"name": "pendulum"`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub g: Option<f64>,
 }
 
 impl EnvConfig {
@@ -52,6 +57,7 @@ impl EnvConfig {
         EnvOptions {
             max_episode_steps: self.max_episode_steps,
             goal_velocity: self.goal_velocity,
+            g: self.g,
         }
     }
 
@@ -189,14 +195,28 @@ impl EnvConfig {
             bail!("env.observation_scale: {bad} must be finite and non-zero");
         }
         if let Some(v) = self.goal_velocity {
-            if self.name.as_deref() != Some("mountaincar") {
+            if !matches!(
+                self.name.as_deref(),
+                Some("mountaincar" | "mountaincar-continuous")
+            ) {
                 bail!(
-                    "env.goal_velocity: only for \"name\": \"mountaincar\" (a Gymnasium id \
-                     takes it in \"kwargs\")"
+                    "env.goal_velocity: only for \"name\": \"mountaincar\" or \
+                     \"mountaincar-continuous\" (a Gymnasium id takes it in \"kwargs\")"
                 );
             }
             if !v.is_finite() {
                 bail!("env.goal_velocity: {v} must be finite");
+            }
+        }
+        if let Some(g) = self.g {
+            if self.name.as_deref() != Some("pendulum") {
+                bail!(
+                    "env.g: only for \"name\": \"pendulum\" (a Gymnasium id takes it in \
+                     \"kwargs\")"
+                );
+            }
+            if !g.is_finite() {
+                bail!("env.g: {g} must be finite");
             }
         }
         if self.gymnasium.is_none() {

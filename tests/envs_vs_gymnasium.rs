@@ -1,10 +1,11 @@
 //! Replays trajectories recorded from Gymnasium 1.4.0 (`scripts/make_fixtures.py`) of
-//! CartPole-v1, Acrobot-v1 and MountainCar-v0, and requires the Rust environments to
+//! CartPole-v1, Acrobot-v1, MountainCar-v0, Pendulum-v1 and MountainCarContinuous-v0 (the
+//! last two with box actions, replayed through `step_box`), and requires the Rust environments to
 //! reproduce them: rewards and flags identical at every step, states bit-exact (the
 //! tolerances below are the ceilings; the measured deviation is printed and, on
 //! this platform, is 0).
 
-use pgrl::env::{Acrobot, CartPole, Env, MountainCar};
+use pgrl::env::{Acrobot, Action, CartPole, Env, MountainCar, MountainCarContinuous, Pendulum};
 use serde::Deserialize;
 
 #[derive(Deserialize)]
@@ -16,6 +17,15 @@ struct Fixture {
     /// MountainCar only: episodes of `gymnasium.make("MountainCar-v0", goal_velocity=…)`.
     #[serde(default)]
     goal_velocity_episodes: Option<GoalVelocityEpisodes>,
+    /// Pendulum only: episodes of `gymnasium.make("Pendulum-v1", g=…)`.
+    #[serde(default)]
+    g_episodes: Option<GEpisodes>,
+}
+
+#[derive(Deserialize)]
+struct GEpisodes {
+    g: f64,
+    episodes: Vec<Episode>,
 }
 
 #[derive(Deserialize)]
@@ -34,7 +44,8 @@ struct Episode {
 
 #[derive(Deserialize)]
 struct RecordedStep {
-    action: usize,
+    /// A number (discrete) or a list of float32 values (box).
+    action: Action,
     state: Vec<f64>,
     observation: Vec<f32>,
     reward: f64,
@@ -45,7 +56,11 @@ struct RecordedStep {
 #[derive(Deserialize)]
 struct OneStep {
     state: Vec<f64>,
-    action: usize,
+    /// MountainCarContinuous only: "float32" or "float64", the dtype of the state array
+    /// (float64 after reset, float32 after a step).
+    #[serde(default)]
+    state_dtype: Option<String>,
+    action: Action,
     next_state: Vec<f64>,
     observation: Vec<f32>,
     reward: f64,
@@ -81,8 +96,12 @@ struct Deviation {
     terminated_episodes: usize,
 }
 
-trait Replayable: Env {
+trait Replayable: Env + Sized {
     fn from_state(s: &[f64]) -> Self;
+    /// The env at a one-step case's state (of the given numpy dtype, when it matters).
+    fn from_state_dtype(s: &[f64], _dtype: Option<&str>) -> Self {
+        Self::from_state(s)
+    }
     fn get_state(&self) -> Vec<f64>;
     fn current_observation(&self) -> Vec<f32>;
 }
@@ -111,6 +130,42 @@ impl Replayable for MountainCar {
     }
 }
 
+impl Replayable for Pendulum {
+    fn from_state(s: &[f64]) -> Self {
+        Pendulum::with_state(s.try_into().unwrap())
+    }
+    fn get_state(&self) -> Vec<f64> {
+        self.state().to_vec()
+    }
+    fn current_observation(&self) -> Vec<f32> {
+        self.observation()
+    }
+}
+
+impl Replayable for MountainCarContinuous {
+    /// Episodes start from a float64 state (as Gymnasium's reset leaves it).
+    fn from_state(s: &[f64]) -> Self {
+        MountainCarContinuous::with_state(s.try_into().unwrap())
+    }
+    fn from_state_dtype(s: &[f64], dtype: Option<&str>) -> Self {
+        match dtype {
+            Some("float32") => {
+                let s32: Vec<f32> = s.iter().map(|&v| v as f32).collect();
+                assert_eq!(s32.iter().map(|&v| v as f64).collect::<Vec<_>>(), s);
+                MountainCarContinuous::with_state_f32(s32.try_into().unwrap())
+            }
+            Some("float64") => Self::from_state(s),
+            other => panic!("state_dtype {other:?}"),
+        }
+    }
+    fn get_state(&self) -> Vec<f64> {
+        self.state().to_vec()
+    }
+    fn current_observation(&self) -> Vec<f32> {
+        self.observation()
+    }
+}
+
 impl Replayable for Acrobot {
     fn from_state(s: &[f64]) -> Self {
         Acrobot::with_state(s.try_into().unwrap())
@@ -126,8 +181,8 @@ impl Replayable for Acrobot {
 fn replay<E: Replayable>(fixture: &Fixture) -> Deviation {
     let mut d = Deviation::default();
     for case in &fixture.one_step {
-        let mut env = E::from_state(&case.state);
-        let step = env.step(case.action).unwrap();
+        let mut env = E::from_state_dtype(&case.state, case.state_dtype.as_deref());
+        let step = env.act(&case.action).unwrap();
         assert_eq!(
             step.reward, case.reward,
             "one-step reward from {:?}",
@@ -174,7 +229,7 @@ fn replay_episodes<E: Replayable>(
         ));
         let mut terminated_before = false;
         for (t, rec) in ep.steps.iter().enumerate() {
-            let step = env.step(rec.action).unwrap();
+            let step = env.act(&rec.action).unwrap();
             let at = || format!("{} at step {}", ep.description, t + 1);
             assert_eq!(step.reward, rec.reward, "reward, {}", at());
             assert_eq!(step.terminated, rec.terminated, "terminated, {}", at());
@@ -274,6 +329,111 @@ fn mountaincar_matches_gymnasium() {
     eprintln!("with goal_velocity {}: {d:?}", gv.goal_velocity);
     assert!(d.rollout_state <= 1e-9, "{d:?}");
     assert_eq!(d.rollout_observation, 0.0, "{d:?}");
+    assert!(d.terminated_episodes > before, "fixture coverage: {d:?}");
+}
+
+#[test]
+fn pendulum_matches_gymnasium() {
+    let fixture = load("pendulum.json");
+    assert_eq!(fixture.max_episode_steps, Pendulum::MAX_EPISODE_STEPS);
+    let mut d = replay::<Pendulum>(&fixture);
+    eprintln!("Pendulum-v1 vs Gymnasium: {d:?}");
+    assert_eq!(
+        (
+            d.one_step_state,
+            d.rollout_state,
+            d.rollout_observation,
+            d.reset_observation
+        ),
+        (0.0, 0.0, 0.0, 0.0),
+        "{d:?}"
+    );
+    assert!(d.truncated >= 5, "fixture coverage: {d:?}");
+    // Out-of-box actions (clipped) and states at the speed limit are recorded.
+    let steps = || fixture.episodes.iter().flat_map(|e| &e.steps);
+    let clipped = steps()
+        .filter(|s| matches!(&s.action, Action::Box(a) if a[0].abs() > 2.0))
+        .count();
+    let at_limit = steps().filter(|s| s.state[1].abs() == 8.0).count();
+    assert!(clipped > 100 && at_limit > 0, "fixture coverage");
+
+    let g = fixture.g_episodes.expect("g_episodes");
+    assert_ne!(g.g, 10.0);
+    replay_episodes(
+        &g.episodes,
+        fixture.max_episode_steps,
+        |s| Pendulum::from_state(s).with_g(g.g),
+        &mut d,
+    );
+    eprintln!("with g {}: {d:?}", g.g);
+    assert_eq!(
+        (d.rollout_state, d.rollout_observation),
+        (0.0, 0.0),
+        "{d:?}"
+    );
+}
+
+#[test]
+fn mountaincar_continuous_matches_gymnasium() {
+    let fixture = load("mountaincar_continuous.json");
+    assert_eq!(
+        fixture.max_episode_steps,
+        MountainCarContinuous::MAX_EPISODE_STEPS
+    );
+    assert!(
+        fixture
+            .one_step
+            .iter()
+            .any(|c| c.state_dtype.as_deref() == Some("float32"))
+    );
+    let mut d = replay::<MountainCarContinuous>(&fixture);
+    eprintln!("MountainCarContinuous-v0 vs Gymnasium: {d:?}");
+    assert_eq!(
+        (
+            d.one_step_state,
+            d.rollout_state,
+            d.rollout_observation,
+            d.reset_observation
+        ),
+        (0.0, 0.0, 0.0, 0.0),
+        "{d:?}"
+    );
+    assert!(
+        d.truncated >= 1 && d.terminated_episodes >= 5 && d.after_termination > 0,
+        "fixture coverage: {d:?}"
+    );
+    // Left-wall hits: the velocity set to 0 at the (float32) wall from a state moving left.
+    let walls: usize = fixture
+        .episodes
+        .iter()
+        .map(|ep| {
+            let mut prev = ep.initial_state.clone();
+            let mut hits = 0;
+            for rec in &ep.steps {
+                hits += (rec.state == [-1.2f32 as f64, 0.0] && prev[1] < 0.0) as usize;
+                prev = rec.state.clone();
+            }
+            hits
+        })
+        .sum();
+    assert!(walls >= 2, "fixture coverage: {walls} wall hits");
+
+    let gv = fixture
+        .goal_velocity_episodes
+        .expect("goal_velocity_episodes");
+    let before = d.terminated_episodes;
+    replay_episodes(
+        &gv.episodes,
+        fixture.max_episode_steps,
+        |s| MountainCarContinuous::from_state(s).with_goal_velocity(gv.goal_velocity),
+        &mut d,
+    );
+    eprintln!("with goal_velocity {}: {d:?}", gv.goal_velocity);
+    assert_eq!(
+        (d.rollout_state, d.rollout_observation),
+        (0.0, 0.0),
+        "{d:?}"
+    );
     assert!(d.terminated_episodes > before, "fixture coverage: {d:?}");
 }
 

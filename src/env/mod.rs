@@ -17,6 +17,8 @@ pub mod grid_solution;
 pub mod gridworld;
 pub mod gymnasium;
 pub mod mountain_car;
+pub mod mountain_car_continuous;
+pub mod pendulum;
 
 pub use acrobot::Acrobot;
 pub use cartpole::CartPole;
@@ -24,6 +26,8 @@ pub use cat_monsters::{CatMonsters, GridAction, GridModel};
 pub use grid_solution::GridSolution;
 pub use gridworld::GridWorld;
 pub use mountain_car::MountainCar;
+pub use mountain_car_continuous::MountainCarContinuous;
+pub use pendulum::Pendulum;
 
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -177,9 +181,12 @@ pub fn check_box_action(action: &[f32], dim: usize) -> anyhow::Result<()> {
 pub struct EnvOptions {
     /// Override of the step cap (each env has its own default).
     pub max_episode_steps: Option<usize>,
-    /// MountainCar's `goal_velocity` (Gymnasium's keyword): the velocity at the flag that
-    /// ends an episode. `EnvConfig` refuses it for every other env.
+    /// MountainCar's and MountainCarContinuous's `goal_velocity` (Gymnasium's keyword): the
+    /// velocity at the flag that ends an episode. `EnvConfig` refuses it for every other env.
     pub goal_velocity: Option<f64>,
+    /// Pendulum's `g` (Gymnasium's keyword): the acceleration of gravity. `EnvConfig`
+    /// refuses it for every other env.
+    pub g: Option<f64>,
 }
 
 /// A line plots and reports draw for an env: a return that is known to be reachable.
@@ -255,6 +262,8 @@ impl Registry {
                 acrobot::spec(),
                 cat_monsters::spec(),
                 mountain_car::spec(),
+                pendulum::spec(),
+                mountain_car_continuous::spec(),
             ],
         }
     }
