@@ -7,14 +7,23 @@ Everything else this process or the env prints goes to stderr, never into the pr
 Handshake: one line of JSON on stdout, then the binary loop below.
   {"ok": true, "obs_dim": N, "num_actions": A, "max_episode_steps": M or null,
    "gymnasium": VERSION}
+  with a Box action space of D components (any shape, flattened in C order, floating
+  dtype), "num_actions" is 0 and two more fields give its bounds, each the D float32
+  values little-endian in hex (exact, infinities included):
+   "action_low": HEX, "action_high": HEX
   {"ok": false, "kind": "no_gymnasium" | "unknown_id" | "make_failed" | "action_space"
    | "observation_space", "message": "...", "python": sys.executable}
 
-Requests (9 bytes each, little-endian): one command byte, then a u64.
+Requests (little-endian): one command byte, then a u64 (9 bytes), then for b"a" a payload.
   b"r" + seed     reset(seed=seed) -> b"k" + obs
   b"s" + action   step(action)     -> b"k" + obs + reward f64 + terminated u8 + truncated u8
+                                      (Discrete action spaces)
+  b"a" + D + D float32 values      -> the same reply as b"s": step(array) with the values
+                                      reshaped to the Box's shape, in its dtype (Box spaces;
+                                      the values are not clipped here: the env does that)
   obs is N float32 values: a Box observation flattened (C order), a Discrete one one-hot.
-  An exception in the env replies b"e" + u32 length + UTF-8 message; the env stays up.
+  An exception in the env (or a request that does not fit the action space, its payload
+  read all the same) replies b"e" + u32 length + UTF-8 message; the env stays up.
 EOF on stdin ends the process.
 """
 
@@ -80,9 +89,19 @@ except Exception as e:
     fail("make_failed", one_line(e))
 
 act, obs_space = env.action_space, env.observation_space
-if not isinstance(act, spaces.Discrete):
+if isinstance(act, spaces.Discrete):
+    act_start, act_dim, act_fields = int(act.start), 0, {"num_actions": int(act.n)}
+elif (isinstance(act, spaces.Box) and np.issubdtype(act.dtype, np.floating)
+      and int(np.prod(act.shape)) > 0):
+    act_start, act_dim = 0, int(np.prod(act.shape))
+
+    def hex32(bound):
+        return np.asarray(bound, dtype="<f4").reshape(-1).tobytes().hex()
+
+    act_fields = {"num_actions": 0, "action_low": hex32(act.low),
+                  "action_high": hex32(act.high)}
+else:
     fail("action_space", str(act))
-act_start = int(act.start)
 
 if isinstance(obs_space, spaces.Box):
     obs_dim = int(np.prod(obs_space.shape))
@@ -115,7 +134,7 @@ step_tail = struct.Struct("<dBB")
 handshake(
     ok=True,
     obs_dim=obs_dim,
-    num_actions=int(act.n),
+    **act_fields,
     max_episode_steps=env.spec.max_episode_steps if env.spec else None,
     gymnasium=gym.__version__,
 )
@@ -133,9 +152,22 @@ while True:
     if len(msg) < 9:
         break
     cmd, arg = request.unpack(msg)
+    payload = None
+    if cmd == b"a":
+        payload = inp.read(4 * arg) if arg <= 1 << 24 else b""
+        if len(payload) < 4 * arg:
+            break
     try:
-        if cmd == b"s":
-            obs, reward, terminated, truncated, _ = env.step(act_start + arg)
+        if cmd == b"s" or cmd == b"a":
+            if cmd == b"s" and act_dim:
+                raise ValueError(f"a discrete action {arg} for the action space {act}")
+            if cmd == b"s":
+                action = act_start + arg
+            elif not act_dim or arg != act_dim:
+                raise ValueError(f"an action of {arg} values for the action space {act}")
+            else:
+                action = np.frombuffer(payload, dtype="<f4").reshape(act.shape).astype(act.dtype)
+            obs, reward, terminated, truncated, _ = env.step(action)
             tail = step_tail.pack(float(reward), bool(terminated), bool(truncated))
             reply = b"k" + checked(obs) + tail
         elif cmd == b"r":

@@ -8,7 +8,7 @@
 mod common;
 
 use pgrl::env::gymnasium::{self, GymnasiumEnv, NO_TIME_LIMIT};
-use pgrl::env::{Env, InvalidAction, Step};
+use pgrl::env::{ActionSpace, Env, InvalidAction, Pendulum, Step};
 use rand::{Rng, RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::json;
@@ -333,7 +333,7 @@ fn discrete_observations_are_one_hot() {
 }
 
 #[test]
-fn unknown_ids_continuous_actions_and_bad_kwargs_are_refused() {
+fn unknown_ids_and_bad_kwargs_are_refused() {
     let gym = &pythons().gym;
     let msg = start_error(gym, "Foo-v9", json!({}));
     assert!(
@@ -342,14 +342,6 @@ fn unknown_ids_continuous_actions_and_bad_kwargs_are_refused() {
     );
     let msg = start_error(gym, "CartPole-v9", json!({}));
     assert!(msg.contains("unknown id") && msg.contains("v1"), "{msg}");
-    for id in ["Pendulum-v1", "MountainCarContinuous-v0"] {
-        let msg = start_error(gym, id, json!({}));
-        assert!(
-            msg.starts_with(&format!("gymnasium env \"{id}\": action space Box("))
-                && msg.ends_with("is not Discrete (pgrl needs discrete actions)"),
-            "{msg}"
-        );
-    }
     let msg = start_error(gym, "CartPole-v1", json!({"no_such_option": 1}));
     assert!(
         msg.contains("gym.make failed: TypeError") && msg.contains("no_such_option"),
@@ -716,6 +708,13 @@ class Walk(gym.Env):
 
 gym.register("Good-v0", entry_point=Walk, max_episode_steps=20)
 gym.register("Bad-v0", entry_point=Walk, kwargs={"wrong_shape": True}, max_episode_steps=20)
+
+
+class Multi(Walk):
+    action_space = spaces.MultiDiscrete([2, 3])
+
+
+gym.register("Multi-v0", entry_point=Multi, max_episode_steps=20)
 "#,
     )
     .unwrap();
@@ -740,6 +739,96 @@ gym.register("Bad-v0", entry_point=Walk, kwargs={"wrong_shape": True}, max_episo
     assert_eq!(bad.get_output().status.code(), Some(1), "{err}");
     assert!(err.contains("is not one integer"), "{err}");
     assert!(!err.contains("0-dimensional"), "{err}");
+    let multi = train("my_envs:Multi-v0");
+    let err = String::from_utf8_lossy(&multi.get_output().stderr).to_string();
+    assert!(!multi.get_output().status.success(), "{err}");
+    assert!(
+        err.contains("action space MultiDiscrete([2 3]) is neither Discrete nor a Box of floats"),
+        "{err}"
+    );
+}
+
+/// Box action spaces through the bridge: Pendulum-v1 steps exactly as the built-in
+/// `pendulum` from the same state (read from Gymnasium after a reset with the seed the
+/// bridge sends), actions outside the box included; malformed actions are refused in pgrl
+/// with one line, and the env carries on.
+#[test]
+fn box_actions_pendulum_matches_the_builtin_step_for_step() {
+    let mut env = start("Pendulum-v1", json!({}));
+    assert_eq!(env.action_space(), ActionSpace::uniform_box(1, -2.0, 2.0));
+    assert_eq!((env.num_actions(), env.observation_dim()), (0, 3));
+    assert_eq!(env.max_episode_steps(), 200);
+    let mcc = start("MountainCarContinuous-v0", json!({}));
+    assert_eq!(mcc.action_space(), ActionSpace::uniform_box(1, -1.0, 1.0));
+    drop(mcc);
+
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    // The bridge sends the rng's next u64 as reset(seed=…); Gymnasium's state after that
+    // reset, exactly (repr of float64), from a second Python.
+    let seed = rng.clone().next_u64();
+    let script = format!(
+        "import gymnasium as gym, json; e = gym.make('Pendulum-v1'); e.reset(seed={seed}); \
+         print(json.dumps([float(v) for v in e.unwrapped.state]))"
+    );
+    let out = Command::new(&pythons().gym)
+        .args(["-c", &script])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let state: Vec<f64> = serde_json::from_slice(&out.stdout).unwrap();
+    let mut builtin = Pendulum::with_state(state.try_into().unwrap());
+    assert_eq!(env.reset(&mut rng).unwrap(), builtin.observation());
+
+    let up = f32::from_bits(2.0f32.to_bits() + 1);
+    let edges = [
+        3.0,
+        -3.0,
+        2.5,
+        -2.5,
+        2.0,
+        -2.0,
+        up,
+        -up,
+        1e30,
+        f32::INFINITY,
+        0.0,
+        -0.7,
+    ];
+    let mut rng_actions = ChaCha8Rng::seed_from_u64(12);
+    for t in 0..203 {
+        let a = if t % 3 == 0 {
+            edges[(t / 3) % edges.len()]
+        } else {
+            rng_actions.random_range(-2.5f32..2.5)
+        };
+        let (theirs, ours) = (env.step_box(&[a]).unwrap(), builtin.step_box(&[a]).unwrap());
+        assert_eq!(theirs, ours, "step {} with action {a}", t + 1);
+        assert_eq!(theirs.truncated, t + 1 >= 200);
+    }
+
+    for bad in [vec![f32::NAN], vec![0.0, 0.0], vec![]] {
+        let msg = format!("{:#}", env.step_box(&bad).unwrap_err());
+        assert!(!msg.contains('\n') && msg.contains("component"), "{msg}");
+    }
+    let msg = format!("{:#}", env.step(0).unwrap_err());
+    assert!(
+        msg.contains("discrete action 0") && !msg.contains('\n'),
+        "{msg}"
+    );
+    // The env is still in order.
+    env.reset(&mut rng).unwrap();
+    let step = env.step_box(&[1.0]).unwrap();
+    assert!(step.reward.is_finite() && step.observation.iter().all(|v| v.is_finite()));
+
+    // A discrete env refuses continuous actions (and still steps).
+    let mut cartpole = start("CartPole-v1", json!({}));
+    cartpole.reset(&mut rng).unwrap();
+    assert!(cartpole.step_box(&[0.5]).is_err());
+    cartpole.step(1).unwrap();
 }
 
 /// PPO on 3 envs per run through the bridge (3 children): a run stopped between updates, with

@@ -1,4 +1,5 @@
-//! Any Gymnasium environment with discrete actions, run in a Python child process.
+//! Any Gymnasium environment with discrete or box (continuous) actions, run in a Python
+//! child process.
 //!
 //! Each [`GymnasiumEnv`] starts its own Python (`$PGRL_PYTHON`, else `python3`) on the
 //! embedded `scripts/gym_bridge.py` and drives it over the child's stdin/stdout in a small
@@ -9,7 +10,7 @@
 //! Nothing waits on a child that has died: a closed pipe turns into an error naming the
 //! exit status and the child's last stderr line, and every later call repeats it.
 
-use super::{Env, Step, check_action};
+use super::{ActionSpace, Env, Step, box_env_step, check_action, check_box_action};
 use anyhow::{anyhow, bail};
 use rand::Rng;
 use serde::Deserialize;
@@ -234,7 +235,8 @@ pub struct GymnasiumEnv {
     stdout: BufReader<ChildStdout>,
     stderr: Arc<StderrTail>,
     observation_dim: usize,
-    num_actions: usize,
+    /// `Discrete(n)` (0 < n), or a box of 1 or more components.
+    action_space: ActionSpace,
     max_episode_steps: usize,
     gymnasium_version: String,
     /// Reply bytes after the status byte, reused across steps.
@@ -272,8 +274,8 @@ fn warn_default_cap(id: &str) {
 impl GymnasiumEnv {
     /// `gym.make(id, **kwargs)` in a child running [`python_command`]. Fails with a one-line
     /// message if Python or gymnasium is missing, the id is unknown, `gym.make` raises, or
-    /// the action space is not `Discrete` (or the observation space neither `Box` nor
-    /// `Discrete`).
+    /// the action space is neither `Discrete` nor a `Box` of floats (or the observation
+    /// space neither `Box` nor `Discrete`).
     pub fn start(id: &str, kwargs: &serde_json::Value) -> anyhow::Result<Self> {
         Self::start_with_python(python_command(), id, kwargs)
     }
@@ -366,10 +368,13 @@ impl GymnasiumEnv {
                 handshake.obs_dim
             );
         }
-        if handshake.num_actions == 0 {
-            kill_and_reap(&mut child);
-            bail!("{}: the action space has no actions", prefix());
-        }
+        let action_space = match handshake.action_space() {
+            Ok(space) => space,
+            Err(msg) => {
+                kill_and_reap(&mut child);
+                bail!("{}: {msg}", prefix());
+            }
+        };
         // An env registered without a time limit gets one, unless the user chose (kwargs).
         let chose = serde_json::from_str::<serde_json::Value>(&kwargs)
             .ok()
@@ -386,7 +391,7 @@ impl GymnasiumEnv {
             stdout,
             stderr,
             observation_dim: handshake.obs_dim,
-            num_actions: handshake.num_actions,
+            action_space,
             max_episode_steps: match handshake.max_episode_steps {
                 _ if default_cap => DEFAULT_MAX_EPISODE_STEPS,
                 Some(m) => usize::try_from(m).unwrap_or(NO_TIME_LIMIT),
@@ -416,14 +421,23 @@ impl GymnasiumEnv {
         &self.gymnasium_version
     }
 
-    /// One request and its reply: the observation and `extra` bytes after it.
-    fn call(&mut self, cmd: u8, arg: u64, extra: usize, what: &str) -> anyhow::Result<Vec<f32>> {
+    /// One request (`payload` after its 9 bytes) and its reply: the observation and `extra`
+    /// bytes after it.
+    fn call(
+        &mut self,
+        cmd: u8,
+        arg: u64,
+        payload: &[u8],
+        extra: usize,
+        what: &str,
+    ) -> anyhow::Result<Vec<f32>> {
         if let Some(msg) = &self.dead {
             bail!("{msg}");
         }
-        let mut request = [0u8; 9];
-        request[0] = cmd;
-        request[1..].copy_from_slice(&arg.to_le_bytes());
+        let mut request = Vec::with_capacity(9 + payload.len());
+        request.push(cmd);
+        request.extend_from_slice(&arg.to_le_bytes());
+        request.extend_from_slice(payload);
         let mut status = [0u8; 1];
         let timeout = self.timeout;
         let sent = self
@@ -526,7 +540,14 @@ impl Env for GymnasiumEnv {
     }
 
     fn num_actions(&self) -> usize {
-        self.num_actions
+        match self.action_space {
+            ActionSpace::Discrete(n) => n,
+            ActionSpace::Box { .. } => 0,
+        }
+    }
+
+    fn action_space(&self) -> ActionSpace {
+        self.action_space.clone()
     }
 
     fn max_episode_steps(&self) -> usize {
@@ -539,12 +560,38 @@ impl Env for GymnasiumEnv {
         }
         let seed = rng.next_u64();
         self.elapsed = 0;
-        self.call(b'r', seed, 0, "reset")
+        self.call(b'r', seed, &[], 0, "reset")
     }
 
     fn step(&mut self, action: usize) -> anyhow::Result<Step> {
-        check_action(action, self.num_actions)?;
-        let observation = self.call(b's', action as u64, 10, "step")?;
+        let n = match self.action_space {
+            ActionSpace::Discrete(n) => n,
+            ActionSpace::Box { .. } => return box_env_step(action, &self.action_space),
+        };
+        check_action(action, n)?;
+        let observation = self.call(b's', action as u64, &[], 10, "step")?;
+        self.step_reply(observation)
+    }
+
+    /// Sends the float32 values as they are (the env clips them to its box, as Gymnasium's
+    /// envs do themselves).
+    fn step_box(&mut self, action: &[f32]) -> anyhow::Result<Step> {
+        let ActionSpace::Box { low, .. } = &self.action_space else {
+            bail!(
+                "a continuous action {action:?} given to an env with {}",
+                self.action_space.describe()
+            );
+        };
+        check_box_action(action, low.len())?;
+        let payload: Vec<u8> = action.iter().flat_map(|v| v.to_le_bytes()).collect();
+        let observation = self.call(b'a', action.len() as u64, &payload, 10, "step")?;
+        self.step_reply(observation)
+    }
+}
+
+impl GymnasiumEnv {
+    /// A step's reply after its observation: reward, flags, and pgrl's own cap.
+    fn step_reply(&mut self, observation: Vec<f32>) -> anyhow::Result<Step> {
         let tail = &self.buf[4 * self.observation_dim..];
         let reward = f64::from_le_bytes(tail[..8].try_into().expect("8 bytes"));
         self.elapsed += 1;
@@ -579,10 +626,56 @@ struct Handshake {
     obs_dim: usize,
     #[serde(default)]
     num_actions: usize,
+    /// A Box action space's bounds: its float32 values, little-endian, in hex.
+    #[serde(default)]
+    action_low: Option<String>,
+    #[serde(default)]
+    action_high: Option<String>,
     #[serde(default)]
     max_episode_steps: Option<u64>,
     #[serde(default)]
     gymnasium: String,
+}
+
+impl Handshake {
+    /// The action space the handshake describes, or why it cannot be used.
+    fn action_space(&self) -> Result<ActionSpace, String> {
+        let (low, high) = match (&self.action_low, &self.action_high) {
+            (None, None) if self.num_actions == 0 => {
+                return Err("the action space has no actions".to_string());
+            }
+            (None, None) => return Ok(ActionSpace::Discrete(self.num_actions)),
+            (Some(low), Some(high)) => (decode_f32s(low), decode_f32s(high)),
+            _ => return Err("a handshake with only one bound of the action box".to_string()),
+        };
+        match (low, high) {
+            (Some(low), Some(high))
+                if low.len() == high.len()
+                    && !low.is_empty()
+                    && low.len() <= MAX_OBSERVATION_DIM =>
+            {
+                Ok(ActionSpace::Box { low, high })
+            }
+            _ => Err("a handshake with garbled action bounds".to_string()),
+        }
+    }
+}
+
+/// Hex of little-endian float32 values (the handshake's action bounds).
+fn decode_f32s(hex: &str) -> Option<Vec<f32>> {
+    let bytes = hex.as_bytes();
+    if bytes.len() % 8 != 0 {
+        return None;
+    }
+    bytes
+        .chunks_exact(8)
+        .map(|c| {
+            let text = std::str::from_utf8(c).ok()?;
+            u32::from_str_radix(text, 16)
+                .ok()
+                .map(|be| f32::from_le_bytes(be.to_be_bytes()))
+        })
+        .collect()
 }
 
 /// The handshake, or its failure as a one-line message.
@@ -611,7 +704,7 @@ fn parse_handshake(line: &str, python: &OsStr) -> Result<Handshake, String> {
         "unknown_id" => format!("unknown id ({message})"),
         "make_failed" => format!("gym.make failed: {message}"),
         "action_space" => {
-            format!("action space {message} is not Discrete (pgrl needs discrete actions)")
+            format!("action space {message} is neither Discrete nor a Box of floats")
         }
         "observation_space" => {
             format!("observation space {message} is neither Box nor Discrete")
