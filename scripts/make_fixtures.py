@@ -1,13 +1,16 @@
 #!/usr/bin/env python3
 """Generate golden trajectory fixtures for pgrl from the real Gymnasium.
 
-Drives Gymnasium's CartPole-v1, Acrobot-v1 and MountainCar-v0 (the pinned
-versions in scripts/requirements.txt) and writes
+Drives Gymnasium's CartPole-v1, Acrobot-v1, MountainCar-v0, Pendulum-v1 and
+MountainCarContinuous-v0 (the pinned versions in scripts/requirements.txt) and
+writes
 
     tests/fixtures/cartpole.json
     tests/fixtures/acrobot.json
     tests/fixtures/numpy_f32_trig.json   (auxiliary, see below)
     tests/fixtures/mountaincar.json
+    tests/fixtures/pendulum.json
+    tests/fixtures/mountaincar_continuous.json
 
 relative to the repository root (computed from this file's location).
 
@@ -51,6 +54,19 @@ mountaincar.json also has
 
 (episodes as above, from gymnasium.make("MountainCar-v0", goal_velocity=0.05)).
 
+pendulum.json and mountaincar_continuous.json (Box(1,) action spaces) have the
+same format with "action" a list of one float: the float32 action, widened
+exactly (env.step gets np.array([a], dtype=np.float32)). pendulum.json also has
+"g_episodes": {"g": 9.81, "episodes": [...]}, mountaincar_continuous.json
+"goal_velocity_episodes" as mountaincar.json. Their one_step entries start from
+float64 states, except MountainCarContinuous's, whose "state_dtype" ("float32",
+as after a step, or "float64", as after reset) says which array was set.
+MountainCarContinuous episodes from set states start from float64 states, as
+after reset. Actions outside the box (+-3, the bounds and one float32 ulp either
+side, +-1e30) are included: Pendulum clips with np.clip, MountainCarContinuous
+with min/max (a clipped force is then a Python float) and charges the unclipped
+action.
+
 Episodes are produced through gymnasium.make(...) (so with the TimeLimit
 wrapper, 500 steps; 200 for MountainCar-v0); one_step entries call
 env.unwrapped.step directly.
@@ -72,6 +88,11 @@ Notes for consumers:
   float32(cos/sin computed in float64), which matches libm.
 * Acrobot's _dsdt uses `**2` on numpy float64 scalars, which calls C pow(),
   and glibc pow(x, 2.0) differs from x*x in ~0.1% of inputs.
+* Pendulum's state is float64 but the clipped action is a float32 scalar:
+  `3.0 * u` and `0.001 * (u**2)` are float32 (NEP 50), `u**2` is C powf.
+* MountainCarContinuous's state is float64 after reset and float32 after a
+  step: then float32 op Python float is float32, comparisons included
+  (`position >= 0.45` compares against float32(0.45)).
 * MountainCar reset() draws a float64 position (velocity 0) and keeps it
   float64; the observation is the state cast to float32. step() uses
   math.cos (C cos) on float64 and np.clip; at the left wall the velocity

@@ -1275,6 +1275,43 @@ mod tests {
         );
     }
 
+    /// `env.g` reaches Pendulum and is refused for any other env (and when not finite);
+    /// `env.goal_velocity` also reaches MountainCarContinuous.
+    #[test]
+    fn g_is_pendulums_option() {
+        let base = Config::from_json_str(MINIMAL)
+            .unwrap()
+            .with_overrides(&["env.name=\"pendulum\"".into()])
+            .unwrap();
+        let light = base.with_overrides(&["env.g=1.5".into()]).unwrap();
+        assert_eq!(light.env.options().g, Some(1.5));
+        // From the same start, without torque, weaker gravity changes θ̇ less.
+        let speed_change = |config: &Config| {
+            let mut env = config.env.make().unwrap();
+            let start = env.reset(&mut crate::rng::stream(1, 20)).unwrap();
+            (env.step_box(&[0.0]).unwrap().observation[2] - start[2]).abs()
+        };
+        assert!(speed_change(&light) < speed_change(&base));
+        let err = light
+            .with_overrides(&["env.name=\"cartpole\"".into()])
+            .map(|_| ())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("env.g") && err.contains("only for \"name\": \"pendulum\""),
+            "{err}"
+        );
+        let mcc = Config::from_json_str(MINIMAL)
+            .unwrap()
+            .with_overrides(&[
+                "env.name=\"mountaincar-continuous\"".into(),
+                "env.goal_velocity=0.05".into(),
+            ])
+            .unwrap();
+        assert_eq!(mcc.env.options().goal_velocity, Some(0.05));
+        mcc.env.make().unwrap();
+    }
+
     #[test]
     fn entropy_bonus_anneals_linearly_to_zero() {
         let c = Config::from_json_str(MINIMAL)

@@ -664,7 +664,7 @@ impl Handshake {
 /// Hex of little-endian float32 values (the handshake's action bounds).
 fn decode_f32s(hex: &str) -> Option<Vec<f32>> {
     let bytes = hex.as_bytes();
-    if bytes.len() % 8 != 0 {
+    if !bytes.len().is_multiple_of(8) {
         return None;
     }
     bytes
