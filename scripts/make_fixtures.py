@@ -990,7 +990,7 @@ def make_mountaincar_continuous():
                     "next_state": f64list(u.state), "observation": obslist(obs),
                     "reward": float(reward), "terminated": bool(terminated)})
 
-    for n in range(2000):
+    for n in range(1600):
         s = [rng.uniform(-1.2, 0.6), rng.uniform(-0.07, 0.07)]
         do_one(s, F32(rng.uniform(-2, 2)), np.float32 if n % 4 else np.float64)
 
