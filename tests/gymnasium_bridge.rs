@@ -837,58 +837,66 @@ fn box_actions_pendulum_matches_the_builtin_step_for_step() {
 #[test]
 fn a_ppo_run_on_gymnasium_envs_resumes_exactly_mid_episode() {
     let tmp = common::tempdir();
-    let c = json!({
-        "name": "gym-ppo",
-        "env": {"gymnasium": "CartPole-v1"},
-        "algorithm": "ppo",
-        "gamma": 0.98,
-        "env_steps": 600,
-        "runs": 1,
-        "policy": {"hidden": [8], "activation": "tanh"},
-        "value": {"hidden": [8], "activation": "tanh"},
-        "actor_optimizer": {"kind": "adam", "lr": 3e-3},
-        "critic_optimizer": {"kind": "adam", "lr": 3e-3},
-        "n_envs": 3,
-        "n_steps": 20,
-        "epochs": 2,
-        "minibatches": 2,
-        "normalize": {"observations": true},
-        "checkpoint_every": 1
-    });
-    let cfg = common::write_config(tmp.path(), "c.json", &c);
-    let python = pythons().gym.clone();
-    let train = |dir: &Path, extra: &[&str]| {
+    // Discrete actions, and a box (Pendulum-v1 with a Gaussian policy, tanh-squashed).
+    let gaussian = json!({"hidden": [8], "activation": "tanh", "distribution": "gaussian",
+                          "squash": "tanh"});
+    for (id, policy) in [
+        ("CartPole-v1", json!({"hidden": [8], "activation": "tanh"})),
+        ("Pendulum-v1", gaussian),
+    ] {
+        let c = json!({
+            "name": "gym-ppo",
+            "env": {"gymnasium": id},
+            "algorithm": "ppo",
+            "gamma": 0.98,
+            "env_steps": 600,
+            "runs": 1,
+            "policy": policy,
+            "value": {"hidden": [8], "activation": "tanh"},
+            "actor_optimizer": {"kind": "adam", "lr": 3e-3},
+            "critic_optimizer": {"kind": "adam", "lr": 3e-3},
+            "n_envs": 3,
+            "n_steps": 20,
+            "epochs": 2,
+            "minibatches": 2,
+            "normalize": {"observations": true},
+            "checkpoint_every": 1
+        });
+        let cfg = common::write_config(tmp.path(), &format!("{id}.json"), &c);
+        let python = pythons().gym.clone();
+        let train = |dir: &Path, extra: &[&str]| {
+            common::pgrl()
+                .env("PGRL_PYTHON", &python)
+                .args(["train", "-q", "--config"])
+                .arg(&cfg)
+                .arg("--out")
+                .arg(dir)
+                .args(extra)
+                .assert()
+                .success();
+        };
+        let straight = tmp.path().join(format!("{id}-straight"));
+        train(&straight, &[]);
+        let resumed = tmp.path().join(format!("{id}-resumed"));
+        train(&resumed, &["--env-steps", "300"]);
+        let state = pgrl::checkpoint::load_state(&resumed.join("run-0/checkpoint.pgrl")).unwrap();
+        assert!(
+            state
+                .rollout
+                .unwrap()
+                .envs
+                .iter()
+                .any(|e| !e.actions.is_empty()),
+            "{id}"
+        );
         common::pgrl()
             .env("PGRL_PYTHON", &python)
-            .args(["train", "-q", "--config"])
-            .arg(&cfg)
-            .arg("--out")
-            .arg(dir)
-            .args(extra)
+            .args(["resume", "-q", "--env-steps", "600"])
+            .arg(&resumed)
             .assert()
             .success();
-    };
-    let straight = tmp.path().join("straight");
-    train(&straight, &[]);
-    let resumed = tmp.path().join("resumed");
-    train(&resumed, &["--env-steps", "300"]);
-    let state = pgrl::checkpoint::load_state(&resumed.join("run-0/checkpoint.pgrl")).unwrap();
-    assert!(
-        state
-            .rollout
-            .unwrap()
-            .envs
-            .iter()
-            .any(|e| !e.actions.is_empty())
-    );
-    common::pgrl()
-        .env("PGRL_PYTHON", &python)
-        .args(["resume", "-q", "--env-steps", "600"])
-        .arg(&resumed)
-        .assert()
-        .success();
-    assert_eq!(
-        common::returns_of(&straight.join("run-0")),
-        common::returns_of(&resumed.join("run-0"))
-    );
+        let returns = common::returns_of(&straight.join("run-0"));
+        assert!(!returns.is_empty(), "{id}");
+        assert_eq!(returns, common::returns_of(&resumed.join("run-0")), "{id}");
+    }
 }

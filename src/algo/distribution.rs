@@ -426,9 +426,9 @@ mod tests {
 
             let out = Tensor::<1>::from_floats(row.as_slice(), &device).require_grad();
             let p = Tensor::<1>::from_floats(param.as_slice(), &device).require_grad();
-            let mean = out.clone().slice([0..2]).reshape([1, 1, 2]);
+            let mean = out.clone().narrow(0, 0, 2).reshape([1, 1, 2]);
             let ls_raw = if state_dependent {
-                out.clone().slice([2..4]).reshape([1, 1, 2])
+                out.clone().narrow(0, 2, 2).reshape([1, 1, 2])
             } else {
                 p.clone().reshape([1, 1, 2])
             };

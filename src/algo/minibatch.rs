@@ -189,7 +189,7 @@ impl Minibatch {
         action_std: Option<Tensor<2>>,
         sums: &mut [UpdateSums],
     ) {
-        let action_std = action_std.map(|t| to_host(t));
+        let action_std = action_std.map(to_host);
         let mean_entropy = entropy.mean_dim(1);
         let actor = actor_loss - mean_entropy.clone() * self.entropy_coefs.clone();
         let host = |t: &Tensor<2>| to_host(t.clone());

@@ -22,7 +22,8 @@ pub struct EvalArgs {
     /// Evaluation episodes per run.
     #[arg(long, default_value_t = 100)]
     pub episodes: usize,
-    /// Take the arg-max action instead of sampling from π.
+    /// Take the most likely action (the arg-max; a Gaussian policy's mean) instead of
+    /// sampling from π.
     #[arg(long)]
     pub greedy: bool,
     /// Seed of the evaluation episodes.

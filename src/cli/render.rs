@@ -34,7 +34,7 @@ pub struct RenderArgs {
     /// Episodes to play, one after the other.
     #[arg(long, default_value_t = 1)]
     pub episodes: usize,
-    /// Act greedily (arg-max) instead of sampling from π.
+    /// Act greedily (the arg-max; a Gaussian policy's mean) instead of sampling from π.
     #[arg(long)]
     pub greedy: bool,
     /// Seed of the episodes' initial states and action draws.

@@ -210,7 +210,8 @@ pub fn snapshot(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
     out
 }
 
-/// All parameters of a run's saved networks, as host vectors.
+/// All parameters of a run's saved networks, as host vectors (the last: a Gaussian policy's
+/// log σ vector, empty for other policies).
 pub fn saved_weights(exp_dir: &Path, run: usize) -> Vec<Vec<f32>> {
     let config = pgrl::experiment::load_experiment_config(exp_dir).unwrap();
     let (agent, _, _) =
@@ -222,6 +223,8 @@ pub fn saved_weights(exp_dir: &Path, run: usize) -> Vec<Vec<f32>> {
             out.push(pgrl::algo::to_host(l.bias.as_ref().unwrap().val()));
         }
     }
+    // A Gaussian policy's log σ vector, where it has one.
+    out.push(agent.policy.log_std_host());
     out
 }
 

@@ -1,0 +1,251 @@
+//! Gaussian policies on continuous actions (Pendulum-v1): every algorithm trains one,
+//! resumes exactly and gives the same bits in a cohort as alone; PPO learns Pendulum;
+//! evaluation, rendering and checkpoints follow the policy; configs that do not fit are
+//! refused in one line with nothing written.
+
+mod common;
+use common::{pgrl, read_json, returns_of, train_batched, weight_bits, write_config};
+use pgrl::config::Config;
+use serde_json::{Value, json};
+use std::path::Path;
+
+/// A short Pendulum config of `algorithm` with a Gaussian policy (3 runs).
+fn pendulum_config(algorithm: &str, episodes: usize) -> Value {
+    let mut c = json!({
+        "name": format!("pendulum-{algorithm}"),
+        "env": {"name": "pendulum", "max_episode_steps": 40},
+        "algorithm": algorithm,
+        "gamma": 0.9,
+        "episodes": episodes,
+        "runs": 3,
+        "seed": 5,
+        "policy": {"hidden": [16], "activation": "tanh", "distribution": "gaussian",
+                   "log_std": {"init": -0.5}},
+        "value": {"hidden": [16], "activation": "tanh"},
+        "actor_optimizer": {"kind": "adam", "lr": 1e-3},
+        "critic_optimizer": {"kind": "adam", "lr": 1e-3, "max_grad_norm": 1.0},
+        "checkpoint_every": 1
+    });
+    match algorithm {
+        "actor-critic-traces" => {
+            c["traces"] = json!({"lambda_actor": 0.8, "lambda_critic": 0.8});
+        }
+        "a2c" | "ppo" => {
+            c["n_envs"] = 2.into();
+            c["n_steps"] = 30.into();
+            c["normalize"] = json!({"observations": true, "rewards": true});
+            c["entropy_coef"] = 0.01.into();
+        }
+        _ => c["entropy_coef"] = 0.01.into(),
+    }
+    if algorithm == "ppo" {
+        c["epochs"] = 2.into();
+        c["minibatches"] = 2.into();
+    }
+    c
+}
+
+/// The variants of the Gaussian each algorithm is tested with.
+fn variants(algorithm: &str) -> Vec<Value> {
+    let mut c = pendulum_config(algorithm, 8);
+    let plain = c.clone();
+    c["policy"]["log_std"] = json!({"state_dependent": true, "init": -0.3, "min": -3, "max": 0.5});
+    c["policy"]["squash"] = "tanh".into();
+    vec![plain, c]
+}
+
+fn same_runs(a: &Path, b: &Path, runs: usize) {
+    for k in 0..runs {
+        let run = format!("run-{k}");
+        assert_eq!(
+            returns_of(&a.join(&run)),
+            returns_of(&b.join(&run)),
+            "{run}"
+        );
+        assert_eq!(weight_bits(a, k), weight_bits(b, k), "{run} weights");
+        let (ma, mb) = (
+            read_json(&a.join(&run).join("metrics.json")),
+            read_json(&b.join(&run).join("metrics.json")),
+        );
+        for key in [
+            "env_steps",
+            "episodes",
+            "entropy",
+            "actor_loss",
+            "action_std",
+        ] {
+            assert_eq!(ma[key], mb[key], "{run} {key}");
+        }
+        let episodes = ma["returns"].as_array().unwrap().len();
+        assert_eq!(
+            ma["action_std"].as_array().map(Vec::len),
+            Some(episodes),
+            "{run}: one action_std per episode"
+        );
+    }
+}
+
+/// Every algorithm, with a state-independent log σ (clipped actions) and with a log σ head
+/// (tanh-squashed): stopped half-way and resumed equals straight through, and a cohort of
+/// three equals each run trained alone, bit for bit (the log σ vector included).
+#[test]
+fn every_algorithm_trains_a_gaussian_policy_resumes_exactly_and_batches_bit_identically() {
+    let tmp = common::tempdir();
+    for algorithm in [
+        "reinforce",
+        "actor-critic",
+        "actor-critic-traces",
+        "a2c",
+        "ppo",
+    ] {
+        for (v, config) in variants(algorithm).into_iter().enumerate() {
+            let name = format!("{algorithm}-{v}");
+            let cfg = write_config(tmp.path(), &format!("{name}.json"), &config);
+            let straight = tmp.path().join(format!("{name}-straight"));
+            common::train_ok(&cfg, &straight, &["--jobs", "1"]);
+            let resumed = tmp.path().join(format!("{name}-resumed"));
+            common::train_ok(&cfg, &resumed, &["--jobs", "1", "--episodes", "4"]);
+            pgrl()
+                .args(["resume", "-q", "--episodes", "8"])
+                .arg(&resumed)
+                .assert()
+                .success();
+            same_runs(&straight, &resumed, 3);
+
+            let parsed = Config::from_value(config.clone()).unwrap();
+            let together = train_batched(&tmp.path().join(format!("{name}-b")), &parsed, true);
+            let alone = train_batched(&tmp.path().join(format!("{name}-a")), &parsed, false);
+            assert_eq!(together, alone, "{name}: cohort vs alone");
+            same_runs(
+                &tmp.path().join(format!("{name}-b")),
+                &tmp.path().join(format!("{name}-a")),
+                3,
+            );
+            let m = read_json(&straight.join("run-0/metrics.json"));
+            let std = m["action_std"].as_array().unwrap();
+            assert!(
+                std.iter().all(|s| s.as_f64().unwrap() > 0.0),
+                "{name}: σ is positive"
+            );
+            let returns = returns_of(&straight.join("run-0"));
+            assert!(returns.iter().all(|r| r.is_finite() && *r <= 0.0), "{name}");
+        }
+    }
+}
+
+/// PPO learns Pendulum: every run's last 20 episodes average above −500 within 60k env
+/// steps (a random policy scores about −1200; the shipped config reaches about −170).
+#[test]
+fn ppo_learns_pendulum() {
+    let tmp = common::tempdir();
+    let config = json!({
+        "name": "pendulum-ppo-learns",
+        "env": {"name": "pendulum"},
+        "algorithm": "ppo",
+        "gamma": 0.9,
+        "env_steps": 60000,
+        "runs": 2,
+        "seed": 0,
+        "device": "flex",
+        "n_envs": 4,
+        "n_steps": 1024,
+        "epochs": 10,
+        "minibatches": 64,
+        "advantage": {"kind": "gae", "lambda": 0.95},
+        "normalize": {"observations": false, "rewards": true},
+        "policy": {"hidden": [64, 64], "activation": "tanh", "distribution": "gaussian"},
+        "value": {"hidden": [64, 64], "activation": "tanh"},
+        "actor_optimizer": {"kind": "adam", "lr": 1e-3, "max_grad_norm": 0.5},
+        "critic_optimizer": {"kind": "adam", "lr": 1e-3, "max_grad_norm": 0.5}
+    });
+    let cfg = write_config(tmp.path(), "c.json", &config);
+    let out = tmp.path().join("out");
+    common::train_ok(&cfg, &out, &[]);
+    for k in 0..2 {
+        let returns = returns_of(&out.join(format!("run-{k}")));
+        let last: f64 = returns[returns.len() - 20..].iter().sum::<f64>() / 20.0;
+        assert!(last > -500.0, "run {k}: last 20 episodes {last}");
+    }
+}
+
+/// `eval` plays the greedy (mean) action and a sampled one; `render` draws the pendulum.
+#[test]
+fn a_gaussian_run_evaluates_and_renders() {
+    let tmp = common::tempdir();
+    let mut config = pendulum_config("ppo", 4);
+    config["runs"] = 1.into();
+    let cfg = write_config(tmp.path(), "c.json", &config);
+    let out = tmp.path().join("out");
+    common::train_ok(&cfg, &out, &[]);
+    for greedy in [true, false] {
+        let mut cmd = pgrl()
+            .args(["eval", "--episodes", "3"])
+            .arg(out.join("run-0"));
+        if greedy {
+            cmd = cmd.arg("--greedy");
+        }
+        cmd.assert().success().stdout_contains("return");
+    }
+    let gif = tmp.path().join("p.gif");
+    pgrl()
+        .args(["render", "--episodes", "1", "--out"])
+        .arg(&gif)
+        .arg(&out)
+        .assert()
+        .success()
+        .stdout_contains("wrote");
+    assert!(std::fs::metadata(&gif).unwrap().len() > 1000);
+}
+
+/// A policy that does not fit the env, or bad log σ keys: one line naming the key, exit 2,
+/// nothing written.
+#[test]
+fn configs_that_do_not_fit_are_refused_in_one_line() {
+    let tmp = common::tempdir();
+    let gaussian_cartpole = {
+        let mut c = pendulum_config("ppo", 4);
+        c["env"] = json!({"name": "cartpole"});
+        c
+    };
+    let categorical_pendulum = {
+        let mut c = pendulum_config("ppo", 4);
+        c["policy"] = json!({"hidden": [8]});
+        c
+    };
+    let bounds = {
+        let mut c = pendulum_config("ppo", 4);
+        c["policy"]["log_std"] = json!({"min": 1, "max": -1});
+        c
+    };
+    let init = {
+        let mut c = pendulum_config("ppo", 4);
+        c["policy"]["log_std"] = json!({"init": 5});
+        c
+    };
+    let value_key = {
+        let mut c = pendulum_config("ppo", 4);
+        c["value"]["distribution"] = "gaussian".into();
+        c
+    };
+    for (config, starts) in [
+        (gaussian_cartpole, "policy.distribution"),
+        (categorical_pendulum, "policy.distribution"),
+        (bounds, "policy.log_std.min and max"),
+        (init, "policy.log_std.init"),
+        (value_key, "value.distribution"),
+    ] {
+        let cfg = write_config(tmp.path(), "bad.json", &config);
+        let out = tmp.path().join("never");
+        let output = pgrl()
+            .args(["train", "-q", "--config"])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(&out)
+            .assert()
+            .code(2);
+        let stderr = String::from_utf8_lossy(&output.get_output().stderr).to_string();
+        assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
+        assert!(stderr.contains(starts), "{starts}: {stderr}");
+        assert!(!out.exists(), "{starts}: nothing is written");
+    }
+}
