@@ -166,7 +166,9 @@ while True:
             elif not act_dim or arg != act_dim:
                 raise ValueError(f"an action of {arg} values for the action space {act}")
             else:
-                action = np.frombuffer(payload, dtype="<f4").reshape(act.shape).astype(act.dtype)
+                action = np.frombuffer(payload, dtype="<f4").reshape(act.shape)
+                if action.dtype != act.dtype:
+                    action = action.astype(act.dtype)
             obs, reward, terminated, truncated, _ = env.step(action)
             tail = step_tail.pack(float(reward), bool(terminated), bool(truncated))
             reply = b"k" + checked(obs) + tail

@@ -5,7 +5,6 @@
 //! which is process-global: parallel runs would otherwise race for it and a run's initial
 //! weights would depend on which other runs share the process.
 
-use crate::algo::distribution::PolicyHead;
 use crate::config::{Activation, NetworkConfig};
 use crate::rng::PgrlRng;
 use burn::config::Config;
@@ -211,19 +210,13 @@ pub struct PolicyNetConfig {
 }
 
 impl PolicyNetConfig {
-    /// The policy network of `head` (a state-dependent log σ head starts with its bias
-    /// offset by the initial log σ).
-    pub fn from_network(obs_dim: usize, head: &PolicyHead, net: &NetworkConfig) -> Self {
-        let gaussian = head.gaussian();
-        let config = Self::new(obs_dim, head.outputs(), net.hidden.clone())
+    /// A policy network of `outputs` outputs with the shape `net` gives (a Gaussian's log σ
+    /// is added with [`Self::with_log_std`] or [`Self::with_log_std_head`]).
+    pub fn from_network(obs_dim: usize, outputs: usize, net: &NetworkConfig) -> Self {
+        Self::new(obs_dim, outputs, net.hidden.clone())
             .with_activation(net.activation)
             .with_output_init_scale(net.output_init_scale as f32)
-            .with_output_init_bias(net.output_init_bias as f32);
-        match gaussian {
-            Some(g) if g.state_dependent => config.with_log_std_head(Some((g.dim, g.log_std_init))),
-            Some(g) => config.with_log_std(Some((g.dim, g.log_std_init))),
-            None => config,
-        }
+            .with_output_init_bias(net.output_init_bias as f32)
     }
 
     pub fn init(&self, device: &Device, rng: &mut PgrlRng) -> PolicyNet {

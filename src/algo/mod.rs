@@ -165,8 +165,14 @@ impl Agent {
     pub fn new(config: &Config, obs_dim: usize, head: PolicyHead, seed: u64) -> Self {
         let device = config.device.autodiff();
         let mut rng = init_rng(seed);
-        let policy =
-            PolicyNetConfig::from_network(obs_dim, &head, &config.policy).init(&device, &mut rng);
+        let mut shape = PolicyNetConfig::from_network(obs_dim, head.outputs(), &config.policy);
+        // A Gaussian's log σ: a vector, or a head whose biases start at the initial log σ.
+        match head.gaussian() {
+            Some(g) if g.state_dependent => shape.log_std_head = Some((g.dim, g.log_std_init)),
+            Some(g) => shape.log_std = Some((g.dim, g.log_std_init)),
+            None => {}
+        }
+        let policy = shape.init(&device, &mut rng);
         let value = ValueNetConfig::from_network(obs_dim, &config.value).init(&device, &mut rng);
         Self {
             policy,
