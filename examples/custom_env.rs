@@ -1,12 +1,18 @@
-//! Your own environment in Rust, with the whole `pgrl` command line for it.
+//! Your own environments in Rust, with the whole `pgrl` command line for them.
 //!
-//! A slippery corridor: cells 0..LENGTH, the agent starts in cell 0, the goal is the last
-//! cell (+1, terminated); each step costs 0.01. Actions: 0 left, 1 right; with probability
-//! SLIP the move goes the other way. The observation is the one-hot of the cell.
+//! - `corridor` (discrete actions): cells 0..LENGTH, the agent starts in cell 0, the goal is
+//!   the last cell (+1, terminated); each step costs 0.01. Actions: 0 left, 1 right; with
+//!   probability SLIP the move goes the other way. The observation is the one-hot of the
+//!   cell.
+//! - `steer` (a box action space): a point on a line starts at x ~ U(−1, 1) and should be
+//!   brought to 0 and kept there. The action is a velocity in [−1, 1] (clipped), and
+//!   x ← x + 0.1·a; reward −x² − 0.01·a²; never terminated, truncated after 50 steps. The
+//!   observation is `[x]`. A Gaussian policy learns it (`examples/steer.json`).
 //!
 //! ```sh
 //! cargo run --release --example custom_env -- train --config examples/corridor.json
 //! cargo run --release --example custom_env -- resume checkpoints/corridor-actor-critic --episodes 400
+//! cargo run --release --example custom_env -- train --config examples/steer.json
 //! ```
 //!
 //! The `Env` contract (see `pgrl::env::Env`): `reset` starts an episode and draws everything
@@ -15,7 +21,7 @@
 //! `step` returns `terminated` for a terminal state of the task (no bootstrapping from it)
 //! and `truncated` when the time limit ends the episode (the learners bootstrap from it).
 
-use pgrl::env::{Env, EnvSpec, InvalidAction, Registry, Step};
+use pgrl::env::{ActionSpace, Env, EnvSpec, InvalidAction, Registry, Step};
 use rand::{Rng, RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -96,11 +102,63 @@ impl Env for Corridor {
     }
 }
 
+/// The steering task: the point's position and the step count.
+struct Steer {
+    x: f64,
+    steps: usize,
+}
+
+impl Env for Steer {
+    fn observation_dim(&self) -> usize {
+        1
+    }
+
+    /// A box env has no discrete actions…
+    fn num_actions(&self) -> usize {
+        0
+    }
+
+    /// …but a box of one component.
+    fn action_space(&self) -> ActionSpace {
+        ActionSpace::uniform_box(1, -1.0, 1.0)
+    }
+
+    fn reset(&mut self, rng: &mut dyn Rng) -> anyhow::Result<Vec<f32>> {
+        self.x = rng.random_range(-1.0..1.0);
+        self.steps = 0;
+        Ok(vec![self.x as f32])
+    }
+
+    fn step(&mut self, action: usize) -> anyhow::Result<Step> {
+        pgrl::env::box_env_step(action, &self.action_space())
+    }
+
+    fn step_box(&mut self, action: &[f32]) -> anyhow::Result<Step> {
+        pgrl::env::check_box_action(action, 1)?;
+        let a = f64::from(action[0].clamp(-1.0, 1.0));
+        self.x += 0.1 * a;
+        self.steps += 1;
+        Ok(Step {
+            observation: vec![self.x as f32],
+            reward: -self.x * self.x - 0.01 * a * a,
+            terminated: false,
+            truncated: self.steps >= 50,
+        })
+    }
+
+    fn max_episode_steps(&self) -> usize {
+        50
+    }
+}
+
 fn main() {
     let corridor = EnvSpec::new("corridor", "Slippery corridor", |options| {
         Ok(Box::new(Corridor::new(
             options.max_episode_steps.unwrap_or(MAX_STEPS),
         )))
     });
-    pgrl::cli::main_with(Registry::builtin().with(corridor))
+    let steer = EnvSpec::new("steer", "Steer a point to 0", |_| {
+        Ok(Box::new(Steer { x: 0.0, steps: 0 }))
+    });
+    pgrl::cli::main_with(Registry::builtin().with(corridor).with(steer))
 }

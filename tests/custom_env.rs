@@ -1,6 +1,7 @@
 //! An environment written in Rust by a user crate (examples/custom_env.rs: `main_with` a
-//! registry with one more env) gets the whole command line: it trains (also on worker
-//! processes, which must know the env too) and resumes exactly.
+//! registry with more envs) gets the whole command line: it trains (also on worker
+//! processes, which must know the env too) and resumes exactly, with discrete or box
+//! actions.
 
 mod common;
 use common::{Cmd, read_json, returns_of};
@@ -22,6 +23,28 @@ fn config(dir: &std::path::Path) -> PathBuf {
     c["runs"] = 2.into();
     c["checkpoint_every"] = 7.into();
     common::write_config(dir, "corridor.json", &c)
+}
+
+/// A Rust env with a box action space (`steer`) trains with a Gaussian policy on worker
+/// processes: every run's last 20 episodes average above −3 (holding still scores about −17
+/// on average, the learnt policies about −1).
+#[test]
+fn a_rust_box_env_trains_with_a_gaussian_policy() {
+    let tmp = common::tempdir();
+    let cfg = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("examples/steer.json");
+    let out = tmp.path().join("steer");
+    example()
+        .args(["train", "-q", "--jobs", "2", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&out)
+        .assert()
+        .success();
+    for k in 0..3 {
+        let returns = returns_of(&out.join(format!("run-{k}")));
+        let last = returns[returns.len() - 20..].iter().sum::<f64>() / 20.0;
+        assert!(last > -3.0, "run {k}: {last}");
+    }
 }
 
 #[test]
