@@ -249,3 +249,54 @@ fn configs_that_do_not_fit_are_refused_in_one_line() {
         assert!(!out.exists(), "{starts}: nothing is written");
     }
 }
+
+/// Sweeps and `pgrl tune` reach the Gaussian's keys like any other: each point or trial
+/// trains with its own log σ settings.
+#[test]
+fn sweeps_and_tune_set_the_gaussian_keys() {
+    let tmp = common::tempdir();
+    let mut base = pendulum_config("ppo", 2);
+    base["runs"] = 1.into();
+    write_config(tmp.path(), "base.json", &base);
+    let sweep = write_config(
+        tmp.path(),
+        "sweep.json",
+        &json!({"name": "gaussian-sweep", "base": "base.json",
+                "grid": [{"policy.log_std.init": [-1.0, 0.0], "policy.squash": ["none", "tanh"]}]}),
+    );
+    let out = tmp.path().join("sweep");
+    pgrl()
+        .args(["sweep", "-q", "--out"])
+        .arg(&out)
+        .arg(&sweep)
+        .assert()
+        .success();
+    let mut seen = std::collections::BTreeSet::new();
+    for p in 0..4 {
+        let point = out.join(format!("gaussian-sweep-p{p:03}"));
+        let c = read_json(&point.join("config.json"));
+        seen.insert((
+            c["policy"]["log_std"]["init"].to_string(),
+            c["policy"]["squash"].to_string(),
+        ));
+        assert!(!returns_of(&point.join("run-0")).is_empty());
+    }
+    assert_eq!(seen.len(), 4, "{seen:?}");
+    let search = write_config(
+        tmp.path(),
+        "tune.json",
+        &json!({"name": "gaussian-tune", "base": "base.json", "pruner": null,
+                "space": {"policy.log_std.init": {"uniform": [-1.5, 0.5]},
+                          "policy.log_std.state_dependent": {"choice": [false, true]}}}),
+    );
+    let out = tmp.path().join("tune");
+    pgrl()
+        .args(["tune", "-q", "--trials", "3", "--out"])
+        .arg(&out)
+        .arg(&search)
+        .assert()
+        .success();
+    let best = read_json(&out.join("best-config.json"));
+    assert_eq!(best["policy"]["distribution"], "gaussian");
+    assert!(best["policy"]["log_std"]["init"].is_number());
+}
