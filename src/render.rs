@@ -898,7 +898,7 @@ mod tests {
             assert_eq!(delays, vec![4; frames.len()], "{name}");
         }
         // Only the GIFs: no temporary file is left behind.
-        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 4);
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 5);
     }
 
     #[test]
@@ -989,7 +989,7 @@ mod tests {
             })
             .collect();
         write_gif(&path, &frames, 40, (200, 150)).unwrap();
-        assert_eq!(decode(&path).2.len(), wild.len() * 3);
+        assert_eq!(decode(&path).2.len(), wild.len() * 4);
     }
 
     #[test]

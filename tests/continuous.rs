@@ -4,7 +4,7 @@
 //! refused in one line with nothing written.
 
 mod common;
-use common::{pgrl, read_json, returns_of, train_batched, weight_bits, write_config};
+use common::{pgrl, read_json, returns_of, train_batched, write_config};
 use pgrl::config::Config;
 use serde_json::{Value, json};
 use std::path::Path;
@@ -55,32 +55,19 @@ fn variants(algorithm: &str) -> Vec<Value> {
 }
 
 fn same_runs(a: &Path, b: &Path, runs: usize) {
+    let keys = [
+        "env_steps",
+        "episodes",
+        "entropy",
+        "actor_loss",
+        "action_std",
+    ];
+    common::same_runs(a, b, runs, &keys);
     for k in 0..runs {
-        let run = format!("run-{k}");
-        assert_eq!(
-            returns_of(&a.join(&run)),
-            returns_of(&b.join(&run)),
-            "{run}"
-        );
-        assert_eq!(weight_bits(a, k), weight_bits(b, k), "{run} weights");
-        let (ma, mb) = (
-            read_json(&a.join(&run).join("metrics.json")),
-            read_json(&b.join(&run).join("metrics.json")),
-        );
-        for key in [
-            "env_steps",
-            "episodes",
-            "entropy",
-            "actor_loss",
-            "action_std",
-        ] {
-            assert_eq!(ma[key], mb[key], "{run} {key}");
-        }
-        let episodes = ma["returns"].as_array().unwrap().len();
-        assert_eq!(
-            ma["action_std"].as_array().map(Vec::len),
-            Some(episodes),
-            "{run}: one action_std per episode"
+        let m = read_json(&a.join(format!("run-{k}/metrics.json")));
+        assert!(
+            m["action_std"].is_array(),
+            "run {k}: a Gaussian run records action_std"
         );
     }
 }

@@ -60,6 +60,8 @@ fn moved(config: &Config, dir: &Path, run: usize) -> (f64, f64) {
             initial.push(pgrl::algo::to_host(l.bias.as_ref().unwrap().val()));
         }
     }
+    // As `saved_weights` lists them: a Gaussian's log σ vector last (empty here).
+    initial.push(agent.policy.log_std_host());
     let policy_tensors = 2 * agent.policy.mlp.layers.len();
     let after = saved_weights(dir, run);
     let half_ulp = |x: f32| f64::from((f32::from_bits(x.abs().to_bits() + 1) - x.abs()) / 2.0);

@@ -333,17 +333,23 @@ fn a_silent_gymnasium_child_times_out_and_a_stop_stops_the_wait() {
         &["did not answer within 1 s", "PGRL_GYMNASIUM_TIMEOUT"],
     );
 
+    // This one marks its start: the stop comes while pgrl waits for its handshake.
+    let started = tmp.path().join("started");
+    let marking = script(
+        tmp.path(),
+        "marking-python",
+        &format!("#!/bin/sh\ntouch '{}'\nexec sleep 600\n", started.display()),
+    );
     let mut child = spawn(
         Command::new(common::bin())
             .args(["train", "-q", "--config"])
             .arg(&cfg)
             .arg("--out")
             .arg(tmp.path().join("b"))
-            .env("PGRL_PYTHON", &silent)
+            .env("PGRL_PYTHON", &marking)
             .env_remove("PGRL_GYMNASIUM_TIMEOUT"),
     );
-    // The experiment directory exists once the lock is taken, just before the env starts.
-    wait_for(|| tmp.path().join("b/config.json").exists());
+    wait_for(|| started.exists());
     std::thread::sleep(Duration::from_millis(200));
     kill("-INT", child.id());
     let out = wait_within(&mut child, Duration::from_secs(10));

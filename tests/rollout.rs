@@ -39,39 +39,15 @@ fn rollout_config(algorithm: &str, env_steps: u64) -> Value {
 }
 
 fn same_runs(a: &Path, b: &Path, runs: usize) {
-    for k in 0..runs {
-        let run = format!("run-{k}");
-        assert_eq!(
-            returns_of(&a.join(&run)),
-            returns_of(&b.join(&run)),
-            "{run}"
-        );
-        assert_eq!(weight_bits(a, k), weight_bits(b, k), "{run} weights");
-        let (ma, mb) = (
-            read_json(&a.join(&run).join("metrics.json")),
-            read_json(&b.join(&run).join("metrics.json")),
-        );
-        for key in [
-            "env_steps",
-            "episodes",
-            "lengths",
-            "entropy",
-            "critic_loss",
-            "explained_variance",
-        ] {
-            assert_eq!(ma[key], mb[key], "{run} {key}");
-        }
-        // Every series has one value per episode (also those before the first update).
-        let episodes = ma["returns"].as_array().unwrap().len();
-        for name in pgrl::diagnostics::NAMES {
-            let len = ma[name].as_array().map(Vec::len);
-            let ppo_only = matches!(name, "approx_kl" | "clip_fraction");
-            if ppo_only && ma["clip_fraction"].is_null() {
-                continue; // a2c
-            }
-            assert_eq!(len, Some(episodes), "{run} {name}");
-        }
-    }
+    let keys = [
+        "env_steps",
+        "episodes",
+        "lengths",
+        "entropy",
+        "critic_loss",
+        "explained_variance",
+    ];
+    common::same_runs(a, b, runs, &keys);
 }
 
 /// Stopping at an update boundary (with every env in the middle of an episode) and resuming

@@ -81,6 +81,8 @@ pub fn resolve_config(args: &TrainArgs) -> Result<Config> {
 
 pub fn run(args: TrainArgs) -> Result<i32> {
     let config = resolve_config(&args)?;
+    // A stop from here on ends the work in an orderly way (a child env's start included).
+    signal::install_handler(true);
     // A policy distribution that does not fit the env's actions is refused before anything
     // is written.
     let env = config.env.make()?;
@@ -121,7 +123,6 @@ pub fn run(args: TrainArgs) -> Result<i32> {
             }
         );
     }
-    signal::install_handler(true);
     let options = TrainOptions::for_cli(args.jobs, args.quiet);
     if !args.quiet {
         eprintln!(

@@ -327,3 +327,41 @@ pub fn weight_bits(dir: &Path, run: usize) -> Vec<Vec<u32>> {
         .map(|p| p.into_iter().map(f32::to_bits).collect())
         .collect()
 }
+
+/// Runs 0..runs of experiments `a` and `b` are the same: returns, saved weights and the
+/// metrics `keys`, bit for bit; and every diagnostic series a run records has one value per
+/// episode (those before the first update too).
+pub fn same_runs(a: &Path, b: &Path, runs: usize, keys: &[&str]) {
+    for k in 0..runs {
+        let run = format!("run-{k}");
+        assert_eq!(
+            returns_of(&a.join(&run)),
+            returns_of(&b.join(&run)),
+            "{run}"
+        );
+        assert_eq!(weight_bits(a, k), weight_bits(b, k), "{run} weights");
+        let (ma, mb) = (
+            read_json(&a.join(&run).join("metrics.json")),
+            read_json(&b.join(&run).join("metrics.json")),
+        );
+        for key in keys {
+            assert_eq!(ma[key], mb[key], "{run} {key}");
+        }
+        let episodes = ma["returns"].as_array().unwrap().len();
+        for name in pgrl::diagnostics::NAMES {
+            // Series of other algorithms (ppo's, a2c's) or policies (a Gaussian's) are absent.
+            let optional = optional_series(name);
+            if optional && ma[name].is_null() {
+                continue;
+            }
+            let len = ma[name].as_array().map(Vec::len);
+            assert_eq!(len, Some(episodes), "{run} {name}");
+        }
+    }
+}
+
+/// Whether a diagnostic series is recorded only by some algorithms or policies.
+fn optional_series(name: &str) -> bool {
+    let common = &pgrl::diagnostics::NAMES[..pgrl::diagnostics::COMMON];
+    !common.contains(&name)
+}
