@@ -11,6 +11,7 @@
 // is the default the users asked for; the allowance lives in `device.rs` only.
 
 pub mod algo;
+pub mod animation;
 pub mod bench;
 pub mod checkpoint;
 pub mod cli;

@@ -1,23 +1,12 @@
-//! `pgrl render DIR`: an animated GIF of a run's saved policy playing episodes.
-//!
-//! The scene of each step is read off the observation, which is enough for every env pgrl
-//! draws: CartPole's `[x, ẋ, θ, θ̇]`, Acrobot's `[cos θ1, sin θ1, cos θ2, sin θ2, …]`,
-//! MountainCar's `[position, velocity]`, and a gridworld's one-hot cell (its board, with the policy's greedy action in every cell).
-//! The episodes are `eval`'s ([`play_episode`]); the scene is drawn from the observation
-//! before `env.observation_scale`, the policy sees it after, as in training.
+//! `pgrl render DIR`: an animated GIF of a run's saved policy playing episodes (the frames
+//! are `animation::episode_frames`').
 
-use crate::algo::InferencePolicy;
-use crate::config::Config;
-use crate::env::{Action, GridWorld};
+use crate::animation::episode_frames;
 use crate::error::Refused;
-use crate::eval::{greedy_grid_policy, load_agent, play_episode};
+use crate::eval::load_agent;
 use crate::experiment::{load_experiment_config, run_dir};
-use crate::render::{
-    CellLook, DEFAULT_MAX_FRAMES, Frame, GridPicture, Scene, default_size, every_nth, write_gif,
-};
-use crate::rng::stream;
+use crate::render::{DEFAULT_MAX_FRAMES, default_size, write_gif};
 use anyhow::{Result, bail};
-use burn::tensor::Device;
 use clap::Args;
 use std::path::PathBuf;
 
@@ -49,114 +38,6 @@ pub struct RenderArgs {
     pub max_frames: usize,
 }
 
-/// How an env is drawn.
-enum Drawing {
-    CartPole,
-    Acrobot,
-    MountainCar { goal: f64 },
-    Pendulum,
-    Grid(Box<GridPicture>),
-}
-
-/// MountainCarContinuous-v0's flag (`goal_position`).
-const MOUNTAIN_CAR_CONTINUOUS_GOAL: f64 = 0.45;
-
-impl Drawing {
-    fn of(config: &Config, policy: &InferencePolicy, device: &Device) -> Result<Self> {
-        if let Some(world) = config.env.grid_world() {
-            let arrows = greedy_grid_policy(&config.env, &world, policy, device);
-            return Ok(Drawing::Grid(Box::new(grid_picture(&world, arrows))));
-        }
-        let label = config.env.label();
-        match label.as_str() {
-            "cartpole" | "CartPole-v1" => Ok(Drawing::CartPole),
-            "acrobot" | "Acrobot-v1" => Ok(Drawing::Acrobot),
-            "mountaincar" | "MountainCar-v0" => Ok(Drawing::MountainCar {
-                goal: crate::env::MountainCar::GOAL_POSITION,
-            }),
-            "mountaincar-continuous" | "MountainCarContinuous-v0" => Ok(Drawing::MountainCar {
-                goal: MOUNTAIN_CAR_CONTINUOUS_GOAL,
-            }),
-            "pendulum" | "Pendulum-v1" => Ok(Drawing::Pendulum),
-            other => Err(Refused(format!(
-                "pgrl render draws CartPole, Acrobot, MountainCar, MountainCarContinuous, Pendulum and gridworlds, not {other}"
-            ))
-            .into()),
-        }
-    }
-
-    /// The scene of one observation (as the env made it), and the continuous action that
-    /// led to it, where there is one.
-    fn scene(&self, obs: &[f32], torque: Option<f64>) -> Scene {
-        let f = |i: usize| f64::from(obs[i]);
-        match self {
-            Drawing::CartPole => Scene::CartPole {
-                x: f(0),
-                theta: f(2),
-            },
-            Drawing::Acrobot => Scene::Acrobot {
-                theta1: f(1).atan2(f(0)),
-                theta2: f(3).atan2(f(2)),
-            },
-            Drawing::MountainCar { goal } => Scene::MountainCar {
-                position: f(0),
-                goal: *goal,
-            },
-            Drawing::Pendulum => Scene::Pendulum {
-                theta: f(1).atan2(f(0)),
-                torque: torque.map(|u| u.clamp(-2.0, 2.0)),
-            },
-            Drawing::Grid(grid) => Scene::Grid {
-                grid: grid.as_ref().clone(),
-                agent: obs.iter().position(|&v| v == 1.0).unwrap_or(0),
-            },
-        }
-    }
-
-    /// Real time between steps (CartPole, Acrobot, Pendulum: their `tau`/`dt`; MountainCar, which
-    /// has no time step: Gymnasium's 30 frames/s, as near as GIF delays allow; grid:
-    /// readable).
-    fn step_ms(&self) -> u32 {
-        match self {
-            Drawing::CartPole => 20,
-            Drawing::Acrobot => 200,
-            Drawing::MountainCar { .. } => 30,
-            Drawing::Pendulum => 50,
-            Drawing::Grid(_) => 300,
-        }
-    }
-}
-
-/// The board of a gridworld with `arrows`, the policy's greedy action in each cell it acts in.
-fn grid_picture(world: &GridWorld, arrows: Vec<Option<usize>>) -> GridPicture {
-    let n = world.num_cells();
-    let cells = (0..n)
-        .map(|i| {
-            let t = world.cell_type(i);
-            let reward = world.reward_of(i);
-            if t.blocked {
-                CellLook::Blocked
-            } else if t.terminal {
-                CellLook::Terminal(reward)
-            } else if t.to_start {
-                CellLook::ToStart(reward)
-            } else if t.reward.is_some() {
-                CellLook::Reward(reward)
-            } else if t.start {
-                CellLook::Start
-            } else {
-                CellLook::Plain
-            }
-        })
-        .collect();
-    GridPicture {
-        rows: world.rows(),
-        cols: world.cols(),
-        cells,
-        arrows,
-    }
-}
-
 pub fn run(args: RenderArgs) -> Result<i32> {
     if args.episodes == 0 || args.episodes > MAX_EPISODES {
         return Err(Refused(format!("--episodes: must be in 1..={MAX_EPISODES}")).into());
@@ -180,50 +61,20 @@ pub fn run(args: RenderArgs) -> Result<i32> {
     let (agent, _, trained) = load_agent(&config, &run_dir(&args.dir, args.run))?;
     let policy = agent.inference_policy();
     let device = agent.device.clone().without_autodiff();
-    let drawing = Drawing::of(&config, &policy, &device)?;
-    let mut env = config.env.make()?;
-    let mut env_rng = stream(args.seed, 20);
-    let mut action_rng = stream(args.seed, 21);
-    let mut frames = Vec::new();
-    // The GIF has one frame delay: the first episode's (its skip factor k times a step).
-    let mut delay = None;
-    for episode in 1..=args.episodes {
-        // What the env made (drawn), with the return so far (the caption).
-        let mut steps = Vec::new();
-        play_episode(
-            env.as_mut(),
-            &policy,
-            &device,
-            args.greedy,
-            &mut env_rng,
-            &mut action_rng,
-            |m| {
-                let mut obs = m.observation.to_vec();
-                config.env.unscale_observation(&mut obs);
-                let torque = match m.action {
-                    Some(Action::Box(a)) => Some(f64::from(a[0])),
-                    _ => None,
-                };
-                steps.push((obs, torque, m.return_so_far));
-            },
-        )?;
-        let k = every_nth(steps.len(), args.max_frames);
-        delay.get_or_insert(drawing.step_ms() * k as u32);
-        let last = steps.len() - 1;
-        for (t, (obs, torque, ret)) in steps.iter().enumerate() {
-            if t % k == 0 || t == last {
-                frames.push(Frame {
-                    scene: drawing.scene(obs, *torque),
-                    caption: format!("episode {episode}  step {t}  return {ret:.2}"),
-                });
-            }
-        }
-    }
+    let (frames, delay) = episode_frames(
+        &config,
+        &policy,
+        &device,
+        args.episodes,
+        args.greedy,
+        args.seed,
+        args.max_frames,
+    )?;
     let Some(first) = frames.first() else {
         bail!("no frames");
     };
     let size = default_size(&first.scene);
-    write_gif(&args.out, &frames, delay.unwrap_or(100), size)?;
+    write_gif(&args.out, &frames, delay, size)?;
     println!(
         "wrote {} ({} frames, run {} after {trained} episodes of training, {})",
         args.out.display(),

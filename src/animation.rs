@@ -1,0 +1,180 @@
+//! A saved policy's episodes as the frames of an animation (`pgrl render`): which picture
+//! an env gets, and each step's scene read off its observation — enough for every env pgrl
+//! draws: CartPole's `[x, ẋ, θ, θ̇]`, Acrobot's `[cos θ1, sin θ1, cos θ2, sin θ2, …]`,
+//! MountainCar's and MountainCarContinuous's `[position, velocity]`, Pendulum's
+//! `[cos θ, sin θ, θ̇]` (with the torque of the action that led there), and a gridworld's
+//! one-hot cell (its board, with the policy's greedy action in every cell). The episodes are
+//! `eval`'s ([`play_episode`]); the scene is drawn from the observation before
+//! `env.observation_scale`, the policy sees it after, as in training.
+
+use crate::algo::InferencePolicy;
+use crate::config::Config;
+use crate::env::{Action, GridWorld};
+use crate::error::Refused;
+use crate::eval::{greedy_grid_policy, play_episode};
+use crate::render::{CellLook, Frame, GridPicture, Scene, every_nth};
+use crate::rng::stream;
+use anyhow::Result;
+use burn::tensor::Device;
+
+/// `episodes` episodes of `policy` on `config`'s env (initial states and action draws from
+/// `seed`), at most `max_frames` frames each, and the delay between frames (ms) that keeps
+/// real time: the first episode's skip factor times a step's duration.
+pub fn episode_frames(
+    config: &Config,
+    policy: &InferencePolicy,
+    device: &Device,
+    episodes: usize,
+    greedy: bool,
+    seed: u64,
+    max_frames: usize,
+) -> Result<(Vec<Frame>, u32)> {
+    let drawing = Drawing::of(config, policy, device)?;
+    let mut env = config.env.make()?;
+    let mut env_rng = stream(seed, 20);
+    let mut action_rng = stream(seed, 21);
+    let mut frames = Vec::new();
+    // The GIF has one frame delay: the first episode's (its skip factor k times a step).
+    let mut delay = None;
+    for episode in 1..=episodes {
+        // What the env made (drawn), with the return so far (the caption).
+        let mut steps = Vec::new();
+        play_episode(
+            env.as_mut(),
+            policy,
+            device,
+            greedy,
+            &mut env_rng,
+            &mut action_rng,
+            |m| {
+                let mut obs = m.observation.to_vec();
+                config.env.unscale_observation(&mut obs);
+                let torque = match m.action {
+                    Some(Action::Box(a)) => Some(f64::from(a[0])),
+                    _ => None,
+                };
+                steps.push((obs, torque, m.return_so_far));
+            },
+        )?;
+        let k = every_nth(steps.len(), max_frames);
+        delay.get_or_insert(drawing.step_ms() * k as u32);
+        let last = steps.len() - 1;
+        for (t, (obs, torque, ret)) in steps.iter().enumerate() {
+            if t % k == 0 || t == last {
+                frames.push(Frame {
+                    scene: drawing.scene(obs, *torque),
+                    caption: format!("episode {episode}  step {t}  return {ret:.2}"),
+                });
+            }
+        }
+    }
+    Ok((frames, delay.unwrap_or(100)))
+}
+
+/// How an env is drawn.
+pub enum Drawing {
+    CartPole,
+    Acrobot,
+    MountainCar { goal: f64 },
+    Pendulum,
+    Grid(Box<GridPicture>),
+}
+
+/// MountainCarContinuous-v0's flag (`goal_position`).
+const MOUNTAIN_CAR_CONTINUOUS_GOAL: f64 = 0.45;
+
+impl Drawing {
+    pub fn of(config: &Config, policy: &InferencePolicy, device: &Device) -> Result<Self> {
+        if let Some(world) = config.env.grid_world() {
+            let arrows = greedy_grid_policy(&config.env, &world, policy, device);
+            return Ok(Drawing::Grid(Box::new(grid_picture(&world, arrows))));
+        }
+        let label = config.env.label();
+        match label.as_str() {
+            "cartpole" | "CartPole-v1" => Ok(Drawing::CartPole),
+            "acrobot" | "Acrobot-v1" => Ok(Drawing::Acrobot),
+            "mountaincar" | "MountainCar-v0" => Ok(Drawing::MountainCar {
+                goal: crate::env::MountainCar::GOAL_POSITION,
+            }),
+            "mountaincar-continuous" | "MountainCarContinuous-v0" => Ok(Drawing::MountainCar {
+                goal: MOUNTAIN_CAR_CONTINUOUS_GOAL,
+            }),
+            "pendulum" | "Pendulum-v1" => Ok(Drawing::Pendulum),
+            other => Err(Refused(format!(
+                "pgrl render draws CartPole, Acrobot, MountainCar, MountainCarContinuous, Pendulum and gridworlds, not {other}"
+            ))
+            .into()),
+        }
+    }
+
+    /// The scene of one observation (as the env made it), and the continuous action that
+    /// led to it, where there is one.
+    pub fn scene(&self, obs: &[f32], torque: Option<f64>) -> Scene {
+        let f = |i: usize| f64::from(obs[i]);
+        match self {
+            Drawing::CartPole => Scene::CartPole {
+                x: f(0),
+                theta: f(2),
+            },
+            Drawing::Acrobot => Scene::Acrobot {
+                theta1: f(1).atan2(f(0)),
+                theta2: f(3).atan2(f(2)),
+            },
+            Drawing::MountainCar { goal } => Scene::MountainCar {
+                position: f(0),
+                goal: *goal,
+            },
+            Drawing::Pendulum => Scene::Pendulum {
+                theta: f(1).atan2(f(0)),
+                torque: torque.map(|u| u.clamp(-2.0, 2.0)),
+            },
+            Drawing::Grid(grid) => Scene::Grid {
+                grid: grid.as_ref().clone(),
+                agent: obs.iter().position(|&v| v == 1.0).unwrap_or(0),
+            },
+        }
+    }
+
+    /// Real time between steps (CartPole, Acrobot, Pendulum: their `tau`/`dt`; MountainCar, which
+    /// has no time step: Gymnasium's 30 frames/s, as near as GIF delays allow; grid:
+    /// readable).
+    pub fn step_ms(&self) -> u32 {
+        match self {
+            Drawing::CartPole => 20,
+            Drawing::Acrobot => 200,
+            Drawing::MountainCar { .. } => 30,
+            Drawing::Pendulum => 50,
+            Drawing::Grid(_) => 300,
+        }
+    }
+}
+
+/// The board of a gridworld with `arrows`, the policy's greedy action in each cell it acts in.
+fn grid_picture(world: &GridWorld, arrows: Vec<Option<usize>>) -> GridPicture {
+    let n = world.num_cells();
+    let cells = (0..n)
+        .map(|i| {
+            let t = world.cell_type(i);
+            let reward = world.reward_of(i);
+            if t.blocked {
+                CellLook::Blocked
+            } else if t.terminal {
+                CellLook::Terminal(reward)
+            } else if t.to_start {
+                CellLook::ToStart(reward)
+            } else if t.reward.is_some() {
+                CellLook::Reward(reward)
+            } else if t.start {
+                CellLook::Start
+            } else {
+                CellLook::Plain
+            }
+        })
+        .collect();
+    GridPicture {
+        rows: world.rows(),
+        cols: world.cols(),
+        cells,
+        arrows,
+    }
+}
