@@ -66,6 +66,8 @@ fn every_subcommand_refuses_bad_input_with_status_2() {
         ),
         (&["sweep", "sweep.json", "-o", "s"], "grid"),
         (&["tune", "search.json", "-o", "u"], "nope"),
+        (&["sweep", "empty"], "not a pgrl sweep"),
+        (&["tune", "empty"], "not a pgrl tuning study"),
         (&["reproduce", "--configs", "empty", "-o", "r"], "empty"),
         (&["compare", "empty"], "not a pgrl experiment"),
         (&["configs", "--show", "nope"], "nope"),

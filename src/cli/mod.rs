@@ -10,6 +10,7 @@ pub mod render;
 pub mod reproduce;
 pub mod resume;
 pub mod solve;
+pub mod study;
 pub mod sweep;
 pub mod train;
 pub mod tune;

@@ -1,6 +1,7 @@
 //! `pgrl sweep`: train every point of a grid, continue an interrupted sweep, run one shard
 //! of it, or merge the shards' results into one ranked table.
 
+use super::study::{Source, StudyKind};
 use crate::shard::{Shard, ShardArg};
 use crate::sweep::{self, Sweep};
 use crate::train::TrainOptions;
@@ -87,15 +88,7 @@ pub fn run(args: SweepArgs) -> Result<i32> {
     }
     sweep::prepare(&dir, &sweep)?;
     if let Some(tasks) = args.slurm {
-        crate::slurm::write_and_show(&crate::slurm::ArrayJob {
-            command: "sweep",
-            name: &sweep.name,
-            target: &dir,
-            dir: &dir,
-            tasks,
-            cpus_per_task: args.jobs.unwrap_or(1),
-        })?;
-        return Ok(0);
+        return KIND.write_slurm(&sweep.name, &dir, tasks, args.jobs);
     }
     crate::signal::install_handler(true);
     let options = TrainOptions::for_cli(args.jobs, args.quiet);
@@ -136,11 +129,7 @@ pub fn run(args: SweepArgs) -> Result<i32> {
         }
     })?;
     if outcome.stopped {
-        eprintln!(
-            "interrupted: checkpoints written; continue with `pgrl sweep {}`",
-            dir.display()
-        );
-        return Ok(crate::signal::exit_status());
+        return Ok(KIND.interrupted(&dir));
     }
     // A failed run fails the command (the other points and runs still finished).
     let failed = outcome
@@ -165,42 +154,37 @@ pub fn run(args: SweepArgs) -> Result<i32> {
     Ok(code)
 }
 
+/// What a sweep is to the command line.
+const KIND: StudyKind = StudyKind {
+    command: "sweep",
+    noun: "sweep",
+    long_noun: "sweep",
+    spec_file: sweep::SPEC_FILE,
+    folder: "sweeps",
+    is_dir: sweep::is_sweep_dir,
+    overrides: "--set/--runs/--episodes apply to a sweep file",
+};
+
 /// The sweep directory and the resolved sweep, from a sweep file or a sweep directory.
 fn resolve(args: &SweepArgs) -> Result<(PathBuf, Sweep)> {
-    if sweep::is_sweep_dir(&args.sweep) {
-        if !args.sets.is_empty() || args.runs.is_some() || args.episodes.is_some() {
-            bail!(
-                "{} is an existing sweep: its settings are fixed (--set/--runs/--episodes apply to a sweep file)",
-                args.sweep.display()
-            );
+    let overridden = !args.sets.is_empty() || args.runs.is_some() || args.episodes.is_some();
+    match KIND.source(&args.sweep, args.out.as_deref(), overridden)? {
+        Source::Dir(dir) => {
+            let sweep = sweep::load(&dir)?;
+            Ok((dir, sweep))
         }
-        if let Some(out) = &args.out
-            && out != &args.sweep
-        {
-            bail!("give either a sweep directory or --out, not both");
+        Source::File(file) => {
+            let mut sets = args.sets.clone();
+            if let Some(runs) = args.runs {
+                sets.push(format!("runs={runs}"));
+            }
+            if let Some(episodes) = args.episodes {
+                sets.push(format!("episodes={episodes}"));
+            }
+            let sweep = Sweep::from_file(&file, &sets)?;
+            Ok((KIND.dir(args.out.as_deref(), &sweep.name), sweep))
         }
-        return Ok((args.sweep.clone(), sweep::load(&args.sweep)?));
     }
-    if args.sweep.is_dir() {
-        bail!(
-            "{} is a directory but not a pgrl sweep (no {})",
-            args.sweep.display(),
-            sweep::SPEC_FILE
-        );
-    }
-    let mut sets = args.sets.clone();
-    if let Some(runs) = args.runs {
-        sets.push(format!("runs={runs}"));
-    }
-    if let Some(episodes) = args.episodes {
-        sets.push(format!("episodes={episodes}"));
-    }
-    let sweep = Sweep::from_file(&args.sweep, &sets)?;
-    let dir = args
-        .out
-        .clone()
-        .unwrap_or_else(|| Path::new("checkpoints").join("sweeps").join(&sweep.name));
-    Ok((dir, sweep))
 }
 
 /// Ranks the points and prints the table; a full report also goes to `sweep.json` and

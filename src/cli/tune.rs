@@ -1,10 +1,11 @@
 //! `pgrl tune`: model-based hyperparameter search (TPE + median pruner), resumable and
 //! shared by any number of processes or machines on one directory (`tune/`).
 
+use super::study::{Source, StudyKind};
 use crate::shard::{Shard, ShardArg};
 use crate::train::TrainOptions;
 use crate::tune::{self, Notice, Tune, journal::TrialState, space};
-use anyhow::{Result, bail};
+use anyhow::Result;
 use clap::Args;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -79,15 +80,7 @@ pub fn run(args: TuneArgs) -> Result<i32> {
     }
     tune::prepare(&dir, &tune)?;
     if let Some(tasks) = args.slurm {
-        crate::slurm::write_and_show(&crate::slurm::ArrayJob {
-            command: "tune",
-            name: &tune.name,
-            target: &dir,
-            dir: &dir,
-            tasks,
-            cpus_per_task: args.jobs.unwrap_or(1),
-        })?;
-        return Ok(0);
+        return KIND.write_slurm(&tune.name, &dir, tasks, args.jobs);
     }
     crate::signal::install_handler(true);
     let options = TrainOptions::for_cli(args.jobs, args.quiet);
@@ -130,11 +123,7 @@ pub fn run(args: TuneArgs) -> Result<i32> {
         },
     )?;
     if outcome.stopped {
-        eprintln!(
-            "interrupted: checkpoints written; continue with `pgrl tune {}`",
-            dir.display()
-        );
-        return Ok(crate::signal::exit_status());
+        return Ok(KIND.interrupted(&dir));
     }
     let code = write_report(&dir, &tune)?;
     // A trial that diverges is a result of the search (its region is bad), not a failure of
@@ -148,39 +137,32 @@ pub fn run(args: TuneArgs) -> Result<i32> {
     Ok(code)
 }
 
+/// What a tuning study is to the command line.
+const KIND: StudyKind = StudyKind {
+    command: "tune",
+    noun: "study",
+    long_noun: "tuning study",
+    spec_file: tune::SPEC_FILE,
+    folder: "tune",
+    is_dir: tune::is_tune_dir,
+    overrides: "--set applies to a search file",
+};
+
 /// The study directory and the resolved study, from a search file or a study directory.
 fn resolve(args: &TuneArgs) -> Result<(PathBuf, Tune)> {
-    if tune::is_tune_dir(&args.search) {
-        if !args.sets.is_empty() {
-            bail!(
-                "{} is an existing study: its settings are fixed (--set applies to a search file)",
-                args.search.display()
-            );
+    match KIND.source(&args.search, args.out.as_deref(), !args.sets.is_empty())? {
+        Source::Dir(dir) => {
+            let mut tune = tune::load(&dir)?;
+            if let Some(n) = args.trials {
+                tune.trials = n;
+            }
+            Ok((dir, tune))
         }
-        if let Some(out) = &args.out
-            && out != &args.search
-        {
-            bail!("give either a study directory or --out, not both");
+        Source::File(file) => {
+            let tune = Tune::from_file(&file, &args.sets, args.trials)?;
+            Ok((KIND.dir(args.out.as_deref(), &tune.name), tune))
         }
-        let mut tune = tune::load(&args.search)?;
-        if let Some(n) = args.trials {
-            tune.trials = n;
-        }
-        return Ok((args.search.clone(), tune));
     }
-    if args.search.is_dir() {
-        bail!(
-            "{} is a directory but not a pgrl tuning study (no {})",
-            args.search.display(),
-            tune::SPEC_FILE
-        );
-    }
-    let tune = Tune::from_file(&args.search, &args.sets, args.trials)?;
-    let dir = args
-        .out
-        .clone()
-        .unwrap_or_else(|| Path::new("checkpoints").join("tune").join(&tune.name));
-    Ok((dir, tune))
 }
 
 fn write_report(dir: &Path, tune: &Tune) -> Result<i32> {
