@@ -9,74 +9,94 @@
 
 use serde::{Deserialize, Serialize};
 
-/// The diagnostics' names, in column order (CSV, TensorBoard tags `train/<name>`). After the
-/// [`COMMON`] ones: three of the rollout algorithms (`approx_kl` and `clip_fraction` PPO's
-/// only), then `action_std` of Gaussian policies; a run without them has no such series.
-pub const NAMES: [&str; 13] = [
-    "entropy",
-    "actor_loss",
-    "critic_loss",
-    "abs_td_error",
-    "actor_grad_norm",
-    "critic_grad_norm",
-    "actor_lr",
-    "critic_lr",
-    "entropy_coef",
-    "approx_kl",
-    "clip_fraction",
-    "explained_variance",
-    "action_std",
-];
+/// The one list of the diagnostics: each name once, with what it means, in column order
+/// (CSV, TensorBoard tags `train/<name>`). It makes [`NAMES`], the per-episode record
+/// [`EpisodeDiagnostics`] and the per-run [`DiagnosticSeries`]. The `common` ones every
+/// algorithm records; an `optional` one only some (`approx_kl` and `clip_fraction` PPO,
+/// `explained_variance` A2C and PPO, `action_std` Gaussian policies), and a run without it
+/// has no such series.
+macro_rules! diagnostics {
+    (
+        common: { $($(#[doc = $cdoc:literal])* $common:ident,)* }
+        optional: { $($(#[doc = $odoc:literal])* $optional:ident,)* }
+    ) => {
+        /// The diagnostics' names, in column order.
+        pub const NAMES: [&str; [$(stringify!($common),)* $(stringify!($optional),)*].len()] =
+            [$(stringify!($common),)* $(stringify!($optional),)*];
 
-/// How many of [`NAMES`], from the first, every algorithm records.
-pub const COMMON: usize = 9;
+        /// How many of [`NAMES`], from the first, every algorithm records.
+        pub const COMMON: usize = [$(stringify!($common),)*].len();
 
-/// One episode's diagnostics (means over its updates).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
-pub struct EpisodeDiagnostics {
-    pub entropy: f64,
-    pub actor_loss: f64,
-    pub critic_loss: f64,
-    pub abs_td_error: f64,
-    pub actor_grad_norm: f64,
-    pub critic_grad_norm: f64,
-    pub actor_lr: f64,
-    pub critic_lr: f64,
-    pub entropy_coef: f64,
-    /// PPO: the mean over the update's minibatches of CleanRL's estimate of
-    /// KL(π_old ‖ π), mean((r − 1) − ln r).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub approx_kl: Option<f64>,
-    /// PPO: the fraction of rows whose ratio r was outside [1 − ε, 1 + ε].
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub clip_fraction: Option<f64>,
-    /// A2C and PPO: 1 − Var(Ĝ − v̂_old) / Var(Ĝ) over the rollout (1: the critic predicts
-    /// the value targets; ≤ 0: no better than their mean).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub explained_variance: Option<f64>,
-    /// A Gaussian policy: the mean σ of its action distribution (over steps and components).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub action_std: Option<f64>,
+        /// One episode's diagnostics (means over its updates).
+        #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+        pub struct EpisodeDiagnostics {
+            $($(#[doc = $cdoc])* pub $common: f64,)*
+            $(
+                $(#[doc = $odoc])*
+                #[serde(default, skip_serializing_if = "Option::is_none")]
+                pub $optional: Option<f64>,
+            )*
+        }
+
+        impl EpisodeDiagnostics {
+            /// The values in [`NAMES`] order (`None`: does not apply to the run).
+            pub fn values(&self) -> [Option<f64>; NAMES.len()] {
+                [$(Some(self.$common),)* $(self.$optional,)*]
+            }
+        }
+
+        /// A run's diagnostics, one array per name, from episode `first_episode` on (runs
+        /// resumed from checkpoints written before diagnostics were recorded start later
+        /// than episode 0).
+        #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+        pub struct DiagnosticSeries {
+            #[serde(default)]
+            pub first_episode: usize,
+            $(#[serde(default)] pub $common: Vec<f64>,)*
+            $(#[serde(default, skip_serializing_if = "Vec::is_empty")] pub $optional: Vec<f64>,)*
+        }
+
+        impl DiagnosticSeries {
+            /// The series in [`NAMES`] order.
+            pub fn series(&self) -> [&Vec<f64>; NAMES.len()] {
+                [$(&self.$common,)* $(&self.$optional,)*]
+            }
+
+            fn series_mut(&mut self) -> [&mut Vec<f64>; NAMES.len()] {
+                [$(&mut self.$common,)* $(&mut self.$optional,)*]
+            }
+        }
+    };
 }
 
-impl EpisodeDiagnostics {
-    /// The values in [`NAMES`] order (`None`: does not apply to the algorithm).
-    pub fn values(&self) -> [Option<f64>; NAMES.len()] {
-        [
-            Some(self.entropy),
-            Some(self.actor_loss),
-            Some(self.critic_loss),
-            Some(self.abs_td_error),
-            Some(self.actor_grad_norm),
-            Some(self.critic_grad_norm),
-            Some(self.actor_lr),
-            Some(self.critic_lr),
-            Some(self.entropy_coef),
-            self.approx_kl,
-            self.clip_fraction,
-            self.explained_variance,
-            self.action_std,
-        ]
+diagnostics! {
+    common: {
+        /// The policy's entropy H(π(·|S)) over the states visited.
+        entropy,
+        actor_loss,
+        critic_loss,
+        /// |δ| (REINFORCE: |G_t − v̂(S_t)|; A2C and PPO: |Â|).
+        abs_td_error,
+        /// The L2 norm of the gradient each optimiser step received, before clipping.
+        actor_grad_norm,
+        critic_grad_norm,
+        /// The rates and bonus in force (after their schedules).
+        actor_lr,
+        critic_lr,
+        entropy_coef,
+    }
+    optional: {
+        /// PPO: the mean over the update's minibatches of CleanRL's estimate of
+        /// KL(π_old ‖ π), mean((r − 1) − ln r).
+        approx_kl,
+        /// PPO: the fraction of rows whose ratio r was outside [1 − ε, 1 + ε].
+        clip_fraction,
+        /// A2C and PPO: 1 − Var(Ĝ − v̂_old) / Var(Ĝ) over the rollout (1: the critic predicts
+        /// the value targets; ≤ 0: no better than their mean).
+        explained_variance,
+        /// A Gaussian policy: the mean σ of its action distribution (over steps and
+        /// components).
+        action_std,
     }
 }
 
@@ -143,40 +163,6 @@ impl EpisodeAccumulator {
     }
 }
 
-/// A run's diagnostics, one array per name, from episode `first_episode` on (runs resumed
-/// from checkpoints written before diagnostics were recorded start later than episode 0).
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-pub struct DiagnosticSeries {
-    #[serde(default)]
-    pub first_episode: usize,
-    #[serde(default)]
-    pub entropy: Vec<f64>,
-    #[serde(default)]
-    pub actor_loss: Vec<f64>,
-    #[serde(default)]
-    pub critic_loss: Vec<f64>,
-    #[serde(default)]
-    pub abs_td_error: Vec<f64>,
-    #[serde(default)]
-    pub actor_grad_norm: Vec<f64>,
-    #[serde(default)]
-    pub critic_grad_norm: Vec<f64>,
-    #[serde(default)]
-    pub actor_lr: Vec<f64>,
-    #[serde(default)]
-    pub critic_lr: Vec<f64>,
-    #[serde(default)]
-    pub entropy_coef: Vec<f64>,
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub approx_kl: Vec<f64>,
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub clip_fraction: Vec<f64>,
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub explained_variance: Vec<f64>,
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub action_std: Vec<f64>,
-}
-
 impl DiagnosticSeries {
     /// Appends an episode (to the series that apply to its algorithm).
     pub fn push(&mut self, d: &EpisodeDiagnostics) {
@@ -206,43 +192,6 @@ impl DiagnosticSeries {
 
     pub fn is_empty(&self) -> bool {
         self.entropy.is_empty()
-    }
-
-    /// The series in [`NAMES`] order.
-    pub fn series(&self) -> [&Vec<f64>; NAMES.len()] {
-        [
-            &self.entropy,
-            &self.actor_loss,
-            &self.critic_loss,
-            &self.abs_td_error,
-            &self.actor_grad_norm,
-            &self.critic_grad_norm,
-            &self.actor_lr,
-            &self.critic_lr,
-            &self.entropy_coef,
-            &self.approx_kl,
-            &self.clip_fraction,
-            &self.explained_variance,
-            &self.action_std,
-        ]
-    }
-
-    fn series_mut(&mut self) -> [&mut Vec<f64>; NAMES.len()] {
-        [
-            &mut self.entropy,
-            &mut self.actor_loss,
-            &mut self.critic_loss,
-            &mut self.abs_td_error,
-            &mut self.actor_grad_norm,
-            &mut self.critic_grad_norm,
-            &mut self.actor_lr,
-            &mut self.critic_lr,
-            &mut self.entropy_coef,
-            &mut self.approx_kl,
-            &mut self.clip_fraction,
-            &mut self.explained_variance,
-            &mut self.action_std,
-        ]
     }
 
     /// The series called `name` (one of [`NAMES`]).

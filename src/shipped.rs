@@ -201,6 +201,18 @@ pub const FILES: &[(&str, &str)] = &[
         include_str!("../configs/tuned/mountaincar-ppo.json"),
     ),
     (
+        "configs/tuned/pendulum-ppo.json",
+        include_str!("../configs/tuned/pendulum-ppo.json"),
+    ),
+    (
+        "configs/tuned/mountaincar-continuous-ppo.json",
+        include_str!("../configs/tuned/mountaincar-continuous-ppo.json"),
+    ),
+    (
+        "configs/tuned/pendulum-a2c.json",
+        include_str!("../configs/tuned/pendulum-a2c.json"),
+    ),
+    (
         "configs/tuned/cartpole-a2c.json",
         include_str!("../configs/tuned/cartpole-a2c.json"),
     ),

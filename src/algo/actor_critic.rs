@@ -199,11 +199,9 @@ pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
             }
             sums[k] = step_sums;
         }
-        let mut loss = (logits * tensor3(g_logits, r_len, 1, actions, &device)).sum()
+        let loss = (logits * tensor3(g_logits, r_len, 1, actions, &device)).sum()
             + (values * tensor3(g_values, r_len, 2, 1, &device)).sum();
-        if let Some(p) = &cohort.policy.log_std {
-            loss = loss + (p.val() * tensor3(g_log_std, r_len, 1, log_std_dim, &device)).sum();
-        }
+        let log_std_grad = (log_std_dim > 0).then_some(g_log_std);
         if traced.iter().any(Option::is_some) {
             let mut with_traces = |actor: bool, grads: &mut [Vec<f32>]| {
                 let net = usize::from(!actor);
@@ -213,9 +211,9 @@ pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
                     }
                 }
             };
-            cohort.step_networks_with(loss, &stepping, Some(&mut with_traces));
+            cohort.step_networks_with(loss, &stepping, log_std_grad, Some(&mut with_traces));
         } else {
-            cohort.step_networks(loss, &stepping);
+            cohort.step_networks_with(loss, &stepping, log_std_grad, None);
         }
 
         for (k, step) in steps.into_iter().enumerate() {

@@ -367,16 +367,19 @@ impl Cohort {
     /// per run and per network). Both under [`FlushSubnormals`] where that is harmless (see
     /// `subnormals`).
     pub fn step_networks(&mut self, loss: Tensor<1>, stepping: &[bool]) {
-        self.step_networks_with(loss, stepping, None);
+        self.step_networks_with(loss, stepping, None, None);
     }
 
-    /// [`Cohort::step_networks`], with `edit` (where given) handed the gradients of the
-    /// policy (`true`) and of the value network (`false`), one host vector per parameter in
-    /// module order, to change before the optimisers step on them.
+    /// [`Cohort::step_networks`], with the gradient of the policy's log σ vector given
+    /// (`log_std_grad`, `[R·d]`: the episode algorithms compute it on the host, so the loss
+    /// need not carry it) and with `edit` (where given) handed the gradients of the policy
+    /// (`true`) and of the value network (`false`), one host vector per parameter in module
+    /// order, to change before the optimisers step on them.
     pub fn step_networks_with(
         &mut self,
         loss: Tensor<1>,
         stepping: &[bool],
+        log_std_grad: Option<Vec<f32>>,
         mut edit: Option<&mut EditGradients<'_>>,
     ) {
         let _flush = (self.actor_opt.flush_is_harmless() && self.critic_opt.flush_is_harmless())
@@ -384,6 +387,11 @@ impl Cohort {
         let mut grads = loss.backward();
         let mut actor_grads = GradientsParams::from_module(&mut grads, &self.policy);
         let mut critic_grads = GradientsParams::from_module(&mut grads, &self.value);
+        if let (Some(g), Some(param)) = (log_std_grad, &self.policy.log_std) {
+            let [r, _, d] = param.val().dims();
+            let plain = self.device.clone().without_autodiff();
+            actor_grads.register(param.id, tensor3(g, r, 1, d, &plain));
+        }
         if let Some(edit) = edit.as_mut() {
             crate::optim::edit_gradients(&self.policy, &mut actor_grads, |g| edit(true, g));
             crate::optim::edit_gradients(&self.value, &mut critic_grads, |g| edit(false, g));

@@ -282,12 +282,10 @@ pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
             sums[k] = g.sums;
         }
         let stepping: Vec<bool> = episodes.iter().map(Option::is_some).collect();
-        let mut loss = (logits * tensor3(g_logits, r_len, t_max, actions, &device)).sum()
+        let loss = (logits * tensor3(g_logits, r_len, t_max, actions, &device)).sum()
             + (values * tensor3(g_values, r_len, t_max, 1, &device)).sum();
-        if let Some(p) = &cohort.policy.log_std {
-            loss = loss + (p.val() * tensor3(g_log_std, r_len, 1, log_std_dim, &device)).sum();
-        }
-        cohort.step_networks(loss, &stepping);
+        let log_std_grad = (log_std_dim > 0).then_some(g_log_std);
+        cohort.step_networks_with(loss, &stepping, log_std_grad, None);
 
         for (k, episode) in episodes.into_iter().enumerate() {
             if let Some((_, mut result)) = episode {
