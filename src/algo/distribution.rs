@@ -235,7 +235,12 @@ impl Gaussian {
     /// The gradient with respect to one state's outputs (μ, and log σ where it is a head) and
     /// to its log σ (before the clamp), of q·ln π(u|s) − β·H(π(·|s)): ∂ln π/∂μ_j = z_j/σ_j,
     /// ∂ln π/∂log σ_j = z_j² − 1, ∂H/∂log σ_j = 1, zero where the clamp is active. Returns
-    /// (∂/∂μ, ∂/∂log σ, H, ln π).
+    /// (∂/∂μ, ∂/∂log σ, H, ln π). It replays, in f32 and in the same order, the operations of
+    /// Burn's autodiff backward through [`gaussian_log_prob`] and [`gaussian_entropy`]
+    /// (z = (u − μ)/D with D = e^{log σ}; the square's two branches; the division's
+    /// g·(1/D) and g·(−(u − μ)/(D·D)); the exponential's g·D; the contributions to log σ
+    /// summed last-first, as Burn's `Gradients::register` adds them), so the result is the
+    /// one Burn computes bit for bit (tested).
     pub fn gradients(
         &self,
         row: &[f32],
@@ -254,15 +259,16 @@ impl Gaussian {
         let (mut g_mean, mut g_log_std) =
             (Vec::with_capacity(self.dim), Vec::with_capacity(self.dim));
         for j in 0..self.dim {
-            let std = log_std[j].exp();
-            let z = (raw[j] - mean[j]) / std;
-            g_mean.push(q * (z / std));
+            let d = log_std[j].exp();
+            let n = raw[j] - mean[j];
+            let z = n / d;
+            let g_square = q * -0.5;
+            let g_z = g_square * z + g_square * z;
+            let g_n = g_z * (1.0 / d);
+            let g_d = g_z * (-n / (d * d));
+            g_mean.push(-g_n);
             let inside = (self.log_std_min..=self.log_std_max).contains(&unclamped[j]);
-            g_log_std.push(if inside {
-                q * (z * z - 1.0) - beta
-            } else {
-                0.0
-            });
+            g_log_std.push(if inside { g_d * d + (-q + -beta) } else { 0.0 });
         }
         let entropy = self.entropy(&log_std);
         (
@@ -282,12 +288,14 @@ impl Gaussian {
 
     /// H = Σ_j log σ_j + ½(1 + ln 2π).
     pub fn entropy(&self, log_std: &[f32]) -> f32 {
-        log_std.iter().map(|&l| l + 0.5 + HALF_LN_2PI).sum()
+        log_std
+            .iter()
+            .fold(0.0f32, |h, &l| h + (l + (0.5 + HALF_LN_2PI)))
     }
 }
 
-/// −Σ_j ln(1 − tanh(u_j)² + 10⁻⁶).
-fn squash_correction(raw: &[f32]) -> f32 {
+/// −Σ_j ln(1 − tanh(u_j)² + 10⁻⁶), the change of variables of a tanh-squashed sample u.
+pub fn squash_correction(raw: &[f32]) -> f32 {
     -raw.iter()
         .map(|&u| {
             let t = u.tanh();
@@ -297,28 +305,23 @@ fn squash_correction(raw: &[f32]) -> f32 {
 }
 
 /// ln π(u|s) of every row, `[R, B]`, in the graph: `mean` and `raw` `[R, B, d]`, `log_std`
-/// (clamped) `[R, B, d]` or `[R, 1, d]`.
+/// (clamped) `[R, B, d]` or `[R, 1, d]`; plus, for a squashed policy, each row's tanh
+/// correction `[R, B]` ([`squash_correction`] on the host: it depends on no parameter, and
+/// Burn's CPU devices compute tanh differently, ndarray through f64).
 pub fn gaussian_log_prob(
     mean: Tensor<3>,
     log_std: Tensor<3>,
     raw: Tensor<3>,
-    squash: bool,
+    squash_correction: Option<Tensor<2>>,
 ) -> Tensor<2> {
     let [r, b, _] = raw.dims();
-    let z = (raw.clone() - mean) / log_std.clone().exp();
+    let z = (raw - mean) / log_std.clone().exp();
     let terms = (z.clone() * z).mul_scalar(-0.5) - log_std;
-    let mut lp = terms.add_scalar(-HALF_LN_2PI).sum_dim(2).reshape([r, b]);
-    if squash {
-        let t = raw.tanh();
-        let correction = (t.clone() * t)
-            .neg()
-            .add_scalar(1.0 + SQUASH_EPSILON)
-            .log()
-            .sum_dim(2)
-            .reshape([r, b]);
-        lp = lp - correction.detach();
+    let lp = terms.add_scalar(-HALF_LN_2PI).sum_dim(2).reshape([r, b]);
+    match squash_correction {
+        Some(correction) => lp + correction,
+        None => lp,
     }
-    lp
 }
 
 /// H(π(·|s)) of every row, `[R, B]`, from log σ `[R, B, d]` or `[R, 1, d]` (broadcast to
@@ -407,54 +410,90 @@ mod tests {
         assert!((lp - (plain - jac.ln())).abs() < 1e-5);
     }
 
-    /// The host-side gradients equal Burn's autodiff through the graph forms.
+    /// The host-side gradients, ln π and H equal Burn's autodiff through the graph forms bit
+    /// for bit (on both CPU devices).
     #[test]
     fn host_gradients_equal_the_graphs() {
         use crate::device::DeviceKind;
-        for state_dependent in [false, true] {
+        let mut rng = crate::rng::stream(9, 4);
+        let mut draw = |lo: f32, hi: f32| rng.random_range(lo..hi);
+        // A fixed case (its second log σ clamped at the bound 1), then random ones, some
+        // with log σ beyond the bounds [−5, 1].
+        let mut cases = vec![(
+            [0.2f32, -0.4, -0.3, 1.5],
+            [-0.3f32, 0.7],
+            [0.9f32, -1.1],
+            -1.7f32,
+            0.05f32,
+        )];
+        for _ in 0..40 {
+            cases.push((
+                [
+                    draw(-2.0, 2.0),
+                    draw(-2.0, 2.0),
+                    draw(-6.0, 1.5),
+                    draw(-6.0, 1.5),
+                ],
+                [draw(-6.0, 1.5), draw(-6.0, 1.5)],
+                [draw(-3.0, 3.0), draw(-3.0, 3.0)],
+                draw(-3.0, 3.0),
+                draw(0.0, 0.1),
+            ));
+        }
+        for (state_dependent, kind) in [false, true]
+            .into_iter()
+            .flat_map(|s| [(s, DeviceKind::Ndarray), (s, DeviceKind::Flex)])
+        {
             let g = head(true, state_dependent);
-            let device = DeviceKind::Ndarray.device().autodiff();
-            let row: Vec<f32> = if state_dependent {
-                vec![0.2, -0.4, -0.3, 1.5] // the last log σ is clamped to 1
-            } else {
-                vec![0.2, -0.4]
-            };
-            let param = vec![-0.3f32, 0.7];
-            let raw = vec![0.9f32, -1.1];
-            let (q, beta) = (-1.7f32, 0.05f32);
-            let (g_mean, g_ls, h, lp) = g.gradients(&row, &param, &raw, q, beta);
+            let device = kind.device().autodiff();
+            for (i, (full_row, param, raw, q, beta)) in cases.iter().enumerate() {
+                let row = if state_dependent {
+                    &full_row[..]
+                } else {
+                    &full_row[..2]
+                };
+                let (g_mean, g_ls, h, lp) = g.gradients(row, param, raw, *q, *beta);
 
-            let out = Tensor::<1>::from_floats(row.as_slice(), &device).require_grad();
-            let p = Tensor::<1>::from_floats(param.as_slice(), &device).require_grad();
-            let mean = out.clone().narrow(0, 0, 2).reshape([1, 1, 2]);
-            let ls_raw = if state_dependent {
-                out.clone().narrow(0, 2, 2).reshape([1, 1, 2])
-            } else {
-                p.clone().reshape([1, 1, 2])
-            };
-            let ls = ls_raw.clamp(g.log_std_min, g.log_std_max);
-            let u = Tensor::<1>::from_floats(raw.as_slice(), &device).reshape([1, 1, 2]);
-            let graph_lp = gaussian_log_prob(mean, ls.clone(), u, true);
-            let graph_h = gaussian_entropy(ls, 1);
-            let loss = (graph_lp.clone().mul_scalar(q) - graph_h.clone().mul_scalar(beta)).sum();
-            let grads = loss.backward();
-            let go = crate::algo::to_host(out.grad(&grads).unwrap());
-            let close = |a: f32, b: f32| (a - b).abs() <= 1e-6 * (1.0 + b.abs());
-            for j in 0..2 {
-                assert!(close(g_mean[j], go[j]), "{g_mean:?} {go:?}");
-            }
-            let g_param = if state_dependent {
-                go[2..4].to_vec()
-            } else {
-                crate::algo::to_host(p.grad(&grads).unwrap())
-            };
-            for j in 0..2 {
-                assert!(close(g_ls[j], g_param[j]), "{g_ls:?} {g_param:?}");
-            }
-            assert!(close(lp, crate::algo::to_host(graph_lp)[0]));
-            assert!(close(h, crate::algo::to_host(graph_h)[0]));
-            if state_dependent {
-                assert_eq!(g_ls[1], 0.0, "the clamp stops the gradient");
+                let out = Tensor::<1>::from_floats(row, &device).require_grad();
+                let p = Tensor::<1>::from_floats(&param[..], &device).require_grad();
+                let mean = out.clone().narrow(0, 0, 2).reshape([1, 1, 2]);
+                let ls_raw = if state_dependent {
+                    out.clone().narrow(0, 2, 2).reshape([1, 1, 2])
+                } else {
+                    p.clone().reshape([1, 1, 2])
+                };
+                let ls = ls_raw.clamp(g.log_std_min, g.log_std_max);
+                let u = Tensor::<1>::from_floats(&raw[..], &device).reshape([1, 1, 2]);
+                let correction =
+                    Tensor::<1>::from_floats([squash_correction(raw)], &device).reshape([1, 1]);
+                let graph_lp = gaussian_log_prob(mean, ls.clone(), u, Some(correction));
+                let graph_h = gaussian_entropy(ls, 1);
+                let loss =
+                    (graph_lp.clone().mul_scalar(*q) - graph_h.clone().mul_scalar(*beta)).sum();
+                let grads = loss.backward();
+                let go = crate::algo::to_host(out.grad(&grads).unwrap());
+                let g_param = if state_dependent {
+                    go[2..4].to_vec()
+                } else {
+                    crate::algo::to_host(p.grad(&grads).unwrap())
+                };
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                let what = format!("case {i}, {kind:?}, state-dependent {state_dependent}");
+                assert_eq!(bits(&g_mean), bits(&go[..2]), "{what}: {g_mean:?} {go:?}");
+                assert_eq!(bits(&g_ls), bits(&g_param), "{what}: {g_ls:?} {g_param:?}");
+                assert_eq!(
+                    lp.to_bits(),
+                    crate::algo::to_host(graph_lp)[0].to_bits(),
+                    "{what}"
+                );
+                assert_eq!(
+                    h.to_bits(),
+                    crate::algo::to_host(graph_h)[0].to_bits(),
+                    "{what}"
+                );
+                if i == 0 && state_dependent {
+                    assert_eq!(g_ls[1], 0.0, "the clamp stops the gradient");
+                }
             }
         }
     }

@@ -6,7 +6,7 @@
 //! run's parameter slice gets exactly its own loss's gradient (no parameter is shared), and
 //! the actor's and the critic's optimisers step separately on their own networks' slices.
 
-use super::distribution::{PolicyHead, gaussian_entropy, gaussian_log_prob};
+use super::distribution::{PolicyHead, gaussian_entropy, gaussian_log_prob, squash_correction};
 use super::rollout::Batch;
 use super::{Cohort, tensor3, to_host};
 use crate::diagnostics::EpisodeDiagnostics;
@@ -28,6 +28,8 @@ pub struct Minibatch {
     pub mask: Tensor<2>,
     /// Each run's entropy coefficient β, `[R, 1]`.
     pub entropy_coefs: Tensor<2>,
+    /// A tanh-squashed Gaussian's change-of-variables term of each row, `[R, B]`.
+    pub squash_correction: Option<Tensor<2>>,
     /// The runs that have a batch (their optimisers step).
     pub stepping: Vec<bool>,
     /// Mean |Â| of each run's rows (before standardisation).
@@ -75,11 +77,16 @@ impl Minibatch {
             Vec::with_capacity(r_len * b),
         );
         let mut abs_advantage = vec![0.0; r_len];
+        let squash = cohort.head.gaussian().is_some_and(|g| g.squash);
+        let mut corrections = Vec::with_capacity(if squash { r_len * b } else { 0 });
         for (k, batch) in batches.iter().enumerate() {
             let Some(batch) = batch else {
                 states.resize(states.len() + b * obs_dim, 0.0);
                 for column in [&mut old_lp, &mut adv, &mut targets, &mut old_v] {
                     column.resize(column.len() + b, 0.0);
+                }
+                if squash {
+                    corrections.resize(corrections.len() + b, 0.0);
                 }
                 continue;
             };
@@ -90,7 +97,11 @@ impl Minibatch {
                 if batch.raw.is_empty() {
                     taken[at + batch.actions[r]] = 1.0;
                 } else {
-                    taken[at..at + width].copy_from_slice(&batch.raw[r * width..(r + 1) * width]);
+                    let raw = &batch.raw[r * width..(r + 1) * width];
+                    taken[at..at + width].copy_from_slice(raw);
+                    if squash {
+                        corrections.push(squash_correction(raw));
+                    }
                 }
             }
             rows_of(&batch.log_probs, 1, rows, &mut old_lp);
@@ -114,6 +125,7 @@ impl Minibatch {
             advantages: column(adv),
             targets: column(targets),
             old_values: column(old_v),
+            squash_correction: squash.then(|| column(corrections)),
             mask: per_run(stepping.iter().map(|&s| f32::from(u8::from(s))).collect()),
             entropy_coefs: per_run(
                 cohort
@@ -147,7 +159,12 @@ impl Minibatch {
                 let log_std = raw_log_std.clamp(g.log_std_min, g.log_std_max);
                 let std = log_std.clone().detach().exp().mean_dim(2).mean_dim(1);
                 (
-                    gaussian_log_prob(mean, log_std.clone(), self.taken.clone(), g.squash),
+                    gaussian_log_prob(
+                        mean,
+                        log_std.clone(),
+                        self.taken.clone(),
+                        self.squash_correction.clone(),
+                    ),
                     gaussian_entropy(log_std, b),
                     Some(std.reshape([r, 1])),
                 )
