@@ -106,77 +106,46 @@ trait Replayable: Env + Sized {
     fn current_observation(&self) -> Vec<f32>;
 }
 
-impl Replayable for CartPole {
-    fn from_state(s: &[f64]) -> Self {
-        CartPole::with_state(s.try_into().unwrap())
-    }
-    fn get_state(&self) -> Vec<f64> {
-        self.state().to_vec()
-    }
-    fn current_observation(&self) -> Vec<f32> {
-        self.observation()
-    }
-}
-
-impl Replayable for MountainCar {
-    fn from_state(s: &[f64]) -> Self {
-        MountainCar::with_state(s.try_into().unwrap())
-    }
-    fn get_state(&self) -> Vec<f64> {
-        self.state().to_vec()
-    }
-    fn current_observation(&self) -> Vec<f32> {
-        self.observation()
-    }
-}
-
-impl Replayable for Pendulum {
-    fn from_state(s: &[f64]) -> Self {
-        Pendulum::with_state(s.try_into().unwrap())
-    }
-    fn get_state(&self) -> Vec<f64> {
-        self.state().to_vec()
-    }
-    fn current_observation(&self) -> Vec<f32> {
-        self.observation()
-    }
-}
-
-impl Replayable for MountainCarContinuous {
-    /// Episodes start from a float64 state (as Gymnasium's reset leaves it).
-    fn from_state(s: &[f64]) -> Self {
-        MountainCarContinuous::with_state(s.try_into().unwrap())
-    }
-    fn from_state_dtype(s: &[f64], dtype: Option<&str>) -> Self {
-        match dtype {
-            Some("float32") => {
-                let s32: Vec<f32> = s.iter().map(|&v| v as f32).collect();
-                assert_eq!(s32.iter().map(|&v| v as f64).collect::<Vec<_>>(), s);
-                MountainCarContinuous::with_state_f32(s32.try_into().unwrap())
+/// `Replayable` for envs with `with_state` / `state` / `observation` (and any items of their
+/// own in braces).
+macro_rules! replayable {
+    ($($env:ident $({ $($extra:item)* })?),* $(,)?) => {
+        $(impl Replayable for $env {
+            fn from_state(s: &[f64]) -> Self {
+                $env::with_state(s.try_into().unwrap())
             }
-            Some("float64") => Self::from_state(s),
-            other => panic!("state_dtype {other:?}"),
-        }
-    }
-    fn get_state(&self) -> Vec<f64> {
-        self.state().to_vec()
-    }
-    fn current_observation(&self) -> Vec<f32> {
-        self.observation()
-    }
+            fn get_state(&self) -> Vec<f64> {
+                self.state().to_vec()
+            }
+            fn current_observation(&self) -> Vec<f32> {
+                self.observation()
+            }
+            $($($extra)*)?
+        })*
+    };
 }
 
-impl Replayable for Acrobot {
-    fn from_state(s: &[f64]) -> Self {
-        Acrobot::with_state(s.try_into().unwrap())
-    }
-    fn get_state(&self) -> Vec<f64> {
-        self.state().to_vec()
-    }
-    fn current_observation(&self) -> Vec<f32> {
-        self.observation()
-    }
-}
+replayable!(
+    CartPole,
+    MountainCar,
+    Pendulum,
+    Acrobot,
+    // Episodes start from a float64 state (as Gymnasium's reset leaves it); one-step cases
+    // also from float32 ones.
+    MountainCarContinuous {
+        fn from_state_dtype(s: &[f64], dtype: Option<&str>) -> Self {
+            match dtype {
+                Some("float32") => {
+                    let s32: Vec<f32> = s.iter().map(|&v| v as f32).collect();
+                    assert_eq!(s32.iter().map(|&v| v as f64).collect::<Vec<_>>(), s);
+                    MountainCarContinuous::with_state_f32(s32.try_into().unwrap())
+                }
+                Some("float64") => Self::from_state(s),
+                other => panic!("state_dtype {other:?}"),
+            }
+        }
+    },
+);
 
 fn replay<E: Replayable>(fixture: &Fixture) -> Deviation {
     let mut d = Deviation::default();
