@@ -9,7 +9,7 @@
 
 use crate::algo::InferencePolicy;
 use crate::config::Config;
-use crate::env::{Action, GridWorld};
+use crate::env::{Action, Env, GridWorld};
 use crate::error::Refused;
 use crate::eval::{greedy_grid_policy, play_episode};
 use crate::render::{CellLook, Frame, GridPicture, Scene, every_nth};
@@ -17,20 +17,33 @@ use crate::rng::stream;
 use anyhow::Result;
 use burn::tensor::Device;
 
-/// `episodes` episodes of `policy` on `config`'s env (initial states and action draws from
-/// `seed`), at most `max_frames` frames each, and the delay between frames (ms) that keeps
-/// real time: the first episode's skip factor times a step's duration.
+/// What to record: how many episodes, greedy or sampled, the seed of their initial states
+/// and action draws, and at most how many frames per episode.
+#[derive(Debug, Clone, Copy)]
+pub struct Recording {
+    pub episodes: usize,
+    pub greedy: bool,
+    pub seed: u64,
+    pub max_frames: usize,
+}
+
+/// The recorded episodes of `policy` on `env` (made from `config`) as frames, and the delay
+/// between frames (ms) that keeps real time: the first episode's skip factor times a step's
+/// duration.
 pub fn episode_frames(
     config: &Config,
+    env: &mut dyn Env,
     policy: &InferencePolicy,
     device: &Device,
-    episodes: usize,
-    greedy: bool,
-    seed: u64,
-    max_frames: usize,
+    recording: Recording,
 ) -> Result<(Vec<Frame>, u32)> {
+    let Recording {
+        episodes,
+        greedy,
+        seed,
+        max_frames,
+    } = recording;
     let drawing = Drawing::of(config, policy, device)?;
-    let mut env = config.env.make()?;
     let mut env_rng = stream(seed, 20);
     let mut action_rng = stream(seed, 21);
     let mut frames = Vec::new();
@@ -40,7 +53,7 @@ pub fn episode_frames(
         // What the env made (drawn), with the return so far (the caption).
         let mut steps = Vec::new();
         play_episode(
-            env.as_mut(),
+            env,
             policy,
             device,
             greedy,

@@ -136,9 +136,18 @@ pub fn greedy_grid_policy(
 
 /// Loads the policy of a run directory's checkpoint into an agent built from `config`.
 pub fn load_agent(config: &Config, run_dir: &Path) -> Result<(Agent, usize, usize)> {
-    let env = config.env.make()?;
+    load_agent_for(config, config.env.make()?.as_ref(), run_dir)
+}
+
+/// [`load_agent`] for `env` (made from `config`: its sizes and action space), which the
+/// caller then plays (a Gymnasium env is one child process, not two).
+pub fn load_agent_for(
+    config: &Config,
+    env: &dyn Env,
+    run_dir: &Path,
+) -> Result<(Agent, usize, usize)> {
     // Any seed: the checkpoint replaces the initial weights.
-    let mut agent = Agent::for_env(config, env.as_ref(), 0)?;
+    let mut agent = Agent::for_env(config, env, 0)?;
     let path = run_dir.join(CHECKPOINT_FILE);
     if !path.exists() {
         anyhow::bail!(
@@ -158,10 +167,10 @@ pub fn evaluate_run(
     greedy: bool,
     seed: u64,
 ) -> Result<EvalResult> {
-    let (agent, run, trained) = load_agent(config, run_dir)?;
+    let mut env = config.env.make()?;
+    let (agent, run, trained) = load_agent_for(config, env.as_ref(), run_dir)?;
     let policy = agent.inference_policy();
     let device = agent.device.clone().without_autodiff();
-    let mut env = config.env.make()?;
     let mut env_rng = stream(seed, STREAM_EVAL_ENV);
     let mut action_rng = stream(seed, STREAM_EVAL_ACTIONS);
     let mut returns = Vec::with_capacity(episodes);

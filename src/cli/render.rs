@@ -1,9 +1,9 @@
 //! `pgrl render DIR`: an animated GIF of a run's saved policy playing episodes (the frames
 //! are `animation::episode_frames`').
 
-use crate::animation::episode_frames;
+use crate::animation::{Recording, episode_frames};
 use crate::error::Refused;
-use crate::eval::load_agent;
+use crate::eval::load_agent_for;
 use crate::experiment::{load_experiment_config, run_dir};
 use crate::render::{DEFAULT_MAX_FRAMES, default_size, write_gif};
 use anyhow::{Result, bail};
@@ -58,18 +58,17 @@ pub fn run(args: RenderArgs) -> Result<i32> {
         ))
         .into());
     }
-    let (agent, _, trained) = load_agent(&config, &run_dir(&args.dir, args.run))?;
+    let mut env = config.env.make()?;
+    let (agent, _, trained) = load_agent_for(&config, env.as_ref(), &run_dir(&args.dir, args.run))?;
     let policy = agent.inference_policy();
     let device = agent.device.clone().without_autodiff();
-    let (frames, delay) = episode_frames(
-        &config,
-        &policy,
-        &device,
-        args.episodes,
-        args.greedy,
-        args.seed,
-        args.max_frames,
-    )?;
+    let recording = Recording {
+        episodes: args.episodes,
+        greedy: args.greedy,
+        seed: args.seed,
+        max_frames: args.max_frames,
+    };
+    let (frames, delay) = episode_frames(&config, env.as_mut(), &policy, &device, recording)?;
     let Some(first) = frames.first() else {
         bail!("no frames");
     };
