@@ -171,7 +171,7 @@ pub fn standard_normal(rng: &mut PgrlRng) -> f64 {
 
 impl Gaussian {
     /// log σ of one state (clamped): from the row's second head, or the run's vector.
-    pub fn log_std_of<'a>(&self, row: &'a [f32], param: &'a [f32]) -> Vec<f32> {
+    pub fn log_std_of(&self, row: &[f32], param: &[f32]) -> Vec<f32> {
         let raw = if self.state_dependent {
             &row[self.dim..2 * self.dim]
         } else {
