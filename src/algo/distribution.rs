@@ -141,12 +141,10 @@ impl PolicyHead {
         match self {
             PolicyHead::Categorical { .. } => {
                 let a = super::sample_action(row, rng)?;
-                let mut lp = Vec::with_capacity(row.len());
-                super::log_softmax_host(row, &mut lp);
                 Ok(Sampled {
                     action: Action::Discrete(a),
                     raw: Vec::new(),
-                    log_prob: lp[a],
+                    log_prob: super::log_softmax_at(row, a),
                 })
             }
             PolicyHead::Gaussian(g) => g.sample(row, log_std, rng),
@@ -493,6 +491,22 @@ mod tests {
                 );
                 if i == 0 && state_dependent {
                     assert_eq!(g_ls[1], 0.0, "the clamp stops the gradient");
+                }
+            }
+        }
+    }
+
+    /// A categorical sample's ln π is the log-softmax row's element, bit for bit.
+    #[test]
+    fn a_categorical_log_prob_is_the_log_softmax_element() {
+        let mut rng = crate::rng::stream(2, 8);
+        for n in 1..6 {
+            for _ in 0..50 {
+                let row: Vec<f32> = (0..n).map(|_| rng.random_range(-20.0..20.0)).collect();
+                let mut all = Vec::new();
+                crate::algo::log_softmax_host(&row, &mut all);
+                for (a, lp) in all.iter().enumerate() {
+                    assert_eq!(crate::algo::log_softmax_at(&row, a).to_bits(), lp.to_bits());
                 }
             }
         }

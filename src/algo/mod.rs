@@ -497,6 +497,14 @@ pub fn log_softmax_host(logits: &[f32], out: &mut Vec<f32>) {
     out.extend(logits.iter().map(|&l| (l - max) - log_total));
 }
 
+/// log π(a|s) of one row of logits: element `a` of [`log_softmax_host`], with the same f32
+/// operations (and so the same bits), without the row.
+pub fn log_softmax_at(logits: &[f32], a: usize) -> f32 {
+    let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let total = logits.iter().fold(0.0f32, |acc, &l| acc + (l - max).exp());
+    (logits[a] - max) - total.ln()
+}
+
 /// Adds to `upstream` (the gradient of the loss with respect to one row of log-probabilities
 /// `log_probs`) the gradient of the entropy bonus −β·H(π), H = −Σ_i π_i ln π_i, and returns
 /// H. It replays the f32 backward of [`entropy`]'s graph (`exp(lp)·lp`, summed, negated,

@@ -83,13 +83,13 @@ impl RolloutState {
         }
     }
 
-    /// `obs` as the networks see it (normalised with the run's statistics, if it keeps them).
-    pub fn observe(&self, obs: &[f32]) -> Vec<f32> {
-        let mut seen = obs.to_vec();
+    /// `obs` as the networks see it (normalised with the run's statistics, if it keeps
+    /// them), written into `seen`.
+    pub fn observe_into(&self, obs: &[f32], seen: &mut [f32]) {
+        seen.copy_from_slice(obs);
         if let Some(stats) = &self.observation_stats {
-            stats.normalize(&mut seen);
+            stats.normalize(seen);
         }
-        seen
     }
 }
 
@@ -269,6 +269,8 @@ pub fn train(
                 })
             })
             .collect();
+        // This step's final observations, for the normalisation statistics.
+        let mut observed = Vec::with_capacity(n_envs * obs_dim);
         for _ in 0..n_steps {
             if crate::signal::interrupt_episodes() {
                 for (k, &r) in positions.iter().enumerate() {
@@ -288,10 +290,9 @@ pub fn train(
                 };
                 let (_, _, state) = runs[r].parts();
                 for (i, e) in envs.iter().enumerate() {
-                    let seen = state.observe(&e.obs);
-                    let at = (k * n_envs + i) * obs_dim;
-                    input[at..at + obs_dim].copy_from_slice(&seen);
-                    c.batch.states.extend_from_slice(&seen);
+                    let seen = &mut input[(k * n_envs + i) * obs_dim..][..obs_dim];
+                    state.observe_into(&e.obs, seen);
+                    c.batch.states.extend_from_slice(seen);
                 }
             }
             let logits = to_host(policy.forward(tensor3(input, r_len, n_envs, obs_dim, &plain)));
@@ -356,7 +357,9 @@ pub fn train(
                         }
                     }
                     if let Some(stats) = &mut state.observation_stats {
-                        stats.update(&envs.iter().flat_map(|e| e.obs.clone()).collect::<Vec<_>>());
+                        observed.clear();
+                        envs.iter().for_each(|e| observed.extend_from_slice(&e.obs));
+                        stats.update(&observed);
                         for (row, obs) in c.truncated.iter_mut().filter(|(row, _)| *row >= first) {
                             let _ = row;
                             stats.normalize(obs);
@@ -395,7 +398,7 @@ pub fn train(
             input[at..at + rows * obs_dim].copy_from_slice(&c.batch.states);
             for (i, e) in envs.iter().enumerate() {
                 let at = at + (rows + i) * obs_dim;
-                input[at..at + obs_dim].copy_from_slice(&state.observe(&e.obs));
+                state.observe_into(&e.obs, &mut input[at..at + obs_dim]);
             }
             for (j, (_, obs)) in c.truncated.iter().enumerate() {
                 let at = (k * most_truncated + j) * obs_dim;
