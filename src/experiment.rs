@@ -314,7 +314,7 @@ struct WallTime {
 
 /// The recorded wall time, `None` where `wall.json` is missing, unreadable or garbled:
 /// it is bookkeeping for reports, so a damaged one never blocks training (it heals, from
-/// the next session's time, as `summary.json` heals from the runs).
+/// the next invocation's time, as `summary.json` heals from the runs).
 fn read_wall(path: &Path) -> Option<f64> {
     read_json::<WallTime>(path)
         .ok()
