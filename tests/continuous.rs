@@ -167,6 +167,16 @@ fn ppo_learns_pendulum() {
         let returns = returns_of(&out.join(format!("run-{k}")));
         let last: f64 = returns[returns.len() - 20..].iter().sum::<f64>() / 20.0;
         assert!(last > -500.0, "run {k}: last 20 episodes {last}");
+        // The first 20 episodes end before the first update (4 envs × 1024 steps): they
+        // record the initial policy's σ = e⁰ and its entropy ½(1 + ln 2π), not zeros.
+        let m = read_json(&out.join(format!("run-{k}/metrics.json")));
+        assert_eq!(m["action_std"][0], 1.0);
+        let h = m["entropy"][0].as_f64().unwrap();
+        assert!((h - 1.418_938_5).abs() < 1e-6, "{h}");
+        assert!(
+            m["action_std"][25].as_f64().unwrap() < 1.0,
+            "σ moves after updates"
+        );
     }
 }
 

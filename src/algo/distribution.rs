@@ -151,6 +151,29 @@ impl PolicyHead {
         }
     }
 
+    /// The mean entropy of the distributions of `rows` (several states' outputs, one after
+    /// the other), and a Gaussian's mean σ (the diagnostics' `entropy` and `action_std`).
+    pub fn spread(&self, rows: &[f32], log_std: &[f32]) -> (f64, Option<f64>) {
+        let width = self.outputs();
+        let n = (rows.len() / width).max(1) as f64;
+        let (mut entropy, mut std) = (0.0, 0.0);
+        for row in rows.chunks_exact(width) {
+            match self {
+                PolicyHead::Categorical { .. } => {
+                    let mut lp = Vec::with_capacity(width);
+                    super::log_softmax_host(row, &mut lp);
+                    entropy -= lp.iter().map(|&l| f64::from(l.exp() * l)).sum::<f64>();
+                }
+                PolicyHead::Gaussian(g) => {
+                    entropy += f64::from(g.entropy(&g.log_std_of(row, log_std)));
+                    std += g.mean_std(row, log_std);
+                }
+            }
+        }
+        let std = matches!(self, PolicyHead::Gaussian(_)).then_some(std / n);
+        (entropy / n, std)
+    }
+
     /// The greedy action of one state's outputs: the arg-max, or the Gaussian's mean.
     pub fn greedy(&self, row: &[f32]) -> Action {
         match self {

@@ -72,7 +72,8 @@ impl RolloutState {
                 .then(|| RunningMeanStd::new(obs_dim)),
             reward_scaler: settings.normalize.rewards.then(RewardScaler::default),
             updates: 0,
-            // Before the first update: zeros, in every series the algorithm records.
+            // Before the first update: zeros in every series the algorithm records (the
+            // first rollout's first step sets the entropy and σ of the initial policy).
             last: EpisodeDiagnostics {
                 approx_kl: settings.clip_range.map(|_| 0.0),
                 clip_fraction: settings.clip_range.map(|_| 0.0),
@@ -271,7 +272,7 @@ pub fn train(
             .collect();
         // This step's final observations, for the normalisation statistics.
         let mut observed = Vec::with_capacity(n_envs * obs_dim);
-        for _ in 0..n_steps {
+        for t in 0..n_steps {
             if crate::signal::interrupt_episodes() {
                 for (k, &r) in positions.iter().enumerate() {
                     if live[k].take().is_some() {
@@ -306,6 +307,14 @@ pub fn train(
                 let stepped = (|| -> Result<()> {
                     let (env_set, rngs, state) = run.parts();
                     let run_log_std = &log_std[k * log_std_dim..(k + 1) * log_std_dim];
+                    let rows = &logits[k * n_envs * outputs..(k + 1) * n_envs * outputs];
+                    if t == 0 && state.updates == 0 {
+                        // Before the first update, episodes record the initial policy's
+                        // entropy and σ (at the envs' first states), not zeros.
+                        let (entropy, std) = cohort.head.spread(rows, run_log_std);
+                        state.last.entropy = entropy;
+                        state.last.action_std = std;
+                    }
                     for (i, e) in envs.iter_mut().enumerate() {
                         let row =
                             &logits[(k * n_envs + i) * outputs..(k * n_envs + i + 1) * outputs];
