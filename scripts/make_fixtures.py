@@ -134,10 +134,6 @@ def obslist(obs):
     return [float(v) for v in obs]
 
 
-def set_state(env, state):
-    env.unwrapped.state = np.array(state, dtype=np.float64)
-
-
 def check_finite(xs):
     for v in xs:
         assert math.isfinite(v), xs
@@ -148,17 +144,19 @@ def check_finite(xs):
 # ----------------------------------------------------------------------------
 def run_episode(env, description, seed, policy, initial_state=None,
                 initial_obs_fn=None, extra_after_done=0, extra_after_trunc=0,
-                max_len=10_000, post_policy=None):
+                max_len=10_000, post_policy=None, box=False, state_dtype=np.float64):
     """Run one episode.
 
-    policy(step_index, unwrapped_state) -> action (int)
+    policy(step_index, unwrapped_state) -> action (int; with box=True a float, made
+    float32 and sent as a Box(1,) action, recorded as a list of one float)
     Stops when terminated or truncated, then continues extra_after_done more
     steps if it was terminated (or extra_after_trunc if truncated), using
-    post_policy (if given) instead of policy for those extra steps.
+    post_policy (if given) instead of policy for those extra steps. A set
+    initial_state is stored with state_dtype.
     """
     obs, _ = env.reset(seed=seed)
     if initial_state is not None:
-        set_state(env, initial_state)
+        env.unwrapped.state = np.array(initial_state, dtype=state_dtype)
         obs = initial_obs_fn(env)
     init_state = f64list(env.unwrapped.state)
     init_obs = obslist(obs)
@@ -168,12 +166,19 @@ def run_episode(env, description, seed, policy, initial_state=None,
     i = 0
     while i < max_len:
         pol = post_policy if (done_at is not None and post_policy is not None) else policy
-        a = int(pol(i, np.array(env.unwrapped.state, dtype=np.float64)))
-        obs, reward, terminated, truncated, _ = env.step(a)
+        a = pol(i, np.array(env.unwrapped.state, dtype=np.float64))
+        if box:
+            a = F32(a)
+            obs, reward, terminated, truncated, _ = env.step(np.array([a], dtype=np.float32))
+            recorded = [float(a)]
+        else:
+            a = int(a)
+            obs, reward, terminated, truncated, _ = env.step(a)
+            recorded = a
         st = f64list(env.unwrapped.state)
         check_finite(st)
         steps.append({
-            "action": a,
+            "action": recorded,
             "state": st,
             "observation": obslist(obs),
             "reward": float(reward),
@@ -735,54 +740,9 @@ def f32_down(x):
     return F32(np.nextafter(F32(x), F32(-np.inf)))
 
 
-def run_box_episode(env, description, seed, policy, initial_state=None, state_dtype=np.float64,
-                    obs_fn=None, extra_after_done=0, extra_after_trunc=0, post_policy=None,
-                    max_len=10_000):
-    """run_episode for a Box(1,) action space: policy(i, state) -> a float (made float32);
-    the action is recorded as a list of one float (the float32 value, widened exactly)."""
-    obs, _ = env.reset(seed=seed)
-    if initial_state is not None:
-        env.unwrapped.state = np.array(initial_state, dtype=state_dtype)
-        obs = obs_fn(env)
-    init_state = f64list(env.unwrapped.state)
-    init_obs = obslist(obs)
-    steps = []
-    done_at = None
-    extra = 0
-    i = 0
-    while i < max_len:
-        pol = post_policy if (done_at is not None and post_policy is not None) else policy
-        a = F32(pol(i, np.array(env.unwrapped.state, dtype=np.float64)))
-        obs, reward, terminated, truncated, _ = env.step(np.array([a], dtype=np.float32))
-        st = f64list(env.unwrapped.state)
-        check_finite(st)
-        steps.append({
-            "action": [float(a)],
-            "state": st,
-            "observation": obslist(obs),
-            "reward": float(reward),
-            "terminated": bool(terminated),
-            "truncated": bool(truncated),
-        })
-        i += 1
-        if done_at is None and (terminated or truncated):
-            done_at = i
-            extra = extra_after_done if terminated else extra_after_trunc
-        if done_at is not None and i >= done_at + extra:
-            break
-    first_term = next((j for j, x in enumerate(steps) if x["terminated"]), None)
-    first_trunc = next((j for j, x in enumerate(steps) if x["truncated"]), None)
-    outcome = [f"{len(steps)} steps"]
-    if first_term is not None:
-        outcome.append(f"first terminated at step {first_term + 1}")
-    if first_trunc is not None:
-        outcome.append(f"truncated from step {first_trunc + 1}")
-    return {
-        "description": description + " [" + "; ".join(outcome) + "]",
-        "initial_state": init_state,
-        "initial_observation": init_obs,
-        "steps": steps,
-    }
+def run_box_episode(env, description, seed, policy, obs_fn=None, **kw):
+    """run_episode for a Box(1,) action space (policy(i, state) -> a float)."""
+    return run_episode(env, description, seed, policy, initial_obs_fn=obs_fn, box=True, **kw)
 
 
 def box_random(seed, low, high):
