@@ -9,7 +9,7 @@
 
 use crate::algo::InferencePolicy;
 use crate::config::Config;
-use crate::env::{Action, Env, GridWorld};
+use crate::env::{Action, Env, GridWorld, Picture};
 use crate::error::Refused;
 use crate::eval::{greedy_grid_policy, play_episode};
 use crate::render::{CellLook, Frame, GridPicture, Scene, every_nth};
@@ -84,37 +84,24 @@ pub fn episode_frames(
     Ok((frames, delay.unwrap_or(100)))
 }
 
-/// How an env is drawn.
+/// How an env is drawn: its spec's picture, or a gridworld's board with the policy's arrows.
 pub enum Drawing {
-    CartPole,
-    Acrobot,
-    MountainCar { goal: f64 },
-    Pendulum,
+    Env(Picture),
     Grid(Box<GridPicture>),
 }
 
-/// MountainCarContinuous-v0's flag (`goal_position`).
-const MOUNTAIN_CAR_CONTINUOUS_GOAL: f64 = 0.45;
-
 impl Drawing {
     pub fn of(config: &Config, policy: &InferencePolicy, device: &Device) -> Result<Self> {
-        if let Some(world) = config.env.grid_world() {
-            let arrows = greedy_grid_policy(&config.env, &world, policy, device);
-            return Ok(Drawing::Grid(Box::new(grid_picture(&world, arrows))));
+        let spec = config.env.spec();
+        if let Some(world) = &spec.world {
+            let arrows = greedy_grid_policy(&config.env, world, policy, device);
+            return Ok(Drawing::Grid(Box::new(grid_picture(world, arrows))));
         }
-        let label = config.env.label();
-        match label.as_str() {
-            "cartpole" | "CartPole-v1" => Ok(Drawing::CartPole),
-            "acrobot" | "Acrobot-v1" => Ok(Drawing::Acrobot),
-            "mountaincar" | "MountainCar-v0" => Ok(Drawing::MountainCar {
-                goal: crate::env::MountainCar::GOAL_POSITION,
-            }),
-            "mountaincar-continuous" | "MountainCarContinuous-v0" => Ok(Drawing::MountainCar {
-                goal: MOUNTAIN_CAR_CONTINUOUS_GOAL,
-            }),
-            "pendulum" | "Pendulum-v1" => Ok(Drawing::Pendulum),
-            other => Err(Refused(format!(
-                "pgrl render draws CartPole, Acrobot, MountainCar, MountainCarContinuous, Pendulum and gridworlds, not {other}"
+        match spec.picture {
+            Some(picture) => Ok(Drawing::Env(picture)),
+            None => Err(Refused(format!(
+                "pgrl render draws CartPole, Acrobot, MountainCar, MountainCarContinuous, Pendulum and gridworlds, not {}",
+                spec.name
             ))
             .into()),
         }
@@ -125,19 +112,19 @@ impl Drawing {
     pub fn scene(&self, obs: &[f32], torque: Option<f64>) -> Scene {
         let f = |i: usize| f64::from(obs[i]);
         match self {
-            Drawing::CartPole => Scene::CartPole {
+            Drawing::Env(Picture::CartPole) => Scene::CartPole {
                 x: f(0),
                 theta: f(2),
             },
-            Drawing::Acrobot => Scene::Acrobot {
+            Drawing::Env(Picture::Acrobot) => Scene::Acrobot {
                 theta1: f(1).atan2(f(0)),
                 theta2: f(3).atan2(f(2)),
             },
-            Drawing::MountainCar { goal } => Scene::MountainCar {
+            Drawing::Env(Picture::MountainCar { goal }) => Scene::MountainCar {
                 position: f(0),
                 goal: *goal,
             },
-            Drawing::Pendulum => Scene::Pendulum {
+            Drawing::Env(Picture::Pendulum) => Scene::Pendulum {
                 theta: f(1).atan2(f(0)),
                 torque: torque.map(|u| u.clamp(-2.0, 2.0)),
             },
@@ -153,10 +140,10 @@ impl Drawing {
     /// readable).
     pub fn step_ms(&self) -> u32 {
         match self {
-            Drawing::CartPole => 20,
-            Drawing::Acrobot => 200,
-            Drawing::MountainCar { .. } => 30,
-            Drawing::Pendulum => 50,
+            Drawing::Env(Picture::CartPole) => 20,
+            Drawing::Env(Picture::Acrobot) => 200,
+            Drawing::Env(Picture::MountainCar { .. }) => 30,
+            Drawing::Env(Picture::Pendulum) => 50,
             Drawing::Grid(_) => 300,
         }
     }

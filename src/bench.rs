@@ -80,7 +80,7 @@ pub fn bench_config(
     config.device = device;
     // The env alone: as registered, without the checks and the observation scaling that
     // training's env adds.
-    let mut env = (config.env.spec()?.make)(config.env.options())?;
+    let mut env = (config.env.spec().make)(config.env.options())?;
     let space = env.action_space();
     let mut rng = stream(1, 0);
 

@@ -311,7 +311,7 @@ impl EvalReport {
         let (mean_return, std_of_run_means) = mean_std(&means);
         let mean_length = mean_std(&results.iter().map(|r| r.mean_length).collect::<Vec<_>>()).0;
         let solution = match config.env.grid_world() {
-            Some(world) => Some(crate::env::grid_solution::solve(&world, 1e-12)?),
+            Some(world) => Some(crate::env::grid_solution::solve(world, 1e-12)?),
             None => None,
         };
         let agreeing = solution.as_ref().map(|sol| {
@@ -344,8 +344,8 @@ impl EvalReport {
 
 /// The config's gridworld with the config's step cap (what its episodes run under).
 fn grid_world(config: &Config) -> Option<GridWorld> {
-    let world = config.env.grid_world()?;
-    Some(match config.env.max_episode_steps {
+    let world = config.env.grid_world()?.clone();
+    Some(match config.env.options().max_episode_steps {
         Some(cap) => world.with_max_episode_steps(cap),
         None => world,
     })

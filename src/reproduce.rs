@@ -3,7 +3,7 @@
 //! (`REPORT.md`, `report.json`, one learning-curve figure per env) that sets pgrl's
 //! figures beside the study's and the known optima.
 
-use crate::config::Config;
+use crate::config::{Config, EnvSource};
 use crate::env::GridSolution;
 use crate::env::cat_monsters::solve_cat_monsters;
 use crate::eval::{evaluate_runs, run_dirs_with_checkpoints};
@@ -223,7 +223,7 @@ fn row(
         }
     }
     let (greedy_mean, greedy_std) = mean_std(&greedy);
-    let is_cat = config.env.name.as_deref() == Some("cat-monsters");
+    let is_cat = matches!(config.env.source(), EnvSource::Named(n) if n == "cat-monsters");
     let optimum = config.env.references().first().map(|r| r.value);
     Ok(Row {
         env: config.env.label(),

@@ -662,12 +662,12 @@ fn summary_is_stale(dir: &Path) -> bool {
 /// that a corrupt checkpoint or one that does not fit the config is one clear error and
 /// nothing is touched.
 fn preflight(dir: &Path, config: &Config, accept_changes: bool) -> Result<()> {
-    let env = config.env.make()?;
+    let shape = config.env.shape()?;
     for run in 0..config.runs {
         let rdir = run_dir(dir, run);
         let ckpt = rdir.join(CHECKPOINT_FILE);
         if ckpt.exists() {
-            let mut agent = Agent::for_env(config, env.as_ref(), 0)?;
+            let mut agent = Agent::for_shape(config, &shape, 0)?;
             let state = checkpoint::load_into(&ckpt, &mut agent)?;
             check_fits(&ckpt, &state, config, run)?;
             check_same_config(dir, &state, config, accept_changes)?;

@@ -26,7 +26,7 @@ pub mod rollout;
 use crate::config::{Algorithm, Config, OptimizerConfig, OptimizerKind, TextbookConfig};
 use crate::diagnostics::EpisodeDiagnostics;
 use crate::env::Action;
-use crate::env::Env;
+use crate::env::{Env, EnvShape};
 use crate::nets::{
     InferenceMlp, PolicyNet, PolicyNetConfig, StackedMlp, StackedPolicy, ValueNet, ValueNetConfig,
 };
@@ -190,8 +190,13 @@ impl Agent {
     /// A fresh agent for `config` on `env` (its sizes and action space); a policy
     /// distribution that does not fit the env's actions is an error naming the key.
     pub fn for_env(config: &Config, env: &dyn Env, seed: u64) -> Result<Self> {
-        let head = PolicyHead::new(&config.policy, &env.action_space())?;
-        Ok(Self::new(config, env.observation_dim(), head, seed))
+        Self::for_shape(config, &EnvShape::of(env), seed)
+    }
+
+    /// A fresh agent for `config` on an env of this shape.
+    pub fn for_shape(config: &Config, shape: &EnvShape, seed: u64) -> Result<Self> {
+        let head = PolicyHead::new(&config.policy, &shape.action_space)?;
+        Ok(Self::new(config, shape.observation_dim, head, seed))
     }
 
     /// The policy without autodiff, for evaluation (no graph is built).

@@ -85,10 +85,9 @@ pub fn run(args: TrainArgs) -> Result<i32> {
     signal::install_handler(true);
     // A policy distribution that does not fit the env's actions is refused before anything
     // is written.
-    let env = config.env.make()?;
-    crate::algo::distribution::PolicyHead::new(&config.policy, &env.action_space())
+    let shape = config.env.shape()?;
+    crate::algo::distribution::PolicyHead::new(&config.policy, &shape.action_space)
         .map_err(crate::error::refused)?;
-    drop(env);
     let dir = args
         .out
         .clone()

@@ -7,7 +7,7 @@
 //! [`sq`] calls `pow` too (through `black_box`, which stops LLVM from folding it into a
 //! multiplication in release builds).
 
-use super::{Env, EnvSpec, Step, TimeLimit, check_action};
+use super::{Env, EnvSpec, Picture, Step, TimeLimit, check_action};
 use rand::{Rng, RngExt};
 use std::f64::consts::PI;
 
@@ -201,6 +201,7 @@ pub fn spec() -> EnvSpec {
             .unwrap_or(Acrobot::MAX_EPISODE_STEPS);
         Ok(Box::new(Acrobot::new().with_max_episode_steps(cap)))
     })
+    .drawn_as(Picture::Acrobot)
 }
 
 #[cfg(test)]

@@ -5,7 +5,7 @@
 //! evaluation, `np.square` as an exact `x * x`, constants derived the same way), so that a
 //! replay of Gymnasium's trajectories is bit-exact; `tests/envs_vs_gymnasium.rs` checks it.
 
-use super::{Env, EnvSpec, Reference, Step, TimeLimit, check_action};
+use super::{Env, EnvSpec, Picture, Reference, Step, TimeLimit, check_action};
 use rand::{Rng, RngExt};
 
 const GRAVITY: f64 = 9.8;
@@ -158,6 +158,7 @@ pub fn spec() -> EnvSpec {
             label: format!("max return {cap}"),
         }]
     })
+    .drawn_as(Picture::CartPole)
 }
 
 #[cfg(test)]

@@ -231,6 +231,7 @@ pub fn spec() -> EnvSpec {
             label: format!("optimum (solver) {v:.2}"),
         }]
     })
+    .on_grid(GridModel::world().clone())
 }
 
 #[cfg(test)]

@@ -549,6 +549,7 @@ impl GridWorld {
                 .into_iter()
                 .collect()
         })
+        .on_grid(self.clone())
     }
 
     fn observation(&self) -> Vec<f32> {

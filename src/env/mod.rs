@@ -199,6 +199,36 @@ pub struct Reference {
 /// Builds an env with its options.
 pub type MakeEnv = Arc<dyn Fn(EnvOptions) -> anyhow::Result<Box<dyn Env>> + Send + Sync>;
 
+/// How `pgrl render` pictures an env's observations (`animation.rs` draws them); a
+/// gridworld is drawn from its [`EnvSpec::world`] instead.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Picture {
+    /// A cart at `obs[0]` with its pole at angle `obs[2]`.
+    CartPole,
+    /// Two links at angles `atan2(obs[1], obs[0])` and `atan2(obs[3], obs[2])`.
+    Acrobot,
+    /// A car at position `obs[0]` on Gymnasium's `sin(3x)` hill, with its flag at `goal`.
+    MountainCar { goal: f64 },
+    /// A pole at angle `atan2(obs[1], obs[0])`, with the torque applied.
+    Pendulum,
+}
+
+/// What an agent is built for: the observation's length and the actions.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EnvShape {
+    pub observation_dim: usize,
+    pub action_space: ActionSpace,
+}
+
+impl EnvShape {
+    pub fn of(env: &dyn Env) -> Self {
+        Self {
+            observation_dim: env.observation_dim(),
+            action_space: env.action_space(),
+        }
+    }
+}
+
 /// One registered environment: everything the trainer, plots and reports need to know.
 #[derive(Clone)]
 pub struct EnvSpec {
@@ -210,6 +240,10 @@ pub struct EnvSpec {
     /// The reference lines of plots and reports (e.g. the exact optimum), given the env's
     /// options.
     pub references: Arc<dyn Fn(EnvOptions) -> Vec<Reference> + Send + Sync>,
+    /// How `pgrl render` draws it (`None`: it cannot).
+    pub picture: Option<Picture>,
+    /// The gridworld it is, for the exact solver, grid evaluation and drawing.
+    pub world: Option<Arc<GridWorld>>,
 }
 
 impl fmt::Debug for EnvSpec {
@@ -217,6 +251,7 @@ impl fmt::Debug for EnvSpec {
         f.debug_struct("EnvSpec")
             .field("name", &self.name)
             .field("title", &self.title)
+            .field("picture", &self.picture)
             .finish_non_exhaustive()
     }
 }
@@ -233,7 +268,21 @@ impl EnvSpec {
             title: title.to_string(),
             make: Arc::new(make),
             references: Arc::new(|_| Vec::new()),
+            picture: None,
+            world: None,
         }
+    }
+
+    /// The same spec, drawn as `picture`.
+    pub fn drawn_as(mut self, picture: Picture) -> Self {
+        self.picture = Some(picture);
+        self
+    }
+
+    /// The same spec, marked as the gridworld `world`.
+    pub fn on_grid(mut self, world: GridWorld) -> Self {
+        self.world = Some(Arc::new(world));
+        self
     }
 
     /// The same spec with reference lines.
@@ -277,6 +326,11 @@ impl Registry {
 
     pub fn get(&self, name: &str) -> Option<&EnvSpec> {
         self.specs.iter().find(|s| s.name == name)
+    }
+
+    /// The specs, in registration order.
+    pub fn specs(&self) -> impl Iterator<Item = &EnvSpec> {
+        self.specs.iter()
     }
 
     /// The names, in registration order.

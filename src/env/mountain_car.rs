@@ -31,7 +31,7 @@
 //! `tests/envs_vs_gymnasium.rs` checks it against `tests/fixtures/mountaincar.json`
 //! (`scripts/make_fixtures.py`).
 
-use super::{Env, EnvSpec, Reference, Step, TimeLimit, check_action};
+use super::{Env, EnvSpec, Picture, Reference, Step, TimeLimit, check_action};
 use anyhow::bail;
 use rand::{Rng, RngExt};
 
@@ -186,6 +186,9 @@ pub fn spec() -> EnvSpec {
             value: REWARD_THRESHOLD,
             label: format!("solved {REWARD_THRESHOLD} (Gymnasium's threshold)"),
         }]
+    })
+    .drawn_as(Picture::MountainCar {
+        goal: GOAL_POSITION,
     })
 }
 

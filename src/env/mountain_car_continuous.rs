@@ -32,7 +32,7 @@
 //! `tests/fixtures/mountaincar_continuous.json` (`scripts/make_fixtures.py`) bit for bit.
 
 use super::{
-    ActionSpace, Env, EnvSpec, Reference, Step, TimeLimit, box_env_step, check_box_action,
+    ActionSpace, Env, EnvSpec, Picture, Reference, Step, TimeLimit, box_env_step, check_box_action,
 };
 use anyhow::bail;
 use rand::{Rng, RngExt};
@@ -318,6 +318,9 @@ pub fn spec() -> EnvSpec {
             value: REWARD_THRESHOLD,
             label: format!("solved {REWARD_THRESHOLD} (Gymnasium's threshold)"),
         }]
+    })
+    .drawn_as(Picture::MountainCar {
+        goal: GOAL_POSITION,
     })
 }
 

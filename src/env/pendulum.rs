@@ -31,7 +31,7 @@
 //! always `x * x`), and `%` is numpy's floored remainder. `tests/envs_vs_gymnasium.rs`
 //! replays `tests/fixtures/pendulum.json` (`scripts/make_fixtures.py`) bit for bit.
 
-use super::{ActionSpace, Env, EnvSpec, Step, TimeLimit, box_env_step, check_box_action};
+use super::{ActionSpace, Env, EnvSpec, Picture, Step, TimeLimit, box_env_step, check_box_action};
 use anyhow::bail;
 use rand::{Rng, RngExt};
 use std::f64::consts::PI;
@@ -202,6 +202,7 @@ pub fn spec() -> EnvSpec {
             Pendulum::new().with_max_episode_steps(cap).with_g(g),
         ))
     })
+    .drawn_as(Picture::Pendulum)
 }
 
 #[cfg(test)]

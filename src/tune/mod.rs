@@ -789,7 +789,7 @@ fn optimal_cells(held: &Held, jobs: usize) -> Result<Vec<f64>> {
         .env
         .grid_world()
         .context("objective.metric optimal-cells needs a gridworld env")?;
-    let solution = crate::env::grid_solution::solve(&world, 1e-12)?;
+    let solution = crate::env::grid_solution::solve(world, 1e-12)?;
     let reachable = solution.reachable_cells().len() as f64;
     let run_dirs = crate::eval::run_dirs_with_checkpoints(&held.dir)?;
     let results = crate::eval::evaluate_runs(&held.config, &run_dirs, 1, true, 0, jobs)?;

@@ -1,276 +1,17 @@
 //! Experiment configs: JSON read with serde (unknown keys are errors), validated, and
 //! overridable from the command line with dotted `key.path=value` assignments.
 
+mod env;
+
+pub use env::{EnvConfig, EnvSource};
+
 use crate::device::DeviceKind;
-use crate::env::gymnasium::GymnasiumEnv;
-use crate::env::{CheckedEnv, Env, EnvOptions, EnvSpec, GridWorld, Reference, ScaledObservations};
 use crate::error::{Refused, refused};
 use anyhow::{Context, Result, bail};
+use env::{ENV_KINDS, resolve_env_file};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
-use std::path::{Path, PathBuf};
-
-/// Which environment, with its options: exactly one of a registered env by `name`
-/// (`env::registry`), a gridworld (`file`, read into `grid` when the config is loaded, so that
-/// an experiment's `config.json` holds the whole world; or `grid` written inline), or a
-/// Gymnasium env id run in a Python child process (`gymnasium`, with `kwargs`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct EnvConfig {
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub name: Option<String>,
-    /// A gridworld file, relative to the config file's folder (as written).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub file: Option<PathBuf>,
-    /// The gridworld itself (the file's contents once loaded).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub grid: Option<Value>,
-    /// A Gymnasium id, e.g. "MountainCar-v0".
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub gymnasium: Option<String>,
-    /// Keyword arguments of `gymnasium.make`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub kwargs: Option<Value>,
-    /// Step cap (truncation). Default: the env's own (500 for CartPole/Acrobot, 200 for
-    /// MountainCar, 1000 for Cat-vs-Monsters, the file's `max_steps`, Gymnasium's
-    /// registered limit).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub max_episode_steps: Option<usize>,
-    /// Multiplies each observation component (one factor per component), e.g. Acrobot's
-    /// angular velocities (up to 4π and 9π) by 1/(4π) and 1/(9π) so that every input is
-    /// O(1): a fixed, stateless rescaling, the same in training, evaluation and rendering.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub observation_scale: Option<Vec<f64>>,
-    /// MountainCar's `goal_velocity` (Gymnasium's keyword, default 0): the velocity the car
-    /// needs at the flag for the episode to end. Only for `"name": "mountaincar"` and
-    /// `"mountaincar-continuous"`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub goal_velocity: Option<f64>,
-    /// Pendulum's `g` (Gymnasium's keyword, default 10): the acceleration of gravity. Only
-    /// for `"name": "pendulum"`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub g: Option<f64>,
-}
-
-impl EnvConfig {
-    pub fn options(&self) -> EnvOptions {
-        EnvOptions {
-            max_episode_steps: self.max_episode_steps,
-            goal_velocity: self.goal_velocity,
-            g: self.g,
-        }
-    }
-
-    /// The env's registry entry: a registered one, or one made for the config's gridworld or
-    /// Gymnasium id. Errors in a gridworld or with Python are the user's to fix (exit 2).
-    pub fn spec(&self) -> Result<EnvSpec> {
-        if let Some(name) = &self.name {
-            return crate::env::registry().get(name).cloned().with_context(|| {
-                format!(
-                    "env.name: unknown environment \"{name}\" (valid: {})",
-                    crate::env::registry().names().join(", ")
-                )
-            });
-        }
-        if let Some(grid) = &self.grid {
-            let origin = self
-                .file
-                .as_ref()
-                .map_or_else(|| "env.grid".to_string(), |f| f.display().to_string());
-            let world = GridWorld::from_json_str(&grid.to_string(), &origin)
-                .map_err(|e| Refused(format!("{e:#}")))?;
-            return Ok(world.spec());
-        }
-        if let Some(id) = &self.gymnasium {
-            let (name, id) = (id.clone(), id.clone());
-            let kwargs = self
-                .kwargs
-                .clone()
-                .unwrap_or_else(|| Value::Object(Default::default()));
-            return Ok(EnvSpec::new(&name, &name, move |options| {
-                let mut kwargs = kwargs.clone();
-                if let (Some(cap), Some(obj)) = (options.max_episode_steps, kwargs.as_object_mut())
-                {
-                    obj.insert("max_episode_steps".into(), cap.into());
-                }
-                // A stop while the child starts is no input error.
-                let env = GymnasiumEnv::start(&id, &kwargs).map_err(|e| {
-                    if e.is::<crate::signal::Stopped>() {
-                        e
-                    } else {
-                        Refused(format!("{e:#}")).into()
-                    }
-                })?;
-                Ok(Box::new(env) as Box<dyn Env>)
-            }));
-        }
-        bail!("env: needs one of \"name\", \"file\" (or \"grid\") and \"gymnasium\"")
-    }
-
-    /// Builds the env.
-    pub fn make(&self) -> Result<Box<dyn Env>> {
-        let env = (self.spec()?.make)(self.options())?;
-        let env = CheckedEnv::new(env, &self.label());
-        match &self.observation_scale {
-            None => Ok(Box::new(env)),
-            Some(scale) => Ok(Box::new(ScaledObservations::new(Box::new(env), scale)?)),
-        }
-    }
-
-    /// Applies `observation_scale` to an observation made outside an env (a gridworld
-    /// cell's one-hot vector in evaluation).
-    pub fn scale_observation(&self, obs: &mut [f32]) {
-        if let Some(scale) = &self.observation_scale {
-            for (x, s) in obs.iter_mut().zip(scale) {
-                *x *= *s as f32;
-            }
-        }
-    }
-
-    /// Undoes [`Self::scale_observation`] (to within rounding; exactly for a one-hot cell):
-    /// the observation as the env made it, for drawing.
-    pub fn unscale_observation(&self, obs: &mut [f32]) {
-        if let Some(scale) = &self.observation_scale {
-            for (x, s) in obs.iter_mut().zip(scale) {
-                *x /= *s as f32;
-            }
-        }
-    }
-
-    /// The env's name as summaries and reports show it.
-    pub fn label(&self) -> String {
-        match (&self.name, &self.gymnasium) {
-            (Some(name), _) => name.clone(),
-            (None, Some(id)) => id.clone(),
-            (None, None) => self.spec().map_or_else(|_| "gridworld".into(), |s| s.name),
-        }
-    }
-
-    /// The env's usual name, for titles.
-    pub fn title(&self) -> String {
-        self.spec().map_or_else(|_| self.label(), |s| s.title)
-    }
-
-    /// The reference lines of plots and reports.
-    pub fn references(&self) -> Vec<Reference> {
-        self.spec()
-            .map(|s| (s.references)(self.options()))
-            .unwrap_or_default()
-    }
-
-    /// The gridworld the config trains on, if it is one (a built-in gridworld included).
-    pub fn grid_world(&self) -> Option<GridWorld> {
-        if let Some(grid) = &self.grid {
-            return GridWorld::from_json_str(&grid.to_string(), "env.grid").ok();
-        }
-        (self.name.as_deref() == Some("cat-monsters"))
-            .then(|| crate::env::GridModel::world().clone())
-    }
-
-    /// Checks that exactly one source is given and that it builds (a gridworld parses; a
-    /// Gymnasium id is checked when its env starts, before training).
-    fn validate(&self) -> Result<()> {
-        let given = [
-            self.name.is_some(),
-            self.file.is_some() || self.grid.is_some(),
-            self.gymnasium.is_some(),
-        ];
-        if given.iter().filter(|&&g| g).count() != 1 {
-            bail!("env: give exactly one of \"name\", \"file\" and \"gymnasium\"");
-        }
-        if self.file.is_some() && self.grid.is_none() {
-            bail!("env.file: the gridworld file was not read (load the config with Config::load)");
-        }
-        if self.kwargs.is_some() && self.gymnasium.is_none() {
-            bail!("env.kwargs: only for a \"gymnasium\" env");
-        }
-        if let Some(k) = &self.kwargs
-            && !k.is_object()
-        {
-            bail!("env.kwargs: must be an object");
-        }
-        if let Some(scale) = &self.observation_scale
-            && let Some(bad) = scale.iter().find(|s| !(s.is_finite() && **s != 0.0))
-        {
-            bail!("env.observation_scale: {bad} must be finite and non-zero");
-        }
-        if let Some(v) = self.goal_velocity {
-            if !matches!(
-                self.name.as_deref(),
-                Some("mountaincar" | "mountaincar-continuous")
-            ) {
-                bail!(
-                    "env.goal_velocity: only for \"name\": \"mountaincar\" or \
-                     \"mountaincar-continuous\" (a Gymnasium id takes it in \"kwargs\")"
-                );
-            }
-            if !v.is_finite() {
-                bail!("env.goal_velocity: {v} must be finite");
-            }
-        }
-        if let Some(g) = self.g {
-            if self.name.as_deref() != Some("pendulum") {
-                bail!(
-                    "env.g: only for \"name\": \"pendulum\" (a Gymnasium id takes it in \
-                     \"kwargs\")"
-                );
-            }
-            if !g.is_finite() {
-                bail!("env.g: {g} must be finite");
-            }
-        }
-        if self.gymnasium.is_none() {
-            self.spec()?;
-        }
-        if let Some(world) = self.grid.as_ref().and_then(|_| self.grid_world())
-            && self.max_episode_steps.is_none()
-            && world.max_steps().is_none()
-            && !world.can_end()
-        {
-            return Err(Refused(format!(
-                "env: gridworld {}: no terminal cell can be reached from a start cell and there is no step cap, so no episode would ever end; give the file \"max_steps\" (or set env.max_episode_steps)",
-                world.name()
-            ))
-            .into());
-        }
-        Ok(())
-    }
-}
-
-/// The keys of `env` that say which env it is (exactly one is given).
-const ENV_KINDS: [&str; 4] = ["name", "file", "grid", "gymnasium"];
-
-/// Reads the gridworld file a config's env names (relative to `base`, the config file's
-/// folder) into its `grid`, so that the config is self-contained from then on.
-fn resolve_env_file(value: &mut Value, base: &Path) -> Result<()> {
-    let Some(env) = value.get_mut("env").and_then(Value::as_object_mut) else {
-        return Ok(());
-    };
-    // A resolved config (an experiment's config.json) already holds the world.
-    if env.contains_key("grid") {
-        return Ok(());
-    }
-    let Some(file) = env.get("file").and_then(Value::as_str).map(PathBuf::from) else {
-        return Ok(());
-    };
-    let path = if file.is_relative() {
-        base.join(&file)
-    } else {
-        file.clone()
-    };
-    let (path, text) = crate::shipped::read(&path).map_err(|e| {
-        Refused(format!(
-            "env.file: cannot read gridworld file {}: {e}",
-            path.display()
-        ))
-    })?;
-    // Parsed here to name the file in errors; stored as JSON.
-    GridWorld::from_json_str(&text, &path.display().to_string())
-        .map_err(|e| Refused(format!("{e:#}")))?;
-    let grid: Value = serde_json::from_str(&text).context("gridworld JSON")?;
-    env.insert("grid".into(), grid);
-    Ok(())
-}
+use std::path::Path;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -1046,7 +787,6 @@ impl Config {
     }
 
     pub fn validate(&self) -> Result<()> {
-        self.env.validate()?;
         self.validate_rollout()?;
         match (self.algorithm, self.traces) {
             (Algorithm::ActorCriticTraces, None) => bail!(
@@ -1098,11 +838,6 @@ impl Config {
                 u64::MAX - last_run
             );
         }
-        if let Some(cap) = self.env.max_episode_steps
-            && cap > MAX_EPISODE_STEPS
-        {
-            bail!("env.max_episode_steps: {cap} is above the limit {MAX_EPISODE_STEPS}");
-        }
         if self.name.trim().is_empty() {
             bail!("name: must not be empty");
         }
@@ -1131,9 +866,6 @@ impl Config {
         }
         if self.checkpoint_every == 0 {
             bail!("checkpoint_every: must be at least 1");
-        }
-        if self.env.max_episode_steps == Some(0) {
-            bail!("env.max_episode_steps: must be at least 1");
         }
         if !(self.entropy_coef.is_finite() && self.entropy_coef >= 0.0) {
             bail!(
@@ -1230,13 +962,15 @@ impl Config {
     }
 }
 
-/// "path.to.key: what is wrong" (serde's message already has line and column).
+/// "path.to.key: what is wrong" (serde's message already has line and column; a section's
+/// own check, such as `env`'s, already names the key).
 fn describe<E: std::fmt::Display>(err: serde_path_to_error::Error<E>) -> anyhow::Error {
     let path = err.path().to_string();
-    if path == "." || path.is_empty() {
-        anyhow::anyhow!("{}", err.inner())
+    let inner = err.inner().to_string();
+    if path == "." || path.is_empty() || inner.starts_with(&path) {
+        anyhow::anyhow!("{inner}")
     } else {
-        anyhow::anyhow!("{path}: {}", err.inner())
+        anyhow::anyhow!("{path}: {inner}")
     }
 }
 
@@ -1594,40 +1328,44 @@ mod tests {
     /// (read relative to the working directory), an inline grid, a Gymnasium id.
     #[test]
     fn set_switches_the_env_to_every_kind() {
+        let is_grid = |c: &Config| matches!(c.env.source(), EnvSource::Grid { .. });
         let cartpole = Config::load(Path::new("configs/cartpole-reinforce.json")).unwrap();
         let grid = cartpole
             .with_overrides(&["env.file=configs/envs/cat-monsters.json".into()])
             .unwrap();
-        assert!(grid.env.grid.is_some() && grid.env.name.is_none());
+        assert!(is_grid(&grid));
         assert_eq!(grid.env.label(), "cat-monsters");
         let whole = cartpole
             .with_overrides(&[r#"env={"file": "configs/envs/cliffwalking.json"}"#.into()])
             .unwrap();
-        assert!(whole.env.grid.is_some(), "{:?}", whole.env);
+        assert!(is_grid(&whole), "{:?}", whole.env);
         let back = grid.with_overrides(&["env.name=acrobot".into()]).unwrap();
-        assert_eq!(
-            (back.env.name.as_deref(), back.env.grid.is_none()),
-            (Some("acrobot"), true)
-        );
+        assert_eq!(back.env.source(), &EnvSource::Named("acrobot".into()));
         let gym = grid
             .with_overrides(&["env.gymnasium=CartPole-v1".into()])
             .unwrap();
-        assert_eq!(gym.env.gymnasium.as_deref(), Some("CartPole-v1"));
-        assert!(gym.env.grid.is_none() && gym.env.file.is_none());
+        assert_eq!(
+            gym.env.source(),
+            &EnvSource::Gymnasium {
+                id: "CartPole-v1".into(),
+                kwargs: None
+            }
+        );
         let off_gym = gym
             .with_overrides(&["env.kwargs={\"sutton_barto_reward\": true}".into()])
             .unwrap()
             .with_overrides(&["env.name=cartpole".into()])
             .unwrap();
-        assert!(
-            off_gym.env.kwargs.is_none(),
+        assert_eq!(
+            off_gym.env.source(),
+            &EnvSource::Named("cartpole".into()),
             "kwargs go with the Gymnasium env"
         );
         // Other env keys are overrides of the env in place.
         let capped = grid
             .with_overrides(&["env.max_episode_steps=50".into()])
             .unwrap();
-        assert_eq!(capped.env.grid, grid.env.grid);
+        assert_eq!(capped.env.source(), grid.env.source());
         let err = cartpole
             .with_overrides(&["env.file=no-such-gridworld.json".into()])
             .unwrap_err();
