@@ -11,7 +11,9 @@
 
 use crate::algo::Agent;
 use crate::algo::rollout::RolloutState;
+use crate::config::Config;
 use crate::diagnostics::DiagnosticSeries;
+use crate::metrics::RunRecord;
 use crate::rng::RunRngs;
 use crate::util::write_atomic;
 use anyhow::{Context, Result, bail};
@@ -25,19 +27,13 @@ const MAGIC: &[u8; 8] = b"PGRLCKPT";
 const VERSION: u32 = 1;
 const SECTIONS: usize = 5;
 
-/// Everything about a run that is not a tensor.
+/// Everything about a run that is not a tensor: its record (as `metrics.json` has it) and
+/// what resuming it needs beside.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct RunState {
-    pub run: usize,
-    pub seed: u64,
-    /// Episodes completed (the next episode's index).
-    pub episodes_done: usize,
-    pub env_steps: u64,
-    /// Wall time spent training this run, summed over resumes.
-    pub wall_seconds: f64,
+    #[serde(flatten)]
+    pub record: RunRecord,
     pub rngs: RunRngs,
-    pub returns: Vec<f64>,
-    pub lengths: Vec<usize>,
     /// Network shapes, to explain a checkpoint that does not fit the config.
     pub policy_hidden: Vec<usize>,
     pub value_hidden: Vec<usize>,
@@ -47,9 +43,10 @@ pub struct RunState {
     pub env: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub algorithm: Option<String>,
-    /// Per-episode diagnostics (absent in checkpoints written before they were recorded).
-    #[serde(default)]
-    pub diagnostics: DiagnosticSeries,
+    /// The diagnostics as checkpoints written before 2026-12-18 nest them (moved into
+    /// `record` on load; never written).
+    #[serde(default, rename = "diagnostics", skip_serializing)]
+    nested_diagnostics: Option<DiagnosticSeries>,
     /// The config the run was last trained with, without the keys that do not change what
     /// it computes (`Config::trained_value`; absent in checkpoints written before it was
     /// recorded): a resume refuses a `config.json` edited since.
@@ -59,6 +56,23 @@ pub struct RunState {
     /// updates (`algo::rollout`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub rollout: Option<RolloutState>,
+}
+
+impl RunState {
+    /// Run `run` (seeded `seed`) of `config` before its first episode.
+    pub fn fresh(config: &Config, run: usize, seed: u64, rollout: Option<RolloutState>) -> Self {
+        Self {
+            record: RunRecord::new(run, seed),
+            rngs: RunRngs::new(seed),
+            policy_hidden: config.policy.hidden.clone(),
+            value_hidden: config.value.hidden.clone(),
+            env: Some(config.env.label()),
+            algorithm: Some(config.algorithm.as_str().to_string()),
+            nested_diagnostics: None,
+            config: None,
+            rollout,
+        }
+    }
 }
 
 fn fnv1a(bytes: &[u8]) -> u64 {
@@ -136,9 +150,16 @@ fn read_sections(path: &Path) -> Result<Sections> {
 
 /// Reads only the run state (metrics, counters) of a checkpoint.
 pub fn load_state(path: &Path) -> Result<RunState> {
-    let sections = read_sections(path)?;
-    serde_json::from_slice(&sections.0[0])
-        .with_context(|| format!("corrupted checkpoint {}: bad run state", path.display()))
+    parse_state(path, &read_sections(path)?.0[0])
+}
+
+fn parse_state(path: &Path, json: &[u8]) -> Result<RunState> {
+    let mut state: RunState = serde_json::from_slice(json)
+        .with_context(|| format!("corrupted checkpoint {}: bad run state", path.display()))?;
+    if let Some(diagnostics) = state.nested_diagnostics.take() {
+        state.record.diagnostics = diagnostics;
+    }
+    Ok(state)
 }
 
 /// Restores `agent` (built fresh from the config) and returns the run state. The networks
@@ -146,8 +167,7 @@ pub fn load_state(path: &Path) -> Result<RunState> {
 /// come back with the weights.
 pub fn load_into(path: &Path, agent: &mut Agent) -> Result<RunState> {
     let Sections(s) = read_sections(path)?;
-    let state: RunState = serde_json::from_slice(&s[0])
-        .with_context(|| format!("corrupted checkpoint {}: bad run state", path.display()))?;
+    let state = parse_state(path, &s[0])?;
     let fit = |what: &str, err: burn::store::RecordError| {
         anyhow::anyhow!(
             "checkpoint {} does not fit the config ({what}): {err}",

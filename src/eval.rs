@@ -156,7 +156,7 @@ pub fn load_agent_for(
         );
     }
     let state = checkpoint::load_into(&path, &mut agent)?;
-    Ok((agent, state.run, state.episodes_done))
+    Ok((agent, state.record.run, state.record.episodes))
 }
 
 /// Runs `episodes` evaluation episodes of a run's saved policy.

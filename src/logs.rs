@@ -27,16 +27,22 @@ pub fn csv_header(names: &[&str]) -> String {
 /// diagnostics cells are empty for episodes before they were recorded. Numbers are written
 /// in Rust's shortest round-trip form, so the CSV holds the same values as `metrics.json`.
 pub fn progress_csv(state: &RunState) -> String {
-    let names = state.diagnostics.names();
+    let names = state.record.diagnostics.names();
     let mut out = csv_header(&names);
     out.push('\n');
     let mut steps = 0u64;
-    for (e, (ret, len)) in state.returns.iter().zip(&state.lengths).enumerate() {
+    for (e, (ret, len)) in state
+        .record
+        .returns
+        .iter()
+        .zip(&state.record.lengths)
+        .enumerate()
+    {
         steps += *len as u64;
         let _ = write!(out, "{},{steps},{ret},{len}", e + 1);
         for name in &names {
             out.push(',');
-            if let Some(v) = state.diagnostics.at(name, e) {
+            if let Some(v) = state.record.diagnostics.at(name, e) {
                 let _ = write!(out, "{v}");
             }
         }
@@ -49,10 +55,11 @@ pub fn progress_csv(state: &RunState) -> String {
 /// `train/<diagnostic>`, step = the episode's number (1-based, as in `progress.csv`). Wall times are spread evenly over
 /// the run's training time ending `now` (per-episode times are not recorded).
 pub fn tensorboard_scalars(state: &RunState, now: f64) -> Vec<Scalar> {
-    let episodes = state.returns.len();
-    let start = now - state.wall_seconds;
-    let wall = |e: usize| start + state.wall_seconds * (e + 1) as f64 / episodes.max(1) as f64;
-    let names = state.diagnostics.names();
+    let episodes = state.record.returns.len();
+    let start = now - state.record.wall_seconds;
+    let wall =
+        |e: usize| start + state.record.wall_seconds * (e + 1) as f64 / episodes.max(1) as f64;
+    let names = state.record.diagnostics.names();
     let mut scalars = Vec::with_capacity(episodes * (2 + names.len()));
     for e in 0..episodes {
         let mut push = |tag: &str, value: f64| {
@@ -63,10 +70,10 @@ pub fn tensorboard_scalars(state: &RunState, now: f64) -> Vec<Scalar> {
                 wall_time: wall(e),
             })
         };
-        push("episode/return", state.returns[e]);
-        push("episode/length", state.lengths[e] as f64);
+        push("episode/return", state.record.returns[e]);
+        push("episode/length", state.record.lengths[e] as f64);
         for name in &names {
-            if let Some(v) = state.diagnostics.at(name, e) {
+            if let Some(v) = state.record.diagnostics.at(name, e) {
                 push(&format!("train/{name}"), v);
             }
         }
@@ -80,6 +87,9 @@ pub fn write_run_logs(run_dir: &Path, state: &RunState) -> Result<()> {
     let now = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0.0, |d| d.as_secs_f64());
-    let events = encode_events(now - state.wall_seconds, &tensorboard_scalars(state, now));
+    let events = encode_events(
+        now - state.record.wall_seconds,
+        &tensorboard_scalars(state, now),
+    );
     write_atomic(&run_dir.join(TENSORBOARD_FILE), &events)
 }

@@ -1,6 +1,5 @@
 //! `metrics.json` (one run) and `summary.json` (all runs of an experiment).
 
-use crate::checkpoint::RunState;
 use crate::diagnostics::{DiagnosticSeries, NAMES};
 use crate::util::{mean_std, tail_mean};
 use serde::{Deserialize, Serialize};
@@ -12,27 +11,59 @@ pub const FINAL_WINDOW: usize = 100;
 /// Bootstrap replicates of the intervals in `summary.json` and the reports built on it.
 pub const SUMMARY_REPS: usize = 10_000;
 
-/// One run's learning curve and counters (`run-<k>/metrics.json`).
+/// One run's counters and learning curve: what its `metrics.json` reports and its
+/// checkpoint restores (both flatten it, so the keys are the same in both files).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-pub struct RunMetrics {
+pub struct RunRecord {
     pub run: usize,
     pub seed: u64,
     /// Undiscounted return of every episode, in order.
     pub returns: Vec<f64>,
     /// Length of every episode.
     pub lengths: Vec<usize>,
+    /// Episodes completed (the next episode's index). Checkpoints written before
+    /// 2026-12-18 call it `episodes_done`.
+    #[serde(alias = "episodes_done")]
     pub episodes: usize,
     pub env_steps: u64,
+    /// Wall time spent training the run, summed over resumes.
     pub wall_seconds: f64,
+    /// Per-episode diagnostics, one array per name (`diagnostics.rs`).
+    #[serde(flatten)]
+    pub diagnostics: DiagnosticSeries,
+}
+
+impl RunRecord {
+    /// A run before its first episode.
+    pub fn new(run: usize, seed: u64) -> Self {
+        Self {
+            run,
+            seed,
+            returns: Vec::new(),
+            lengths: Vec::new(),
+            episodes: 0,
+            env_steps: 0,
+            wall_seconds: 0.0,
+            diagnostics: DiagnosticSeries::default(),
+        }
+    }
+
+    pub fn steps_per_second(&self) -> f64 {
+        self.env_steps as f64 / self.wall_seconds.max(1e-9)
+    }
+}
+
+/// A run's `run-<k>/metrics.json`: its record, its final figure and how it ended.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct RunMetrics {
+    #[serde(flatten)]
+    pub record: RunRecord,
     /// Mean return of the last 100 episodes (none before the first episode).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub final_mean: Option<f64>,
     /// Set when the run stopped on an error (e.g. the networks diverged).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error: Option<String>,
-    /// Per-episode diagnostics, one array per name (`diagnostics.rs`).
-    #[serde(flatten)]
-    pub diagnostics: DiagnosticSeries,
 }
 
 /// The mean of the last [`FINAL_WINDOW`] returns, `None` without any.
@@ -41,23 +72,13 @@ pub fn final_mean(returns: &[f64]) -> Option<f64> {
 }
 
 impl RunMetrics {
-    pub fn from_state(state: &RunState, error: Option<String>) -> Self {
+    /// The metrics of a run with this record (and, if it failed, its error).
+    pub fn of(record: &RunRecord, error: Option<String>) -> Self {
         Self {
-            run: state.run,
-            seed: state.seed,
-            returns: state.returns.clone(),
-            lengths: state.lengths.clone(),
-            episodes: state.episodes_done,
-            env_steps: state.env_steps,
-            wall_seconds: state.wall_seconds,
-            final_mean: final_mean(&state.returns),
+            record: record.clone(),
+            final_mean: final_mean(&record.returns),
             error,
-            diagnostics: state.diagnostics.clone(),
         }
-    }
-
-    pub fn steps_per_second(&self) -> f64 {
-        self.env_steps as f64 / self.wall_seconds.max(1e-9)
     }
 }
 
@@ -176,13 +197,17 @@ pub struct Summary {
 impl Summary {
     /// The summary of runs' metrics; `final_mean` is over the runs without an error.
     pub fn from_runs(name: &str, env: &str, algorithm: &str, runs: &[RunMetrics]) -> Self {
-        let longest = runs.iter().map(|r| r.returns.len()).max().unwrap_or(0);
+        let longest = runs
+            .iter()
+            .map(|r| r.record.returns.len())
+            .max()
+            .unwrap_or(0);
         let mut mean_returns = Vec::with_capacity(longest);
         let mut std_returns = Vec::with_capacity(longest);
         for e in 0..longest {
             let at: Vec<f64> = runs
                 .iter()
-                .filter_map(|r| r.returns.get(e).copied())
+                .filter_map(|r| r.record.returns.get(e).copied())
                 .collect();
             let (m, s) = mean_std(&at);
             mean_returns.push(m);
@@ -190,23 +215,26 @@ impl Summary {
         }
         let mut diagnostics = BTreeMap::new();
         for name in NAMES {
-            let recorded = runs
-                .iter()
-                .any(|r| r.diagnostics.get(name).is_some_and(|s| !s.is_empty()));
+            let recorded = runs.iter().any(|r| {
+                r.record
+                    .diagnostics
+                    .get(name)
+                    .is_some_and(|s| !s.is_empty())
+            });
             if !recorded {
                 // A diagnostic of another algorithm.
                 continue;
             }
             let longest = runs
                 .iter()
-                .map(|r| r.diagnostics.first_episode + r.diagnostics.len())
+                .map(|r| r.record.diagnostics.first_episode + r.record.diagnostics.len())
                 .max()
                 .unwrap_or(0);
             let mut curve = MeanStd::default();
             for e in 0..longest {
                 let at: Vec<f64> = runs
                     .iter()
-                    .filter_map(|r| r.diagnostics.at(name, e))
+                    .filter_map(|r| r.record.diagnostics.at(name, e))
                     .collect();
                 let (m, s) = if at.is_empty() {
                     (0.0, 0.0)
@@ -241,13 +269,13 @@ impl Summary {
             runs: runs
                 .iter()
                 .map(|r| RunSummary {
-                    run: r.run,
-                    seed: r.seed,
-                    episodes: r.episodes,
+                    run: r.record.run,
+                    seed: r.record.seed,
+                    episodes: r.record.episodes,
                     final_mean: r.final_mean,
-                    env_steps: r.env_steps,
-                    wall_seconds: r.wall_seconds,
-                    steps_per_second: r.steps_per_second(),
+                    env_steps: r.record.env_steps,
+                    wall_seconds: r.record.wall_seconds,
+                    steps_per_second: r.record.steps_per_second(),
                     error: r.error.clone(),
                 })
                 .collect(),
@@ -265,15 +293,15 @@ impl Summary {
                 .iter()
                 .filter_map(|r| {
                     Some(RunFailure {
-                        run: r.run,
-                        episode: r.episodes + 1,
+                        run: r.record.run,
+                        episode: r.record.episodes + 1,
                         error: r.error.clone()?,
                     })
                 })
                 .collect(),
             diagnostics,
-            wall_seconds: runs.iter().map(|r| r.wall_seconds).sum(),
-            env_steps: runs.iter().map(|r| r.env_steps).sum(),
+            wall_seconds: runs.iter().map(|r| r.record.wall_seconds).sum(),
+            env_steps: runs.iter().map(|r| r.record.env_steps).sum(),
         }
     }
 }
@@ -320,9 +348,9 @@ pub fn for_each_run_curve(
             let state = crate::checkpoint::load_state(&ckpt)?;
             f(RunCurve {
                 run,
-                seed: state.seed,
-                returns: state.returns,
-                lengths: state.lengths,
+                seed: state.record.seed,
+                returns: state.record.returns,
+                lengths: state.record.lengths,
                 error: None,
             })?;
         }

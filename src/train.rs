@@ -7,7 +7,7 @@
 use crate::algo::rollout::{RolloutRun, RolloutState};
 use crate::algo::{self, Agent, AgentSettings, Cohort, CohortRun, EpisodeResult, RunEvents};
 use crate::checkpoint::{self, RunState};
-use crate::config::{Algorithm, Budget, Config};
+use crate::config::{Algorithm, Budget, Config, OptimizerConfig};
 use crate::env::Env;
 use crate::experiment::{
     CHECKPOINT_FILE, CONFIG_CHANGES_FILE, METRICS_FILE, SUMMARY_FILE, run_dir,
@@ -288,48 +288,84 @@ pub fn plan_tasks(
     tasks
 }
 
-/// What runs must share to be trained in one cohort: everything but the per-run settings.
+/// What runs must share to be trained in one cohort: every setting but the per-run ones.
+/// The config is taken apart field by field, so a field added to [`Config`] or
+/// [`OptimizerConfig`] does not compile here until it is placed on one side.
 #[derive(Debug, Clone, PartialEq)]
 struct CohortKey(serde_json::Value);
 
 impl CohortKey {
     fn of(config: &Config) -> Self {
-        let mut v = config.to_value();
-        let obj = v.as_object_mut().expect("a config is an object");
-        for per_run in [
-            "name",
-            "description",
-            "gamma",
-            "episodes",
-            "env_steps",
-            "runs",
-            "seed",
-            "textbook",
-            "checkpoint_every",
-            "batched",
-            "entropy_coef",
-            "entropy_decay_episodes",
-            "entropy_decay_steps",
-        ] {
-            obj.remove(per_run);
-        }
-        for opt in ["actor_optimizer", "critic_optimizer"] {
-            if let Some(o) = obj.get_mut(opt).and_then(|o| o.as_object_mut()) {
-                for field in [
-                    "lr",
-                    "beta1",
-                    "beta2",
-                    "epsilon",
-                    "lr_decay_episodes",
-                    "lr_decay_steps",
-                    "lr_end",
-                    "max_grad_norm",
-                ] {
-                    o.remove(field);
-                }
-            }
-        }
-        Self(v)
+        let Config {
+            // Per run.
+            name: _,
+            description: _,
+            gamma: _,
+            episodes: _,
+            env_steps: _,
+            runs: _,
+            seed: _,
+            textbook: _,
+            checkpoint_every: _,
+            batched: _,
+            entropy_coef: _,
+            entropy_decay_episodes: _,
+            entropy_decay_steps: _,
+            // Shared (the optimisers in part).
+            env,
+            algorithm,
+            device,
+            policy,
+            value,
+            actor_optimizer,
+            critic_optimizer,
+            traces,
+            n_envs,
+            n_steps,
+            advantage,
+            epochs,
+            minibatches,
+            clip_range,
+            clip_range_value,
+            normalize_advantages,
+            normalize,
+        } = config;
+        let shared = |o: &OptimizerConfig| {
+            let OptimizerConfig {
+                kind,
+                lr_warmup_episodes,
+                lr_warmup_steps,
+                // Per run.
+                lr: _,
+                beta1: _,
+                beta2: _,
+                epsilon: _,
+                lr_decay_episodes: _,
+                lr_decay_steps: _,
+                lr_end: _,
+                max_grad_norm: _,
+            } = o;
+            serde_json::json!([kind, lr_warmup_episodes, lr_warmup_steps])
+        };
+        Self(serde_json::json!([
+            env,
+            algorithm,
+            device,
+            policy,
+            value,
+            shared(actor_optimizer),
+            shared(critic_optimizer),
+            traces,
+            n_envs,
+            n_steps,
+            advantage,
+            epochs,
+            minibatches,
+            clip_range,
+            clip_range_value,
+            normalize_advantages,
+            normalize,
+        ]))
     }
 }
 
@@ -465,8 +501,8 @@ impl CohortRun for Slot {
     fn next_episode_settings(&self) -> Option<AgentSettings> {
         Some(AgentSettings::for_episode(
             &self.config,
-            self.tracker.state.episodes_done,
-            self.tracker.state.env_steps,
+            self.tracker.state.record.episodes,
+            self.tracker.state.record.env_steps,
         ))
     }
 
@@ -520,8 +556,8 @@ impl RolloutRun for Slot {
     fn settings(&self) -> AgentSettings {
         AgentSettings::for_episode(
             &self.config,
-            self.tracker.state.episodes_done,
-            self.tracker.state.env_steps,
+            self.tracker.state.record.episodes,
+            self.tracker.state.record.env_steps,
         )
     }
 
@@ -623,14 +659,14 @@ fn saved_outcome(dir: &Path, run: usize) -> Result<Option<RunOutcome>> {
     };
     let metrics = match metrics {
         Some(m) => m,
-        None if ckpt.exists() => RunMetrics::from_state(&checkpoint::load_state(&ckpt)?, None),
+        None if ckpt.exists() => RunMetrics::of(&checkpoint::load_state(&ckpt)?.record, None),
         None => return Ok(None),
     };
     Ok(Some(match &metrics.error {
         Some(error) => RunOutcome::Failed {
             failure: RunFailure {
                 run,
-                episode: metrics.episodes + 1,
+                episode: metrics.record.episodes + 1,
                 error: error.clone(),
             },
             metrics: Some(metrics),
@@ -701,14 +737,14 @@ fn check_same_config(dir: &Path, state: &RunState, config: &Config, accept: bool
             "{}: {} differs from the config run {}'s checkpoint was trained with: {}; restore it, or `pgrl resume --force` to continue with the new values",
             dir.display(),
             crate::experiment::CONFIG_FILE,
-            state.run,
+            state.record.run,
             shown.join(", ")
         ))
         .into());
     }
     let record = serde_json::json!({
-        "run": state.run,
-        "episode": state.episodes_done,
+        "run": state.record.run,
+        "episode": state.record.episodes,
         "changed": changed
             .iter()
             .map(|(k, was, now)| (k.clone(), serde_json::json!({"was": was, "now": now})))
@@ -725,8 +761,8 @@ fn check_same_config(dir: &Path, state: &RunState, config: &Config, accept: bool
         .with_context(|| format!("cannot write {}", path.display()))?;
     eprintln!(
         "--force: run {} continues from episode {} with a changed config: {} (recorded in {})",
-        state.run,
-        state.episodes_done,
+        state.record.run,
+        state.record.episodes,
         shown.join(", "),
         path.display()
     );
@@ -737,12 +773,12 @@ fn check_same_config(dir: &Path, state: &RunState, config: &Config, accept: bool
 /// algorithm (the network shapes are checked when it loads).
 fn check_fits(ckpt: &Path, state: &RunState, config: &Config, run: usize) -> Result<()> {
     let seed = config.run_seed(run)?;
-    if state.seed != seed || state.run != run {
+    if state.record.seed != seed || state.record.run != run {
         bail!(
             "checkpoint {} belongs to run {} (seed {}), not run {run} (seed {seed}) of this config",
             ckpt.display(),
-            state.run,
-            state.seed
+            state.record.run,
+            state.record.seed
         );
     }
     if let Some(env) = &state.env
@@ -811,53 +847,37 @@ impl RunTracker {
         let state = if resumed {
             let mut state = checkpoint::load_into(&ckpt, agent)?;
             check_fits(&ckpt, &state, config, run)?;
-            if state.diagnostics.is_empty() {
+            if state.record.diagnostics.is_empty() {
                 // A checkpoint from before diagnostics: they start where it left off.
-                state.diagnostics.first_episode = state.episodes_done;
+                state.record.diagnostics.first_episode = state.record.episodes;
             }
             state
         } else {
-            RunState {
-                run,
-                seed,
-                episodes_done: 0,
-                env_steps: 0,
-                wall_seconds: 0.0,
-                rngs: RunRngs::new(seed),
-                returns: Vec::new(),
-                lengths: Vec::new(),
-                policy_hidden: config.policy.hidden.clone(),
-                value_hidden: config.value.hidden.clone(),
-                env: Some(config.env.label()),
-                algorithm: Some(config.algorithm.as_str().to_string()),
-                diagnostics: Default::default(),
-                config: None,
-                rollout: config.rollout().map(|r| {
-                    let obs_dim = agent.obs_dim;
-                    RolloutState::new(seed, &r, obs_dim, config.policy.is_gaussian())
-                }),
-            }
+            let rollout = config
+                .rollout()
+                .map(|r| RolloutState::new(seed, &r, agent.obs_dim, config.policy.is_gaussian()));
+            RunState::fresh(config, run, seed, rollout)
         };
         // From now on the checkpoint vouches for this config (preflight checked it).
         let mut state = state;
         state.config = Some(config.trained_value());
-        if target.reached(state.episodes_done, state.env_steps) {
+        if target.reached(state.record.episodes, state.record.env_steps) {
             return Ok(Opened::Done(Box::new(RunOutcome::AlreadyDone(
-                RunMetrics::from_state(&state, None),
+                RunMetrics::of(&state.record, None),
             ))));
         }
         let mut tracker = RunTracker {
             progress: board.run(
                 label,
-                target.position(state.episodes_done, state.env_steps),
+                target.position(state.record.episodes, state.record.env_steps),
                 target.total(),
                 target.in_steps(),
             ),
             started: Instant::now(),
-            wall_before: state.wall_seconds,
-            steps_before: state.env_steps,
-            saved_at: state.episodes_done,
-            saved_steps: state.env_steps,
+            wall_before: state.record.wall_seconds,
+            steps_before: state.record.env_steps,
+            saved_at: state.record.episodes,
+            saved_steps: state.record.env_steps,
             state,
             target,
             checkpoint_every: config.checkpoint_every,
@@ -878,14 +898,15 @@ impl RunTracker {
     /// Whether the run has reached its target (a step budget at the end of an episode).
     fn reached(&self) -> bool {
         self.target
-            .reached(self.state.episodes_done, self.state.env_steps)
+            .reached(self.state.record.episodes, self.state.record.env_steps)
     }
 
     /// Records a finished episode; true if a checkpoint is due now.
     pub fn record(&mut self, episode: EpisodeResult) -> bool {
         self.record_episode(episode, true);
         self.state
-            .episodes_done
+            .record
+            .episodes
             .is_multiple_of(self.checkpoint_every)
             || self.reached()
     }
@@ -894,12 +915,12 @@ impl RunTracker {
     /// counts its steps by rollout, [`RunTracker::record_steps`]).
     pub fn record_episode(&mut self, episode: EpisodeResult, with_steps: bool) {
         let state = &mut self.state;
-        state.returns.push(episode.ret);
-        state.lengths.push(episode.length);
-        state.diagnostics.push(&episode.diagnostics);
-        state.episodes_done += 1;
+        state.record.returns.push(episode.ret);
+        state.record.lengths.push(episode.length);
+        state.record.diagnostics.push(&episode.diagnostics);
+        state.record.episodes += 1;
         if with_steps {
-            state.env_steps += episode.length as u64;
+            state.record.env_steps += episode.length as u64;
         }
         self.show_progress();
     }
@@ -907,35 +928,36 @@ impl RunTracker {
     /// Records a rollout's `steps` env steps; true if a checkpoint is due now: every
     /// `checkpoint_every` episodes (at the first update after), and at the target.
     pub fn record_steps(&mut self, steps: u64) -> bool {
-        self.state.env_steps += steps;
+        self.state.record.env_steps += steps;
         self.show_progress();
-        self.state.episodes_done / self.checkpoint_every > self.saved_at / self.checkpoint_every
+        self.state.record.episodes / self.checkpoint_every > self.saved_at / self.checkpoint_every
             || self.reached()
     }
 
     fn show_progress(&mut self) {
         let state = &self.state;
-        let rate = (state.env_steps - self.steps_before) as f64
+        let rate = (state.record.env_steps - self.steps_before) as f64
             / self.started.elapsed().as_secs_f64().max(1e-9);
         self.progress.update(
-            self.target.position(state.episodes_done, state.env_steps),
-            tail_mean(&state.returns, FINAL_WINDOW),
-            tail_mean(&state.diagnostics.entropy, FINAL_WINDOW),
+            self.target
+                .position(state.record.episodes, state.record.env_steps),
+            tail_mean(&state.record.returns, FINAL_WINDOW),
+            tail_mean(&state.record.diagnostics.entropy, FINAL_WINDOW),
             rate,
         );
     }
 
     /// Writes the checkpoint (the run's networks and optimisers are `agent`'s) and metrics.
     pub fn save(&mut self, agent: &Agent) -> Result<()> {
-        self.state.wall_seconds = self.wall_before + self.started.elapsed().as_secs_f64();
+        self.state.record.wall_seconds = self.wall_before + self.started.elapsed().as_secs_f64();
         checkpoint::save(&self.ckpt, agent, &self.state)?;
         write_json_atomic(
             &self.rdir.join(METRICS_FILE),
-            &RunMetrics::from_state(&self.state, None),
+            &RunMetrics::of(&self.state.record, None),
         )?;
         crate::logs::write_run_logs(&self.rdir, &self.state)?;
-        self.saved_at = self.state.episodes_done;
-        self.saved_steps = self.state.env_steps;
+        self.saved_at = self.state.record.episodes;
+        self.saved_steps = self.state.record.env_steps;
         Ok(())
     }
 
@@ -943,17 +965,17 @@ impl RunTracker {
     /// go to its `metrics.json` (its last good checkpoint stays as it is).
     pub fn failed_outcome(&mut self, error: String) -> RunOutcome {
         self.progress.finish();
-        let episode = self.state.episodes_done + 1;
+        let episode = self.state.record.episodes + 1;
         let error = format!("{error} (last good checkpoint: episode {})", self.saved_at);
-        self.state.wall_seconds = self.wall_before + self.started.elapsed().as_secs_f64();
-        let metrics = RunMetrics::from_state(&self.state, Some(error.clone()));
+        self.state.record.wall_seconds = self.wall_before + self.started.elapsed().as_secs_f64();
+        let metrics = RunMetrics::of(&self.state.record, Some(error.clone()));
         let error = match write_json_atomic(&self.rdir.join(METRICS_FILE), &metrics) {
             Ok(()) => error,
             Err(e) => format!("{error}; and {e:#}"),
         };
         RunOutcome::Failed {
             failure: RunFailure {
-                run: self.state.run,
+                run: self.state.record.run,
                 episode,
                 error,
             },
@@ -967,7 +989,7 @@ impl RunTracker {
     pub fn interrupted_outcome(&mut self) -> RunOutcome {
         self.progress.finish();
         match checkpoint::load_state(&self.ckpt) {
-            Ok(state) => RunOutcome::Stopped(RunMetrics::from_state(&state, None)),
+            Ok(state) => RunOutcome::Stopped(RunMetrics::of(&state.record, None)),
             Err(e) => self.failed_outcome(format!("{e:#}")),
         }
     }
@@ -976,12 +998,13 @@ impl RunTracker {
     pub fn finish(&mut self, agent: &Agent) -> Result<RunOutcome> {
         let stopped = !self.reached();
         if stopped
-            && (self.saved_at, self.saved_steps) != (self.state.episodes_done, self.state.env_steps)
+            && (self.saved_at, self.saved_steps)
+                != (self.state.record.episodes, self.state.record.env_steps)
         {
             self.save(agent)?;
         }
         self.progress.finish();
-        let metrics = RunMetrics::from_state(&self.state, None);
+        let metrics = RunMetrics::of(&self.state.record, None);
         Ok(if stopped {
             RunOutcome::Stopped(metrics)
         } else {

@@ -1,8 +1,12 @@
-//! Old checkpoints still resume: tests/fixtures/checkpoint-acf9892 is a 6-episode
-//! Cat-vs-Monsters actor-critic run written by pgrl at acf9892 (before the algorithms were
-//! written once over cohorts, and before diagnostics). Resumed to 12 episodes it equals a
-//! run trained straight to 12 by the current code, bit for bit; diagnostics start where the old
-//! checkpoint left off.
+//! Old checkpoints still resume exactly:
+//! - tests/fixtures/checkpoint-acf9892 is a 6-episode Cat-vs-Monsters actor-critic run
+//!   written by pgrl at acf9892 (before the algorithms were written once over cohorts, and
+//!   before diagnostics). Resumed to 12 episodes it equals a run trained straight to 12 by
+//!   the current code, bit for bit; diagnostics start where the old checkpoint left off.
+//! - tests/fixtures/checkpoint-6420151 is a 400-step CartPole A2C run (2 envs, both
+//!   normalisations) written at 6420151, whose checkpoint nests its diagnostics and counts
+//!   `episodes_done` (before checkpoints and metrics shared one run record). Resumed
+//!   mid-episode to 800 steps it equals a run trained straight, diagnostics included.
 
 mod common;
 use common::{read_json, returns_of};
@@ -43,4 +47,37 @@ fn a_checkpoint_of_acf9892_resumes_exactly() {
     let m = read_json(&old.join("run-0/metrics.json"));
     assert_eq!(m["first_episode"], 6);
     assert_eq!(m["entropy"].as_array().unwrap().len(), 6);
+}
+
+#[test]
+fn a_checkpoint_of_6420151_resumes_exactly() {
+    let tmp = common::tempdir();
+    let old = tmp.path().join("old");
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/checkpoint-6420151");
+    copy_dir(&fixture, &old);
+    common::pgrl()
+        .args(["resume", "-q", "--env-steps", "800"])
+        .arg(&old)
+        .assert()
+        .success();
+    let mut config = read_json(&old.join("config.json"));
+    config["env_steps"] = 800.into();
+    let cfg = common::write_config(tmp.path(), "c.json", &config);
+    let straight = tmp.path().join("straight");
+    common::train_ok(&cfg, &straight, &[]);
+    let (mut resumed, mut straight) = (
+        read_json(&old.join("run-0/metrics.json")),
+        read_json(&straight.join("run-0/metrics.json")),
+    );
+    for m in [&mut resumed, &mut straight] {
+        m.as_object_mut().unwrap().remove("wall_seconds");
+    }
+    assert_eq!(resumed["env_steps"], 800);
+    assert!(
+        resumed["episodes"].as_u64().unwrap() > 15,
+        "{}",
+        resumed["episodes"]
+    );
+    assert_eq!(resumed["first_episode"], 0);
+    assert_eq!(resumed, straight);
 }

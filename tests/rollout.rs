@@ -65,7 +65,7 @@ fn a_rollout_run_resumes_exactly_between_updates() {
         common::train_ok(&cfg, &resumed, &["--jobs", "1", "--env-steps", "660"]);
         let ckpt = pgrl::checkpoint::load_state(&resumed.join("run-0/checkpoint.pgrl")).unwrap();
         let rollout = ckpt.rollout.expect("a rollout run saves its rollout state");
-        assert_eq!(ckpt.env_steps, 660);
+        assert_eq!(ckpt.record.env_steps, 660);
         assert_eq!(rollout.updates, 11);
         assert!(
             rollout.envs.iter().any(|e| !e.actions.is_empty()),
@@ -108,15 +108,15 @@ fn a_rollout_run_resumes_exactly_after_sigint() {
     assert_eq!(status.code(), Some(130));
     let state = pgrl::checkpoint::load_state(&stopped.join("run-0/checkpoint.pgrl")).unwrap();
     assert!(
-        state.env_steps < 60_000,
+        state.record.env_steps < 60_000,
         "the stop came too late to test anything"
     );
     assert_eq!(
-        state.env_steps % 60,
+        state.record.env_steps % 60,
         0,
         "a rollout run stops between updates"
     );
-    let steps = state.env_steps.to_string();
+    let steps = state.record.env_steps.to_string();
     pgrl()
         .args(["resume", "-q", "--env-steps", &steps])
         .arg(&stopped)

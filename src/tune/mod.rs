@@ -747,7 +747,9 @@ fn per_run_at(held: &Held, result: &train::ExperimentOutcome, target: usize) -> 
         .runs
         .iter()
         .filter_map(|r| r.metrics())
-        .filter_map(|m| crate::metrics::final_mean(&m.returns[..target.min(m.returns.len())]))
+        .filter_map(|m| {
+            crate::metrics::final_mean(&m.record.returns[..target.min(m.record.returns.len())])
+        })
         .collect();
     if per_run.is_empty() {
         bail!("{}: no run has episodes", held.dir.display());
