@@ -31,6 +31,7 @@ pub mod normalize;
 pub mod optim;
 pub mod plot;
 pub mod progress;
+pub mod record;
 pub mod render;
 pub mod reproduce;
 pub mod rng;
