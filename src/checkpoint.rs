@@ -242,7 +242,10 @@ mod tests {
             assert_eq!(as_metrics.get(key), Some(value), "{key}");
         }
         assert_eq!(as_state.get("diagnostics"), None, "flattened, not nested");
-        assert_eq!(as_metrics["final_mean"], Value::from((9.0 + (0.1 + 0.2)) / 2.0));
+        assert_eq!(
+            as_metrics["final_mean"],
+            Value::from((9.0 + (0.1 + 0.2)) / 2.0)
+        );
         let back = parse_state(Path::new("x"), &serde_json::to_vec(&state).unwrap()).unwrap();
         assert_eq!(back, state);
     }

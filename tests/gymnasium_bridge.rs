@@ -877,6 +877,17 @@ fn a_ppo_run_on_gymnasium_envs_resumes_exactly_mid_episode() {
         };
         let straight = tmp.path().join(format!("{id}-straight"));
         train(&straight, &[]);
+        // Where the processes run changes no result.
+        let unpinned = tmp.path().join(format!("{id}-unpinned"));
+        common::pgrl()
+            .env("PGRL_PYTHON", &python)
+            .env("PGRL_GYMNASIUM_PIN", "0")
+            .args(["train", "-q", "--config"])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(&unpinned)
+            .assert()
+            .success();
         let resumed = tmp.path().join(format!("{id}-resumed"));
         train(&resumed, &["--env-steps", "300"]);
         let state = pgrl::checkpoint::load_state(&resumed.join("run-0/checkpoint.pgrl")).unwrap();
@@ -898,5 +909,6 @@ fn a_ppo_run_on_gymnasium_envs_resumes_exactly_mid_episode() {
         let returns = common::returns_of(&straight.join("run-0"));
         assert!(!returns.is_empty(), "{id}");
         assert_eq!(returns, common::returns_of(&resumed.join("run-0")), "{id}");
+        assert_eq!(returns, common::returns_of(&unpinned.join("run-0")), "{id}");
     }
 }

@@ -22,7 +22,7 @@ use super::{AgentSettings, Cohort, EpisodeResult, RunEvents, drop_idle};
 use super::{tensor3, to_host};
 use crate::config::RolloutSettings;
 use crate::diagnostics::EpisodeDiagnostics;
-use crate::env::{Action, Env};
+use crate::env::{Action, Env, act_all};
 use crate::normalize::{RewardScaler, RunningMeanStd};
 use crate::rng::{PgrlRng, RunRngs, env_stream};
 use anyhow::{Result, bail};
@@ -315,11 +315,28 @@ pub fn train(
                         state.last.entropy = entropy;
                         state.last.action_std = std;
                     }
-                    for (i, e) in envs.iter_mut().enumerate() {
+                    // Every env's action, then every env's step (envs in child processes
+                    // step at the same time), then each step in env order; a failed
+                    // sample or step ends the run where it happened, as one by one would.
+                    let mut samples = Vec::with_capacity(n_envs);
+                    let mut sample_error = None;
+                    for i in 0..n_envs {
                         let row =
                             &logits[(k * n_envs + i) * outputs..(k * n_envs + i + 1) * outputs];
-                        let sampled = cohort.head.sample(row, run_log_std, &mut rngs.actions)?;
-                        let step = env_set[i].act(&sampled.action)?;
+                        match cohort.head.sample(row, run_log_std, &mut rngs.actions) {
+                            Ok(sampled) => samples.push(sampled),
+                            Err(e) => {
+                                sample_error = Some(e);
+                                break;
+                            }
+                        }
+                    }
+                    let actions: Vec<&Action> = samples.iter().map(|s| &s.action).collect();
+                    let steps = act_all(&mut env_set[..actions.len()], &actions);
+                    for (i, ((e, sampled), step)) in
+                        envs.iter_mut().zip(samples).zip(steps).enumerate()
+                    {
+                        let step = step?;
                         e.ret += step.reward;
                         e.length += 1;
                         e.discounted = e.discounted * gamma + step.reward;
@@ -350,6 +367,9 @@ pub fn train(
                             state.envs[i].actions.push(sampled.action);
                             e.obs = step.observation;
                         }
+                    }
+                    if let Some(e) = sample_error {
+                        return Err(e);
                     }
                     // This step's statistics, then what the networks see of its final
                     // observations (SB3's VecNormalize order).

@@ -10,7 +10,7 @@
 //! Nothing waits on a child that has died: a closed pipe turns into an error naming the
 //! exit status and the child's last stderr line, and every later call repeats it.
 
-use super::{ActionSpace, Env, Step, box_env_step, check_action, check_box_action};
+use super::{Action, ActionSpace, Env, Step, box_env_step, check_action, check_box_action};
 use anyhow::{anyhow, bail};
 use rand::Rng;
 use serde::Deserialize;
@@ -29,9 +29,19 @@ const SCRIPT: &str = include_str!("../../scripts/gym_bridge.py");
 /// the step itself (docs/performance.md, "Gymnasium bridge"). The first env of a thread pins it to
 /// the CPU it runs on (children inherit the mask); when the thread's last env is dropped,
 /// its previous mask comes back, so a short-lived env (the check before training) pins
-/// nothing for good.
+/// nothing for good. `PGRL_GYMNASIUM_PIN=0` leaves every process free to run on any CPU:
+/// faster on machines whose idle cores wake quickly (measure with `pgrl bench`).
 mod pinning {
     use std::cell::RefCell;
+    use std::sync::OnceLock;
+
+    /// `$PGRL_GYMNASIUM_PIN`: `0` turns the pinning off.
+    pub const PIN_VAR: &str = "PGRL_GYMNASIUM_PIN";
+
+    fn wanted() -> bool {
+        static WANTED: OnceLock<bool> = OnceLock::new();
+        *WANTED.get_or_init(|| std::env::var_os(PIN_VAR).is_none_or(|v| v != "0"))
+    }
 
     thread_local! {
         /// Bridge envs alive on this thread, and the affinity mask to restore.
@@ -55,6 +65,9 @@ mod pinning {
     }
 
     fn pin() {
+        if !wanted() {
+            return;
+        }
         PINNED.with(|p| {
             let mut p = p.borrow_mut();
             if p.0 == 0 {
@@ -74,6 +87,9 @@ mod pinning {
     }
 
     pub fn unpin() {
+        if !wanted() {
+            return;
+        }
         PINNED.with(|p| {
             let mut p = p.borrow_mut();
             p.0 = p.0.saturating_sub(1);
@@ -249,6 +265,8 @@ pub struct GymnasiumEnv {
     elapsed: usize,
     /// How long each reply may take.
     timeout: Duration,
+    /// A step was sent whose reply is still to be read ([`Env::send_action`]).
+    sent: bool,
 }
 
 /// Set in worker processes: their parent, which made the env before training, has warned.
@@ -400,6 +418,7 @@ impl GymnasiumEnv {
             default_cap,
             elapsed: 0,
             timeout,
+            sent: false,
             gymnasium_version: handshake.gymnasium,
             buf: Vec::new(),
             dead: None,
@@ -431,20 +450,36 @@ impl GymnasiumEnv {
         extra: usize,
         what: &str,
     ) -> anyhow::Result<Vec<f32>> {
+        self.send(cmd, arg, payload, what)?;
+        self.receive(extra, what)
+    }
+
+    /// Writes one request (`payload` after its 9 bytes).
+    fn send(&mut self, cmd: u8, arg: u64, payload: &[u8], what: &str) -> anyhow::Result<()> {
         if let Some(msg) = &self.dead {
             bail!("{msg}");
+        }
+        if self.sent {
+            bail!(
+                "gymnasium env \"{}\": {what} requested before the last step's reply was read",
+                self.id
+            );
         }
         let mut request = Vec::with_capacity(9 + payload.len());
         request.push(cmd);
         request.extend_from_slice(&arg.to_le_bytes());
         request.extend_from_slice(payload);
+        match self.stdin.write_all(&request) {
+            Ok(()) => Ok(()),
+            Err(e) => Err(self.child_gone(what, &e)),
+        }
+    }
+
+    /// Reads the reply of the request sent: the observation and `extra` bytes after it.
+    fn receive(&mut self, extra: usize, what: &str) -> anyhow::Result<Vec<f32>> {
         let mut status = [0u8; 1];
         let timeout = self.timeout;
-        let sent = self
-            .stdin
-            .write_all(&request)
-            .and_then(|()| read_timed(&mut self.stdout, &mut status, timeout));
-        if let Err(e) = sent {
+        if let Err(e) = read_timed(&mut self.stdout, &mut status, timeout) {
             return Err(self.child_gone(what, &e));
         }
         match status[0] {
@@ -564,34 +599,46 @@ impl Env for GymnasiumEnv {
     }
 
     fn step(&mut self, action: usize) -> anyhow::Result<Step> {
-        let n = match self.action_space {
-            ActionSpace::Discrete(n) => n,
-            ActionSpace::Box { .. } => return box_env_step(action, &self.action_space),
-        };
-        check_action(action, n)?;
-        let observation = self.call(b's', action as u64, &[], 10, "step")?;
-        self.step_reply(observation)
+        self.send_action(&Action::Discrete(action))?;
+        self.receive_step()
     }
 
-    /// Sends the float32 values as they are (the env clips them to its box, as Gymnasium's
-    /// envs do themselves).
     fn step_box(&mut self, action: &[f32]) -> anyhow::Result<Step> {
-        let ActionSpace::Box { low, .. } = &self.action_space else {
-            bail!(
-                "a continuous action {action:?} given to an env with {}",
-                self.action_space.describe()
-            );
-        };
-        check_box_action(action, low.len())?;
-        let payload: Vec<u8> = action.iter().flat_map(|v| v.to_le_bytes()).collect();
-        let observation = self.call(b'a', action.len() as u64, &payload, 10, "step")?;
-        self.step_reply(observation)
+        self.send_action(&Action::Box(action.to_vec()))?;
+        self.receive_step()
     }
-}
 
-impl GymnasiumEnv {
-    /// A step's reply after its observation: reward, flags, and pgrl's own cap.
-    fn step_reply(&mut self, observation: Vec<f32>) -> anyhow::Result<Step> {
+    /// A continuous action's float32 values go as they are (the env clips them to its box,
+    /// as Gymnasium's envs do themselves).
+    fn send_action(&mut self, action: &Action) -> anyhow::Result<bool> {
+        match (action, &self.action_space) {
+            (Action::Discrete(a), ActionSpace::Discrete(n)) => {
+                check_action(*a, *n)?;
+                self.send(b's', *a as u64, &[], "step")?;
+            }
+            (Action::Box(a), ActionSpace::Box { low, .. }) => {
+                check_box_action(a, low.len())?;
+                let payload: Vec<u8> = a.iter().flat_map(|v| v.to_le_bytes()).collect();
+                self.send(b'a', a.len() as u64, &payload, "step")?;
+            }
+            (Action::Discrete(a), ActionSpace::Box { .. }) => {
+                box_env_step(*a, &self.action_space)?;
+            }
+            (Action::Box(a), ActionSpace::Discrete(_)) => bail!(
+                "a continuous action {a:?} given to an env with {}",
+                self.action_space.describe()
+            ),
+        }
+        self.sent = true;
+        Ok(true)
+    }
+
+    /// The step's reply after its observation: reward, flags, and pgrl's own cap.
+    fn receive_step(&mut self) -> anyhow::Result<Step> {
+        if !std::mem::take(&mut self.sent) {
+            bail!("gymnasium env \"{}\": no action was sent", self.id);
+        }
+        let observation = self.receive(10, "step")?;
         let tail = &self.buf[4 * self.observation_dim..];
         let reward = f64::from_le_bytes(tail[..8].try_into().expect("8 bytes"));
         self.elapsed += 1;

@@ -151,6 +151,37 @@ pub trait Env: Send {
             Action::Box(a) => self.step_box(a),
         }
     }
+    /// Sends `action` to an env that steps elsewhere (the Gymnasium bridge's child process)
+    /// and returns at once, so that several such envs step at the same time ([`act_all`]);
+    /// [`Env::receive_step`] then returns the step. `Ok(false)`: the env steps in place
+    /// ([`Env::act`] it instead), as every env does unless it says otherwise.
+    fn send_action(&mut self, _action: &Action) -> anyhow::Result<bool> {
+        Ok(false)
+    }
+    /// The step of the action [`Env::send_action`] sent.
+    fn receive_step(&mut self) -> anyhow::Result<Step> {
+        anyhow::bail!("no action was sent to this env")
+    }
+}
+
+/// Steps each env with its action and returns the steps in order: every action is sent
+/// before any step is awaited, so envs in child processes step at the same time. Each sent
+/// action's step is awaited whatever another env's fails with, so that no env is left
+/// with a reply unread.
+pub fn act_all(envs: &mut [Box<dyn Env>], actions: &[&Action]) -> Vec<anyhow::Result<Step>> {
+    let sent: Vec<anyhow::Result<bool>> = envs
+        .iter_mut()
+        .zip(actions)
+        .map(|(env, action)| env.send_action(action))
+        .collect();
+    envs.iter_mut()
+        .zip(actions)
+        .zip(sent)
+        .map(|((env, action), sent)| match sent? {
+            true => env.receive_step(),
+            false => env.act(action),
+        })
+        .collect()
 }
 
 /// What [`Env::step`] of an env with a box action space returns: the refusal of a discrete
@@ -471,6 +502,14 @@ impl Env for ScaledObservations {
         step.observation = self.apply(std::mem::take(&mut step.observation));
         Ok(step)
     }
+    fn send_action(&mut self, action: &Action) -> anyhow::Result<bool> {
+        self.inner.send_action(action)
+    }
+    fn receive_step(&mut self) -> anyhow::Result<Step> {
+        let mut step = self.inner.receive_step()?;
+        step.observation = self.apply(std::mem::take(&mut step.observation));
+        Ok(step)
+    }
     fn max_episode_steps(&self) -> usize {
         self.inner.max_episode_steps()
     }
@@ -558,7 +597,132 @@ impl Env for CheckedEnv {
         let step = self.inner.step_box(action)?;
         self.checked(step)
     }
+    fn send_action(&mut self, action: &Action) -> anyhow::Result<bool> {
+        self.inner.send_action(action)
+    }
+    fn receive_step(&mut self) -> anyhow::Result<Step> {
+        let step = self.inner.receive_step()?;
+        self.checked(step)
+    }
     fn max_episode_steps(&self) -> usize {
         self.inner.max_episode_steps()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::Mutex;
+
+    /// What the envs of one test saw, in order.
+    type Log = Arc<Mutex<Vec<String>>>;
+
+    /// An env that steps "elsewhere" (sends, then receives) or in place, logging each call;
+    /// action 9 fails.
+    struct Logged {
+        name: &'static str,
+        remote: bool,
+        log: Log,
+        pending: Option<usize>,
+    }
+
+    impl Logged {
+        fn step_of(&self, action: usize) -> anyhow::Result<Step> {
+            anyhow::ensure!(action != 9, "{} failed", self.name);
+            Ok(Step {
+                observation: vec![action as f32],
+                reward: action as f64,
+                terminated: false,
+                truncated: false,
+            })
+        }
+    }
+
+    impl Env for Logged {
+        fn observation_dim(&self) -> usize {
+            1
+        }
+        fn num_actions(&self) -> usize {
+            10
+        }
+        fn reset(&mut self, _: &mut dyn Rng) -> anyhow::Result<Vec<f32>> {
+            Ok(vec![0.0])
+        }
+        fn step(&mut self, action: usize) -> anyhow::Result<Step> {
+            self.log.lock().unwrap().push(format!("step {}", self.name));
+            self.step_of(action)
+        }
+        fn max_episode_steps(&self) -> usize {
+            10
+        }
+        fn send_action(&mut self, action: &Action) -> anyhow::Result<bool> {
+            if !self.remote {
+                return Ok(false);
+            }
+            self.log.lock().unwrap().push(format!("send {}", self.name));
+            let Action::Discrete(a) = action else {
+                unreachable!()
+            };
+            self.pending = Some(*a);
+            Ok(true)
+        }
+        fn receive_step(&mut self) -> anyhow::Result<Step> {
+            self.log
+                .lock()
+                .unwrap()
+                .push(format!("receive {}", self.name));
+            let a = self.pending.take().expect("a step was sent");
+            self.step_of(a)
+        }
+    }
+
+    /// Every remote env's action goes out before any step is awaited; steps come back in env
+    /// order, through the wrappers, and a failure leaves no sent step unread.
+    #[test]
+    fn act_all_sends_every_action_before_awaiting_any_step() {
+        let log: Log = Default::default();
+        let env = |name, remote| -> Box<dyn Env> {
+            let inner = Logged {
+                name,
+                remote,
+                log: log.clone(),
+                pending: None,
+            };
+            let scaled = ScaledObservations::new(Box::new(inner), &[2.0]).unwrap();
+            Box::new(CheckedEnv::new(Box::new(scaled), name))
+        };
+        let mut envs = vec![env("a", true), env("b", false), env("c", true)];
+        let actions = [
+            Action::Discrete(1),
+            Action::Discrete(2),
+            Action::Discrete(3),
+        ];
+        let steps = act_all(&mut envs, &actions.iter().collect::<Vec<_>>());
+        let got: Vec<(f32, f64)> = steps
+            .into_iter()
+            .map(|s| s.map(|s| (s.observation[0], s.reward)).unwrap())
+            .collect();
+        assert_eq!(got, [(2.0, 1.0), (4.0, 2.0), (6.0, 3.0)]);
+        assert_eq!(
+            *log.lock().unwrap(),
+            ["send a", "send c", "receive a", "step b", "receive c"]
+        );
+        log.lock().unwrap().clear();
+        let failing = [
+            Action::Discrete(9),
+            Action::Discrete(2),
+            Action::Discrete(3),
+        ];
+        let steps = act_all(&mut envs, &failing.iter().collect::<Vec<_>>());
+        assert!(
+            steps[0]
+                .as_ref()
+                .is_err_and(|e| e.to_string() == "a failed")
+        );
+        assert!(steps[1].is_ok() && steps[2].is_ok());
+        assert_eq!(
+            *log.lock().unwrap(),
+            ["send a", "send c", "receive a", "step b", "receive c"]
+        );
     }
 }
