@@ -1,6 +1,6 @@
-"""pgrl's Gymnasium bridge: runs one Gymnasium env in this process for pgrl.
+"""pgrl's Gymnasium bridge: runs N copies of one Gymnasium env in this process for pgrl.
 
-pgrl starts it as `python -c <this file> ENV_ID KWARGS_JSON` (or with `--probe` as the
+pgrl starts it as `python -c <this file> ENV_ID KWARGS_JSON N` (or with `--probe` as the
 only argument, which only checks that gymnasium imports) and talks over stdin/stdout.
 Everything else this process or the env prints goes to stderr, never into the protocol.
 
@@ -14,7 +14,10 @@ Handshake: one line of JSON on stdout, then the binary loop below.
   {"ok": false, "kind": "no_gymnasium" | "unknown_id" | "make_failed" | "action_space"
    | "observation_space", "message": "...", "python": sys.executable}
 
-Requests (little-endian): one command byte, then a u64 (9 bytes), then for b"a" a payload.
+Requests (little-endian): one command byte, a u64 and the u32 index of the env it is for
+(13 bytes), then for b"a" a payload.
+  b"b" + count    a batch: `count` requests follow; their replies are written together, in
+                  order, once all are answered (the index is ignored)
   b"r" + seed     reset(seed=seed) -> b"k" + obs
   b"s" + action   step(action)     -> b"k" + obs + reward f64 + terminated u8 + truncated u8
                                       (Discrete action spaces)
@@ -80,9 +83,10 @@ if sys.argv[1:] == ["--probe"]:
     handshake(ok=True, gymnasium=gym.__version__)
     sys.exit(0)
 
-env_id, kwargs = sys.argv[1], json.loads(sys.argv[2])
+env_id, kwargs, copies = sys.argv[1], json.loads(sys.argv[2]), int(sys.argv[3])
 try:
-    env = gym.make(env_id, **kwargs)
+    envs = [gym.make(env_id, **kwargs) for _ in range(copies)]
+    env = envs[0]
 except (gym.error.UnregisteredEnv, gym.error.DeprecatedEnv) as e:
     fail("unknown_id", one_line(e))
 except Exception as e:
@@ -129,7 +133,7 @@ else:
     fail("observation_space", str(obs_space))
 
 obs_bytes = 4 * obs_dim
-request = struct.Struct("<cQ")
+request = struct.Struct("<cQI")
 step_tail = struct.Struct("<dBB")
 handshake(
     ok=True,
@@ -147,17 +151,25 @@ def checked(obs):
     return b
 
 
-while True:
-    msg = inp.read(9)
-    if len(msg) < 9:
-        break
-    cmd, arg = request.unpack(msg)
+def read_request():
+    """The next request (cmd, arg, index, payload), or None at the end of stdin."""
+    msg = inp.read(request.size)
+    if len(msg) < request.size:
+        return None
+    cmd, arg, index = request.unpack(msg)
     payload = None
     if cmd == b"a":
         payload = inp.read(4 * arg) if arg <= 1 << 24 else b""
         if len(payload) < 4 * arg:
-            break
+            return None
+    return cmd, arg, index, payload
+
+
+def answer(cmd, arg, index, payload):
     try:
+        if index >= len(envs):
+            raise ValueError(f"env {index} of {len(envs)}")
+        env = envs[index]
         if cmd == b"s" or cmd == b"a":
             if cmd == b"s" and act_dim:
                 raise ValueError(f"a discrete action {arg} for the action space {act}")
@@ -171,13 +183,28 @@ while True:
                     action = action.astype(act.dtype)
             obs, reward, terminated, truncated, _ = env.step(action)
             tail = step_tail.pack(float(reward), bool(terminated), bool(truncated))
-            reply = b"k" + checked(obs) + tail
+            return b"k" + checked(obs) + tail
         elif cmd == b"r":
-            reply = b"k" + checked(env.reset(seed=arg)[0])
+            return b"k" + checked(env.reset(seed=arg)[0])
         else:
             raise ValueError(f"unknown command {cmd!r}")
     except Exception as e:
         text = one_line(e).encode()
-        reply = b"e" + struct.pack("<I", len(text)) + text
-    out.write(reply)
+        return b"e" + struct.pack("<I", len(text)) + text
+
+
+while True:
+    req = read_request()
+    if req is None:
+        break
+    if req[0] == b"b":
+        replies = []
+        for _ in range(min(req[1], 1 << 20)):
+            one = read_request()
+            if one is None:
+                sys.exit(0)
+            replies.append(answer(*one))
+        out.write(b"".join(replies))
+    else:
+        out.write(answer(*req))
     out.flush()

@@ -203,9 +203,7 @@ impl BenchRun {
     fn new(config: &Config, seed: u64, budget: u64) -> Result<Self> {
         let rollout = config.rollout();
         let n_envs = rollout.map_or(1, |r| r.n_envs);
-        let envs = (0..n_envs)
-            .map(|_| config.env.make())
-            .collect::<Result<Vec<_>>>()?;
+        let envs = config.env.make_many(n_envs)?;
         let obs_dim = envs[0].observation_dim();
         Ok(Self {
             rollout: rollout.map(|r| {

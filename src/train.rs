@@ -403,9 +403,7 @@ impl Trainer<'_> {
     fn open(&self, m: Member) -> Result<(Agent, Envs, Opened)> {
         let config = self.config(m);
         let n_envs = config.rollout().map_or(1, |r| r.n_envs);
-        let envs = (0..n_envs)
-            .map(|_| config.env.make())
-            .collect::<Result<Vec<_>>>()?;
+        let envs = config.env.make_many(n_envs)?;
         let seed = config.run_seed(m.run)?;
         let mut agent = Agent::for_env(config, envs[0].as_ref(), seed)?;
         let dir = &self.experiments[m.exp].1;

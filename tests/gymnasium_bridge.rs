@@ -245,6 +245,70 @@ fn same_env_rng_gives_the_same_trajectories() {
     assert_ne!(firsts(5), firsts(6));
 }
 
+/// Copies of an env started together share one child, yet each steps, resets and is seeded
+/// as if it had its own, in batches (`act_all`) of whichever copies are in an episode; a
+/// refused action leaves every copy as it was.
+#[test]
+fn copies_in_one_child_step_as_if_each_had_its_own() {
+    let python = &pythons().gym;
+    let alone: Vec<_> = (0..3)
+        .map(|k| {
+            trajectory(
+                &mut start("CartPole-v1", json!({})),
+                &mut ChaCha8Rng::seed_from_u64(k),
+            )
+        })
+        .collect();
+    let copies =
+        GymnasiumEnv::start_many_with_python(python, "CartPole-v1", &json!({}), 3).unwrap();
+    assert!(
+        copies
+            .iter()
+            .all(|e| e.child_pid() == copies[0].child_pid())
+    );
+    let mut envs: Vec<Box<dyn Env>> = copies
+        .into_iter()
+        .map(|e| Box::new(e) as Box<dyn Env>)
+        .collect();
+    // Each copy's three episodes, stepped together while all are in an episode.
+    let mut rngs: Vec<ChaCha8Rng> = (0..3).map(ChaCha8Rng::seed_from_u64).collect();
+    let mut actions: Vec<ChaCha8Rng> = (0..3).map(|_| ChaCha8Rng::seed_from_u64(99)).collect();
+    let mut got: Vec<Vec<(Vec<f32>, Vec<Step>)>> = vec![Vec::new(); 3];
+    let mut live: Vec<Option<(Vec<f32>, Vec<Step>)>> = (0..3)
+        .map(|k| Some((envs[k].reset(&mut rngs[k]).unwrap(), Vec::new())))
+        .collect();
+    while live.iter().any(Option::is_some) {
+        let ks: Vec<usize> = (0..3).filter(|&k| live[k].is_some()).collect();
+        let chosen: Vec<pgrl::env::Action> = ks
+            .iter()
+            .map(|&k| pgrl::env::Action::Discrete(actions[k].random_range(0..2)))
+            .collect();
+        let mut batch: Vec<Box<dyn Env>> = Vec::new();
+        let mut order = Vec::new();
+        for &k in &ks {
+            batch.push(std::mem::replace(&mut envs[k], Box::new(Pendulum::new())));
+            order.push(k);
+        }
+        let refused = pgrl::env::act_all(&mut batch[..1], &[&pgrl::env::Action::Discrete(7)]);
+        assert!(refused[0].is_err());
+        let steps = pgrl::env::act_all(&mut batch, &chosen.iter().collect::<Vec<_>>());
+        for ((k, env), step) in order.into_iter().zip(batch).zip(steps) {
+            envs[k] = env;
+            let step = step.unwrap();
+            let done = step.terminated || step.truncated;
+            let (_, steps) = live[k].as_mut().unwrap();
+            steps.push(step);
+            if done {
+                got[k].push(live[k].take().unwrap());
+                if got[k].len() < 3 {
+                    live[k] = Some((envs[k].reset(&mut rngs[k]).unwrap(), Vec::new()));
+                }
+            }
+        }
+    }
+    assert_eq!(got, alone);
+}
+
 #[test]
 fn reset_seed_and_observations_match_gymnasium_itself() {
     let mut rng = ChaCha8Rng::seed_from_u64(11);

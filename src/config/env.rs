@@ -246,28 +246,36 @@ fn resolve(source: &EnvSource) -> Result<EnvSpec> {
     }
 }
 
-/// A spec that starts `id` in a child process; it is drawn like the built-in env of the
-/// same title, if one is registered.
+/// A spec that starts `id` in a child process (one for all the copies made together); it
+/// is drawn like the built-in env of the same title, if one is registered.
 fn gymnasium_spec(id: &str, kwargs: Option<&Value>) -> EnvSpec {
     let kwargs = kwargs
         .cloned()
         .unwrap_or_else(|| Value::Object(Default::default()));
     let child_id = id.to_string();
-    let spec = EnvSpec::new(id, id, move |options| {
+    let start = move |options: EnvOptions, copies: usize| {
         let mut kwargs = kwargs.clone();
         if let (Some(cap), Some(obj)) = (options.max_episode_steps, kwargs.as_object_mut()) {
             obj.insert("max_episode_steps".into(), cap.into());
         }
         // A stop while the child starts is no input error.
-        let env = GymnasiumEnv::start(&child_id, &kwargs).map_err(|e| {
+        let envs = GymnasiumEnv::start_many(&child_id, &kwargs, copies).map_err(|e| {
             if e.is::<crate::signal::Stopped>() {
                 e
             } else {
-                Refused(format!("{e:#}")).into()
+                anyhow::Error::from(Refused(format!("{e:#}")))
             }
         })?;
-        Ok(Box::new(env) as Box<dyn Env>)
-    });
+        Ok(envs
+            .into_iter()
+            .map(|env| Box::new(env) as Box<dyn Env>)
+            .collect::<Vec<_>>())
+    };
+    let start_one = start.clone();
+    let spec = EnvSpec::new(id, id, move |options| {
+        Ok(start_one(options, 1)?.pop().expect("one env"))
+    })
+    .made_together(start);
     let twin = crate::env::registry()
         .specs()
         .find(|s| s.title == id)
@@ -295,7 +303,23 @@ impl EnvConfig {
 
     /// Builds the env (checked, and with `observation_scale` applied).
     pub fn make(&self) -> Result<Box<dyn Env>> {
-        let env = (self.spec().make)(self.options)?;
+        self.wrap((self.spec().make)(self.options)?)
+    }
+
+    /// Builds `n` copies of the env, together where the spec can (one Gymnasium child for
+    /// all of them).
+    pub fn make_many(&self, n: usize) -> Result<Vec<Box<dyn Env>>> {
+        let envs = match &self.spec().make_many {
+            Some(make_many) => make_many(self.options, n)?,
+            None => (0..n)
+                .map(|_| (self.spec().make)(self.options))
+                .collect::<Result<_>>()?,
+        };
+        envs.into_iter().map(|env| self.wrap(env)).collect()
+    }
+
+    /// The env as training sees it: checked, with `observation_scale` applied.
+    fn wrap(&self, env: Box<dyn Env>) -> Result<Box<dyn Env>> {
         let env = CheckedEnv::new(env, &self.label());
         let env: Box<dyn Env> = match &self.observation_scale {
             None => Box::new(env),

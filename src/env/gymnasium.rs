@@ -1,9 +1,11 @@
 //! Any Gymnasium environment with discrete or box (continuous) actions, run in a Python
 //! child process.
 //!
-//! Each [`GymnasiumEnv`] starts its own Python (`$PGRL_PYTHON`, else `python3`) on the
-//! embedded `scripts/gym_bridge.py` and drives it over the child's stdin/stdout in a small
-//! binary protocol (specified at the top of the script): one round trip per `reset`/`step`.
+//! A [`GymnasiumEnv`] runs in a Python child (`$PGRL_PYTHON`, else `python3`) on the
+//! embedded `scripts/gym_bridge.py`, driven over the child's stdin/stdout in a small binary
+//! protocol (specified at the top of the script). A run's envs share one child, which holds
+//! a copy of the env for each ([`GymnasiumEnv::start_many`]): a reset is one round trip,
+//! and the steps of all the copies ([`act_all`](super::act_all)) are one round trip too.
 //! Every reset draws one `u64` from the caller's RNG and passes it unchanged as
 //! `env.reset(seed=…)`, so a seeded run is reproducible and resumes exactly.
 //!
@@ -243,28 +245,209 @@ pub fn probe(python: impl AsRef<OsStr>) -> Result<String, String> {
     }
 }
 
-/// A Gymnasium env in its own Python child process; dropping it kills and reaps the child.
-pub struct GymnasiumEnv {
+/// One Python child and its pipes, shared by the [`GymnasiumEnv`]s started with it (its
+/// copies of the env, told apart by their index in every request); the last of them to go
+/// kills and reaps it.
+struct Bridge {
     id: String,
     child: Child,
     stdin: ChildStdin,
     stdout: BufReader<ChildStdout>,
     stderr: Arc<StderrTail>,
     observation_dim: usize,
+    /// Reply bytes after the status byte, reused across replies.
+    buf: Vec<u8>,
+    /// Set once the child is gone: the error every later call returns.
+    dead: Option<String>,
+    /// How long each reply may take.
+    timeout: Duration,
+    /// Steps sent by [`Env::send_action`], written as one batch when the first of their
+    /// replies is awaited, and the envs they are for, in order.
+    batch: Vec<u8>,
+    batched: Vec<u32>,
+    /// The batch's replies, by env.
+    replies: Vec<Option<StepReply>>,
+}
+
+/// A step's reply: the observation and the 10 bytes after it (reward, flags), or what the
+/// env raised.
+type StepReply = Result<(Vec<f32>, [u8; 10]), String>;
+
+/// A request: the command, its argument, the env it is for, then the payload.
+fn request(out: &mut Vec<u8>, cmd: u8, arg: u64, index: u32, payload: &[u8]) {
+    out.push(cmd);
+    out.extend_from_slice(&arg.to_le_bytes());
+    out.extend_from_slice(&index.to_le_bytes());
+    out.extend_from_slice(payload);
+}
+
+impl Bridge {
+    /// One request and its reply: the observation, or what the env raised.
+    fn call(
+        &mut self,
+        cmd: u8,
+        arg: u64,
+        index: u32,
+        extra: usize,
+        what: &str,
+    ) -> anyhow::Result<Vec<f32>> {
+        self.check_alive()?;
+        let mut bytes = Vec::with_capacity(13);
+        request(&mut bytes, cmd, arg, index, &[]);
+        if let Err(e) = self.stdin.write_all(&bytes) {
+            return Err(self.child_gone(what, &e));
+        }
+        self.reply(extra, what)?.map_err(|raised| anyhow!(raised))
+    }
+
+    fn check_alive(&self) -> anyhow::Result<()> {
+        match &self.dead {
+            Some(msg) => bail!("{msg}"),
+            None if !self.batched.is_empty() => bail!(
+                "gymnasium env \"{}\": a request before the sent steps' replies were read",
+                self.id
+            ),
+            None => Ok(()),
+        }
+    }
+
+    /// Writes the batch of sent steps and reads every reply of it into `replies`.
+    fn flush(&mut self) -> anyhow::Result<()> {
+        let mut bytes = Vec::with_capacity(13 + self.batch.len());
+        request(&mut bytes, b'b', self.batched.len() as u64, 0, &[]);
+        bytes.append(&mut self.batch);
+        let batched = std::mem::take(&mut self.batched);
+        if let Err(e) = self.stdin.write_all(&bytes) {
+            return Err(self.child_gone("step", &e));
+        }
+        for index in batched {
+            let reply = self.reply(10, "step")?.map(|obs| {
+                let tail = &self.buf[4 * self.observation_dim..];
+                (obs, tail.try_into().expect("10 bytes"))
+            });
+            self.replies[index as usize] = Some(reply);
+        }
+        Ok(())
+    }
+
+    /// Reads one reply: the observation and `extra` bytes after it (in `buf`), or the
+    /// one-line message of what the env raised (the env stays up).
+    fn reply(&mut self, extra: usize, what: &str) -> anyhow::Result<Result<Vec<f32>, String>> {
+        let mut status = [0u8; 1];
+        let timeout = self.timeout;
+        if let Err(e) = read_timed(&mut self.stdout, &mut status, timeout) {
+            return Err(self.child_gone(what, &e));
+        }
+        match status[0] {
+            b'k' => {
+                let obs_bytes = 4 * self.observation_dim;
+                self.buf.resize(obs_bytes + extra, 0);
+                if let Err(e) = read_timed(&mut self.stdout, &mut self.buf, timeout) {
+                    return Err(self.child_gone(what, &e));
+                }
+                Ok(Ok(self.buf[..obs_bytes]
+                    .chunks_exact(4)
+                    .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                    .collect()))
+            }
+            b'e' => {
+                let mut len = [0u8; 4];
+                let mut text = Vec::new();
+                let read = self.stdout.read_exact(&mut len).and_then(|()| {
+                    let len = u32::from_le_bytes(len) as usize;
+                    if len > 1 << 20 {
+                        return Err(io::Error::other("a garbled error reply"));
+                    }
+                    text.resize(len, 0);
+                    read_timed(&mut self.stdout, &mut text, timeout)
+                });
+                if let Err(e) = read {
+                    return Err(self.child_gone(what, &e));
+                }
+                Ok(Err(format!(
+                    "gymnasium env \"{}\": {what} raised {}",
+                    self.id,
+                    clean(&text)
+                )))
+            }
+            other => {
+                kill_and_reap(&mut self.child);
+                let msg = format!(
+                    "gymnasium env \"{}\": protocol error during {what}: reply byte {other:#04x} \
+                     (the Python child was killed)",
+                    self.id
+                );
+                self.dead = Some(msg.clone());
+                Err(anyhow!(msg))
+            }
+        }
+    }
+
+    /// The pipe broke: collects the exit status and last stderr line into the error that
+    /// this and every later call returns.
+    fn child_gone(&mut self, what: &str, cause: &io::Error) -> anyhow::Error {
+        // Mid-reply, the protocol cannot go on: the child goes in every case.
+        if cause.kind() == io::ErrorKind::Interrupted {
+            kill_and_reap(&mut self.child);
+            self.dead = Some(format!(
+                "gymnasium env \"{}\": {what} was interrupted by a stop",
+                self.id
+            ));
+            return anyhow!(crate::signal::Stopped)
+                .context(format!("gymnasium env \"{}\": {what}", self.id));
+        }
+        if cause.kind() == io::ErrorKind::TimedOut {
+            kill_and_reap(&mut self.child);
+            let msg = format!(
+                "gymnasium env \"{}\": the Python child did not answer {what} within {} s and was killed (${TIMEOUT_VAR} sets the limit){}",
+                self.id,
+                self.timeout.as_secs_f64(),
+                stderr_suffix(self.stderr.last_line(Duration::ZERO))
+            );
+            self.dead = Some(msg.clone());
+            return anyhow!(msg);
+        }
+        let how = match wait_for_exit(&mut self.child, EXIT_GRACE) {
+            Some(s) if s.code().is_some() => format!("exited ({s})"),
+            Some(s) => format!("was killed ({s})"),
+            None => {
+                kill_and_reap(&mut self.child);
+                format!("stopped answering ({cause}) and was killed")
+            }
+        };
+        let msg = format!(
+            "gymnasium env \"{}\": the Python child {how} during {what}{}",
+            self.id,
+            stderr_suffix(self.stderr.last_line(EXIT_GRACE))
+        );
+        self.dead = Some(msg.clone());
+        anyhow!(msg)
+    }
+}
+
+impl Drop for Bridge {
+    fn drop(&mut self) {
+        kill_and_reap(&mut self.child);
+        pinning::unpin();
+    }
+}
+
+/// A Gymnasium env in a Python child process, which it may share with other copies of the
+/// same env started with it ([`GymnasiumEnv::start_many`]).
+pub struct GymnasiumEnv {
+    id: String,
+    bridge: Arc<Mutex<Bridge>>,
+    /// Which of the child's envs this is.
+    index: u32,
+    observation_dim: usize,
     /// `Discrete(n)` (0 < n), or a box of 1 or more components.
     action_space: ActionSpace,
     max_episode_steps: usize,
     gymnasium_version: String,
-    /// Reply bytes after the status byte, reused across steps.
-    buf: Vec<u8>,
-    /// Set once the child is gone: the error every later call returns.
-    dead: Option<String>,
     /// pgrl truncates episodes at `max_episode_steps` itself (no registered time limit).
     default_cap: bool,
     /// Steps since the last reset.
     elapsed: usize,
-    /// How long each reply may take.
-    timeout: Duration,
     /// A step was sent whose reply is still to be read ([`Env::send_action`]).
     sent: bool,
 }
@@ -304,6 +487,32 @@ impl GymnasiumEnv {
         id: &str,
         kwargs: &serde_json::Value,
     ) -> anyhow::Result<Self> {
+        let mut envs = Self::start_many_with_python(python, id, kwargs, 1)?;
+        Ok(envs.pop().expect("one env"))
+    }
+
+    /// `copies` envs `gym.make(id, **kwargs)` in one child: each steps, resets and is seeded
+    /// on its own, exactly as if it had a child of its own, but a batch of their steps
+    /// ([`act_all`](super::act_all)) is one round trip.
+    pub fn start_many(
+        id: &str,
+        kwargs: &serde_json::Value,
+        copies: usize,
+    ) -> anyhow::Result<Vec<Self>> {
+        Self::start_many_with_python(python_command(), id, kwargs, copies)
+    }
+
+    /// [`start_many`](Self::start_many) with an explicit interpreter.
+    pub fn start_many_with_python(
+        python: impl AsRef<OsStr>,
+        id: &str,
+        kwargs: &serde_json::Value,
+        copies: usize,
+    ) -> anyhow::Result<Vec<Self>> {
+        assert!(
+            copies > 0 && u32::try_from(copies).is_ok(),
+            "1 to 2^32 - 1 envs"
+        );
         let python = python.as_ref();
         let prefix = || format!("gymnasium env \"{id}\"");
         let kwargs = match kwargs {
@@ -317,6 +526,7 @@ impl GymnasiumEnv {
             .arg(SCRIPT)
             .arg(id)
             .arg(&kwargs)
+            .arg(copies.to_string())
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped());
@@ -402,32 +612,44 @@ impl GymnasiumEnv {
             warn_default_cap(id);
         }
         std::mem::forget(pin);
-        Ok(Self {
+        let bridge = Arc::new(Mutex::new(Bridge {
             id: id.to_string(),
             child,
             stdin,
             stdout,
             stderr,
             observation_dim: handshake.obs_dim,
-            action_space,
-            max_episode_steps: match handshake.max_episode_steps {
-                _ if default_cap => DEFAULT_MAX_EPISODE_STEPS,
-                Some(m) => usize::try_from(m).unwrap_or(NO_TIME_LIMIT),
-                None => NO_TIME_LIMIT,
-            },
-            default_cap,
-            elapsed: 0,
-            timeout,
-            sent: false,
-            gymnasium_version: handshake.gymnasium,
             buf: Vec::new(),
             dead: None,
-        })
+            timeout,
+            batch: Vec::new(),
+            batched: Vec::new(),
+            replies: vec![None; copies],
+        }));
+        let max_episode_steps = match handshake.max_episode_steps {
+            _ if default_cap => DEFAULT_MAX_EPISODE_STEPS,
+            Some(m) => usize::try_from(m).unwrap_or(NO_TIME_LIMIT),
+            None => NO_TIME_LIMIT,
+        };
+        Ok((0..copies as u32)
+            .map(|index| Self {
+                id: id.to_string(),
+                bridge: bridge.clone(),
+                index,
+                observation_dim: handshake.obs_dim,
+                action_space: action_space.clone(),
+                max_episode_steps,
+                gymnasium_version: handshake.gymnasium.clone(),
+                default_cap,
+                elapsed: 0,
+                sent: false,
+            })
+            .collect())
     }
 
     /// The child's process id (for tests that kill it).
     pub fn child_pid(&self) -> u32 {
-        self.child.id()
+        self.bridge().child.id()
     }
 
     /// The Gymnasium id this env was made from.
@@ -440,132 +662,8 @@ impl GymnasiumEnv {
         &self.gymnasium_version
     }
 
-    /// One request (`payload` after its 9 bytes) and its reply: the observation and `extra`
-    /// bytes after it.
-    fn call(
-        &mut self,
-        cmd: u8,
-        arg: u64,
-        payload: &[u8],
-        extra: usize,
-        what: &str,
-    ) -> anyhow::Result<Vec<f32>> {
-        self.send(cmd, arg, payload, what)?;
-        self.receive(extra, what)
-    }
-
-    /// Writes one request (`payload` after its 9 bytes).
-    fn send(&mut self, cmd: u8, arg: u64, payload: &[u8], what: &str) -> anyhow::Result<()> {
-        if let Some(msg) = &self.dead {
-            bail!("{msg}");
-        }
-        if self.sent {
-            bail!(
-                "gymnasium env \"{}\": {what} requested before the last step's reply was read",
-                self.id
-            );
-        }
-        let mut request = Vec::with_capacity(9 + payload.len());
-        request.push(cmd);
-        request.extend_from_slice(&arg.to_le_bytes());
-        request.extend_from_slice(payload);
-        match self.stdin.write_all(&request) {
-            Ok(()) => Ok(()),
-            Err(e) => Err(self.child_gone(what, &e)),
-        }
-    }
-
-    /// Reads the reply of the request sent: the observation and `extra` bytes after it.
-    fn receive(&mut self, extra: usize, what: &str) -> anyhow::Result<Vec<f32>> {
-        let mut status = [0u8; 1];
-        let timeout = self.timeout;
-        if let Err(e) = read_timed(&mut self.stdout, &mut status, timeout) {
-            return Err(self.child_gone(what, &e));
-        }
-        match status[0] {
-            b'k' => {
-                let obs_bytes = 4 * self.observation_dim;
-                self.buf.resize(obs_bytes + extra, 0);
-                if let Err(e) = read_timed(&mut self.stdout, &mut self.buf, timeout) {
-                    return Err(self.child_gone(what, &e));
-                }
-                Ok(self.buf[..obs_bytes]
-                    .chunks_exact(4)
-                    .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-                    .collect())
-            }
-            b'e' => {
-                let mut len = [0u8; 4];
-                let mut text = Vec::new();
-                let read = self.stdout.read_exact(&mut len).and_then(|()| {
-                    let len = u32::from_le_bytes(len) as usize;
-                    if len > 1 << 20 {
-                        return Err(io::Error::other("a garbled error reply"));
-                    }
-                    text.resize(len, 0);
-                    read_timed(&mut self.stdout, &mut text, timeout)
-                });
-                if let Err(e) = read {
-                    return Err(self.child_gone(what, &e));
-                }
-                bail!(
-                    "gymnasium env \"{}\": {what} raised {}",
-                    self.id,
-                    clean(&text)
-                )
-            }
-            other => {
-                kill_and_reap(&mut self.child);
-                let msg = format!(
-                    "gymnasium env \"{}\": protocol error during {what}: reply byte {other:#04x} \
-                     (the Python child was killed)",
-                    self.id
-                );
-                self.dead = Some(msg.clone());
-                Err(anyhow!(msg))
-            }
-        }
-    }
-
-    /// The pipe broke: collects the exit status and last stderr line into the error that
-    /// this and every later call returns.
-    fn child_gone(&mut self, what: &str, cause: &io::Error) -> anyhow::Error {
-        // Mid-reply, the protocol cannot go on: the child goes in every case.
-        if cause.kind() == io::ErrorKind::Interrupted {
-            kill_and_reap(&mut self.child);
-            self.dead = Some(format!(
-                "gymnasium env \"{}\": {what} was interrupted by a stop",
-                self.id
-            ));
-            return anyhow!(crate::signal::Stopped)
-                .context(format!("gymnasium env \"{}\": {what}", self.id));
-        }
-        if cause.kind() == io::ErrorKind::TimedOut {
-            kill_and_reap(&mut self.child);
-            let msg = format!(
-                "gymnasium env \"{}\": the Python child did not answer {what} within {} s and was killed (${TIMEOUT_VAR} sets the limit){}",
-                self.id,
-                self.timeout.as_secs_f64(),
-                stderr_suffix(self.stderr.last_line(Duration::ZERO))
-            );
-            self.dead = Some(msg.clone());
-            return anyhow!(msg);
-        }
-        let how = match wait_for_exit(&mut self.child, EXIT_GRACE) {
-            Some(s) if s.code().is_some() => format!("exited ({s})"),
-            Some(s) => format!("was killed ({s})"),
-            None => {
-                kill_and_reap(&mut self.child);
-                format!("stopped answering ({cause}) and was killed")
-            }
-        };
-        let msg = format!(
-            "gymnasium env \"{}\": the Python child {how} during {what}{}",
-            self.id,
-            stderr_suffix(self.stderr.last_line(EXIT_GRACE))
-        );
-        self.dead = Some(msg.clone());
-        anyhow!(msg)
+    fn bridge(&self) -> std::sync::MutexGuard<'_, Bridge> {
+        self.bridge.lock().unwrap_or_else(|e| e.into_inner())
     }
 }
 
@@ -590,12 +688,17 @@ impl Env for GymnasiumEnv {
     }
 
     fn reset(&mut self, rng: &mut dyn Rng) -> anyhow::Result<Vec<f32>> {
-        if let Some(msg) = &self.dead {
-            bail!("{msg}");
+        if self.sent {
+            bail!(
+                "gymnasium env \"{}\": a reset before the sent step's reply was read",
+                self.id
+            );
         }
+        self.bridge().check_alive()?;
         let seed = rng.next_u64();
         self.elapsed = 0;
-        self.call(b'r', seed, &[], 0, "reset")
+        let index = self.index;
+        self.bridge().call(b'r', seed, index, 0, "reset")
     }
 
     fn step(&mut self, action: usize) -> anyhow::Result<Step> {
@@ -608,38 +711,65 @@ impl Env for GymnasiumEnv {
         self.receive_step()
     }
 
-    /// A continuous action's float32 values go as they are (the env clips them to its box,
-    /// as Gymnasium's envs do themselves).
+    /// Queues the step in the child's next batch. A continuous action's float32 values go
+    /// as they are (the env clips them to its box, as Gymnasium's envs do themselves).
     fn send_action(&mut self, action: &Action) -> anyhow::Result<bool> {
-        match (action, &self.action_space) {
+        let (cmd, arg, payload) = match (action, &self.action_space) {
             (Action::Discrete(a), ActionSpace::Discrete(n)) => {
                 check_action(*a, *n)?;
-                self.send(b's', *a as u64, &[], "step")?;
+                (b's', *a as u64, Vec::new())
             }
             (Action::Box(a), ActionSpace::Box { low, .. }) => {
                 check_box_action(a, low.len())?;
-                let payload: Vec<u8> = a.iter().flat_map(|v| v.to_le_bytes()).collect();
-                self.send(b'a', a.len() as u64, &payload, "step")?;
+                let payload = a.iter().flat_map(|v| v.to_le_bytes()).collect();
+                (b'a', a.len() as u64, payload)
             }
             (Action::Discrete(a), ActionSpace::Box { .. }) => {
-                box_env_step(*a, &self.action_space)?;
+                return box_env_step(*a, &self.action_space).map(|_| true);
             }
             (Action::Box(a), ActionSpace::Discrete(_)) => bail!(
                 "a continuous action {a:?} given to an env with {}",
                 self.action_space.describe()
             ),
+        };
+        if self.sent {
+            bail!(
+                "gymnasium env \"{}\": a step sent before the last one's reply was read",
+                self.id
+            );
         }
+        let index = self.index;
+        let mut bridge = self.bridge();
+        if let Some(msg) = &bridge.dead {
+            bail!("{msg}");
+        }
+        request(&mut bridge.batch, cmd, arg, index, &payload);
+        bridge.batched.push(index);
+        drop(bridge);
         self.sent = true;
         Ok(true)
     }
 
-    /// The step's reply after its observation: reward, flags, and pgrl's own cap.
+    /// The step's reply (the batch is written and read when the first of its replies is
+    /// awaited), then pgrl's own cap.
     fn receive_step(&mut self) -> anyhow::Result<Step> {
         if !std::mem::take(&mut self.sent) {
             bail!("gymnasium env \"{}\": no action was sent", self.id);
         }
-        let observation = self.receive(10, "step")?;
-        let tail = &self.buf[4 * self.observation_dim..];
+        let index = self.index as usize;
+        let mut bridge = self.bridge();
+        if bridge.replies[index].is_none() && bridge.batched.contains(&self.index) {
+            bridge.flush()?;
+        }
+        let (observation, tail) = match bridge.replies[index].take() {
+            Some(Ok(reply)) => reply,
+            Some(Err(raised)) => bail!("{raised}"),
+            None => match &bridge.dead {
+                Some(msg) => bail!("{msg}"),
+                None => bail!("gymnasium env \"{}\": the step's reply is missing", self.id),
+            },
+        };
+        drop(bridge);
         let reward = f64::from_le_bytes(tail[..8].try_into().expect("8 bytes"));
         self.elapsed += 1;
         let capped = self.default_cap && self.elapsed >= self.max_episode_steps;
@@ -651,14 +781,6 @@ impl Env for GymnasiumEnv {
         })
     }
 }
-
-impl Drop for GymnasiumEnv {
-    fn drop(&mut self) {
-        kill_and_reap(&mut self.child);
-        pinning::unpin();
-    }
-}
-
 /// The fields of the child's handshake line (see the script).
 #[derive(Deserialize)]
 struct Handshake {

@@ -230,6 +230,10 @@ pub struct Reference {
 /// Builds an env with its options.
 pub type MakeEnv = Arc<dyn Fn(EnvOptions) -> anyhow::Result<Box<dyn Env>> + Send + Sync>;
 
+/// Builds this many copies of an env together (sharing what they can: one child process).
+pub type MakeEnvs =
+    Arc<dyn Fn(EnvOptions, usize) -> anyhow::Result<Vec<Box<dyn Env>>> + Send + Sync>;
+
 /// How `pgrl render` pictures an env's observations (`animation.rs` draws them); a
 /// gridworld is drawn from its [`EnvSpec::world`] instead.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -268,6 +272,9 @@ pub struct EnvSpec {
     /// The usual name, for titles ("CartPole-v1").
     pub title: String,
     pub make: MakeEnv,
+    /// Builds several copies at once, where that is cheaper than one by one (the Gymnasium
+    /// bridge: one child for all of a run's envs).
+    pub make_many: Option<MakeEnvs>,
     /// The reference lines of plots and reports (e.g. the exact optimum), given the env's
     /// options.
     pub references: Arc<dyn Fn(EnvOptions) -> Vec<Reference> + Send + Sync>,
@@ -299,9 +306,22 @@ impl EnvSpec {
             title: title.to_string(),
             make: Arc::new(make),
             references: Arc::new(|_| Vec::new()),
+            make_many: None,
             picture: None,
             world: None,
         }
+    }
+
+    /// The same spec, with copies built together by `make_many`.
+    pub fn made_together(
+        mut self,
+        make_many: impl Fn(EnvOptions, usize) -> anyhow::Result<Vec<Box<dyn Env>>>
+        + Send
+        + Sync
+        + 'static,
+    ) -> Self {
+        self.make_many = Some(Arc::new(make_many));
+        self
     }
 
     /// The same spec, drawn as `picture`.
