@@ -1,18 +1,20 @@
 //! `pgrl bench`: single-threaded throughput of the environments, of policy rollouts and of
 //! training, per env × algorithm at the shipped configs' network sizes.
 
-use crate::algo::rollout::{RolloutRun, RolloutState};
+use crate::algo::minibatch::UpdateSums;
+use crate::algo::rollout::{Batch, RolloutRun, RolloutState};
 use crate::algo::{Agent, AgentSettings, Cohort, CohortRun, EpisodeResult, RunEvents};
 use crate::checkpoint;
-use crate::config::{Config, RolloutSettings};
+use crate::config::{Algorithm, Config, RolloutSettings};
 use crate::device::DeviceKind;
 use crate::env::{Action, ActionSpace, Env};
 use crate::eval::play_episode;
 use crate::experiment::{CHECKPOINT_FILE, run_dir};
-use crate::rng::stream;
+use crate::rng::{PgrlRng, stream};
 use anyhow::{Result, bail};
 use rand::RngExt;
 use serde::Serialize;
+use std::cell::Cell;
 use std::path::Path;
 use std::time::Instant;
 
@@ -27,7 +29,10 @@ pub struct BenchRow {
     pub rollout_steps_per_second: f64,
     /// Training, updates included.
     pub train_steps_per_second: f64,
-    /// Per update: per step for actor-critic, per episode for REINFORCE.
+    /// Per update: per step for actor-critic, per episode for REINFORCE (training time minus
+    /// what the same steps cost as a pure rollout); per rollout for a2c and ppo (the
+    /// algorithm's update alone, timed: their batched env steps can be faster than the
+    /// one-env rollout above).
     pub us_per_update: f64,
     pub mean_episode_length: f64,
 }
@@ -126,24 +131,28 @@ pub fn bench_config(
     let mut cohort = Cohort::from_agents(&[&agent])?;
     drop(env);
     let mut runs = [BenchRun::new(&config, 0, budget_steps)?];
+    let updates_before = UPDATE_SECONDS.with(Cell::get);
     let start = Instant::now();
     train_for(&mut cohort, &mut runs)?;
     let elapsed = start.elapsed().as_secs_f64();
+    let update_seconds = UPDATE_SECONDS.with(Cell::get) - updates_before;
     let [run] = runs;
     if let Some(e) = run.error {
         return Err(e);
     }
     let (steps, episodes) = (run.steps, run.episodes);
     let train_rate = steps as f64 / elapsed;
-    let updates = match config.algorithm {
-        crate::config::Algorithm::Reinforce => episodes,
-        crate::config::Algorithm::ActorCritic | crate::config::Algorithm::ActorCriticTraces => {
-            steps
+    let us_per_update = match config.algorithm {
+        Algorithm::A2c | Algorithm::Ppo => 1e6 * update_seconds / run.updates as f64,
+        // Training time minus what the same steps cost as a pure rollout.
+        one_env => {
+            let updates = match one_env {
+                Algorithm::Reinforce => episodes,
+                _ => steps,
+            };
+            ((elapsed - steps as f64 / rollout_rate).max(0.0) * 1e6) / updates as f64
         }
-        crate::config::Algorithm::A2c | crate::config::Algorithm::Ppo => run.updates,
     };
-    // Update time: training time minus what the same steps cost as a pure rollout.
-    let us_per_update = ((elapsed - steps as f64 / rollout_rate).max(0.0) * 1e6) / updates as f64;
     Ok(BenchRow {
         config: config.name.clone(),
         device: device.name().to_string(),
@@ -163,10 +172,31 @@ pub fn train_for(cohort: &mut Cohort, runs: &mut [BenchRun]) -> Result<()> {
     match runs.first().and_then(|r| r.rollout.as_ref()) {
         Some((settings, _)) => {
             let settings = *settings;
-            crate::algo::train_rollouts(cohort, runs, &settings)
+            crate::algo::rollout::train(cohort, runs, &settings, timed_update)
         }
         None => crate::algo::train(cohort, runs),
     }
+}
+
+thread_local! {
+    /// Seconds this thread has spent in rollout algorithms' updates ([`timed_update`]).
+    static UPDATE_SECONDS: Cell<f64> = const { Cell::new(0.0) };
+}
+
+/// The cohort's algorithm's update of a rollout, timed into [`UPDATE_SECONDS`].
+fn timed_update(
+    cohort: &mut Cohort,
+    batches: &[Option<Batch>],
+    rngs: &mut [PgrlRng],
+    settings: &RolloutSettings,
+) -> Vec<UpdateSums> {
+    let start = Instant::now();
+    let sums = match cohort.settings[0].algorithm {
+        Algorithm::Ppo => crate::algo::ppo::update(cohort, batches, rngs, settings),
+        _ => crate::algo::a2c::update(cohort, batches, rngs, settings),
+    };
+    UPDATE_SECONDS.with(|s| s.set(s.get() + start.elapsed().as_secs_f64()));
+    sums
 }
 
 /// Training throughput of a cohort: `runs` runs (seeds 0, 1, …) of `config` trained
