@@ -239,3 +239,29 @@ fn bench_from_a_trained_experiment() {
     assert!(stderr.contains("has no run 2 checkpoint"), "{stderr}");
     assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
 }
+
+/// A rollout config's µs per update is the update's own time: more than nothing, and no
+/// more than a whole rollout and its update take in training.
+#[test]
+fn bench_times_a_rollout_algorithms_update() {
+    let tmp = common::tempdir();
+    let mut config = tiny_config("ppo");
+    config["n_envs"] = 4.into();
+    config["n_steps"] = 16.into();
+    let cfg = write_config(tmp.path(), "c.json", &config);
+    let report = tmp.path().join("bench.json");
+    pgrl()
+        .args(["bench", "--device", "flex", "--steps", "2000", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&report)
+        .assert()
+        .success();
+    let row = &read_json(&report)["rows"][0];
+    let us = row["us_per_update"].as_f64().unwrap();
+    let us_per_rollout = 1e6 * 64.0 / row["train_steps_per_second"].as_f64().unwrap();
+    assert!(
+        us > 0.0 && us <= us_per_rollout,
+        "{us} µs of {us_per_rollout}"
+    );
+}
