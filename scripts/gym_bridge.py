@@ -1,7 +1,9 @@
 """pgrl's Gymnasium bridge: runs N copies of one Gymnasium env in this process for pgrl.
 
-pgrl starts it as `python -c <this file> ENV_ID KWARGS_JSON N` (or with `--probe` as the
-only argument, which only checks that gymnasium imports) and talks over stdin/stdout.
+pgrl starts it as `python -c <this file> ENV_ID KWARGS_JSON N [frames]` (or with `--probe`
+as the only argument, which only checks that gymnasium imports) and talks over
+stdin/stdout. With `frames` the envs are made with `render_mode="rgb_array"` (unless
+KWARGS_JSON names a render_mode) and answer b"f".
 Everything else this process or the env prints goes to stderr, never into the protocol.
 
 Handshake: one line of JSON on stdout, then the binary loop below.
@@ -19,6 +21,8 @@ Requests (little-endian): one command byte, a u64 and the u32 index of the env i
   b"b" + count    a batch: `count` requests follow; their replies are written together, in
                   order, once all are answered (the index is ignored)
   b"r" + seed     reset(seed=seed) -> b"k" + obs
+  b"f"            render()         -> b"i" + u32 height + u32 width + height*width*3 bytes
+                                      (the RGB frame, uint8, row by row)
   b"s" + action   step(action)     -> b"k" + obs + reward f64 + terminated u8 + truncated u8
                                       (Discrete action spaces)
   b"a" + D + D float32 values      -> the same reply as b"s": step(array) with the values
@@ -84,6 +88,8 @@ if sys.argv[1:] == ["--probe"]:
     sys.exit(0)
 
 env_id, kwargs, copies = sys.argv[1], json.loads(sys.argv[2]), int(sys.argv[3])
+if sys.argv[4:] == ["frames"]:
+    kwargs.setdefault("render_mode", "rgb_array")
 try:
     envs = [gym.make(env_id, **kwargs) for _ in range(copies)]
     env = envs[0]
@@ -186,6 +192,16 @@ def answer(cmd, arg, index, payload):
             return b"k" + checked(obs) + tail
         elif cmd == b"r":
             return b"k" + checked(env.reset(seed=arg)[0])
+        elif cmd == b"f":
+            frame = np.asarray(env.render())
+            if (frame.ndim != 3 or frame.shape[2] not in (3, 4) or frame.dtype != np.uint8
+                    or not 0 < frame.shape[0] <= 4096 or not 0 < frame.shape[1] <= 4096):
+                raise ValueError(
+                    f"render() gave {frame.dtype} {frame.shape}, not an RGB frame of uint8 "
+                    f"(make the env with render_mode=\"rgb_array\")")
+            frame = np.ascontiguousarray(frame[:, :, :3])
+            return (b"i" + struct.pack("<II", frame.shape[0], frame.shape[1])
+                    + frame.tobytes())
         else:
             raise ValueError(f"unknown command {cmd!r}")
     except Exception as e:

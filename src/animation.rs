@@ -8,13 +8,13 @@
 //! `env.observation_scale`, the policy sees it after, as in training.
 
 use crate::algo::InferencePolicy;
-use crate::config::Config;
+use crate::config::{Config, EnvSource};
 use crate::env::{Action, Env, GridWorld, Picture};
 use crate::error::Refused;
 use crate::eval::{greedy_grid_policy, play_episode};
 use crate::render::{CellLook, Frame, GridPicture, Scene, every_nth};
 use crate::rng::stream;
-use anyhow::Result;
+use anyhow::{Context, Result, bail};
 use burn::tensor::Device;
 
 /// What to record: how many episodes, greedy or sampled, the seed of their initial states
@@ -50,6 +50,7 @@ pub fn episode_frames(
     // The GIF has one frame delay: the first episode's (its skip factor k times a step).
     let mut delay = None;
     for episode in 1..=episodes {
+        let replay = (env_rng.clone(), action_rng.clone());
         // What the env made (drawn), with the return so far (the caption).
         let mut steps = Vec::new();
         play_episode(
@@ -59,7 +60,7 @@ pub fn episode_frames(
             greedy,
             &mut env_rng,
             &mut action_rng,
-            |m| {
+            |m, _| {
                 let mut obs = m.observation.to_vec();
                 config.env.unscale_observation(&mut obs);
                 let torque = match m.action {
@@ -67,15 +68,47 @@ pub fn episode_frames(
                     _ => None,
                 };
                 steps.push((obs, torque, m.return_so_far));
+                Ok(())
             },
         )?;
         let k = every_nth(steps.len(), max_frames);
         delay.get_or_insert(drawing.step_ms() * k as u32);
         let last = steps.len() - 1;
+        let kept = |t: usize| t.is_multiple_of(k) || t == last;
+        // An env that draws itself plays the episode again (the same draws, so the same
+        // episode), asked for its picture only at the frames kept.
+        let mut pictures = Vec::new();
+        if matches!(drawing, Drawing::Itself) {
+            let (mut env_rng, mut action_rng) = replay;
+            play_episode(
+                env,
+                policy,
+                device,
+                greedy,
+                &mut env_rng,
+                &mut action_rng,
+                |m, env| {
+                    if kept(m.t) {
+                        let picture = env.frame()?.context("the env gave no picture")?;
+                        pictures.push(picture);
+                    }
+                    Ok(())
+                },
+            )?;
+        }
+        let mut pictures = pictures.into_iter();
         for (t, (obs, torque, ret)) in steps.iter().enumerate() {
-            if t % k == 0 || t == last {
+            if kept(t) {
+                let scene = match (pictures.next(), &drawing) {
+                    (Some(picture), _) => Scene::Image(picture),
+                    (None, Drawing::Itself) => bail!(
+                        "the env did not play episode {episode} again the same way (its \
+                         pictures come from a second play of the same seed)"
+                    ),
+                    (None, _) => drawing.scene(obs, *torque),
+                };
                 frames.push(Frame {
-                    scene: drawing.scene(obs, *torque),
+                    scene,
                     caption: format!("episode {episode}  step {t}  return {ret:.2}"),
                 });
             }
@@ -84,10 +117,22 @@ pub fn episode_frames(
     Ok((frames, delay.unwrap_or(100)))
 }
 
-/// How an env is drawn: its spec's picture, or a gridworld's board with the policy's arrows.
+/// Whether `config`'s env is drawn from its own pictures ([`Env::frame`]): a Gymnasium env
+/// pgrl has no drawing of. Such an env must come from
+/// [`EnvConfig::make_drawable`](crate::config::EnvConfig::make_drawable).
+pub fn draws_itself(config: &Config) -> bool {
+    let spec = config.env.spec();
+    spec.world.is_none()
+        && spec.picture.is_none()
+        && matches!(config.env.source(), EnvSource::Gymnasium { .. })
+}
+
+/// How an env is drawn: its spec's picture, a gridworld's board with the policy's arrows,
+/// or the env's own pictures (Gymnasium's `render()`).
 pub enum Drawing {
     Env(Picture),
     Grid(Box<GridPicture>),
+    Itself,
 }
 
 impl Drawing {
@@ -99,8 +144,9 @@ impl Drawing {
         }
         match spec.picture {
             Some(picture) => Ok(Drawing::Env(picture)),
+            None if draws_itself(config) => Ok(Drawing::Itself),
             None => Err(Refused(format!(
-                "pgrl render draws CartPole, Acrobot, MountainCar, MountainCarContinuous, Pendulum and gridworlds, not {}",
+                "pgrl render draws CartPole, Acrobot, MountainCar, MountainCarContinuous, Pendulum, gridworlds and Gymnasium envs, not {}",
                 spec.name
             ))
             .into()),
@@ -132,6 +178,7 @@ impl Drawing {
                 grid: grid.as_ref().clone(),
                 agent: obs.iter().position(|&v| v == 1.0).unwrap_or(0),
             },
+            Drawing::Itself => unreachable!("an env that draws itself gives its pictures"),
         }
     }
 
@@ -145,6 +192,8 @@ impl Drawing {
             Drawing::Env(Picture::MountainCar { .. }) => 30,
             Drawing::Env(Picture::Pendulum) => 50,
             Drawing::Grid(_) => 300,
+            // Gymnasium's usual `render_fps` of 30.
+            Drawing::Itself => 33,
         }
     }
 }

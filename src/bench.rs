@@ -121,7 +121,7 @@ pub fn bench_config(
             false,
             &mut rng,
             &mut action_rng,
-            |_| {},
+            |_, _| Ok(()),
         )?;
         steps += episode.length as u64;
     }

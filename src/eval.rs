@@ -73,7 +73,8 @@ pub struct Episode {
 /// from π with `action_rng` (unused when greedy); the initial state is drawn from `env_rng`.
 /// `env` should come from [`EnvConfig::make`], the constructor training uses, so that the
 /// policy sees what it was trained on (`env.observation_scale` included). `at` sees every
-/// [`Moment`] (render keeps them as frames).
+/// [`Moment`], and the env in it (render keeps them as frames, and can ask the env for its
+/// picture); an error it returns ends the episode.
 pub fn play_episode(
     env: &mut dyn Env,
     policy: &InferencePolicy,
@@ -81,28 +82,34 @@ pub fn play_episode(
     greedy: bool,
     env_rng: &mut PgrlRng,
     action_rng: &mut PgrlRng,
-    mut at: impl FnMut(Moment<'_>),
+    mut at: impl FnMut(Moment<'_>, &mut dyn Env) -> Result<()>,
 ) -> Result<Episode> {
     let mut obs = env.reset(env_rng)?;
     let (mut ret, mut len) = (0.0, 0usize);
-    at(Moment {
-        t: 0,
-        observation: &obs,
-        return_so_far: ret,
-        action: None,
-    });
+    at(
+        Moment {
+            t: 0,
+            observation: &obs,
+            return_so_far: ret,
+            action: None,
+        },
+        env,
+    )?;
     loop {
         let action = policy.act(&obs, greedy, action_rng, device)?;
         let step = env.act(&action)?;
         ret += step.reward;
         len += 1;
         obs = step.observation;
-        at(Moment {
-            t: len,
-            observation: &obs,
-            return_so_far: ret,
-            action: Some(&action),
-        });
+        at(
+            Moment {
+                t: len,
+                observation: &obs,
+                return_so_far: ret,
+                action: Some(&action),
+            },
+            env,
+        )?;
         if step.terminated || step.truncated {
             break;
         }
@@ -183,7 +190,7 @@ pub fn evaluate_run(
             greedy,
             &mut env_rng,
             &mut action_rng,
-            |_| {},
+            |_, _| Ok(()),
         )?;
         returns.push(episode.total_return);
         lengths.push(episode.length as f64);

@@ -8,6 +8,7 @@
 //! that a frame usually has at most 256 colours: the encoder then keeps them exactly
 //! instead of quantising each frame.
 
+use crate::env::Image;
 use ab_glyph::{Font, FontRef, PxScale, ScaleFont, point};
 use anyhow::{Context, Result, anyhow, bail};
 use plotters::coord::Shift;
@@ -30,6 +31,8 @@ pub const MIN_DELAY_MS: u32 = 20;
 /// What one frame shows.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Scene {
+    /// The env's own picture (Gymnasium's `render()`), scaled to fit.
+    Image(Image),
     /// Gymnasium CartPole: cart position `x` (m, track ±2.4) and pole angle `theta` (rad,
     /// positive leaning right).
     CartPole { x: f64, theta: f64 },
@@ -95,6 +98,14 @@ pub fn default_size(scene: &Scene) -> (u32, u32) {
         Scene::Acrobot { .. } => (400, 430),
         Scene::MountainCar { .. } => (480, 340),
         Scene::Pendulum { .. } => (360, 360),
+        Scene::Image(image) => {
+            // The longer side 480 px (as CartPole's), the band on top.
+            let scale = 480.0 / image.width.max(image.height).max(1) as f64;
+            let w = ((image.width as f64 * scale).round() as u32).clamp(MIN_SIDE, MAX_SIDE);
+            let picture = (image.height as f64 * scale).round() as u32;
+            let h = (picture + caption_height(picture * 12 / 11) as u32).clamp(MIN_SIDE, MAX_SIDE);
+            (w, h)
+        }
         Scene::Grid { grid, .. } => {
             let longest = grid.rows.max(grid.cols).max(1) as u32;
             let cell = (600 / longest).clamp(16, 64);
@@ -166,6 +177,19 @@ fn check(frames: &[Frame], (w, h): (u32, u32)) -> Result<()> {
         }
     }
     for (i, frame) in frames.iter().enumerate() {
+        if let Scene::Image(image) = &frame.scene
+            && (image.width == 0
+                || image.height == 0
+                || image.rgb.len() != 3 * image.width as usize * image.height as usize)
+        {
+            bail!(
+                "frame {}: a {}x{} picture of {} bytes",
+                i + 1,
+                image.width,
+                image.height,
+                image.rgb.len()
+            );
+        }
         if let Scene::Grid { grid, agent } = &frame.scene {
             let n = grid.rows * grid.cols;
             let what = if n == 0 {
@@ -252,7 +276,30 @@ fn draw_frame(root: &Area, font: &FontRef, frame: &Frame) -> Result<()> {
         Scene::MountainCar { position, goal } => draw_mountain_car(root, scene, *position, *goal),
         Scene::Pendulum { theta, torque } => draw_pendulum(root, scene, *theta, *torque),
         Scene::Grid { grid, agent } => draw_grid(root, font, scene, grid, *agent),
+        Scene::Image(image) => draw_image(root, scene, image),
     }
+}
+
+/// `image` scaled (nearest pixel, aspect kept) and centred in the bounds.
+fn draw_image(root: &Area, (x0, y0, x1, y1): Bounds, image: &Image) -> Result<()> {
+    let (w, h) = ((x1 - x0).max(1) as f64, (y1 - y0).max(1) as f64);
+    let scale = (w / image.width as f64).min(h / image.height as f64);
+    let (dw, dh) = (
+        (image.width as f64 * scale).floor() as i32,
+        (image.height as f64 * scale).floor() as i32,
+    );
+    let (ox, oy) = (x0 + (x1 - x0 - dw) / 2, y0 + (y1 - y0 - dh) / 2);
+    for y in 0..dh {
+        let sy = ((y as f64 / scale) as u32).min(image.height - 1);
+        for x in 0..dw {
+            let sx = ((x as f64 / scale) as u32).min(image.width - 1);
+            let at = 3 * (sy as usize * image.width as usize + sx as usize);
+            let p = &image.rgb[at..at + 3];
+            root.draw_pixel((ox + x, oy + y), &RGBColor(p[0], p[1], p[2]))
+                .map_err(drawing_error)?;
+        }
+    }
+    Ok(())
 }
 
 /// A rectangle's box as (left, top, right, bottom) in pixels.

@@ -976,3 +976,123 @@ fn a_ppo_run_on_gymnasium_envs_resumes_exactly_mid_episode() {
         assert_eq!(returns, common::returns_of(&unpinned.join("run-0")), "{id}");
     }
 }
+
+/// `pgrl render` of a Gymnasium env pgrl has no drawing of shows the env's own pictures
+/// (`render_mode="rgb_array"`), one per step kept: here a bar as long as the walker's
+/// position, so each frame must show the step's position. An env that cannot draw itself
+/// is refused in one line.
+#[test]
+fn render_shows_a_gymnasium_envs_own_pictures() {
+    let tmp = common::tempdir();
+    std::fs::write(
+        tmp.path().join("paint_envs.py"),
+        r#"import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+
+class Paint(gym.Env):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+    observation_space = spaces.Box(-10, 10, (1,), np.float32)
+    action_space = spaces.Discrete(2)
+
+    def __init__(self, render_mode=None):
+        self.render_mode = render_mode
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        self.x = int(self.np_random.integers(0, 3))
+        return np.array([self.x], np.float32), {}
+
+    def step(self, a):
+        self.x += 1 if a == 1 else -1
+        return np.array([self.x], np.float32), float(a), abs(self.x) >= 5, False, {}
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        img = np.zeros((20, 40, 3), np.uint8)
+        img[:, :, 2] = 255
+        img[:, : 4 * (self.x + 5), 0] = 255
+        return img
+
+
+gym.register("Paint-v0", entry_point=Paint, max_episode_steps=40)
+"#,
+    )
+    .unwrap();
+    let pgrl = || {
+        common::pgrl()
+            .env("PGRL_PYTHON", &pythons().gym)
+            .current_dir(tmp.path())
+    };
+    let mut c = common::tiny_config("reinforce");
+    c["env"] = json!({"gymnasium": "paint_envs:Paint-v0"});
+    c["episodes"] = 3.into();
+    c["runs"] = 1.into();
+    let cfg = common::write_config(tmp.path(), "c.json", &c);
+    let exp = tmp.path().join("exp");
+    pgrl()
+        .args(["train", "-q", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&exp)
+        .assert()
+        .success();
+    let gif = tmp.path().join("paint.gif");
+    pgrl()
+        .arg("render")
+        .arg(&exp)
+        .arg("--out")
+        .arg(&gif)
+        .assert()
+        .success();
+    // Each frame's share of red along the picture's middle row is (x + 5) / 10.
+    let mut options = gif::DecodeOptions::new();
+    options.set_color_output(gif::ColorOutput::RGBA);
+    let mut decoder = options
+        .read_info(std::fs::File::open(&gif).unwrap())
+        .unwrap();
+    let (w, h) = (decoder.width() as usize, decoder.height() as usize);
+    let mut positions = Vec::new();
+    while let Some(frame) = decoder.read_next_frame().unwrap() {
+        let row = &frame.buffer[(h * 2 / 3) * w * 4..][..w * 4];
+        let px: Vec<&[u8]> = row.chunks(4).collect();
+        let red = px.iter().filter(|p| p[0] > 200 && p[2] > 200).count();
+        let blue = px.iter().filter(|p| p[0] < 50 && p[2] > 200).count();
+        assert_eq!(red + blue, w, "every pixel of the row is the env's");
+        positions.push((10.0 * red as f64 / w as f64).round() as i64 - 5);
+    }
+    assert!(
+        positions.len() >= 2 && (0..3).contains(&positions[0]),
+        "{positions:?}"
+    );
+    assert!(
+        positions.windows(2).all(|p| (p[1] - p[0]).abs() == 1),
+        "one step between frames: {positions:?}"
+    );
+    // The episode ends at ±5 or at the 40-step cap.
+    assert!(
+        positions.last().unwrap().abs() == 5 || positions.len() == 41,
+        "{positions:?}"
+    );
+
+    // An env without a picture.
+    std::fs::write(
+        tmp.path().join("paint_envs.py"),
+        std::fs::read_to_string(tmp.path().join("paint_envs.py"))
+            .unwrap()
+            .replace("if self.render_mode != \"rgb_array\":", "if True:"),
+    )
+    .unwrap();
+    let refused = pgrl()
+        .arg("render")
+        .arg(&exp)
+        .arg("--out")
+        .arg(&gif)
+        .assert()
+        .code(1);
+    let err = String::from_utf8_lossy(&refused.get_output().stderr).to_string();
+    assert!(err.contains("not an RGB frame of uint8"), "{err}");
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+}

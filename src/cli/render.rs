@@ -58,7 +58,11 @@ pub fn run(args: RenderArgs) -> Result<i32> {
         ))
         .into());
     }
-    let mut env = config.env.make()?;
+    let mut env = if crate::animation::draws_itself(&config) {
+        config.env.make_drawable()?
+    } else {
+        config.env.make()?
+    };
     let (agent, _, trained) = load_agent_for(&config, env.as_ref(), &run_dir(&args.dir, args.run))?;
     let policy = agent.inference_policy();
     let device = agent.device.clone().without_autodiff();

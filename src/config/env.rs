@@ -181,6 +181,7 @@ impl TryFrom<EnvFields> for EnvConfig {
             max_episode_steps: f.max_episode_steps,
             goal_velocity: f.goal_velocity,
             g: f.g,
+            frames: false,
         };
         let spec = resolve(&source)?;
         if let (EnvSource::Grid { .. }, Some(world)) = (&source, &spec.world)
@@ -259,7 +260,12 @@ fn gymnasium_spec(id: &str, kwargs: Option<&Value>) -> EnvSpec {
             obj.insert("max_episode_steps".into(), cap.into());
         }
         // A stop while the child starts is no input error.
-        let envs = GymnasiumEnv::start_many(&child_id, &kwargs, copies).map_err(|e| {
+        let started = if options.frames {
+            GymnasiumEnv::start_drawing(&child_id, &kwargs)
+        } else {
+            GymnasiumEnv::start_many(&child_id, &kwargs, copies)
+        };
+        let envs = started.map_err(|e| {
             if e.is::<crate::signal::Stopped>() {
                 e
             } else {
@@ -304,6 +310,16 @@ impl EnvConfig {
     /// Builds the env (checked, and with `observation_scale` applied).
     pub fn make(&self) -> Result<Box<dyn Env>> {
         self.wrap((self.spec().make)(self.options)?)
+    }
+
+    /// Builds the env able to draw itself where it can ([`Env::frame`]: a Gymnasium env
+    /// rendering to RGB arrays), for `pgrl render`.
+    pub fn make_drawable(&self) -> Result<Box<dyn Env>> {
+        let options = EnvOptions {
+            frames: true,
+            ..self.options
+        };
+        self.wrap((self.spec().make)(options)?)
     }
 
     /// Builds `n` copies of the env, together where the spec can (one Gymnasium child for

@@ -12,7 +12,7 @@
 //! Nothing waits on a child that has died: a closed pipe turns into an error naming the
 //! exit status and the child's last stderr line, and every later call repeats it.
 
-use super::{Action, ActionSpace, Env, Step, box_env_step, check_action, check_box_action};
+use super::{Action, ActionSpace, Env, Image, Step, box_env_step, check_action, check_box_action};
 use anyhow::{anyhow, bail};
 use rand::Rng;
 use serde::Deserialize;
@@ -300,6 +300,39 @@ impl Bridge {
         self.reply(extra, what)?.map_err(|raised| anyhow!(raised))
     }
 
+    /// The env's picture (the `f` request): Gymnasium's `render()`.
+    fn frame(&mut self, index: u32) -> anyhow::Result<Image> {
+        self.check_alive()?;
+        let mut bytes = Vec::with_capacity(13);
+        request(&mut bytes, b'f', 0, index, &[]);
+        let timeout = self.timeout;
+        let mut head = [0u8; 9];
+        let read = self
+            .stdin
+            .write_all(&bytes)
+            .and_then(|()| read_timed(&mut self.stdout, &mut head[..1], timeout));
+        if let Err(e) = read {
+            return Err(self.child_gone("render", &e));
+        }
+        if head[0] != b'i' {
+            // An error reply (what render() raised), or a protocol error.
+            return match self.reply_after(head[0], 0, "render")? {
+                Err(raised) => Err(anyhow!(raised)),
+                Ok(_) => bail!("gymnasium env \"{}\": render gave no frame", self.id),
+            };
+        }
+        if let Err(e) = read_timed(&mut self.stdout, &mut head[1..], timeout) {
+            return Err(self.child_gone("render", &e));
+        }
+        let height = u32::from_le_bytes(head[1..5].try_into().expect("4 bytes"));
+        let width = u32::from_le_bytes(head[5..9].try_into().expect("4 bytes"));
+        let mut rgb = vec![0u8; height as usize * width as usize * 3];
+        if let Err(e) = read_timed(&mut self.stdout, &mut rgb, timeout) {
+            return Err(self.child_gone("render", &e));
+        }
+        Ok(Image { width, height, rgb })
+    }
+
     fn check_alive(&self) -> anyhow::Result<()> {
         match &self.dead {
             Some(msg) => bail!("{msg}"),
@@ -334,11 +367,21 @@ impl Bridge {
     /// one-line message of what the env raised (the env stays up).
     fn reply(&mut self, extra: usize, what: &str) -> anyhow::Result<Result<Vec<f32>, String>> {
         let mut status = [0u8; 1];
-        let timeout = self.timeout;
-        if let Err(e) = read_timed(&mut self.stdout, &mut status, timeout) {
+        if let Err(e) = read_timed(&mut self.stdout, &mut status, self.timeout) {
             return Err(self.child_gone(what, &e));
         }
-        match status[0] {
+        self.reply_after(status[0], extra, what)
+    }
+
+    /// [`Self::reply`] after its status byte.
+    fn reply_after(
+        &mut self,
+        status: u8,
+        extra: usize,
+        what: &str,
+    ) -> anyhow::Result<Result<Vec<f32>, String>> {
+        let timeout = self.timeout;
+        match status {
             b'k' => {
                 let obs_bytes = 4 * self.observation_dim;
                 self.buf.resize(obs_bytes + extra, 0);
@@ -502,6 +545,12 @@ impl GymnasiumEnv {
         Self::start_many_with_python(python_command(), id, kwargs, copies)
     }
 
+    /// One env made with `render_mode="rgb_array"` (unless `kwargs` chose another), whose
+    /// [`Env::frame`] is Gymnasium's own picture of it.
+    pub fn start_drawing(id: &str, kwargs: &serde_json::Value) -> anyhow::Result<Vec<Self>> {
+        Self::start_child(&python_command(), id, kwargs, 1, true)
+    }
+
     /// [`start_many`](Self::start_many) with an explicit interpreter.
     pub fn start_many_with_python(
         python: impl AsRef<OsStr>,
@@ -509,11 +558,20 @@ impl GymnasiumEnv {
         kwargs: &serde_json::Value,
         copies: usize,
     ) -> anyhow::Result<Vec<Self>> {
+        Self::start_child(python.as_ref(), id, kwargs, copies, false)
+    }
+
+    fn start_child(
+        python: &OsStr,
+        id: &str,
+        kwargs: &serde_json::Value,
+        copies: usize,
+        frames: bool,
+    ) -> anyhow::Result<Vec<Self>> {
         assert!(
             copies > 0 && u32::try_from(copies).is_ok(),
             "1 to 2^32 - 1 envs"
         );
-        let python = python.as_ref();
         let prefix = || format!("gymnasium env \"{id}\"");
         let kwargs = match kwargs {
             serde_json::Value::Null => "{}".to_string(),
@@ -527,6 +585,7 @@ impl GymnasiumEnv {
             .arg(id)
             .arg(&kwargs)
             .arg(copies.to_string())
+            .args(frames.then_some("frames"))
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped());
@@ -748,6 +807,11 @@ impl Env for GymnasiumEnv {
         drop(bridge);
         self.sent = true;
         Ok(true)
+    }
+
+    fn frame(&mut self) -> anyhow::Result<Option<Image>> {
+        let index = self.index;
+        self.bridge().frame(index).map(Some)
     }
 
     /// The step's reply (the batch is written and read when the first of its replies is

@@ -162,6 +162,19 @@ pub trait Env: Send {
     fn receive_step(&mut self) -> anyhow::Result<Step> {
         anyhow::bail!("no action was sent to this env")
     }
+    /// The env's own picture of its current state, for envs that draw themselves (a
+    /// Gymnasium env made with [`EnvOptions::frames`]); `None` for the others.
+    fn frame(&mut self) -> anyhow::Result<Option<Image>> {
+        Ok(None)
+    }
+}
+
+/// An RGB picture, row by row, 3 bytes a pixel.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Image {
+    pub width: u32,
+    pub height: u32,
+    pub rgb: Vec<u8>,
 }
 
 /// Steps each env with its action and returns the steps in order: every action is sent
@@ -218,6 +231,9 @@ pub struct EnvOptions {
     /// Pendulum's `g` (Gymnasium's keyword): the acceleration of gravity. `EnvConfig`
     /// refuses it for every other env.
     pub g: Option<f64>,
+    /// Make the env able to draw itself ([`Env::frame`]: a Gymnasium env is made with
+    /// `render_mode="rgb_array"`), for `pgrl render`; envs that cannot ignore it.
+    pub frames: bool,
 }
 
 /// A line plots and reports draw for an env: a return that is known to be reachable.
@@ -530,6 +546,9 @@ impl Env for ScaledObservations {
         step.observation = self.apply(std::mem::take(&mut step.observation));
         Ok(step)
     }
+    fn frame(&mut self) -> anyhow::Result<Option<Image>> {
+        self.inner.frame()
+    }
     fn max_episode_steps(&self) -> usize {
         self.inner.max_episode_steps()
     }
@@ -623,6 +642,9 @@ impl Env for CheckedEnv {
     fn receive_step(&mut self) -> anyhow::Result<Step> {
         let step = self.inner.receive_step()?;
         self.checked(step)
+    }
+    fn frame(&mut self) -> anyhow::Result<Option<Image>> {
+        self.inner.frame()
     }
     fn max_episode_steps(&self) -> usize {
         self.inner.max_episode_steps()
