@@ -3,8 +3,9 @@
 //! draws: CartPole's `[x, ẋ, θ, θ̇]`, Acrobot's `[cos θ1, sin θ1, cos θ2, sin θ2, …]`,
 //! MountainCar's and MountainCarContinuous's `[position, velocity]`, Pendulum's
 //! `[cos θ, sin θ, θ̇]` (with the torque of the action that led there), and a gridworld's
-//! one-hot cell (its board, with the policy's greedy action in every cell). The episodes are
-//! `eval`'s ([`play_episode`]); the scene is drawn from the observation before
+//! one-hot cell (its board, with the policy's greedy action in every cell). Any other
+//! Gymnasium env gives its own pictures (`render()`). The episodes are `eval`'s
+//! ([`play_episode`]); the scene is drawn from the observation before
 //! `env.observation_scale`, the policy sees it after, as in training.
 
 use crate::algo::InferencePolicy;

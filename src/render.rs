@@ -1,5 +1,6 @@
-//! Animated GIFs of episodes (`pgrl render`): CartPole, Acrobot and MountainCar drawn as
-//! Gymnasium's renderers draw them, gridworlds as a board with the greedy policy's arrows.
+//! Animated GIFs of episodes (`pgrl render`): CartPole, Acrobot, MountainCar and Pendulum
+//! drawn as Gymnasium's renderers draw them, gridworlds as a board with the greedy policy's
+//! arrows, and any other env's own pictures scaled.
 //!
 //! Frames are drawn with plotters and encoded by its GIF backend (one full frame each).
 //! Text is rasterised here with ab_glyph from the embedded DejaVu Sans, as `plot.rs` does
