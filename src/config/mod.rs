@@ -974,8 +974,6 @@ fn describe<E: std::fmt::Display>(err: serde_path_to_error::Error<E>) -> anyhow:
     }
 }
 
-/// Sets `key.path` in a JSON object tree; the parent objects must exist (so a typo in a
-/// key's prefix is reported), the last key may be new (and is then rejected by the schema).
 /// The dotted keys where two configs' values differ, with the value in `old` and in `new`
 /// (`null` where a key is missing), in key order.
 pub fn differing_keys(old: &Value, new: &Value) -> Vec<(String, Value, Value)> {
@@ -1014,9 +1012,15 @@ pub fn differing_keys(old: &Value, new: &Value) -> Vec<(String, Value, Value)> {
         .collect()
 }
 
+/// Sets `key.path` in a JSON object tree. Missing objects on the way are made (a section
+/// left at its default, such as `normalize`, is absent from a config's JSON); a typo in any
+/// part is then rejected by the schema, which names the key.
 pub fn set_path(root: &mut Value, key: &str, new: Value) -> Result<()> {
     let mut node = root;
     let parts: Vec<&str> = key.split('.').collect();
+    if parts.iter().any(|p| p.is_empty()) {
+        bail!("{key:?} is not a dotted key");
+    }
     for (i, part) in parts.iter().enumerate() {
         let obj = node
             .as_object_mut()
@@ -1025,9 +1029,13 @@ pub fn set_path(root: &mut Value, key: &str, new: Value) -> Result<()> {
             obj.insert(part.to_string(), new);
             return Ok(());
         }
-        node = obj
-            .get_mut(*part)
-            .with_context(|| format!("unknown key {}", parts[..=i].join(".")))?;
+        let next = obj
+            .entry(part.to_string())
+            .or_insert_with(|| Value::Object(Default::default()));
+        if next.is_null() {
+            *next = Value::Object(Default::default());
+        }
+        node = next;
     }
     bail!("empty key")
 }
@@ -1326,6 +1334,24 @@ mod tests {
 
     /// `--set` switches the env to any kind, from any kind: a built-in, a gridworld file
     /// (read relative to the working directory), an inline grid, a Gymnasium id.
+    #[test]
+    fn set_reaches_into_a_section_left_at_its_default() {
+        let ppo = Config::load(Path::new("configs/tuned/cartpole-ppo.json")).unwrap();
+        assert!(ppo.to_value().get("normalize").is_none());
+        let on = ppo
+            .with_overrides(&["normalize.observations=true".into()])
+            .unwrap();
+        assert!(on.normalize.observations && !on.normalize.rewards);
+        for (typo, says) in [
+            ("normalise.observations=true", "unknown field `normalise`"),
+            ("normalize.observation=true", "unknown field `observation`"),
+            ("gamma.x=1", "gamma is not an object"),
+        ] {
+            let err = format!("{:#}", ppo.with_overrides(&[typo.into()]).unwrap_err());
+            assert!(err.contains(says), "{typo}: {err}");
+        }
+    }
+
     #[test]
     fn set_switches_the_env_to_every_kind() {
         let is_grid = |c: &Config| matches!(c.env.source(), EnvSource::Grid { .. });
