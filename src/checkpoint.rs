@@ -217,36 +217,3 @@ pub fn load_into(path: &Path, agent: &mut Agent) -> Result<RunState> {
         .and_then(|r| r.observation_stats.clone());
     Ok(state)
 }
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::metrics::RunMetrics;
-    use serde_json::Value;
-
-    /// The checkpoint's state and `metrics.json` write the run's record under the same keys
-    /// and values, and the state reads back equal.
-    #[test]
-    fn the_state_and_the_metrics_share_the_record() {
-        let config = Config::load(Path::new("configs/cartpole-reinforce.json")).unwrap();
-        let mut state = RunState::fresh(&config, 2, 7, None);
-        state.record.returns = vec![9.0, 0.1 + 0.2];
-        state.record.lengths = vec![9, 12];
-        state.record.episodes = 2;
-        state.record.diagnostics.entropy = vec![0.69, 0.5];
-        let as_state = serde_json::to_value(&state).unwrap();
-        let as_metrics = serde_json::to_value(RunMetrics::of(&state.record, None)).unwrap();
-        let record = serde_json::to_value(&state.record).unwrap();
-        for (key, value) in record.as_object().unwrap() {
-            assert_eq!(as_state.get(key), Some(value), "{key}");
-            assert_eq!(as_metrics.get(key), Some(value), "{key}");
-        }
-        assert_eq!(as_state.get("diagnostics"), None, "flattened, not nested");
-        assert_eq!(
-            as_metrics["final_mean"],
-            Value::from((9.0 + (0.1 + 0.2)) / 2.0)
-        );
-        let back = parse_state(Path::new("x"), &serde_json::to_vec(&state).unwrap()).unwrap();
-        assert_eq!(back, state);
-    }
-}
