@@ -25,26 +25,43 @@ fn copy_dir(from: &Path, to: &Path) {
     }
 }
 
-#[test]
-fn a_checkpoint_of_acf9892_resumes_exactly() {
-    let tmp = common::tempdir();
-    let old = tmp.path().join("old");
-    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/checkpoint-acf9892");
-    copy_dir(&fixture, &old);
+/// Resumes a copy of `fixture` to `budget` (`"episodes"` or `"env_steps"`) and trains its
+/// config straight to the same budget: the two run-0 directories.
+fn resumed_and_straight(
+    tmp: &Path,
+    fixture: &str,
+    budget: &str,
+    to: u64,
+) -> (std::path::PathBuf, std::path::PathBuf) {
+    let old = tmp.join("old");
+    copy_dir(&Path::new(env!("CARGO_MANIFEST_DIR")).join(fixture), &old);
     common::pgrl()
-        .args(["resume", "-q", "--episodes", "12"])
+        .args(["resume", "-q", &format!("--{}", budget.replace('_', "-"))])
+        .arg(to.to_string())
         .arg(&old)
         .assert()
         .success();
     let mut config = read_json(&old.join("config.json"));
-    config["episodes"] = 12.into();
-    let cfg = common::write_config(tmp.path(), "c.json", &config);
-    let straight = tmp.path().join("straight");
+    config[budget] = to.into();
+    let cfg = common::write_config(tmp, "c.json", &config);
+    let straight = tmp.join("straight");
     common::train_ok(&cfg, &straight, &[]);
-    let resumed = returns_of(&old.join("run-0"));
+    (old.join("run-0"), straight.join("run-0"))
+}
+
+#[test]
+fn a_checkpoint_of_acf9892_resumes_exactly() {
+    let tmp = common::tempdir();
+    let (old, straight) = resumed_and_straight(
+        tmp.path(),
+        "tests/fixtures/checkpoint-acf9892",
+        "episodes",
+        12,
+    );
+    let resumed = returns_of(&old);
     assert_eq!(resumed.len(), 12);
-    assert_eq!(resumed, returns_of(&straight.join("run-0")));
-    let m = read_json(&old.join("run-0/metrics.json"));
+    assert_eq!(resumed, returns_of(&straight));
+    let m = read_json(&old.join("metrics.json"));
     assert_eq!(m["first_episode"], 6);
     assert_eq!(m["entropy"].as_array().unwrap().len(), 6);
 }
@@ -52,22 +69,15 @@ fn a_checkpoint_of_acf9892_resumes_exactly() {
 #[test]
 fn a_checkpoint_of_6420151_resumes_exactly() {
     let tmp = common::tempdir();
-    let old = tmp.path().join("old");
-    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/checkpoint-6420151");
-    copy_dir(&fixture, &old);
-    common::pgrl()
-        .args(["resume", "-q", "--env-steps", "800"])
-        .arg(&old)
-        .assert()
-        .success();
-    let mut config = read_json(&old.join("config.json"));
-    config["env_steps"] = 800.into();
-    let cfg = common::write_config(tmp.path(), "c.json", &config);
-    let straight = tmp.path().join("straight");
-    common::train_ok(&cfg, &straight, &[]);
+    let (old, straight) = resumed_and_straight(
+        tmp.path(),
+        "tests/fixtures/checkpoint-6420151",
+        "env_steps",
+        800,
+    );
     let (mut resumed, mut straight) = (
-        read_json(&old.join("run-0/metrics.json")),
-        read_json(&straight.join("run-0/metrics.json")),
+        read_json(&old.join("metrics.json")),
+        read_json(&straight.join("metrics.json")),
     );
     for m in [&mut resumed, &mut straight] {
         m.as_object_mut().unwrap().remove("wall_seconds");
