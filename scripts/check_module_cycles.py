@@ -2,7 +2,7 @@
 """Module-level import cycles in a Rust crate's src/.
 
 Nodes: top-level modules (src/x.rs or src/x/), and additionally the submodules of the
-directories given with --split (default: env), named "env::gridworld". A file's
+directories given with --split (default: every directory of src/), named "env::gridworld". A file's
 dependencies are every `crate::a::b` path it mentions (in `use` items, incl. nested
 `use crate::{a, b::c}` groups, and inline paths), plus `super::` / `self::` paths inside
 split directories. Comments and string literals are stripped first. Reports every
@@ -17,7 +17,7 @@ ap.add_argument("--split", action="append", default=None)
 ap.add_argument("--edges", action="store_true")
 args = ap.parse_args()
 SRC = os.path.abspath(args.src)
-SPLIT = set(args.split or ["env"])
+SPLIT = set(args.split or [d for d in os.listdir(SRC) if os.path.isdir(os.path.join(SRC, d))])
 
 def strip(text):
     # remove block comments, line comments, strings, char literals (roughly)

@@ -1,16 +1,17 @@
 //! `pgrl bench`: single-threaded throughput of the environments, of policy rollouts and of
 //! training, per env × algorithm at the shipped configs' network sizes.
 
-use crate::algo::minibatch::UpdateSums;
-use crate::algo::rollout::{Batch, RolloutRun, RolloutState};
-use crate::algo::{Agent, AgentSettings, Cohort, CohortRun, EpisodeResult, RunEvents};
+use crate::algo::batch::{Batch, Horizon, RunParts, RunReport, Update};
+use crate::algo::learner::CohortInference;
+use crate::algo::rollout::{RolloutRun, RolloutState};
+use crate::algo::{Agent, AgentSettings, Cohort, EpisodeResult};
 use crate::checkpoint;
-use crate::config::{Algorithm, Config, RolloutSettings};
+use crate::config::Config;
 use crate::device::DeviceKind;
 use crate::env::{Action, ActionSpace, Env};
 use crate::eval::play_episode;
 use crate::experiment::{CHECKPOINT_FILE, run_dir};
-use crate::rng::{PgrlRng, stream};
+use crate::rng::stream;
 use anyhow::{Result, bail};
 use rand::RngExt;
 use serde::Serialize;
@@ -29,10 +30,9 @@ pub struct BenchRow {
     pub rollout_steps_per_second: f64,
     /// Training, updates included.
     pub train_steps_per_second: f64,
-    /// Per update: per step for actor-critic, per episode for REINFORCE (training time minus
-    /// what the same steps cost as a pure rollout); per rollout for a2c and ppo (the
-    /// algorithm's update alone, timed: their batched env steps can be faster than the
-    /// one-env rollout above).
+    /// Per update (per step of the envs for actor-critic, per N episodes for REINFORCE, per
+    /// rollout for a2c and ppo): the algorithm's update alone, timed around it, with
+    /// actor-critic's policy forward (the one that samples is the one its loss uses).
     pub us_per_update: f64,
     pub mean_episode_length: f64,
 }
@@ -133,7 +133,7 @@ pub fn bench_config(
     let mut runs = [BenchRun::new(&config, 0, budget_steps)?];
     let updates_before = UPDATE_SECONDS.with(Cell::get);
     let start = Instant::now();
-    train_for(&mut cohort, &mut runs)?;
+    train_for(&mut cohort, &config, &mut runs)?;
     let elapsed = start.elapsed().as_secs_f64();
     let update_seconds = UPDATE_SECONDS.with(Cell::get) - updates_before;
     let [run] = runs;
@@ -142,17 +142,7 @@ pub fn bench_config(
     }
     let (steps, episodes) = (run.steps, run.episodes);
     let train_rate = steps as f64 / elapsed;
-    let us_per_update = match config.algorithm {
-        Algorithm::A2c | Algorithm::Ppo => 1e6 * update_seconds / run.updates as f64,
-        // Training time minus what the same steps cost as a pure rollout.
-        one_env => {
-            let updates = match one_env {
-                Algorithm::Reinforce => episodes,
-                _ => steps,
-            };
-            ((elapsed - steps as f64 / rollout_rate).max(0.0) * 1e6) / updates as f64
-        }
-    };
+    let us_per_update = 1e6 * update_seconds / run.updates.max(1) as f64;
     Ok(BenchRow {
         config: config.name.clone(),
         device: device.name().to_string(),
@@ -168,35 +158,46 @@ pub fn bench_config(
 /// that a profiler can single it out
 /// (`valgrind --tool=callgrind --toggle-collect=pgrl::bench::train_for ...`).
 #[inline(never)]
-pub fn train_for(cohort: &mut Cohort, runs: &mut [BenchRun]) -> Result<()> {
-    match runs.first().and_then(|r| r.rollout.as_ref()) {
-        Some((settings, _)) => {
-            let settings = *settings;
-            crate::algo::rollout::train(cohort, runs, &settings, timed_update)
-        }
-        None => crate::algo::train(cohort, runs),
-    }
+pub fn train_for(cohort: &mut Cohort, config: &Config, runs: &mut [BenchRun]) -> Result<()> {
+    let mut timed = Timed(crate::algo::update_of(config));
+    crate::algo::rollout::train(cohort, runs, &mut timed)
 }
 
 thread_local! {
-    /// Seconds this thread has spent in rollout algorithms' updates ([`timed_update`]).
+    /// Seconds this thread has spent in updates ([`Timed`]).
     static UPDATE_SECONDS: Cell<f64> = const { Cell::new(0.0) };
 }
 
-/// The cohort's algorithm's update of a rollout, timed into [`UPDATE_SECONDS`].
-fn timed_update(
-    cohort: &mut Cohort,
-    batches: &[Option<Batch>],
-    rngs: &mut [PgrlRng],
-    settings: &RolloutSettings,
-) -> Vec<UpdateSums> {
-    let start = Instant::now();
-    let sums = match cohort.settings[0].algorithm {
-        Algorithm::Ppo => crate::algo::ppo::update(cohort, batches, rngs, settings),
-        _ => crate::algo::a2c::update(cohort, batches, rngs, settings),
-    };
-    UPDATE_SECONDS.with(|s| s.set(s.get() + start.elapsed().as_secs_f64()));
-    sums
+/// An algorithm whose updates (and own policy forwards) are timed into [`UPDATE_SECONDS`].
+struct Timed(Box<dyn Update>);
+
+impl Timed {
+    fn time<T>(f: impl FnOnce() -> T) -> T {
+        let start = Instant::now();
+        let out = f();
+        UPDATE_SECONDS.with(|s| s.set(s.get() + start.elapsed().as_secs_f64()));
+        out
+    }
+}
+
+impl Update for Timed {
+    fn horizon(&self) -> Horizon {
+        self.0.horizon()
+    }
+    fn inference(&self, cohort: &Cohort) -> Option<CohortInference> {
+        self.0.inference(cohort)
+    }
+    fn act(&mut self, cohort: &Cohort, input: Vec<f32>, envs: usize) -> Vec<f32> {
+        Self::time(|| self.0.act(cohort, input, envs))
+    }
+    fn update(
+        &mut self,
+        cohort: &mut Cohort,
+        batches: &mut [Option<Batch>],
+        runs: &mut [RunParts],
+    ) -> Vec<Result<RunReport>> {
+        Self::time(|| self.0.update(cohort, batches, runs))
+    }
 }
 
 /// Training throughput of a cohort: `runs` runs (seeds 0, 1, …) of `config` trained
@@ -214,15 +215,13 @@ pub struct CohortBenchRow {
 
 /// A bench run of a cohort: trains until it has done `budget` env steps.
 pub struct BenchRun {
-    /// One env, or a rollout run's `n_envs`.
+    /// The run's `n_envs` envs.
     envs: Vec<Box<dyn crate::env::Env>>,
     rngs: crate::rng::RunRngs,
-    /// A rollout algorithm's settings and the run's rollout state.
-    rollout: Option<(RolloutSettings, RolloutState)>,
+    state: RolloutState,
     settings: AgentSettings,
     steps: u64,
     episodes: u64,
-    /// Updates made (rollouts; for the other algorithms counted from episodes and steps).
     updates: u64,
     budget: u64,
     error: Option<anyhow::Error>,
@@ -231,17 +230,10 @@ pub struct BenchRun {
 impl BenchRun {
     /// Run `seed` of `config` with fresh envs.
     fn new(config: &Config, seed: u64, budget: u64) -> Result<Self> {
-        let rollout = config.rollout();
-        let n_envs = rollout.map_or(1, |r| r.n_envs);
-        let envs = config.env.make_many(n_envs)?;
+        let envs = config.env.make_many(config.n_envs)?;
         let obs_dim = envs[0].observation_dim();
         Ok(Self {
-            rollout: rollout.map(|r| {
-                (
-                    r,
-                    RolloutState::new(seed, &r, obs_dim, config.policy.is_gaussian()),
-                )
-            }),
+            state: RolloutState::new(seed, config, obs_dim),
             envs,
             rngs: crate::rng::RunRngs::new(seed),
             settings: AgentSettings::for_episode(config, 0, 0),
@@ -262,10 +254,9 @@ impl RolloutRun for BenchRun {
         &mut crate::rng::RunRngs,
         &mut RolloutState,
     ) {
-        let (_, state) = self.rollout.as_mut().expect("a rollout bench run");
-        (&mut self.envs, &mut self.rngs, state)
+        (&mut self.envs, &mut self.rngs, &mut self.state)
     }
-    fn wants_rollout(&self) -> bool {
+    fn wants(&self, _: usize) -> bool {
         self.steps < self.budget && self.error.is_none()
     }
     fn settings(&self) -> AgentSettings {
@@ -278,9 +269,6 @@ impl RolloutRun for BenchRun {
         self.steps += steps;
         self.updates += 1;
     }
-}
-
-impl RunEvents for BenchRun {
     fn failed(&mut self, error: anyhow::Error) {
         self.error = Some(error);
     }
@@ -288,19 +276,6 @@ impl RunEvents for BenchRun {
         self.error = Some(crate::signal::Stopped.into());
     }
     fn leave(&mut self, _: &Cohort, _: usize) {}
-}
-
-impl CohortRun for BenchRun {
-    fn env_rngs(&mut self) -> (&mut dyn crate::env::Env, &mut crate::rng::RunRngs) {
-        (self.envs[0].as_mut(), &mut self.rngs)
-    }
-    fn wants_episode(&self) -> bool {
-        self.steps < self.budget && self.error.is_none()
-    }
-    fn episode_done(&mut self, episode: EpisodeResult, _: &Cohort, _: usize) {
-        self.steps += episode.length as u64;
-        self.episodes += 1;
-    }
 }
 
 /// Measures `runs` runs of `config` trained as one cohort (see [`CohortBenchRow`]), from
@@ -324,7 +299,7 @@ pub fn bench_cohort(
         .map(|k| BenchRun::new(&config, k as u64, budget_steps))
         .collect::<Result<Vec<_>>>()?;
     let start = Instant::now();
-    train_for(&mut cohort, &mut bench_runs)?;
+    train_for(&mut cohort, &config, &mut bench_runs)?;
     if let Some(e) = bench_runs.iter_mut().find_map(|r| r.error.take()) {
         return Err(e);
     }

@@ -4,8 +4,9 @@
 //! |δ| (for REINFORCE |G_t − v̂(S_t)|), the L2 norm of the gradient each optimiser step
 //! received (averaged over the episode's steps), the learning rates in force and the entropy
 //! coefficient. They are computed from values the update computes anyway (the host-side
-//! output gradients, the optimiser's gradient slices), so they cost no extra Burn op and
-//! are the same bits whatever runs share a cohort.
+//! output gradients, the optimiser's gradient slices, the minibatch losses a2c and ppo
+//! read back), with at most a few host reads per update, and are the same bits whatever
+//! runs share a cohort.
 
 use serde::{Deserialize, Serialize};
 
@@ -101,7 +102,7 @@ diagnostics! {
 }
 
 /// Sums of one update's per-step figures, to be averaged over an episode's steps.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct StepSums {
     pub steps: usize,
     pub entropy: f64,
@@ -126,7 +127,7 @@ impl StepSums {
 }
 
 /// An episode's diagnostics as they accumulate over its updates.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeAccumulator {
     sums: StepSums,
     updates: usize,

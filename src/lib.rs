@@ -1,11 +1,31 @@
 //! pgrl: policy-gradient reinforcement learning on Burn.
 //!
-//! REINFORCE with baseline and one-step actor-critic (Sutton & Barto, 2nd ed., ch. 13),
-//! each written once over R runs, on Cat-vs-Monsters, CartPole-v1, Acrobot-v1, gridworlds
-//! from a file, Gymnasium envs through Python and envs written in Rust, with exact resume,
-//! diagnostics, evaluation, sweeps, plots and renders. Data flows one way: config →
-//! trainer → runs → (env ⇄ agent) → metrics / logs / checkpoints → reports; no module
-//! imports one above it (`python3 scripts/check_module_cycles.py src`).
+//! REINFORCE with baseline, one-step actor-critic and actor-critic with traces (Sutton &
+//! Barto, 2nd ed., ch. 13), A2C and PPO, with softmax or Gaussian policies: each an update
+//! on one rollout driver that steps R runs × N envs in lockstep (`algo`), on the classic
+//! control tasks re-implemented bit for bit, gridworlds from a file, Gymnasium envs through
+//! Python and envs written in Rust, with exact resume, diagnostics, evaluation, sweeps,
+//! tuning, plots and renders. Data flows one way: config → trainer → runs → (envs ⇄
+//! policy) → updates → metrics / logs / checkpoints → reports; no module imports one above
+//! it (`python3 scripts/check_module_cycles.py src`).
+
+//!
+//! # From Rust code
+//!
+//! What a Rust user needs is named here; every module stays public for the rest.
+//! - Train: a [`Config`] (from a file with [`Config::load`], or JSON with
+//!   [`Config::from_value`]), an experiment directory for it ([`create_experiment`]), its
+//!   runs trained ([`train`], with [`TrainOptions`]) — `examples/train_from_code.rs`.
+//! - Your own tasks: implement [`Env`] (spaces, `reset` from the given RNG, `step`), put it
+//!   in a [`Registry`] with an [`EnvSpec`], and hand that to [`cli::main_with`] for the
+//!   whole command line — `examples/custom_env.rs`.
+//! - A trained run's policy: [`eval::load_agent`] gives its networks, and
+//!   [`algo::InferencePolicy::act`] an action for an observation.
+
+pub use config::Config;
+pub use env::{Action, ActionSpace, Env, EnvSpec, Registry, Step};
+pub use experiment::create_experiment;
+pub use train::{TrainOptions, run_experiment as train};
 
 // Burn 0.22 deprecates `Device::ndarray()` in favour of flex, but the ndarray CPU device
 // is the default the users asked for; the allowance lives in `device.rs` only.

@@ -5,8 +5,9 @@
 //! *trailing* moving average of `W` episodes (point `t` is the mean of episodes
 //! `t-W+1..=t`, fewer at the start; no look-ahead, like the "mean of the last 100 episodes"
 //! of `final_mean`), then drawn as a line with a shaded band of ±1 (smoothed) std.
-//! Dashed reference lines mark what is known: the exact Cat-vs-Monsters optimum from the
-//! solver and CartPole-v1's maximum return of 500.
+//! Dashed reference lines mark what each env registers as known (`EnvSpec::references`):
+//! a gridworld's exact optimum from the solver, CartPole-v1's maximum return of 500, the
+//! return that counts as solved on the mountain-car tasks.
 //!
 //! Text is drawn with DejaVu Sans embedded in the binary (`assets/fonts/`, from the
 //! upstream 2.37 release as packaged on npm as `dejavu-fonts-ttf`; Bitstream Vera / Arev

@@ -1,5 +1,6 @@
-//! Ctrl-C and SIGTERM: the first one asks every run to stop after its current episode (and
-//! no new run, point or trial to start) — an episode still going [`EPISODE_GRACE`] later is
+//! Ctrl-C and SIGTERM: the first one asks every run to stop after its current collection —
+//! its envs' episodes (reinforce, actor-critic) or its rollout and update (a2c, ppo) — and
+//! no new run, point or trial to start; a collection still going [`EPISODE_GRACE`] later is
 //! dropped, its run left at its last checkpoint; a second one exits at once — the last
 //! checkpoint stays valid, since checkpoints are written atomically.
 //!
@@ -11,7 +12,8 @@ use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
 use std::sync::{Once, OnceLock};
 use std::time::{Duration, Instant};
 
-/// Set by the first Ctrl-C / SIGTERM (or a worker's parent): stop after the current episode.
+/// Set by the first Ctrl-C / SIGTERM (or a worker's parent): stop after the current
+/// collection.
 pub static STOP: AtomicBool = AtomicBool::new(false);
 /// The signal that set [`STOP`] (0: none, or a stop requested by a parent process).
 static SIGNAL: AtomicI32 = AtomicI32::new(0);
@@ -55,7 +57,7 @@ impl std::fmt::Display for Stopped {
 
 impl std::error::Error for Stopped {}
 
-/// Asks every run of this process to stop after its current episode (as a first signal
+/// Asks every run of this process to stop after its current collection (as a first signal
 /// does, without one: a worker whose parent said `stop`).
 pub fn request_stop() {
     STOP.store(true, Ordering::SeqCst);

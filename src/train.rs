@@ -5,7 +5,7 @@
 //! config and seed, not on the tasks or the number of jobs.
 
 use crate::algo::rollout::{RolloutRun, RolloutState};
-use crate::algo::{self, Agent, AgentSettings, Cohort, CohortRun, EpisodeResult, RunEvents};
+use crate::algo::{self, Agent, AgentSettings, Cohort, EpisodeResult};
 use crate::checkpoint::{self, RunState};
 use crate::config::{Algorithm, Budget, Config, OptimizerConfig};
 use crate::env::Env;
@@ -402,8 +402,7 @@ impl Trainer<'_> {
     /// its envs (one, or a rollout run's `n_envs`).
     fn open(&self, m: Member) -> Result<(Agent, Envs, Opened)> {
         let config = self.config(m);
-        let n_envs = config.rollout().map_or(1, |r| r.n_envs);
-        let envs = config.env.make_many(n_envs)?;
+        let envs = config.env.make_many(config.n_envs)?;
         let seed = config.run_seed(m.run)?;
         let mut agent = Agent::for_env(config, envs[0].as_ref(), seed)?;
         let dir = &self.experiments[m.exp].1;
@@ -455,11 +454,9 @@ impl Trainer<'_> {
         }
         let cohort = Cohort::from_agents(&agents.iter().collect::<Vec<_>>());
         drop(agents);
-        let rollout = self.config(task.members[0]).rollout();
-        let trained = cohort.and_then(|mut cohort| match &rollout {
-            Some(settings) => algo::train_rollouts(&mut cohort, &mut slots, settings),
-            None => algo::train(&mut cohort, &mut slots),
-        });
+        let mut update = algo::update_of(self.config(task.members[0]));
+        let trained = cohort
+            .and_then(|mut cohort| algo::rollout::train(&mut cohort, &mut slots, update.as_mut()));
         let error = trained.err().map(|e| format!("{e:#}"));
         for mut slot in slots {
             let outcome = match (slot.outcome.take(), &error) {
@@ -487,33 +484,40 @@ struct Slot {
     outcome: Option<RunOutcome>,
 }
 
-impl CohortRun for Slot {
-    fn env_rngs(&mut self) -> (&mut dyn Env, &mut RunRngs) {
-        (self.envs[0].as_mut(), &mut self.tracker.state.rngs)
+impl RolloutRun for Slot {
+    fn parts(&mut self) -> (&mut [Box<dyn Env>], &mut RunRngs, &mut RolloutState) {
+        let state = &mut self.tracker.state;
+        let rollout = state
+            .rollout
+            .as_mut()
+            .expect("a training run's state has its rollout state");
+        (&mut self.envs, &mut state.rngs, rollout)
     }
 
-    fn wants_episode(&self) -> bool {
-        self.failure.is_none() && self.outcome.is_none() && self.tracker.wants_episode()
+    fn wants(&self, in_flight: usize) -> bool {
+        self.failure.is_none() && self.outcome.is_none() && self.tracker.wants(in_flight)
     }
 
-    fn next_episode_settings(&self) -> Option<AgentSettings> {
-        Some(AgentSettings::for_episode(
+    fn settings(&self) -> AgentSettings {
+        AgentSettings::for_episode(
             &self.config,
             self.tracker.state.record.episodes,
             self.tracker.state.record.env_steps,
-        ))
+        )
     }
 
-    fn episode_done(&mut self, episode: EpisodeResult, cohort: &Cohort, index: usize) {
-        if self.tracker.record(episode)
+    fn episode_done(&mut self, episode: EpisodeResult) {
+        self.tracker.record_episode(episode);
+    }
+
+    fn rollout_done(&mut self, steps: u64, cohort: &Cohort, index: usize) {
+        if self.tracker.record_steps(steps)
             && let Err(e) = self.tracker.save(&cohort.agent(index))
         {
             self.failure = Some(format!("{e:#}"));
         }
     }
-}
 
-impl RunEvents for Slot {
     fn failed(&mut self, error: anyhow::Error) {
         self.failure = Some(format!("{error:#}"));
     }
@@ -534,41 +538,6 @@ impl RunEvents for Slot {
                 .finish(&cohort.agent(index))
                 .unwrap_or_else(|e| self.tracker.failed_outcome(format!("{e:#}"))),
         });
-    }
-}
-
-impl RolloutRun for Slot {
-    fn parts(&mut self) -> (&mut [Box<dyn Env>], &mut RunRngs, &mut RolloutState) {
-        let state = &mut self.tracker.state;
-        let rollout = state
-            .rollout
-            .as_mut()
-            .expect("a rollout run's state has its rollout");
-        (&mut self.envs, &mut state.rngs, rollout)
-    }
-
-    fn wants_rollout(&self) -> bool {
-        self.failure.is_none() && self.outcome.is_none() && self.tracker.wants_episode()
-    }
-
-    fn settings(&self) -> AgentSettings {
-        AgentSettings::for_episode(
-            &self.config,
-            self.tracker.state.record.episodes,
-            self.tracker.state.record.env_steps,
-        )
-    }
-
-    fn episode_done(&mut self, episode: EpisodeResult) {
-        self.tracker.record_episode(episode, false);
-    }
-
-    fn rollout_done(&mut self, steps: u64, cohort: &Cohort, index: usize) {
-        if self.tracker.record_steps(steps)
-            && let Err(e) = self.tracker.save(&cohort.agent(index))
-        {
-            self.failure = Some(format!("{e:#}"));
-        }
     }
 }
 
@@ -811,6 +780,8 @@ pub struct RunTracker {
     started: Instant,
     wall_before: f64,
     steps_before: u64,
+    /// Updates per rollout of `n_steps` (a2c, ppo), not per episode or per step.
+    per_rollout: bool,
     /// Episodes and env steps in the last checkpoint written.
     saved_at: usize,
     saved_steps: u64,
@@ -845,16 +816,23 @@ impl RunTracker {
         let state = if resumed {
             let mut state = checkpoint::load_into(&ckpt, agent)?;
             check_fits(&ckpt, &state, config, run)?;
+            if state.rollout.is_none() {
+                // A reinforce or actor-critic checkpoint written before every algorithm ran
+                // on the rollout driver: its one env between episodes, on the env stream.
+                state.rollout = Some(RolloutState::between_episodes(
+                    state.rngs.env.clone(),
+                    config,
+                    agent.obs_dim,
+                ));
+            }
             if state.record.diagnostics.is_empty() {
                 // A checkpoint from before diagnostics: they start where it left off.
                 state.record.diagnostics.first_episode = state.record.episodes;
             }
             state
         } else {
-            let rollout = config
-                .rollout()
-                .map(|r| RolloutState::new(seed, &r, agent.obs_dim, config.policy.is_gaussian()));
-            RunState::fresh(config, run, seed, rollout)
+            let rollout = RolloutState::new(seed, config, agent.obs_dim);
+            RunState::fresh(config, run, seed, Some(rollout))
         };
         // From now on the checkpoint vouches for this config (preflight checked it).
         let mut state = state;
@@ -876,6 +854,7 @@ impl RunTracker {
             steps_before: state.record.env_steps,
             saved_at: state.record.episodes,
             saved_steps: state.record.env_steps,
+            per_rollout: config.rollout().is_some(),
             state,
             target,
             checkpoint_every: config.checkpoint_every,
@@ -888,48 +867,44 @@ impl RunTracker {
         Ok(Opened::Train(Box::new(tracker)))
     }
 
-    /// Whether the run should play another episode: below its target, and no stop signal.
-    pub fn wants_episode(&self) -> bool {
-        !self.reached() && !signal::stop_requested()
+    /// Whether the run should go on besides the `in_flight` episodes its envs are in: below
+    /// its target counting them (a step budget counts the steps done), and no stop signal.
+    pub fn wants(&self, in_flight: usize) -> bool {
+        let state = &self.state.record;
+        !self
+            .target
+            .reached(state.episodes + in_flight, state.env_steps)
+            && !signal::stop_requested()
     }
 
-    /// Whether the run has reached its target (a step budget at the end of an episode).
+    /// Whether the run has reached its target.
     fn reached(&self) -> bool {
         self.target
             .reached(self.state.record.episodes, self.state.record.env_steps)
     }
 
-    /// Records a finished episode; true if a checkpoint is due now.
-    pub fn record(&mut self, episode: EpisodeResult) -> bool {
-        self.record_episode(episode, true);
-        self.state
-            .record
-            .episodes
-            .is_multiple_of(self.checkpoint_every)
-            || self.reached()
-    }
-
-    /// Records a finished episode, counting its steps (`with_steps`) or not (a rollout run
-    /// counts its steps by rollout, [`RunTracker::record_steps`]).
-    pub fn record_episode(&mut self, episode: EpisodeResult, with_steps: bool) {
+    /// Records a finished episode (its steps are counted by [`RunTracker::record_steps`]).
+    pub fn record_episode(&mut self, episode: EpisodeResult) {
         let state = &mut self.state;
         state.record.returns.push(episode.ret);
         state.record.lengths.push(episode.length);
         state.record.diagnostics.push(&episode.diagnostics);
         state.record.episodes += 1;
-        if with_steps {
-            state.record.env_steps += episode.length as u64;
-        }
         self.show_progress();
     }
 
-    /// Records a rollout's `steps` env steps; true if a checkpoint is due now: every
-    /// `checkpoint_every` episodes (at the first update after), and at the target.
+    /// Records an update's `steps` env steps; true if a checkpoint is due now: every
+    /// `checkpoint_every` episodes (at the first update after), and at a rollout run's
+    /// target (an episodic run's last checkpoint is written when it leaves, after its
+    /// envs' last episodes: [`RunTracker::finish`]). A run that updates per episode or per
+    /// step shows its progress per episode, a rollout run per rollout.
     pub fn record_steps(&mut self, steps: u64) -> bool {
         self.state.record.env_steps += steps;
-        self.show_progress();
+        if self.per_rollout {
+            self.show_progress();
+        }
         self.state.record.episodes / self.checkpoint_every > self.saved_at / self.checkpoint_every
-            || self.reached()
+            || (self.per_rollout && self.reached())
     }
 
     fn show_progress(&mut self) {
@@ -995,9 +970,8 @@ impl RunTracker {
     /// Ends the run: at its target, or stopped by a signal (checkpointed first).
     pub fn finish(&mut self, agent: &Agent) -> Result<RunOutcome> {
         let stopped = !self.reached();
-        if stopped
-            && (self.saved_at, self.saved_steps)
-                != (self.state.record.episodes, self.state.record.env_steps)
+        if (self.saved_at, self.saved_steps)
+            != (self.state.record.episodes, self.state.record.env_steps)
         {
             self.save(agent)?;
         }

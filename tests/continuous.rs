@@ -92,12 +92,14 @@ fn every_algorithm_trains_a_gaussian_policy_resumes_exactly_and_batches_bit_iden
             common::train_ok(&cfg, &straight, &["--jobs", "1"]);
             let resumed = tmp.path().join(format!("{name}-resumed"));
             common::train_ok(&cfg, &resumed, &["--jobs", "1", "--episodes", "4"]);
-            if let Some(rollout) =
-                pgrl::checkpoint::load_state(&resumed.join("run-0/checkpoint.pgrl"))
-                    .unwrap()
-                    .rollout
+            let state = pgrl::checkpoint::load_state(&resumed.join("run-0/checkpoint.pgrl"));
+            if let Some(rollout) = state
+                .unwrap()
+                .rollout
+                .filter(|_| ["a2c", "ppo"].contains(&algorithm))
             {
-                // The stop falls in the middle of episodes: resume replays box actions.
+                // A rollout run stops in the middle of episodes: resume replays box actions
+                // (the others stop between episodes).
                 let actions: Vec<_> = rollout.envs.iter().flat_map(|e| &e.actions).collect();
                 assert!(!actions.is_empty(), "{name}: no episode in progress");
                 assert!(

@@ -651,6 +651,90 @@ fn pgrl_trains_and_resumes_a_gymnasium_env_exactly() {
     assert!(!out.join("run-0").exists(), "nothing trained");
 }
 
+/// The Python children of process `pid` running the bridge.
+fn bridge_children(pid: u32) -> usize {
+    let Ok(entries) = std::fs::read_dir("/proc") else {
+        return 0;
+    };
+    entries
+        .flatten()
+        .filter(|e| {
+            let stat = std::fs::read_to_string(e.path().join("stat")).unwrap_or_default();
+            let ppid = stat
+                .rsplit(')')
+                .next()
+                .and_then(|rest| rest.split_whitespace().nth(1));
+            let cmdline = std::fs::read(e.path().join("cmdline")).unwrap_or_default();
+            ppid == Some(&pid.to_string()) && String::from_utf8_lossy(&cmdline).contains("python")
+        })
+        .count()
+}
+
+/// REINFORCE and actor-critic on 8 Gymnasium envs per run: the run's envs live in one
+/// child, and a run killed in the middle of training resumes to the bits of a run never
+/// stopped (actor-critic from a checkpoint between two steps of its envs' episodes).
+#[test]
+fn the_episode_algorithms_train_eight_gymnasium_envs_in_one_child_and_resume_exactly() {
+    let python = &pythons().gym;
+    let tmp = common::tempdir();
+    for algorithm in ["reinforce", "actor-critic"] {
+        let mut c = common::tiny_config(algorithm);
+        c["env"] = json!({"gymnasium": "CartPole-v1", "max_episode_steps": 60});
+        c["episodes"] = 120.into();
+        c["runs"] = 1.into();
+        c["n_envs"] = 8.into();
+        c["checkpoint_every"] = 1.into();
+        let cfg = common::write_config(tmp.path(), &format!("{algorithm}.json"), &c);
+        let killed = tmp.path().join(format!("{algorithm}-killed"));
+        let mut child = Command::new(common::bin())
+            .env("PGRL_PYTHON", python)
+            .args(["train", "-q", "--jobs", "1", "--config"])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(&killed)
+            .stdout(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        let ckpt = killed.join("run-0/checkpoint.pgrl");
+        common::wait_for_marker(&mut child, || {
+            pgrl::checkpoint::load_state(&ckpt).is_ok_and(|s| {
+                s.record.episodes >= 16
+                    && (algorithm == "reinforce"
+                        || s.rollout
+                            .is_some_and(|r| r.envs.iter().any(|e| !e.actions.is_empty())))
+            })
+        });
+        let live_children = bridge_children(child.id());
+        child.kill().unwrap();
+        child.wait().unwrap();
+        assert_eq!(
+            live_children, 1,
+            "{algorithm}: one child holds the run's 8 envs"
+        );
+        common::pgrl()
+            .env("PGRL_PYTHON", python)
+            .args(["resume", "-q"])
+            .arg(&killed)
+            .assert()
+            .success();
+        let straight = tmp.path().join(format!("{algorithm}-straight"));
+        common::pgrl()
+            .env("PGRL_PYTHON", python)
+            .args(["train", "-q", "--config"])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(&straight)
+            .assert()
+            .success();
+        common::same_runs(
+            &straight,
+            &killed,
+            1,
+            &["episodes", "env_steps", "lengths", "entropy"],
+        );
+    }
+}
+
 /// An env registered without a time limit (CliffWalking-v1: walking up from the start never
 /// ends an episode) gets pgrl's default cap of 10,000 steps; an explicit
 /// `max_episode_steps` (here -1: none) is the user's choice and stays.
@@ -724,8 +808,21 @@ fn a_stopped_child_times_out_child() {
     if std::env::var_os("PGRL_GYM_TEST_CHILD").is_none() {
         return;
     }
+    // The 1 s limit is for the step: the start (Python importing gymnasium) may take longer
+    // on a busy machine, so it runs with the default limit.
+    let limit = std::env::var_os(gymnasium::TIMEOUT_VAR);
+    // SAFETY: this process runs this one test, on one thread (the harness's), and reads the
+    // variable only through the calls below.
+    unsafe { std::env::remove_var(gymnasium::TIMEOUT_VAR) };
     let mut env = GymnasiumEnv::start("CartPole-v1", &json!({})).unwrap();
     env.reset(&mut ChaCha8Rng::seed_from_u64(6)).unwrap();
+    // SAFETY: as above.
+    unsafe {
+        std::env::set_var(
+            gymnasium::TIMEOUT_VAR,
+            limit.expect("set by the parent test"),
+        )
+    };
     run(Command::new("kill").args(["-STOP", &env.child_pid().to_string()]));
     let t0 = Instant::now();
     let msg = format!("{:#}", env.step(0).unwrap_err());

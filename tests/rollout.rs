@@ -209,10 +209,18 @@ fn rollout_settings_are_checked() {
         },
         "epochs: only for \"algorithm\": \"ppo\"",
     );
+    // Every algorithm takes several envs, within the same range.
     let mut ac = common::tiny_config("actor-critic");
     ac["n_envs"] = 4.into();
-    let err = format!("{:#}", Config::from_value(ac).unwrap_err());
-    assert!(err.contains("n_envs: only for"), "{err}");
+    assert_eq!(Config::from_value(ac.clone()).unwrap().n_envs, 4);
+    for n in [0, 1025] {
+        ac["n_envs"] = n.into();
+        let err = format!("{:#}", Config::from_value(ac.clone()).unwrap_err());
+        assert!(
+            err.contains("n_envs: ") && err.contains("outside 1..=1024"),
+            "{err}"
+        );
+    }
     // The defaults: a2c n-step over 5 steps, ppo GAE 0.95 over 128, 4 epochs × 4 minibatches.
     let mut a2c = rollout_config("a2c", 600);
     for key in ["n_steps", "normalize"] {

@@ -36,40 +36,53 @@ fn max_relative_gap(a: &[Vec<f32>], b: &[Vec<f32>]) -> f32 {
         .fold(0.0, f32::max)
 }
 
+/// λ = 0 is one-step actor-critic without its entropy bonus (to rounding), with one env per
+/// run and with several: each env's trace is its own gradient's, so the step is the sum of
+/// the envs' one-step updates.
 #[test]
 fn traces_with_lambda_zero_are_one_step_actor_critic() {
     let tmp = common::tempdir();
-    let (a, b, c) = (
-        tmp.path().join("traces0"),
-        tmp.path().join("ac"),
-        tmp.path().join("traces"),
-    );
-    let zero = train_batched(
-        &a,
-        &config("actor-critic-traces", Some((0.0, 0.0)), 3),
-        false,
-    );
-    let plain = train_batched(&b, &config("actor-critic", None, 3), false);
-    train_batched(
-        &c,
-        &config("actor-critic-traces", Some((0.9, 0.8)), 3),
-        false,
-    );
-    assert_eq!(
-        zero, plain,
-        "the same episodes (rounding never flips an action here)"
-    );
-    for run in 0..3 {
-        let gap = max_relative_gap(&saved_weights(&a, run), &saved_weights(&b, run));
-        assert!(
-            gap < 1e-4,
-            "run {run}: λ = 0 differs from actor-critic by {gap}"
+    for n_envs in [1, 4] {
+        let (a, b, c) = (
+            tmp.path().join(format!("traces0-{n_envs}")),
+            tmp.path().join(format!("ac-{n_envs}")),
+            tmp.path().join(format!("traces-{n_envs}")),
         );
-        let gap = max_relative_gap(&saved_weights(&c, run), &saved_weights(&b, run));
-        assert!(
-            gap > 1e-3,
-            "run {run}: λ = 0.9 should change the update ({gap})"
+        let with_envs = |mut config: Config| {
+            config.n_envs = n_envs;
+            config
+        };
+        let zero = train_batched(
+            &a,
+            &with_envs(config("actor-critic-traces", Some((0.0, 0.0)), 3 * n_envs)),
+            false,
         );
+        let plain = train_batched(
+            &b,
+            &with_envs(config("actor-critic", None, 3 * n_envs)),
+            false,
+        );
+        train_batched(
+            &c,
+            &with_envs(config("actor-critic-traces", Some((0.9, 0.8)), 3 * n_envs)),
+            false,
+        );
+        assert_eq!(
+            zero, plain,
+            "{n_envs} envs: the same episodes (rounding never flips an action here)"
+        );
+        for run in 0..3 {
+            let gap = max_relative_gap(&saved_weights(&a, run), &saved_weights(&b, run));
+            assert!(
+                gap < 1e-4,
+                "{n_envs} envs, run {run}: λ = 0 differs from actor-critic by {gap}"
+            );
+            let gap = max_relative_gap(&saved_weights(&c, run), &saved_weights(&b, run));
+            assert!(
+                gap > 1e-3,
+                "{n_envs} envs, run {run}: λ = 0.9 should change the update ({gap})"
+            );
+        }
     }
 }
 

@@ -7,13 +7,15 @@
 //! −δ ln π(A|S) − β H(π(·|S)) with δ held constant (scaled by I, I ← γI, if the textbook
 //! switch is on). Both losses share one backward pass.
 //!
-//! Over R runs, in lockstep: each step is one stacked forward of π over the runs' states,
-//! one env step per run, one stacked forward of v̂ over each run's (S, S′), the host-side
-//! output gradients of each run ([`output_gradients`]), one backward and one update of
-//! every playing run. The losses' gradient with respect to the networks' outputs (the
-//! logits of S, and v̂(S), v̂(S′)) is a handful of floats computed on the host; Burn
-//! backpropagates it from the surrogate Σ logits·g_π + Σ values·g_v — the gradients of the
-//! loss graph [`losses`] bit for bit (tests/lean_update.rs), with a fraction of its ops.
+//! Over R runs × N envs, in lockstep ([`rollout`](super::rollout), [`Horizon::Step`]):
+//! each step is one stacked forward of π over the envs' states (the driver samples from
+//! it), one env step each, one stacked forward of v̂ over each env's (S, S′), the host-side
+//! output gradients of each transition ([`output_gradients`]), one backward and one update
+//! of every run on the sum of its N transitions' losses. The losses' gradient with respect
+//! to the networks' outputs (the logits of S, and v̂(S), v̂(S′)) is a handful of floats
+//! computed on the host; Burn backpropagates it from the surrogate Σ logits·g_π +
+//! Σ values·g_v — the gradients of the loss graph [`losses`] bit for bit
+//! (tests/lean_update.rs), with a fraction of its ops.
 //!
 //! With traces (§13.6): z_θ ← γλ_θ z_θ + I ∇ln π(A|S), z_w ← γλ_w z_w + ∇v̂(S) at every step
 //! (zero at an episode's start), and each optimiser steps on the gradient −δ z — with SGD
@@ -22,223 +24,337 @@
 //! the traces live on the host, per run ([`accumulate_traces`]). λ = 0 is one-step
 //! actor-critic without its entropy bonus (to rounding).
 //!
-//! Runs keep their own episodes: a run whose episode ended starts the next one at the next
-//! step, or leaves the cohort when it wants no more episodes (or failed). A run that fails
-//! mid-step is masked for that step (zero rows and gradients, skipped by the optimiser).
+//! Each env keeps its own episode ([`EnvLearning`](super::batch::EnvLearning): I, the
+//! episode's diagnostics, the traces): an env whose episode ended starts the next one at
+//! the next step, or waits when its run wants no more episodes. A run that fails mid-step
+//! is masked for that step (zero rows and gradients, skipped by the optimiser). With traces
+//! and N envs each env's trace takes its own gradient ([`step_with_traces`]).
 
+use super::batch::{Batch, Horizon, RunParts, RunReport, Update};
 use super::distribution::{Gaussian, PolicyHead, Sampled};
-use super::{
-    Cohort, CohortRun, EpisodeResult, all_positions, drop_idle, entropy, entropy_upstream,
-    log_softmax_backward, log_softmax_host, tensor3, to_host,
-};
-use crate::diagnostics::{EpisodeAccumulator, StepSums};
+use super::distribution::{entropy, entropy_upstream, log_softmax_backward, log_softmax_host};
+use super::learner::{Cohort, CohortInference, add_into};
+use crate::diagnostics::StepSums;
 use crate::env::Action;
+use crate::nets::{tensor3, to_host};
 use anyhow::Result;
 use burn::tensor::Tensor;
 use burn::tensor::activation::log_softmax;
 
-/// A run's episode in progress.
-struct Playing {
-    obs: Vec<f32>,
-    episode: EpisodeResult,
-    /// The textbook factor I (γ^t).
-    i_factor: f64,
-    diagnostics: EpisodeAccumulator,
-    /// actor-critic-traces: the run's eligibility traces z_θ and z_w (one vector per
-    /// parameter, in module order; empty until the first step), zero at the episode's start.
-    traces: [Vec<Vec<f32>>; 2],
+/// One-step actor-critic, with or without traces (the runs' settings say): an update per
+/// step of the N envs.
+#[derive(Default)]
+pub struct ActorCritic {
+    /// The policy's outputs on the step's states, with the graph (the forward that sampled
+    /// is the one the actor loss uses), and on the host.
+    logits: Option<(Tensor<3>, Vec<f32>)>,
 }
 
-/// Trains every run of the cohort until none wants another episode.
-pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
-    let (obs_dim, actions) = (cohort.obs_dim, cohort.head.outputs());
-    let log_std_dim = cohort.head.log_std_param().unwrap_or(0);
-    let device = cohort.device.clone();
-    let mut positions = all_positions(cohort, runs);
-    let mut playing: Vec<Option<Playing>> = positions.iter().map(|_| None).collect();
-    loop {
-        for (k, &r) in positions.iter().enumerate() {
-            let run = &mut runs[r];
-            if playing[k].is_none() && run.wants_episode() {
-                if let Some(settings) = run.next_episode_settings() {
-                    cohort.settings[k] = settings;
-                }
-                let (env, rngs) = run.env_rngs();
-                match env.reset(&mut rngs.env) {
-                    Ok(obs) => {
-                        playing[k] = Some(Playing {
-                            obs,
-                            episode: EpisodeResult::default(),
-                            i_factor: 1.0,
-                            diagnostics: EpisodeAccumulator::default(),
-                            traces: Default::default(),
-                        })
-                    }
-                    Err(e) => run.interrupts(e),
-                }
-            }
-        }
-        if crate::signal::interrupt_episodes() {
-            for (k, &r) in positions.iter().enumerate() {
-                if playing[k].take().is_some() {
-                    runs[r].interrupted();
-                }
-            }
-        }
-        if !drop_idle(cohort, runs, &mut positions, &mut playing, |r, c, i| {
-            r.leave(c, i)
-        })? {
-            return Ok(());
-        }
-        let r_len = positions.len();
+impl Update for ActorCritic {
+    fn horizon(&self) -> Horizon {
+        Horizon::Step
+    }
 
-        // A ~ π(·|S): one forward for all runs; the forward that samples is the one the
-        // actor loss uses.
-        let mut states = vec![0.0f32; r_len * obs_dim];
-        for (k, p) in playing.iter().enumerate() {
-            if let Some(p) = p {
-                states[k * obs_dim..(k + 1) * obs_dim].copy_from_slice(&p.obs);
-            }
-        }
-        let logits = cohort
-            .policy
-            .forward(tensor3(states, r_len, 1, obs_dim, &device));
-        let host_logits = to_host(logits.clone());
+    fn inference(&self, _: &Cohort) -> Option<CohortInference> {
+        None
+    }
+
+    fn act(&mut self, cohort: &Cohort, input: Vec<f32>, envs: usize) -> Vec<f32> {
+        let states = tensor3(input, cohort.runs(), envs, cohort.obs_dim, &cohort.device);
+        let logits = cohort.policy.forward(states);
+        let host = to_host(logits.clone());
+        self.logits = Some((logits, host.clone()));
+        host
+    }
+
+    /// v̂(S) and v̂(S′) of every env in one forward over the stacked pairs, each
+    /// transition's output gradients on the host, one backward, one step of each run.
+    fn update(
+        &mut self,
+        cohort: &mut Cohort,
+        batches: &mut [Option<Batch>],
+        runs: &mut [RunParts],
+    ) -> Vec<Result<RunReport>> {
+        let (logits, host_logits) = self.logits.take().expect("the step's forward came first");
+        let [r_len, n_envs, actions] = logits.dims();
+        let (obs_dim, device) = (cohort.obs_dim, cohort.device.clone());
+        let log_std_dim = cohort.head.log_std_param().unwrap_or(0);
         let log_std = cohort.policy.log_std_host();
-        let mut steps = Vec::with_capacity(r_len);
-        for (k, &r) in positions.iter().enumerate() {
-            let run = &mut runs[r];
-            let step = playing[k].as_ref().map(|_| {
-                let row = &host_logits[k * actions..(k + 1) * actions];
-                let (env, rngs) = run.env_rngs();
-                let param = &log_std[k * log_std_dim..(k + 1) * log_std_dim];
-                let sampled = cohort.head.sample(row, param, &mut rngs.actions)?;
-                let step = env.act(&sampled.action)?;
-                Ok::<_, anyhow::Error>((sampled, step))
-            });
-            steps.push(match step {
-                Some(Err(e)) => {
-                    run.interrupts(e);
-                    playing[k] = None;
-                    None
-                }
-                Some(Ok(s)) => Some(s),
-                None => None,
-            });
-        }
-
-        // v̂(S) and v̂(S′) of every run in one forward over the stacked pairs.
-        let mut pairs = vec![0.0f32; r_len * 2 * obs_dim];
-        for (k, step) in steps.iter().enumerate() {
-            if let (Some(p), Some((_, s))) = (&playing[k], step) {
-                let at = k * 2 * obs_dim;
-                pairs[at..at + obs_dim].copy_from_slice(&p.obs);
-                pairs[at + obs_dim..at + 2 * obs_dim].copy_from_slice(&s.observation);
+        let rows = |k: usize| {
+            batches[k]
+                .iter()
+                .flat_map(move |b| (0..b.rows()).map(move |r| (b, r)))
+        };
+        let mut pairs = vec![0.0f32; r_len * n_envs * 2 * obs_dim];
+        for k in 0..r_len {
+            for (b, row) in rows(k) {
+                let at = (k * n_envs + b.envs[row]) * 2 * obs_dim;
+                pairs[at..at + obs_dim].copy_from_slice(&b.states[row * obs_dim..][..obs_dim]);
+                pairs[at + obs_dim..at + 2 * obs_dim]
+                    .copy_from_slice(&b.next_states[row * obs_dim..][..obs_dim]);
             }
         }
         let values = cohort
             .value
-            .forward(tensor3(pairs, r_len, 2, obs_dim, &device));
+            .forward(tensor3(pairs, r_len, 2 * n_envs, obs_dim, &device));
         let host_values = to_host(values.clone());
-
-        let mut g_logits = vec![0.0f32; r_len * actions];
+        let mut g_logits = vec![0.0f32; r_len * n_envs * actions];
         let mut g_log_std = vec![0.0f32; r_len * log_std_dim];
-        let mut g_values = vec![0.0f32; r_len * 2];
-        let mut sums = vec![StepSums::default(); r_len];
-        // actor-critic-traces: each run's δ, and its decays γλ_θ, γλ_w.
-        let mut traced: Vec<Option<(f32, [f32; 2])>> = vec![None; r_len];
-        let stepping: Vec<bool> = steps.iter().map(Option::is_some).collect();
-        for (k, step) in steps.iter().enumerate() {
-            let (Some(p), Some((a, s))) = (&playing[k], step) else {
-                continue;
-            };
-            let settings = &cohort.settings[k];
-            let bootstrap = if s.terminated { 0.0 } else { settings.gamma };
-            let actor_weight = if settings.textbook.actor_critic_discount_i {
-                p.i_factor
-            } else {
-                1.0
-            };
-            let row = &host_logits[k * actions..(k + 1) * actions];
+        let mut g_values = vec![0.0f32; r_len * n_envs * 2];
+        let mut sums = vec![Vec::new(); r_len];
+        // actor-critic-traces: each run's traced steps, in env order.
+        let mut traced: Vec<Vec<Traced>> = vec![Vec::new(); r_len];
+        for k in 0..r_len {
+            let s = cohort.settings[k];
             let param = &log_std[k * log_std_dim..(k + 1) * log_std_dim];
-            let transition = Transition {
-                values: [host_values[2 * k], host_values[2 * k + 1]],
-                reward: s.reward,
-                bootstrap,
-                actor_weight,
-                entropy_coef: settings.entropy_coef,
-            };
-            let (gl, gs, gv, step_sums) = match (&cohort.head, &a.action) {
-                (PolicyHead::Gaussian(g), _) => {
-                    gaussian_output_gradients(g, row, param, &a.raw, &transition)
-                }
-                (PolicyHead::Categorical { .. }, &Action::Discrete(action)) => {
-                    let (gl, gv, sums) = output_gradients(row, action, &transition);
-                    (gl, Vec::new(), gv, sums)
-                }
-                (PolicyHead::Categorical { .. }, Action::Box(_)) => {
-                    unreachable!("a categorical policy samples discrete actions")
-                }
-            };
-            match settings.traces {
-                None => {
-                    g_logits[k * actions..(k + 1) * actions].copy_from_slice(&gl);
-                    g_log_std[k * log_std_dim..(k + 1) * log_std_dim].copy_from_slice(&gs);
-                    g_values[2 * k..2 * k + 2].copy_from_slice(&gv);
-                }
-                Some((lambda_actor, lambda_critic)) => {
-                    // The surrogate's gradient is ∇(I ln π(A|S)) and ∇v̂(S): what the
-                    // traces accumulate (the δ-weighted step is taken from them below).
-                    let (g, gs) = log_prob_gradients(&cohort.head, row, param, a, actor_weight);
-                    g_logits[k * actions..(k + 1) * actions].copy_from_slice(&g);
-                    g_log_std[k * log_std_dim..(k + 1) * log_std_dim].copy_from_slice(&gs);
-                    g_values[2 * k] = 1.0;
-                    let decay = |l: f64| (settings.gamma * l) as f32;
-                    traced[k] = Some((-gv[0], [decay(lambda_actor), decay(lambda_critic)]));
-                }
-            }
-            sums[k] = step_sums;
-        }
-        let loss = (logits * tensor3(g_logits, r_len, 1, actions, &device)).sum()
-            + (values * tensor3(g_values, r_len, 2, 1, &device)).sum();
-        let log_std_grad = (log_std_dim > 0).then_some(g_log_std);
-        if traced.iter().any(Option::is_some) {
-            let mut with_traces = |actor: bool, grads: &mut [Vec<f32>]| {
-                let net = usize::from(!actor);
-                for (k, p) in playing.iter_mut().enumerate() {
-                    if let (Some(p), Some((delta, decays))) = (p, traced[k]) {
-                        accumulate_traces(&mut p.traces[net], grads, k, r_len, decays[net], delta);
+            for (b, row) in rows(k) {
+                let (i, at) = (b.envs[row], k * n_envs + b.envs[row]);
+                let actor_weight = match s.textbook.actor_critic_discount_i {
+                    true => runs[k].learning[i].i_factor,
+                    false => 1.0,
+                };
+                let t = Transition {
+                    values: [host_values[2 * at], host_values[2 * at + 1]],
+                    reward: b.rewards[row],
+                    bootstrap: if b.terminated[row] { 0.0 } else { s.gamma },
+                    actor_weight,
+                    entropy_coef: s.entropy_coef,
+                };
+                let out = &host_logits[at * actions..(at + 1) * actions];
+                let sampled = sampled_of(b, row);
+                let (gl, gs, gv, step_sums) = match &cohort.head {
+                    PolicyHead::Gaussian(g) => {
+                        gaussian_output_gradients(g, out, param, &sampled.raw, &t)
                     }
-                }
+                    PolicyHead::Categorical { .. } => {
+                        let (gl, gv, sums) = output_gradients(out, b.actions[row], &t);
+                        (gl, Vec::new(), gv, sums)
+                    }
+                };
+                let (gl, gs) = match s.traces {
+                    None => {
+                        g_values[2 * at..2 * at + 2].copy_from_slice(&gv);
+                        (gl, gs)
+                    }
+                    Some((lambda_actor, lambda_critic)) => {
+                        // The surrogate's gradient is ∇(I ln π(A|S)) and ∇v̂(S): what the
+                        // traces accumulate (the δ-weighted step is taken from them below).
+                        g_values[2 * at] = 1.0;
+                        let decay = |l: f64| (s.gamma * l) as f32;
+                        let (gl, gs) =
+                            log_prob_gradients(&cohort.head, out, param, &sampled, actor_weight);
+                        traced[k].push(Traced {
+                            env: i,
+                            delta: -gv[0],
+                            decays: [decay(lambda_actor), decay(lambda_critic)],
+                            log_std: gs.clone(),
+                        });
+                        (gl, gs)
+                    }
+                };
+                g_logits[at * actions..(at + 1) * actions].copy_from_slice(&gl);
+                add_into(&mut g_log_std[k * log_std_dim..], &gs);
+                sums[k].push((i, b.ended[row], step_sums));
+            }
+        }
+        let stepping: Vec<bool> = batches.iter().map(Option::is_some).collect();
+        if traced.iter().any(|t| !t.is_empty()) {
+            let outputs = Outputs {
+                logits,
+                values,
+                g_logits,
+                g_values,
             };
-            cohort.step_networks_with(loss, &stepping, log_std_grad, Some(&mut with_traces));
+            step_with_traces(cohort, batches, runs, &traced, outputs, &stepping);
         } else {
+            let loss = (logits * tensor3(g_logits, r_len, n_envs, actions, &device)).sum()
+                + (values * tensor3(g_values, r_len, 2 * n_envs, 1, &device)).sum();
+            let log_std_grad = (log_std_dim > 0).then_some(g_log_std);
             cohort.step_networks_with(loss, &stepping, log_std_grad, None);
         }
+        sums.into_iter()
+            .enumerate()
+            .map(|(k, steps)| {
+                let s = &cohort.settings[k];
+                let mut ended = vec![None; n_envs];
+                for (i, episode_ended, step_sums) in steps {
+                    let learning = &mut runs[k].learning[i];
+                    learning.diagnostics.update(
+                        &step_sums,
+                        cohort.actor_opt.last_grad_norm(k),
+                        cohort.critic_opt.last_grad_norm(k),
+                    );
+                    learning.i_factor *= s.gamma;
+                    if episode_ended {
+                        let d = &learning.diagnostics;
+                        ended[i] = Some(d.finish(s.actor_lr, s.critic_lr, s.entropy_coef));
+                    }
+                }
+                Ok(RunReport { ended, last: None })
+            })
+            .collect()
+    }
+}
 
-        for (k, step) in steps.into_iter().enumerate() {
-            let (Some(mut p), Some((_, s))) = (playing[k].take(), step) else {
-                continue;
-            };
-            p.episode.ret += s.reward;
-            p.episode.length += 1;
-            let settings = &cohort.settings[k];
-            p.i_factor *= settings.gamma;
-            p.diagnostics.update(
-                &sums[k],
-                cohort.actor_opt.last_grad_norm(k),
-                cohort.critic_opt.last_grad_norm(k),
-            );
-            if s.terminated || s.truncated {
-                p.episode.diagnostics = p.diagnostics.finish(
-                    settings.actor_lr,
-                    settings.critic_lr,
-                    settings.entropy_coef,
-                );
-                runs[positions[k]].episode_done(p.episode, cohort, k);
-            } else {
-                p.obs = s.observation;
-                playing[k] = Some(p);
+/// One traced step of actor-critic-traces: its env, δ, decays γλ_θ and γλ_w, and the
+/// gradient of I ln π(A|S) with respect to the log σ vector (where the policy has one).
+#[derive(Debug, Clone)]
+struct Traced {
+    env: usize,
+    delta: f32,
+    decays: [f32; 2],
+    log_std: Vec<f32>,
+}
+
+/// A step's forwards with the graph, `[R, N, outputs]` and `[R, 2N, 1]` (each env's v̂(S),
+/// v̂(S′)), and the surrogate's gradients with respect to them.
+struct Outputs {
+    logits: Tensor<3>,
+    values: Tensor<3>,
+    g_logits: Vec<f32>,
+    g_values: Vec<f32>,
+}
+
+/// The step of actor-critic-traces (§13.6): each env's traces z_i ← γλ z_i + ∇_i (of
+/// I ln π(A_i|S_i) and of v̂(S_i)), then one optimiser step of each run on Σ_i −δ_i z_i (in
+/// env order). Each env's ∇_i needs a backward of its own: every env but the last gets one
+/// (on a forward of its own states); the last takes the step's (the full forward, its
+/// gradients masked to that env) — so one env is exactly one backward, as it always was.
+fn step_with_traces(
+    cohort: &mut Cohort,
+    batches: &[Option<Batch>],
+    runs: &mut [RunParts],
+    traced: &[Vec<Traced>],
+    out: Outputs,
+    stepping: &[bool],
+) {
+    let [r_len, n_envs, actions] = out.logits.dims();
+    let (obs_dim, device) = (cohort.obs_dim, cohort.device.clone());
+    let log_std_dim = cohort.head.log_std_param().unwrap_or(0);
+    let last = n_envs - 1;
+    // What env `env`'s backward takes: its rows of the surrogate's gradients, its log σ's.
+    let of_env = |env: usize| {
+        let mut g_logits = vec![0.0f32; r_len * actions];
+        let mut g_values = vec![0.0f32; r_len * 2];
+        let mut g_log_std = vec![0.0f32; r_len * log_std_dim];
+        for (k, t) in traced.iter().enumerate() {
+            let at = k * n_envs + env;
+            g_logits[k * actions..(k + 1) * actions]
+                .copy_from_slice(&out.g_logits[at * actions..(at + 1) * actions]);
+            g_values[2 * k..2 * k + 2].copy_from_slice(&out.g_values[2 * at..2 * at + 2]);
+            if let Some(t) = t.iter().find(|t| t.env == env) {
+                g_log_std[k * log_std_dim..(k + 1) * log_std_dim].copy_from_slice(&t.log_std);
+            }
+        }
+        (g_logits, g_values, (log_std_dim > 0).then_some(g_log_std))
+    };
+    let mut host: Vec<Option<[Vec<Vec<f32>>; 2]>> = vec![None; n_envs];
+    for (env, slot) in host.iter_mut().enumerate().take(last) {
+        if !traced.iter().flatten().any(|t| t.env == env) {
+            continue;
+        }
+        let mut states = vec![0.0f32; r_len * obs_dim];
+        let mut pairs = vec![0.0f32; r_len * 2 * obs_dim];
+        for (k, b) in batches.iter().enumerate() {
+            let Some(b) = b else { continue };
+            for row in b.rows_of(env) {
+                let s = &b.states[row * obs_dim..(row + 1) * obs_dim];
+                states[k * obs_dim..(k + 1) * obs_dim].copy_from_slice(s);
+                pairs[2 * k * obs_dim..(2 * k + 1) * obs_dim].copy_from_slice(s);
+                pairs[(2 * k + 1) * obs_dim..(2 * k + 2) * obs_dim]
+                    .copy_from_slice(&b.next_states[row * obs_dim..(row + 1) * obs_dim]);
+            }
+        }
+        let (g_logits, g_values, g_log_std) = of_env(env);
+        let logits = cohort
+            .policy
+            .forward(tensor3(states, r_len, 1, obs_dim, &device));
+        let values = cohort
+            .value
+            .forward(tensor3(pairs, r_len, 2, obs_dim, &device));
+        let loss = (logits * tensor3(g_logits, r_len, 1, actions, &device)).sum()
+            + (values * tensor3(g_values, r_len, 2, 1, &device)).sum();
+        *slot = Some(cohort.host_gradients(loss, g_log_std));
+    }
+    let g_log_std = of_env(last).2;
+    let (mut g_logits, mut g_values) = (out.g_logits, out.g_values);
+    if n_envs > 1 {
+        // The last env's rows only.
+        for (at, (l, v)) in g_logits
+            .chunks_mut(actions)
+            .zip(g_values.chunks_mut(2))
+            .enumerate()
+        {
+            if at % n_envs != last {
+                l.fill(0.0);
+                v.fill(0.0);
+            }
+        }
+    }
+    let loss = (out.logits * tensor3(g_logits, r_len, n_envs, actions, &device)).sum()
+        + (out.values * tensor3(g_values, r_len, 2 * n_envs, 1, &device)).sum();
+    let mut with_traces = |actor: bool, grads: &mut [Vec<f32>]| {
+        let net = usize::from(!actor);
+        for (k, (run, steps)) in runs.iter_mut().zip(traced).enumerate() {
+            let mut total: Option<Vec<Vec<f32>>> = None;
+            for t in steps {
+                let z = &mut run.learning[t.env].traces[net];
+                let term = match &host[t.env] {
+                    None => {
+                        accumulate_traces(z, grads, k, r_len, t.decays[net], t.delta);
+                        if steps.len() == 1 {
+                            continue;
+                        }
+                        run_chunks(grads, k, r_len)
+                    }
+                    Some(host) => {
+                        let mut g = host[net].clone();
+                        accumulate_traces(z, &mut g, k, r_len, t.decays[net], t.delta);
+                        run_chunks(&g, k, r_len)
+                    }
+                };
+                match &mut total {
+                    None => total = Some(term),
+                    Some(sum) => sum.iter_mut().zip(&term).for_each(|(s, x)| add_into(s, x)),
+                }
+            }
+            if let Some(total) = total {
+                for (g, chunk) in grads.iter_mut().zip(total) {
+                    let n = chunk.len();
+                    g[k * n..(k + 1) * n].copy_from_slice(&chunk);
+                }
+            }
+        }
+    };
+    cohort.step_networks_with(loss, stepping, g_log_std, Some(&mut with_traces));
+}
+
+/// Run `run`'s chunk of every parameter's gradient (each parameter's runs in equal
+/// consecutive chunks).
+fn run_chunks(grads: &[Vec<f32>], run: usize, runs: usize) -> Vec<Vec<f32>> {
+    grads
+        .iter()
+        .map(|g| {
+            let n = g.len() / runs;
+            g[run * n..(run + 1) * n].to_vec()
+        })
+        .collect()
+}
+
+/// Row `row`'s action as it was sampled (its ln π is not needed here).
+fn sampled_of(b: &Batch, row: usize) -> Sampled {
+    match b.actions.get(row) {
+        Some(&a) => Sampled {
+            action: Action::Discrete(a),
+            raw: Vec::new(),
+            log_prob: 0.0,
+        },
+        None => {
+            let dim = b.raw.len() / b.rows();
+            Sampled {
+                action: Action::Box(Vec::new()),
+                raw: b.raw[row * dim..(row + 1) * dim].to_vec(),
+                log_prob: 0.0,
             }
         }
     }

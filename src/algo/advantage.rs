@@ -9,6 +9,78 @@
 //! and the value target is Â_t + v̂(S_t). λ = 1 is the n-step return from t to the end of the
 //! rollout (or of the episode) minus v̂(S_t): the A2C paper's advantage.
 
+use super::batch::Batch;
+use super::learner::Cohort;
+use crate::nets::{tensor3, to_host};
+use burn::module::Module;
+
+/// Fills each run's v̂_old(S_t), Â_t and value targets (`n_envs` envs, GAE's `lambda`): two
+/// stacked forwards of the value networks without autodiff — the rollout's states with the
+/// states after it, and each truncated episode's final observation — then [`gae`] per env.
+pub fn estimate(cohort: &Cohort, batches: &mut [Option<Batch>], n_envs: usize, lambda: f64) {
+    let (r_len, obs_dim) = (cohort.runs(), cohort.obs_dim);
+    let rows = batches.iter().flatten().map(Batch::rows).max().unwrap_or(0);
+    let n_steps = rows / n_envs;
+    let plain = cohort.device.clone().without_autodiff();
+    let value = cohort.value.valid();
+    let mut input = vec![0.0f32; r_len * (rows + n_envs) * obs_dim];
+    let most_truncated = batches
+        .iter()
+        .flatten()
+        .map(|b| b.truncated.len())
+        .max()
+        .unwrap_or(0);
+    let mut finals = vec![0.0f32; r_len * most_truncated.max(1) * obs_dim];
+    for (k, b) in batches.iter().enumerate() {
+        let Some(b) = b else { continue };
+        let at = k * (rows + n_envs) * obs_dim;
+        input[at..at + rows * obs_dim].copy_from_slice(&b.states);
+        input[at + rows * obs_dim..at + (rows + n_envs) * obs_dim].copy_from_slice(&b.last_states);
+        for (j, (_, obs)) in b.truncated.iter().enumerate() {
+            let at = (k * most_truncated + j) * obs_dim;
+            finals[at..at + obs_dim].copy_from_slice(obs);
+        }
+    }
+    let values = to_host(value.forward(tensor3(input, r_len, rows + n_envs, obs_dim, &plain)));
+    let final_values = if most_truncated > 0 {
+        to_host(value.forward(tensor3(finals, r_len, most_truncated, obs_dim, &plain)))
+    } else {
+        Vec::new()
+    };
+    for (k, b) in batches.iter_mut().enumerate() {
+        let Some(b) = b else { continue };
+        let v = &values[k * (rows + n_envs)..(k + 1) * (rows + n_envs)];
+        let mut next = v[n_envs..].to_vec();
+        for (j, (row, _)) in b.truncated.iter().enumerate() {
+            next[*row] = final_values[k * most_truncated + j];
+        }
+        let (mut adv, mut targets) = (vec![0.0f32; rows], vec![0.0f32; rows]);
+        fn column<T: Copy>(xs: &[T], i: usize, n: usize) -> Vec<T> {
+            xs.iter().skip(i).step_by(n).copied().collect()
+        }
+        for i in 0..n_envs {
+            let (a, t) = gae(
+                &EnvSteps {
+                    rewards: &column(&b.rewards, i, n_envs),
+                    values: &column(&v[..rows], i, n_envs),
+                    next_values: &column(&next, i, n_envs),
+                    terminated: &column(&b.terminated, i, n_envs),
+                    ended: &column(&b.ended, i, n_envs),
+                },
+                cohort.settings[k].gamma,
+                lambda,
+            );
+            for step in 0..n_steps {
+                adv[step * n_envs + i] = a[step];
+                targets[step * n_envs + i] = t[step];
+            }
+        }
+        b.values = v[..rows].to_vec();
+        b.advantages = adv;
+        b.targets = targets;
+    }
+}
+
 /// One env's rollout, as the advantage needs it (index t = step).
 pub struct EnvSteps<'a> {
     pub rewards: &'a [f64],

@@ -140,11 +140,11 @@ impl PolicyHead {
     pub fn sample(&self, row: &[f32], log_std: &[f32], rng: &mut PgrlRng) -> Result<Sampled> {
         match self {
             PolicyHead::Categorical { .. } => {
-                let a = super::sample_action(row, rng)?;
+                let a = sample_action(row, rng)?;
                 Ok(Sampled {
                     action: Action::Discrete(a),
                     raw: Vec::new(),
-                    log_prob: super::log_softmax_at(row, a),
+                    log_prob: log_softmax_at(row, a),
                 })
             }
             PolicyHead::Gaussian(g) => g.sample(row, log_std, rng),
@@ -161,7 +161,7 @@ impl PolicyHead {
             match self {
                 PolicyHead::Categorical { .. } => {
                     let mut lp = Vec::with_capacity(width);
-                    super::log_softmax_host(row, &mut lp);
+                    log_softmax_host(row, &mut lp);
                     entropy -= lp.iter().map(|&l| f64::from(l.exp() * l)).sum::<f64>();
                 }
                 PolicyHead::Gaussian(g) => {
@@ -177,7 +177,7 @@ impl PolicyHead {
     /// The greedy action of one state's outputs: the arg-max, or the Gaussian's mean.
     pub fn greedy(&self, row: &[f32]) -> Action {
         match self {
-            PolicyHead::Categorical { .. } => Action::Discrete(super::greedy_action(row)),
+            PolicyHead::Categorical { .. } => Action::Discrete(greedy_action(row)),
             PolicyHead::Gaussian(g) => Action::Box(g.env_action(&row[..g.dim])),
         }
     }
@@ -354,6 +354,108 @@ pub fn gaussian_entropy(log_std: Tensor<3>, rows: usize) -> Tensor<2> {
         .sum_dim(2)
         .reshape([r, b]);
     if b == rows { h } else { h.repeat_dim(1, rows) }
+}
+
+// The categorical distribution: host-side maths in Burn's f32 order.
+
+/// Total entropy Σ_rows H(π(·|s)) of a batch of log-probabilities `[rows, actions]` (the
+/// loss graph's form, the reference for [`entropy_upstream`]).
+pub fn entropy(log_probs: Tensor<2>) -> Tensor<1> {
+    (log_probs.clone().exp() * log_probs).sum().neg()
+}
+
+/// log π(·|s) of one row of logits, with the f32 operations of Burn's log-softmax in its
+/// order (`x − max`, `exp`, row sum in index order, `log`, subtraction).
+pub fn log_softmax_host(logits: &[f32], out: &mut Vec<f32>) {
+    let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let total = logits.iter().fold(0.0f32, |acc, &l| acc + (l - max).exp());
+    let log_total = total.ln();
+    out.extend(logits.iter().map(|&l| (l - max) - log_total));
+}
+
+/// log π(a|s) of one row of logits: element `a` of [`log_softmax_host`], with the same f32
+/// operations (and so the same bits), without the row.
+pub fn log_softmax_at(logits: &[f32], a: usize) -> f32 {
+    let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let total = logits.iter().fold(0.0f32, |acc, &l| acc + (l - max).exp());
+    (logits[a] - max) - total.ln()
+}
+
+/// Adds to `upstream` (the gradient of the loss with respect to one row of log-probabilities
+/// `log_probs`) the gradient of the entropy bonus −β·H(π), H = −Σ_i π_i ln π_i, and returns
+/// H. It replays the f32 backward of [`entropy`]'s graph (`exp(lp)·lp`, summed, negated,
+/// scaled by β, subtracted) in Burn's order: the product's two branches first — β·e_i, then
+/// (β·lp_i)·e_i from the `exp` — then the policy-gradient term already in `upstream`:
+/// ∂(−βH)/∂lp_i = β·e_i + β·lp_i·e_i, i.e. ∂/∂z_i = β π_i (ln π_i + H) after the softmax.
+pub fn entropy_upstream(log_probs: &[f32], beta: f32, upstream: &mut [f32]) -> f32 {
+    let mut h = 0.0f32;
+    for (u, &lp) in upstream.iter_mut().zip(log_probs) {
+        let e = lp.exp();
+        *u += beta * e + (beta * lp) * e;
+        h += e * lp;
+    }
+    -h
+}
+
+/// The gradient with respect to one row of logits of a loss that depends on them only
+/// through `log_softmax(logits)`, given the loss's gradient `upstream` with respect to those
+/// log-probabilities. It replays, on the host and in the same order, the f32 operations of
+/// Burn's autodiff backward through its log-softmax (`x − max`, `exp`, row sum, `log`,
+/// subtraction), so the result is the one Burn computes bit for bit:
+/// g_i = u_i + ((−Σ_j u_j) · (1/Σ_j e_j)) · e_i with e_j = exp(x_j − max x).
+/// Both sums run in index order, as both Burn CPU devices reduce rows this short (flex's
+/// SIMD row sum only splits rows of at least one vector width, 8 on AVX2); every pgrl env
+/// has at most 4 actions.
+pub fn log_softmax_backward(logits: &[f32], upstream: &[f32], out: &mut Vec<f32>) {
+    let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let exps = logits.iter().map(|&l| (l - max).exp());
+    let total = exps.clone().fold(0.0f32, |acc, e| acc + e);
+    let upstream_total = upstream.iter().fold(0.0f32, |acc, &u| acc + -u);
+    let through_normaliser = upstream_total * (1.0 / total);
+    out.extend(
+        upstream
+            .iter()
+            .zip(exps)
+            .map(|(&u, e)| u + through_normaliser * e),
+    );
+}
+
+/// Softmax of one row of logits, on the host in float64 (no extra tensor ops).
+pub fn softmax_host(logits: &[f32]) -> Vec<f64> {
+    let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max) as f64;
+    let exps: Vec<f64> = logits.iter().map(|&l| (l as f64 - max).exp()).collect();
+    let total: f64 = exps.iter().sum();
+    exps.into_iter().map(|e| e / total).collect()
+}
+
+/// Draws an action from `logits` (softmax) with one uniform draw from `rng`; non-finite
+/// logits (a diverged network) are an error.
+pub fn sample_action(logits: &[f32], rng: &mut PgrlRng) -> Result<usize> {
+    if logits.iter().any(|l| !l.is_finite()) {
+        bail!("the policy produced non-finite logits {logits:?} (learning rate too high?)");
+    }
+    let probs = softmax_host(logits);
+    let u: f64 = rng.random();
+    let mut cumulative = 0.0;
+    for (a, p) in probs.iter().enumerate() {
+        cumulative += p;
+        if u < cumulative {
+            return Ok(a);
+        }
+    }
+    // Rounding left the cumulative sum a hair below 1: take the last possible action.
+    Ok(probs.iter().rposition(|&p| p > 0.0).unwrap_or(0))
+}
+
+/// The arg-max action (ties to the lowest index).
+pub fn greedy_action(logits: &[f32]) -> usize {
+    let mut best = 0;
+    for (a, &l) in logits.iter().enumerate() {
+        if l > logits[best] {
+            best = a;
+        }
+    }
+    best
 }
 
 #[cfg(test)]

@@ -6,10 +6,11 @@
 //! run's parameter slice gets exactly its own loss's gradient (no parameter is shared), and
 //! the actor's and the critic's optimisers step separately on their own networks' slices.
 
+use super::batch::{Batch, RunReport};
 use super::distribution::{PolicyHead, gaussian_entropy, gaussian_log_prob, squash_correction};
-use super::rollout::Batch;
-use super::{Cohort, tensor3, to_host};
+use super::learner::Cohort;
 use crate::diagnostics::EpisodeDiagnostics;
+use crate::nets::{tensor3, to_host};
 use burn::tensor::Tensor;
 use burn::tensor::activation::log_softmax;
 
@@ -264,6 +265,19 @@ pub fn update_sums(batches: &[Option<Batch>]) -> Vec<UpdateSums> {
         .collect()
 }
 
+/// Each run's report: its update's diagnostics, with the rates in force.
+pub fn reports(cohort: &Cohort, sums: &[UpdateSums]) -> Vec<anyhow::Result<RunReport>> {
+    sums.iter()
+        .zip(&cohort.settings)
+        .map(|(s, settings)| {
+            Ok(RunReport {
+                ended: Vec::new(),
+                last: Some(s.finish(settings)),
+            })
+        })
+        .collect()
+}
+
 /// Standardises values in place: (x − mean) / (std + 1e-8), with the unbiased std
 /// (PyTorch's `std()`, as SB3 and CleanRL use it); a single value is only centred.
 pub fn standardize(xs: &mut [f32]) {
@@ -307,7 +321,7 @@ pub struct UpdateSums {
 
 impl UpdateSums {
     /// The update's diagnostics (means over its steps), with the run's rates in force.
-    pub fn finish(&self, settings: &super::AgentSettings) -> EpisodeDiagnostics {
+    pub fn finish(&self, settings: &super::settings::AgentSettings) -> EpisodeDiagnostics {
         let mean = |v: f64| v / self.steps.max(1) as f64;
         EpisodeDiagnostics {
             entropy: mean(self.entropy),

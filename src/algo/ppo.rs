@@ -10,12 +10,14 @@
 //! critic: ½ mean_t (v̂(S_t) − Ĝ_t)², or with `clip_range_value` c the larger of that and
 //! ½ (v̂_old + clip(v̂ − v̂_old, −c, c) − Ĝ_t)². Each network steps on its own optimiser.
 
-use super::Cohort;
-use super::minibatch::{Minibatch, UpdateSums, update_sums};
-use super::rollout::Batch;
-use super::to_host;
+use super::advantage::estimate;
+use super::batch::{Batch, Horizon, RunParts, RunReport, Update};
+use super::learner::Cohort;
+use super::minibatch::{Minibatch, reports, update_sums};
 use crate::config::RolloutSettings;
+use crate::nets::to_host;
 use crate::rng::PgrlRng;
+use anyhow::Result;
 use rand::RngExt;
 
 /// A uniform shuffle of `0..n` (Fisher–Yates from the back).
@@ -28,13 +30,34 @@ pub fn permutation(n: usize, rng: &mut PgrlRng) -> Vec<usize> {
     p
 }
 
+/// PPO with its rollout settings.
+pub struct Ppo(pub RolloutSettings);
+
+impl Update for Ppo {
+    fn horizon(&self) -> Horizon {
+        Horizon::Steps(self.0.n_steps)
+    }
+
+    fn update(
+        &mut self,
+        cohort: &mut Cohort,
+        batches: &mut [Option<Batch>],
+        runs: &mut [RunParts],
+    ) -> Vec<Result<RunReport>> {
+        estimate(cohort, batches, self.0.n_envs, self.0.lambda);
+        let mut rngs: Vec<&mut PgrlRng> = runs.iter_mut().map(|r| &mut r.rng).collect();
+        let sums = update(cohort, batches, &mut rngs, &self.0);
+        reports(cohort, &sums)
+    }
+}
+
 /// The PPO update of every run with a batch (see the module docs).
-pub fn update(
+fn update(
     cohort: &mut Cohort,
     batches: &[Option<Batch>],
-    rngs: &mut [PgrlRng],
+    rngs: &mut [&mut PgrlRng],
     settings: &RolloutSettings,
-) -> Vec<UpdateSums> {
+) -> Vec<super::minibatch::UpdateSums> {
     let rows = settings.n_steps * settings.n_envs;
     let size = rows / settings.minibatches;
     let clip = settings.clip_range.expect("a ppo config has a clip range");

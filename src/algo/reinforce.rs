@@ -10,24 +10,24 @@
 //! If the time limit truncated the episode, the return is bootstrapped from v̂(S_T) (that
 //! state is not terminal); after a termination it is not.
 //!
-//! Over R runs it goes in rounds: every run that wants an episode plays one, all in
-//! lockstep (one stacked inference forward per step; a run whose episode is over waits with
-//! zero rows), then all of them update at once: the episodes are padded to the longest,
-//! the padding rows get zero gradient, and each run's gradient is [`output_gradients`] on
-//! its own rows. The losses' gradient with respect to the networks' outputs is computed on
-//! the host and backpropagated by Burn from the surrogate Σ logits·g_π + Σ values·g_v:
-//! the gradients of the loss graph [`losses`] bit for bit (tests/lean_update.rs), with a
-//! fraction of its ops.
+//! Over R runs × N envs ([`rollout`](super::rollout), [`Horizon::Episode`]) it goes in
+//! rounds: every env of every run that wants an episode plays one, all in lockstep (one
+//! stacked inference forward per step; an env whose episode is over waits with zero rows),
+//! then all runs update at once, each on the sum of its N episodes' losses: each run's
+//! episodes end to end, padded to the longest run's, the padding rows with zero gradient,
+//! and each episode's gradient is [`output_gradients`] on its own rows. The losses' gradient
+//! with respect to the networks' outputs is computed on the host and backpropagated by Burn
+//! from the surrogate Σ logits·g_π + Σ values·g_v: the gradients of the loss graph
+//! [`losses`] bit for bit (tests/lean_update.rs), with a fraction of its ops.
 
-use super::distribution::{Gaussian, PolicyHead, Sampled};
-use super::{
-    Cohort, CohortRun, EpisodeResult, all_positions, drop_idle, entropy, entropy_upstream,
-    log_softmax_backward, log_softmax_host, tensor1, tensor2, tensor3, to_host,
-};
-use crate::algo::AgentSettings;
+use super::batch::{Batch, Horizon, RunParts, RunReport, Update};
+use super::distribution::{Gaussian, PolicyHead};
+use super::distribution::{entropy, entropy_upstream, log_softmax_backward, log_softmax_host};
+use super::learner::{Cohort, CohortInference, add_into};
+use super::settings::AgentSettings;
 use crate::diagnostics::{EpisodeAccumulator, StepSums};
-use crate::env::Action;
 use crate::nets::{PolicyNet, ValueNet};
+use crate::nets::{tensor1, tensor2, tensor3, to_host};
 use anyhow::{Result, bail};
 use burn::module::Module;
 use burn::tensor::activation::log_softmax;
@@ -47,203 +47,106 @@ pub struct Trajectory {
     pub actor_weights: Vec<f32>,
 }
 
-/// An episode as it is generated: S_t, A_t and R_{t+1} of every step.
-#[derive(Debug, Default, Clone)]
-pub struct Rollout {
-    pub states: Vec<f32>,
-    pub actions: Vec<usize>,
-    pub raw: Vec<f32>,
-    pub rewards: Vec<f64>,
-}
-
-impl Rollout {
-    pub fn push(&mut self, state: &[f32], sampled: &Sampled, reward: f64) {
-        self.states.extend_from_slice(state);
-        match &sampled.action {
-            Action::Discrete(a) => self.actions.push(*a),
-            Action::Box(_) => self.raw.extend_from_slice(&sampled.raw),
-        }
-        self.rewards.push(reward);
-    }
-
-    /// The update's trajectory — G_t = R_{t+1} + γ G_{t+1} backwards from G_T = `bootstrap`
-    /// (0 after a termination, v̂(S_T) after a truncation), actor weights γ^t or 1 — and
-    /// the episode's result.
-    pub fn finish(self, bootstrap: f64, s: &AgentSettings) -> (Trajectory, EpisodeResult) {
-        let episode = EpisodeResult {
-            ret: self.rewards.iter().sum(),
-            length: self.rewards.len(),
-            ..EpisodeResult::default()
-        };
+impl Trajectory {
+    /// Env `env`'s episode in `batch`: G_t = R_{t+1} + γ G_{t+1} backwards from G_T =
+    /// `bootstrap` (0 after a termination, v̂(S_T) after a truncation), actor weights γ^t
+    /// (textbook) or 1.
+    pub fn of_env(batch: &Batch, env: usize, bootstrap: f64, s: &AgentSettings) -> Self {
+        let rows: Vec<usize> = batch.rows_of(env).collect();
+        let obs_dim = batch.states.len() / batch.rows().max(1);
+        let dim = batch.raw.len() / batch.rows().max(1);
         let mut g = bootstrap;
-        let mut returns = vec![0.0f32; self.rewards.len()];
-        for t in (0..self.rewards.len()).rev() {
-            g = self.rewards[t] + s.gamma * g;
+        let mut returns = vec![0.0f32; rows.len()];
+        for (t, &row) in rows.iter().enumerate().rev() {
+            g = batch.rewards[row] + s.gamma * g;
             returns[t] = g as f32;
         }
-        let actor_weights = (0..self.rewards.len())
-            .map(|t| {
-                if s.textbook.reinforce_gamma_t {
-                    s.gamma.powi(t as i32) as f32
-                } else {
-                    1.0
-                }
-            })
-            .collect();
-        let trajectory = Trajectory {
-            states: self.states,
-            actions: self.actions,
-            raw: self.raw,
-            returns,
-            actor_weights,
+        let weight = |t: usize| match s.textbook.reinforce_gamma_t {
+            true => s.gamma.powi(t as i32) as f32,
+            false => 1.0,
         };
-        (trajectory, episode)
+        Trajectory {
+            states: rows
+                .iter()
+                .flat_map(|&r| &batch.states[r * obs_dim..(r + 1) * obs_dim])
+                .copied()
+                .collect(),
+            actions: rows
+                .iter()
+                .filter_map(|&r| batch.actions.get(r))
+                .copied()
+                .collect(),
+            raw: rows
+                .iter()
+                .flat_map(|&r| &batch.raw[r * dim..(r + 1) * dim])
+                .copied()
+                .collect(),
+            actor_weights: (0..rows.len()).map(weight).collect(),
+            returns,
+        }
     }
 }
 
-/// A run's episode in the current round.
-struct Playing {
-    obs: Vec<f32>,
-    rollout: Rollout,
-    /// `None` while the episode goes on; then whether the time limit truncated it.
-    ended: Option<bool>,
-}
+/// REINFORCE with baseline: an update per N finished episodes of each run.
+pub struct Reinforce;
 
-/// Trains every run of the cohort until none wants another episode.
-pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
-    let (obs_dim, actions) = (cohort.obs_dim, cohort.head.outputs());
-    let log_std_dim = cohort.head.log_std_param().unwrap_or(0);
-    let device = cohort.device.clone();
-    let plain = device.clone().without_autodiff();
-    let mut positions = all_positions(cohort, runs);
-    loop {
-        let mut playing: Vec<Option<Playing>> = Vec::with_capacity(positions.len());
-        for (k, &r) in positions.iter().enumerate() {
-            let run = &mut runs[r];
-            let mut start = || -> Result<Option<Playing>> {
-                if !run.wants_episode() {
-                    return Ok(None);
-                }
-                if let Some(settings) = run.next_episode_settings() {
-                    cohort.settings[k] = settings;
-                }
-                let (env, rngs) = run.env_rngs();
-                Ok(Some(Playing {
-                    obs: env.reset(&mut rngs.env)?,
-                    rollout: Rollout::default(),
-                    ended: None,
-                }))
-            };
-            let p = start().unwrap_or_else(|e| {
-                run.interrupts(e);
-                None
-            });
-            playing.push(p);
-        }
-        if !drop_idle(cohort, runs, &mut positions, &mut playing, |r, c, i| {
-            r.leave(c, i)
-        })? {
-            return Ok(());
-        }
-        let r_len = positions.len();
+impl Update for Reinforce {
+    fn horizon(&self) -> Horizon {
+        Horizon::Episode
+    }
 
-        // 1. Generate an episode S0, A0, R1, …, S_{T-1}, A_{T-1}, R_T following π(·|·, θ)
-        //    in every playing run, with the inference copy of the policy (no graph).
-        let policy = cohort.inference_policy();
+    fn inference(&self, cohort: &Cohort) -> Option<CohortInference> {
+        Some(cohort.inference_policy())
+    }
+
+    /// Both losses of every run's episodes, one backward, one step per optimiser: each
+    /// run's episodes end to end, padded to the longest run's, the padding with zero
+    /// gradient.
+    fn update(
+        &mut self,
+        cohort: &mut Cohort,
+        batches: &mut [Option<Batch>],
+        _: &mut [RunParts],
+    ) -> Vec<Result<RunReport>> {
+        let (r_len, obs_dim, actions) = (cohort.runs(), cohort.obs_dim, cohort.head.outputs());
+        let log_std_dim = cohort.head.log_std_param().unwrap_or(0);
         let log_std = cohort.policy.log_std_host();
-        while playing.iter().flatten().any(|p| p.ended.is_none()) {
-            if crate::signal::interrupt_episodes() {
-                for (k, &r) in positions.iter().enumerate() {
-                    if playing[k].as_ref().is_some_and(|p| p.ended.is_none()) {
-                        runs[r].interrupted();
-                        playing[k] = None;
-                    }
-                }
-                break;
-            }
-            let mut states = vec![0.0f32; r_len * obs_dim];
-            for (k, p) in playing.iter().enumerate() {
-                if let Some(p) = p.as_ref().filter(|p| p.ended.is_none()) {
-                    states[k * obs_dim..(k + 1) * obs_dim].copy_from_slice(&p.obs);
-                }
-            }
-            let logits = policy.logits(states, r_len, obs_dim, &plain);
-            for (k, &r) in positions.iter().enumerate() {
-                let run = &mut runs[r];
-                let Some(p) = playing[k].as_mut().filter(|p| p.ended.is_none()) else {
-                    continue;
-                };
-                let row = &logits[k * actions..(k + 1) * actions];
-                let param = &log_std[k * log_std_dim..(k + 1) * log_std_dim];
-                let (env, rngs) = run.env_rngs();
-                let step = cohort
-                    .head
-                    .sample(row, param, &mut rngs.actions)
-                    .and_then(|a| Ok((env.act(&a.action)?, a)));
-                match step {
-                    Ok((step, a)) => {
-                        p.rollout.push(&p.obs, &a, step.reward);
-                        p.obs = step.observation;
-                        if step.terminated || step.truncated {
-                            p.ended = Some(!step.terminated);
-                        }
-                    }
-                    Err(e) => {
-                        run.interrupts(e);
-                        playing[k] = None;
-                    }
-                }
-            }
-        }
-
-        // 2. The returns, bootstrapped from v̂(S_T) where the time limit truncated the
-        //    episode (one forward for all runs).
-        let mut last = vec![0.0f32; r_len * obs_dim];
-        for (k, p) in playing.iter().enumerate() {
-            if let Some(p) = p.as_ref().filter(|p| p.ended == Some(true)) {
-                last[k * obs_dim..(k + 1) * obs_dim].copy_from_slice(&p.obs);
-            }
-        }
-        let bootstraps = if playing.iter().flatten().any(|p| p.ended == Some(true)) {
-            let value = cohort.value.valid();
-            to_host(value.forward(tensor3(last, r_len, 1, obs_dim, &plain)))
-        } else {
-            vec![0.0; r_len]
-        };
-        let mut episodes: Vec<Option<(Trajectory, EpisodeResult)>> = playing
-            .into_iter()
+        let device = cohort.device.clone();
+        let episodes: Vec<Vec<(usize, Trajectory)>> = bootstrapped(cohort, batches)
+            .iter()
+            .zip(batches.iter())
             .enumerate()
-            .map(|(k, p)| {
-                p.map(|p| {
-                    let bootstrap = if p.ended == Some(true) {
-                        bootstraps[k] as f64
-                    } else {
-                        0.0
-                    };
-                    p.rollout.finish(bootstrap, &cohort.settings[k])
-                })
+            .map(|(k, (finals, batch))| {
+                let Some(batch) = batch else {
+                    return Vec::new();
+                };
+                let s = &cohort.settings[k];
+                let mut envs: Vec<usize> = batch.envs.clone();
+                envs.sort_unstable();
+                envs.dedup();
+                let of = |i| {
+                    (
+                        i,
+                        Trajectory::of_env(batch, i, finals.get(&i).copied().unwrap_or(0.0), s),
+                    )
+                };
+                envs.into_iter().map(of).collect()
             })
             .collect();
-
-        // 3. Both losses of every run, one backward (no parameter is shared), one step per
-        //    optimiser: the episodes padded to the longest, the padding with zero gradient.
-        let t_max = episodes
-            .iter()
-            .flatten()
-            .map(|(t, _)| t.returns.len())
-            .max()
-            .unwrap_or(0);
-        if t_max == 0 {
-            continue; // every playing run failed
-        }
+        let len = |k: usize| {
+            episodes[k]
+                .iter()
+                .map(|(_, t)| t.returns.len())
+                .sum::<usize>()
+        };
+        let t_max = (0..r_len).map(len).max().unwrap_or(0);
         let mut states = vec![0.0f32; r_len * t_max * obs_dim];
-        for (k, (t, _)) in episodes
-            .iter()
-            .enumerate()
-            .filter_map(|(k, e)| Some((k, e.as_ref()?)))
-        {
-            let at = k * t_max * obs_dim;
-            states[at..at + t.states.len()].copy_from_slice(&t.states);
+        for (k, run) in episodes.iter().enumerate() {
+            let mut at = k * t_max * obs_dim;
+            for (_, t) in run {
+                states[at..at + t.states.len()].copy_from_slice(&t.states);
+                at += t.states.len();
+            }
         }
         let states = tensor3(states, r_len, t_max, obs_dim, &device);
         let logits = cohort.policy.forward(states.clone());
@@ -252,55 +155,114 @@ pub fn train(cohort: &mut Cohort, runs: &mut [impl CohortRun]) -> Result<()> {
         let mut g_logits = vec![0.0f32; r_len * t_max * actions];
         let mut g_log_std = vec![0.0f32; r_len * log_std_dim];
         let mut g_values = vec![0.0f32; r_len * t_max];
-        let mut sums = vec![StepSums::default(); r_len];
-        for (k, &r) in positions.iter().enumerate() {
-            let Some((t, _)) = &episodes[k] else {
-                continue;
-            };
-            let t_len = t.returns.len();
-            let (rows, vals) = (k * t_max * actions, k * t_max);
-            let (logits, values) = (
-                &host_logits[rows..rows + t_len * actions],
-                &host_values[vals..vals + t_len],
-            );
-            let entropy_coef = cohort.settings[k].entropy_coef;
-            let g = match &cohort.head {
-                PolicyHead::Categorical { .. } => output_gradients(logits, values, t, entropy_coef),
-                PolicyHead::Gaussian(g) => {
-                    let param = &log_std[k * log_std_dim..(k + 1) * log_std_dim];
-                    gaussian_output_gradients(g, logits, param, values, t, entropy_coef)
+        let mut sums: Vec<Result<Vec<(usize, StepSums)>>> = Vec::with_capacity(r_len);
+        for (k, run) in episodes.iter().enumerate() {
+            let beta = cohort.settings[k].entropy_coef;
+            let param = &log_std[k * log_std_dim..(k + 1) * log_std_dim];
+            let mut row = k * t_max;
+            let mut run_sums = Ok(Vec::with_capacity(run.len()));
+            for (i, t) in run {
+                let n = t.returns.len();
+                let (logits, values) = (
+                    &host_logits[row * actions..(row + n) * actions],
+                    &host_values[row..row + n],
+                );
+                let g = match &cohort.head {
+                    PolicyHead::Categorical { .. } => output_gradients(logits, values, t, beta),
+                    PolicyHead::Gaussian(g) => {
+                        gaussian_output_gradients(g, logits, param, values, t, beta)
+                    }
+                };
+                if let Err(e) = check_loss(g.loss) {
+                    run_sums = Err(e);
+                    break;
                 }
-            };
-            if let Err(e) = check_loss(g.loss) {
-                runs[r].failed(e);
-                episodes[k] = None;
-                continue;
+                g_logits[row * actions..(row + n) * actions].copy_from_slice(&g.logits);
+                add_into(&mut g_log_std[k * log_std_dim..], &g.log_std);
+                g_values[row..row + n].copy_from_slice(&g.values);
+                if let Ok(s) = &mut run_sums {
+                    s.push((*i, g.sums));
+                }
+                row += n;
             }
-            g_logits[rows..rows + t_len * actions].copy_from_slice(&g.logits);
-            g_log_std[k * log_std_dim..(k + 1) * log_std_dim].copy_from_slice(&g.log_std);
-            g_values[vals..vals + t_len].copy_from_slice(&g.values);
-            sums[k] = g.sums;
+            if run_sums.is_err() {
+                let rows = k * t_max..(k + 1) * t_max;
+                g_logits[rows.start * actions..rows.end * actions].fill(0.0);
+                g_values[rows].fill(0.0);
+                g_log_std[k * log_std_dim..(k + 1) * log_std_dim].fill(0.0);
+            }
+            sums.push(run_sums);
         }
-        let stepping: Vec<bool> = episodes.iter().map(Option::is_some).collect();
+        let stepping: Vec<bool> = (0..r_len)
+            .map(|k| batches[k].is_some() && sums[k].is_ok())
+            .collect();
         let loss = (logits * tensor3(g_logits, r_len, t_max, actions, &device)).sum()
             + (values * tensor3(g_values, r_len, t_max, 1, &device)).sum();
         let log_std_grad = (log_std_dim > 0).then_some(g_log_std);
         cohort.step_networks_with(loss, &stepping, log_std_grad, None);
-
-        for (k, episode) in episodes.into_iter().enumerate() {
-            if let Some((_, mut result)) = episode {
-                let mut diagnostics = EpisodeAccumulator::default();
-                diagnostics.update(
-                    &sums[k],
-                    cohort.actor_opt.last_grad_norm(k),
-                    cohort.critic_opt.last_grad_norm(k),
-                );
+        sums.into_iter()
+            .enumerate()
+            .map(|(k, run)| {
                 let s = &cohort.settings[k];
-                result.diagnostics = diagnostics.finish(s.actor_lr, s.critic_lr, s.entropy_coef);
-                runs[positions[k]].episode_done(result, cohort, k);
-            }
+                let mut ended = Vec::new();
+                for (i, sums) in run? {
+                    let mut diagnostics = EpisodeAccumulator::default();
+                    diagnostics.update(
+                        &sums,
+                        cohort.actor_opt.last_grad_norm(k),
+                        cohort.critic_opt.last_grad_norm(k),
+                    );
+                    ended.resize(ended.len().max(i + 1), None);
+                    ended[i] = Some(diagnostics.finish(s.actor_lr, s.critic_lr, s.entropy_coef));
+                }
+                Ok(RunReport { ended, last: None })
+            })
+            .collect()
+    }
+}
+
+/// Per run, v̂(S_T) of each env whose episode the time limit truncated (one forward for
+/// all runs, only if any was).
+fn bootstrapped(
+    cohort: &Cohort,
+    batches: &[Option<Batch>],
+) -> Vec<std::collections::BTreeMap<usize, f64>> {
+    let (r_len, obs_dim) = (cohort.runs(), cohort.obs_dim);
+    let most = batches
+        .iter()
+        .flatten()
+        .map(|b| b.truncated.len())
+        .max()
+        .unwrap_or(0);
+    if most == 0 {
+        return vec![Default::default(); r_len];
+    }
+    let mut finals = vec![0.0f32; r_len * most * obs_dim];
+    for (k, batch) in batches.iter().enumerate() {
+        for (j, (_, obs)) in batch.iter().flat_map(|b| &b.truncated).enumerate() {
+            let at = (k * most + j) * obs_dim;
+            finals[at..at + obs_dim].copy_from_slice(obs);
         }
     }
+    let plain = cohort.device.clone().without_autodiff();
+    let values = to_host(
+        cohort
+            .value
+            .valid()
+            .forward(tensor3(finals, r_len, most, obs_dim, &plain)),
+    );
+    batches
+        .iter()
+        .enumerate()
+        .map(|(k, batch)| {
+            batch
+                .iter()
+                .flat_map(|b| b.truncated.iter().map(|(row, _)| b.envs[*row]))
+                .enumerate()
+                .map(|(j, env)| (env, values[k * most + j] as f64))
+                .collect()
+        })
+        .collect()
 }
 
 /// A non-finite loss means the networks diverged: stop the run rather than train on NaN.

@@ -1,33 +1,44 @@
-//! The rollout driver of the algorithms that learn from fixed-length rollouts (`a2c`,
-//! `ppo`): R runs × N envs per run stepped in lockstep for `n_steps`, then the advantages
-//! ([`advantage`](super::advantage)), then the algorithm's `update` on each run's batch —
-//! SB3's split of `collect_rollouts` from `train`.
+//! The one rollout driver of every algorithm: R runs × N envs per run stepped in lockstep,
+//! one stacked policy forward per step, until the algorithm's [`Horizon`] — `n_steps`
+//! (a2c, ppo), one step (actor-critic) or one whole episode of every env (reinforce) —
+//! then the algorithm's [`Update`] on each run's [`Batch`]: SB3's split of
+//! `collect_rollouts` from `train`.
 //!
-//! Each run has N envs, each on its own random stream (env i of seed s: `rng::env_stream`),
-//! and samples every action from its one action stream, envs in order; an episode that ends
-//! is recorded at once and its env reset, so episodes run on across rollouts. Between
-//! updates a run's state is its [`RolloutState`]: what a checkpoint saves. Where an env is
-//! in its episode is saved as the env's random stream before the episode's reset and the
-//! actions since; resuming replays them, which rebuilds every env (each is deterministic
-//! given its reset's randomness) without saving the env itself — so a run resumes exactly
-//! in the middle of its episodes, whatever the env (Gymnasium's included).
+//! Each run has N envs, each on its own random stream (env i of seed s: `rng::env_stream`;
+//! env 0's is the run's env stream, so one env is what a one-env run always had), and
+//! samples every action from its one action stream, envs in order. An env whose episode
+//! ends is reset at once; with [`Horizon::Steps`] it plays on, with the episodic horizons
+//! it waits until its run wants another episode (and the run's settings then follow their
+//! schedules). Between updates a run's state is its [`RolloutState`]: what a checkpoint
+//! saves. Where an env is in its episode is saved as the env's random stream before the
+//! episode's reset and the actions since; resuming replays them, which rebuilds every env
+//! (each is deterministic given its reset's randomness) without saving the env itself — so a
+//! run resumes exactly in the middle of its episodes, whatever the env (Gymnasium's too).
 //!
-//! A stop lets the rollout in progress finish and update (a checkpoint follows); if it is
-//! still running after `signal::EPISODE_GRACE`, the rollout is dropped and the run stays at
-//! its last checkpoint, as an interrupted episode does for the other algorithms.
+//! A stop lets the collection in progress finish and update (a checkpoint follows); if it
+//! is still running after `signal::EPISODE_GRACE`, it is dropped and the run stays at its
+//! last checkpoint.
 
-use super::advantage::{EnvSteps, gae};
-use super::minibatch::UpdateSums;
-use super::{AgentSettings, Cohort, EpisodeResult, RunEvents, drop_idle};
-use super::{tensor3, to_host};
-use crate::config::RolloutSettings;
+use super::batch::{Batch, EnvLearning, Horizon, RunParts, Update};
+use super::learner::Cohort;
+use super::settings::AgentSettings;
+use crate::config::{Config, NormalizeConfig};
 use crate::diagnostics::EpisodeDiagnostics;
-use crate::env::{Action, Env, act_all};
+use crate::env::{Action, Env, act_each};
 use crate::normalize::{RewardScaler, RunningMeanStd};
 use crate::rng::{PgrlRng, RunRngs, env_stream};
 use anyhow::{Result, bail};
-use burn::module::Module;
 use serde::{Deserialize, Serialize};
+
+/// The outcome of one training episode.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct EpisodeResult {
+    /// Undiscounted return (sum of rewards), the figure every report uses.
+    pub ret: f64,
+    /// Number of steps.
+    pub length: usize,
+    pub diagnostics: EpisodeDiagnostics,
+}
 
 /// Where one env of a run is in its episode: its random stream as it was before the
 /// episode's reset, and the actions taken since.
@@ -37,7 +48,7 @@ pub struct EnvProgress {
     pub actions: Vec<Action>,
 }
 
-/// What a rollout run keeps between updates (saved in its checkpoints).
+/// What a run keeps between updates (saved in its checkpoints).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RolloutState {
     pub envs: Vec<EnvProgress>,
@@ -50,37 +61,63 @@ pub struct RolloutState {
     pub reward_scaler: Option<RewardScaler>,
     /// Updates made.
     pub updates: u64,
-    /// The last update's diagnostics: an episode records those of the update before it
-    /// ended.
+    /// The last update's diagnostics: an a2c or ppo episode records those of the update
+    /// before it ended.
     pub last: EpisodeDiagnostics,
+    /// What the algorithm keeps of each env's episode (actor-critic), where any is not
+    /// fresh (a checkpoint between two steps of an episode).
+    #[serde(default, skip_serializing_if = "all_fresh")]
+    pub learning: Vec<EnvLearning>,
+}
+
+fn all_fresh(learning: &[EnvLearning]) -> bool {
+    learning.iter().all(EnvLearning::is_fresh)
 }
 
 impl RolloutState {
-    /// A run's state before its first rollout (`gaussian`: the policy records `action_std`).
-    pub fn new(seed: u64, settings: &RolloutSettings, obs_dim: usize, gaussian: bool) -> Self {
+    /// Run `seed` of `config` before its first update.
+    pub fn new(seed: u64, config: &Config, obs_dim: usize) -> Self {
+        Self::with_env_streams(
+            (0..config.n_envs).map(|i| env_stream(seed, i)).collect(),
+            config,
+            obs_dim,
+        )
+    }
+
+    /// A one-env run whose env is between episodes with random stream `env_rng` (what a
+    /// reinforce or actor-critic checkpoint written before the driver was one held).
+    pub fn between_episodes(env_rng: PgrlRng, config: &Config, obs_dim: usize) -> Self {
+        let mut state = Self::with_env_streams(vec![env_rng], config, obs_dim);
+        state.started = true;
+        state
+    }
+
+    fn with_env_streams(streams: Vec<PgrlRng>, config: &Config, obs_dim: usize) -> Self {
+        let rollout = config.rollout();
+        let normalize = rollout.map_or(NormalizeConfig::default(), |r| r.normalize);
+        let clip_range = rollout.and_then(|r| r.clip_range);
         Self {
-            envs: (0..settings.n_envs)
-                .map(|i| EnvProgress {
-                    episode_rng: env_stream(seed, i),
+            envs: streams
+                .into_iter()
+                .map(|episode_rng| EnvProgress {
+                    episode_rng,
                     actions: Vec::new(),
                 })
                 .collect(),
             started: false,
-            observation_stats: settings
-                .normalize
-                .observations
-                .then(|| RunningMeanStd::new(obs_dim)),
-            reward_scaler: settings.normalize.rewards.then(RewardScaler::default),
+            observation_stats: normalize.observations.then(|| RunningMeanStd::new(obs_dim)),
+            reward_scaler: normalize.rewards.then(RewardScaler::default),
             updates: 0,
             // Before the first update: zeros in every series the algorithm records (the
             // first rollout's first step sets the entropy and σ of the initial policy).
             last: EpisodeDiagnostics {
-                approx_kl: settings.clip_range.map(|_| 0.0),
-                clip_fraction: settings.clip_range.map(|_| 0.0),
-                explained_variance: Some(0.0),
-                action_std: gaussian.then_some(0.0),
+                approx_kl: clip_range.map(|_| 0.0),
+                clip_fraction: clip_range.map(|_| 0.0),
+                explained_variance: rollout.map(|_| 0.0),
+                action_std: config.policy.is_gaussian().then_some(0.0),
                 ..EpisodeDiagnostics::default()
             },
+            learning: Vec::new(),
         }
     }
 
@@ -94,54 +131,42 @@ impl RolloutState {
     }
 }
 
-/// One run's rollout, as an update takes it: `n_steps × n_envs` rows in step-major order
-/// (row t·N + i is env i's step t).
-pub struct Batch {
-    /// S_t as the networks saw it, `[rows, obs_dim]`.
-    pub states: Vec<f32>,
-    /// A categorical policy's actions (empty for a Gaussian).
-    pub actions: Vec<usize>,
-    /// A Gaussian policy's samples u (before clipping or squashing), `[rows, d]` (empty for
-    /// a categorical).
-    pub raw: Vec<f32>,
-    /// ln π_old(A_t|S_t) at collection.
-    pub log_probs: Vec<f32>,
-    /// v̂_old(S_t) at collection.
-    pub values: Vec<f32>,
-    pub advantages: Vec<f32>,
-    /// The value targets Â_t + v̂_old(S_t).
-    pub targets: Vec<f32>,
-}
-
-impl Batch {
-    pub fn rows(&self) -> usize {
-        self.log_probs.len()
-    }
-}
-
-/// A run of a cohort as the rollout driver sees it; the trainer (and the benchmark)
-/// implement it.
-pub trait RolloutRun: RunEvents {
+/// A run of a cohort as the driver sees it; the trainer and the benchmark implement it.
+pub trait RolloutRun {
     /// The run's envs, random streams and rollout state.
     fn parts(&mut self) -> (&mut [Box<dyn Env>], &mut RunRngs, &mut RolloutState);
-    /// Whether the run should collect another rollout (else it leaves the cohort).
-    fn wants_rollout(&self) -> bool;
+    /// Whether the run wants to go on besides the `in_flight` episodes its envs are in:
+    /// another rollout (a2c, ppo: `in_flight` is 0), or another episode (else it leaves the
+    /// cohort once its envs' episodes are over).
+    fn wants(&self, in_flight: usize) -> bool;
     /// The settings of its next update (schedules follow its episodes and env steps).
     fn settings(&self) -> AgentSettings;
-    /// Records a finished episode (no checkpoint: the run is mid-rollout).
+    /// Records a finished episode (no checkpoint: the run may be mid-rollout).
     fn episode_done(&mut self, episode: EpisodeResult);
-    /// Records a rollout's update of `steps` env steps; run `index` of `cohort` holds its
+    /// Records an update after `steps` env steps; run `index` of `cohort` holds its
     /// networks, and its state is between updates (to checkpoint).
     fn rollout_done(&mut self, steps: u64, cohort: &Cohort, index: usize);
+    /// The run failed (its networks diverged, or an env failed): it wants no more.
+    fn failed(&mut self, error: anyhow::Error);
+    /// A stop interrupted the run's collection (`signal::interrupt_episodes`), which is
+    /// dropped: the run leaves the cohort at its last checkpoint, since its networks or
+    /// random streams are mid-way. [`RolloutRun::leave`] follows.
+    fn interrupted(&mut self) {}
+    /// Whether an error is a stop's doing (an env call a stop cut short), not the run's
+    /// failure.
+    fn interrupts(&mut self, error: anyhow::Error) {
+        if error.is::<crate::signal::Stopped>() {
+            self.interrupted();
+        } else {
+            self.failed(error);
+        }
+    }
+    /// The run leaves the cohort for good (done, stopped or failed); run `index` of
+    /// `cohort` holds its final networks (to checkpoint).
+    fn leave(&mut self, cohort: &Cohort, index: usize);
 }
 
-/// An algorithm's update of the cohort on its runs' batches (`None`: a run that failed
-/// during the rollout, left out); `rngs` are the runs' action streams (minibatch shuffles
-/// draw from them). Returns each run's update figures.
-pub type Update =
-    fn(&mut Cohort, &[Option<Batch>], &mut [PgrlRng], &RolloutSettings) -> Vec<UpdateSums>;
-
-/// One env of a run in the middle of its episode.
+/// One env of a run.
 struct LiveEnv {
     rng: PgrlRng,
     /// The observation as the env gave it.
@@ -150,6 +175,8 @@ struct LiveEnv {
     length: usize,
     /// G ← γG + R over the episode (reward scaling).
     discounted: f64,
+    /// In an episode (always, with [`Horizon::Steps`]).
+    playing: bool,
 }
 
 /// Rebuilds a run's envs where its state says they are (see the module docs).
@@ -157,7 +184,15 @@ fn restore(
     envs: &mut [Box<dyn Env>],
     state: &mut RolloutState,
     gamma: f64,
+    horizon: Horizon,
 ) -> Result<Vec<LiveEnv>> {
+    if envs.len() != state.envs.len() {
+        bail!(
+            "the run's checkpoint holds {} envs, its config has n_envs {}",
+            state.envs.len(),
+            envs.len()
+        );
+    }
     let mut live = Vec::with_capacity(envs.len());
     for (env, progress) in envs.iter_mut().zip(&state.envs) {
         let mut rng = progress.episode_rng.clone();
@@ -167,6 +202,7 @@ fn restore(
             ret: 0.0,
             length: 0,
             discounted: 0.0,
+            playing: !horizon.episodic() || !progress.actions.is_empty(),
         };
         for a in &progress.actions {
             let step = env.act(a)?;
@@ -189,41 +225,63 @@ fn restore(
         }
         state.started = true;
     }
+    if horizon == Horizon::Step {
+        state.learning.resize(envs.len(), EnvLearning::default());
+    }
     Ok(live)
 }
 
-/// One run's rollout as it is collected.
-struct Collecting {
-    batch: Batch,
-    rewards: Vec<f64>,
-    terminated: Vec<bool>,
-    ended: Vec<bool>,
-    /// Rows whose episode the time limit truncated, with the final observation as seen.
-    truncated: Vec<(usize, Vec<f32>)>,
+/// Hands the runs without envs to play (`None` in `live`) their final networks and removes
+/// them from the cohort, since a run that stays in it still costs its share of every
+/// stacked op. `positions[k]` is the index in `runs` of the cohort's run k. Returns false
+/// once no run is left.
+fn drop_idle<R: RolloutRun, P>(
+    cohort: &mut Cohort,
+    runs: &mut [R],
+    positions: &mut Vec<usize>,
+    live: &mut Vec<Option<P>>,
+) -> Result<bool> {
+    let keep: Vec<bool> = live.iter().map(Option::is_some).collect();
+    if keep.iter().all(|&k| k) {
+        return Ok(true);
+    }
+    for (k, &r) in positions.iter().enumerate() {
+        if !keep[k] {
+            runs[r].leave(cohort, k);
+        }
+    }
+    let mut k = 0;
+    positions.retain(|_| (keep[k], k += 1).0);
+    live.retain(Option::is_some);
+    if positions.is_empty() {
+        return Ok(false);
+    }
+    cohort.retain(&keep)?;
+    Ok(true)
 }
 
-/// Trains every run of the cohort with `update` until none wants another rollout.
+/// Trains every run of the cohort with `update` until none wants to go on.
 pub fn train(
     cohort: &mut Cohort,
     runs: &mut [impl RolloutRun],
-    settings: &RolloutSettings,
-    update: Update,
+    update: &mut dyn Update,
 ) -> Result<()> {
-    let (obs_dim, outputs) = (cohort.obs_dim, cohort.head.outputs());
-    let log_std_dim = cohort.head.log_std_param().unwrap_or(0);
-    let (n_envs, n_steps) = (settings.n_envs, settings.n_steps);
-    let plain = cohort.device.clone().without_autodiff();
-    let mut positions: Vec<usize> = (0..runs.len()).collect();
     assert_eq!(
         runs.len(),
         cohort.runs(),
         "one RolloutRun per run of the cohort"
     );
+    let horizon = update.horizon();
+    let (obs_dim, outputs) = (cohort.obs_dim, cohort.head.outputs());
+    let log_std_dim = cohort.head.log_std_param().unwrap_or(0);
+    let plain = cohort.device.clone().without_autodiff();
+    let n_envs = runs.first_mut().map_or(1, |r| r.parts().0.len());
+    let mut positions: Vec<usize> = (0..runs.len()).collect();
     let mut live: Vec<Option<Vec<LiveEnv>>> = Vec::with_capacity(runs.len());
     for (k, run) in runs.iter_mut().enumerate() {
         let gamma = cohort.settings[k].gamma;
         let (envs, _, state) = run.parts();
-        live.push(restore(envs, state, gamma).map_or_else(
+        live.push(restore(envs, state, gamma, horizon).map_or_else(
             |e| {
                 run.interrupts(e);
                 None
@@ -232,83 +290,105 @@ pub fn train(
         ));
     }
     loop {
+        // 0. Which runs go on, which envs start an episode, and the runs' settings.
         for (k, &r) in positions.iter().enumerate() {
-            if live[k].is_some() && !runs[r].wants_rollout() {
+            let (Some(envs), run) = (&mut live[k], &mut runs[r]) else {
+                continue;
+            };
+            if !horizon.episodic() {
+                if run.wants(0) {
+                    cohort.settings[k] = run.settings();
+                } else {
+                    live[k] = None;
+                }
+                continue;
+            }
+            let mut in_flight = envs.iter().filter(|e| e.playing).count();
+            let mut started = false;
+            for e in envs.iter_mut().filter(|e| !e.playing) {
+                if !run.wants(in_flight) {
+                    break;
+                }
+                (e.playing, started) = (true, true);
+                in_flight += 1;
+            }
+            if started {
+                cohort.settings[k] = run.settings();
+            }
+            if in_flight == 0 {
                 live[k] = None;
             }
         }
-        if !drop_idle(cohort, runs, &mut positions, &mut live, |r, c, i| {
-            r.leave(c, i)
-        })? {
+        if !drop_idle(cohort, runs, &mut positions, &mut live)? {
             return Ok(());
         }
         let r_len = positions.len();
-        for (k, &r) in positions.iter().enumerate() {
-            cohort.settings[k] = runs[r].settings();
-        }
 
-        // 1. n_steps of every env of every run: one stacked policy forward per step.
-        let policy = cohort.policy.mlp.valid();
+        // 1. Collect up to the horizon: one stacked policy forward per step.
+        let inference = update.inference(cohort);
         let log_std = cohort.policy.log_std_host();
-        let rows = n_steps * n_envs;
-        let mut collecting: Vec<Option<Collecting>> = (0..r_len)
-            .map(|_| {
-                Some(Collecting {
-                    batch: Batch {
-                        states: Vec::with_capacity(rows * obs_dim),
-                        actions: Vec::with_capacity(rows),
-                        raw: Vec::new(),
-                        log_probs: Vec::with_capacity(rows),
-                        values: Vec::new(),
-                        advantages: Vec::new(),
-                        targets: Vec::new(),
-                    },
-                    rewards: Vec::with_capacity(rows),
-                    terminated: Vec::with_capacity(rows),
-                    ended: Vec::with_capacity(rows),
-                    truncated: Vec::new(),
-                })
-            })
-            .collect();
+        let mut batches: Vec<Option<Batch>> = (0..r_len).map(|_| Some(Batch::default())).collect();
+        // Per run, the episodes that ended (env, result), in the order they ended.
+        let mut finished: Vec<Vec<(usize, EpisodeResult)>> = vec![Vec::new(); r_len];
         // This step's final observations, for the normalisation statistics.
         let mut observed = Vec::with_capacity(n_envs * obs_dim);
-        for t in 0..n_steps {
+        let mut t = 0;
+        loop {
+            let stepping = |live: &Vec<Option<Vec<LiveEnv>>>| {
+                live.iter().flatten().flatten().any(|e| e.playing)
+            };
+            let done = match horizon {
+                Horizon::Steps(n) => t == n,
+                Horizon::Step => t == 1,
+                Horizon::Episode => !stepping(&live),
+            };
+            if done {
+                break;
+            }
+            t += 1;
             if crate::signal::interrupt_episodes() {
                 for (k, &r) in positions.iter().enumerate() {
-                    if live[k].take().is_some() {
+                    if live[k]
+                        .as_ref()
+                        .is_some_and(|envs| envs.iter().any(|e| e.playing))
+                    {
                         runs[r].interrupted();
+                        live[k] = None;
+                        batches[k] = None;
                     }
                 }
-                drop_idle(cohort, runs, &mut positions, &mut live, |r, c, i| {
-                    r.leave(c, i)
-                })?;
-                return Ok(());
+                if !stepping(&live) {
+                    break;
+                }
+                continue;
             }
             let mut input = vec![0.0f32; r_len * n_envs * obs_dim];
             for (k, &r) in positions.iter().enumerate() {
-                let (Some(envs), Some(c)) = (&live[k], &mut collecting[k]) else {
+                let (Some(envs), Some(batch)) = (&live[k], &mut batches[k]) else {
                     continue;
                 };
                 let (_, _, state) = runs[r].parts();
-                for (i, e) in envs.iter().enumerate() {
+                for (i, e) in envs.iter().enumerate().filter(|(_, e)| e.playing) {
                     let seen = &mut input[(k * n_envs + i) * obs_dim..][..obs_dim];
                     state.observe_into(&e.obs, seen);
-                    c.batch.states.extend_from_slice(seen);
+                    batch.states.extend_from_slice(seen);
                 }
             }
-            let logits = to_host(policy.forward(tensor3(input, r_len, n_envs, obs_dim, &plain)));
+            let logits = match &inference {
+                Some(policy) => policy.logits(input, r_len, n_envs, obs_dim, &plain),
+                None => update.act(cohort, input, n_envs),
+            };
             for (k, &r) in positions.iter().enumerate() {
-                let (Some(envs), Some(c)) = (&mut live[k], &mut collecting[k]) else {
+                let (Some(envs), Some(batch)) = (&mut live[k], &mut batches[k]) else {
                     continue;
                 };
                 let gamma = cohort.settings[k].gamma;
                 let run = &mut runs[r];
-                let mut finished = Vec::new();
                 let stepped = (|| -> Result<()> {
                     let (env_set, rngs, state) = run.parts();
                     let run_log_std = &log_std[k * log_std_dim..(k + 1) * log_std_dim];
                     let rows = &logits[k * n_envs * outputs..(k + 1) * n_envs * outputs];
-                    if t == 0 && state.updates == 0 {
+                    if t == 1 && state.updates == 0 && !horizon.episodic() {
                         // Before the first update, episodes record the initial policy's
                         // entropy and σ (at the envs' first states), not zeros.
                         let (entropy, std) = cohort.head.spread(rows, run_log_std);
@@ -320,49 +400,58 @@ pub fn train(
                     // sample or step ends the run where it happened, as one by one would.
                     let mut samples = Vec::with_capacity(n_envs);
                     let mut sample_error = None;
-                    for i in 0..n_envs {
-                        let row =
-                            &logits[(k * n_envs + i) * outputs..(k * n_envs + i + 1) * outputs];
+                    for (i, _) in envs.iter().enumerate().filter(|(_, e)| e.playing) {
+                        let row = &rows[i * outputs..(i + 1) * outputs];
                         match cohort.head.sample(row, run_log_std, &mut rngs.actions) {
-                            Ok(sampled) => samples.push(sampled),
+                            Ok(sampled) => samples.push((i, sampled)),
                             Err(e) => {
                                 sample_error = Some(e);
                                 break;
                             }
                         }
                     }
-                    let actions: Vec<&Action> = samples.iter().map(|s| &s.action).collect();
-                    let steps = act_all(&mut env_set[..actions.len()], &actions);
-                    for (i, ((e, sampled), step)) in
-                        envs.iter_mut().zip(samples).zip(steps).enumerate()
-                    {
+                    let actions: Vec<(usize, &Action)> =
+                        samples.iter().map(|(i, s)| (*i, &s.action)).collect();
+                    let steps = act_each(env_set, &actions);
+                    let first = batch.rows();
+                    for ((i, sampled), step) in samples.into_iter().zip(steps) {
                         let step = step?;
+                        let e = &mut envs[i];
                         e.ret += step.reward;
                         e.length += 1;
                         e.discounted = e.discounted * gamma + step.reward;
                         match &sampled.action {
-                            Action::Discrete(a) => c.batch.actions.push(*a),
-                            Action::Box(_) => c.batch.raw.extend_from_slice(&sampled.raw),
+                            Action::Discrete(a) => batch.actions.push(*a),
+                            Action::Box(_) => batch.raw.extend_from_slice(&sampled.raw),
                         }
-                        c.batch.log_probs.push(sampled.log_prob);
-                        c.rewards.push(step.reward);
-                        c.terminated.push(step.terminated);
+                        batch.log_probs.push(sampled.log_prob);
+                        batch.rewards.push(step.reward);
+                        batch.terminated.push(step.terminated);
+                        batch.envs.push(i);
                         let ended = step.terminated || step.truncated;
-                        c.ended.push(ended);
+                        batch.ended.push(ended);
+                        if horizon == Horizon::Step {
+                            let at = batch.next_states.len();
+                            batch.next_states.resize(at + obs_dim, 0.0);
+                            state.observe_into(&step.observation, &mut batch.next_states[at..]);
+                        }
                         if ended {
-                            finished.push(EpisodeResult {
-                                ret: e.ret,
-                                length: e.length,
-                                diagnostics: state.last,
-                            });
+                            finished[k].push((
+                                i,
+                                EpisodeResult {
+                                    ret: e.ret,
+                                    length: e.length,
+                                    diagnostics: state.last,
+                                },
+                            ));
                             if !step.terminated {
-                                c.truncated
-                                    .push((c.batch.log_probs.len() - 1, step.observation));
+                                batch.truncated.push((batch.rows() - 1, step.observation));
                             }
                             state.envs[i].episode_rng = e.rng.clone();
                             state.envs[i].actions.clear();
                             e.obs = env_set[i].reset(&mut e.rng)?;
                             (e.ret, e.length) = (0.0, 0);
+                            e.playing = !horizon.episodic();
                         } else {
                             state.envs[i].actions.push(sampled.action);
                             e.obs = step.observation;
@@ -373,136 +462,103 @@ pub fn train(
                     }
                     // This step's statistics, then what the networks see of its final
                     // observations (SB3's VecNormalize order).
-                    let first = c.rewards.len() - n_envs;
                     if let Some(scaler) = &mut state.reward_scaler {
                         scaler.update(&envs.iter().map(|e| e.discounted).collect::<Vec<_>>());
-                        for reward in &mut c.rewards[first..] {
+                        for reward in &mut batch.rewards[first..] {
                             *reward = scaler.scale(*reward);
                         }
                     }
-                    for (i, e) in envs.iter_mut().enumerate() {
-                        if c.ended[first + i] {
-                            e.discounted = 0.0;
+                    for row in first..batch.rows() {
+                        if batch.ended[row] {
+                            envs[batch.envs[row]].discounted = 0.0;
                         }
                     }
                     if let Some(stats) = &mut state.observation_stats {
                         observed.clear();
                         envs.iter().for_each(|e| observed.extend_from_slice(&e.obs));
                         stats.update(&observed);
-                        for (row, obs) in c.truncated.iter_mut().filter(|(row, _)| *row >= first) {
-                            let _ = row;
+                        for (_, obs) in batch.truncated.iter_mut().filter(|(row, _)| *row >= first)
+                        {
                             stats.normalize(obs);
                         }
                     }
                     Ok(())
                 })();
-                for episode in finished {
-                    run.episode_done(episode);
+                if !horizon.episodic() {
+                    for (_, episode) in finished[k].drain(..) {
+                        run.episode_done(episode);
+                    }
                 }
                 if let Err(e) = stepped {
                     run.interrupts(e);
                     live[k] = None;
-                    collecting[k] = None;
+                    batches[k] = None;
                 }
             }
         }
 
-        // 2. v̂_old of every state, of the state after the rollout and of each truncated
-        //    episode's final observation (two stacked forwards), then the advantages.
-        let value = cohort.value.valid();
-        let mut input = vec![0.0f32; r_len * (rows + n_envs) * obs_dim];
-        let most_truncated = collecting
-            .iter()
-            .flatten()
-            .map(|c| c.truncated.len())
-            .max()
-            .unwrap_or(0);
-        let mut finals = vec![0.0f32; r_len * most_truncated.max(1) * obs_dim];
+        // 2. The algorithm's update of every run that completed its collection.
         for (k, &r) in positions.iter().enumerate() {
-            let (Some(envs), Some(c)) = (&live[k], &collecting[k]) else {
+            let (Some(envs), Some(batch)) = (&live[k], &mut batches[k]) else {
                 continue;
             };
-            let (_, _, state) = runs[r].parts();
-            let at = k * (rows + n_envs) * obs_dim;
-            input[at..at + rows * obs_dim].copy_from_slice(&c.batch.states);
-            for (i, e) in envs.iter().enumerate() {
-                let at = at + (rows + i) * obs_dim;
-                state.observe_into(&e.obs, &mut input[at..at + obs_dim]);
-            }
-            for (j, (_, obs)) in c.truncated.iter().enumerate() {
-                let at = (k * most_truncated + j) * obs_dim;
-                finals[at..at + obs_dim].copy_from_slice(obs);
-            }
-        }
-        let values = to_host(value.forward(tensor3(input, r_len, rows + n_envs, obs_dim, &plain)));
-        let final_values = if most_truncated > 0 {
-            to_host(value.forward(tensor3(finals, r_len, most_truncated, obs_dim, &plain)))
-        } else {
-            Vec::new()
-        };
-        let mut batches: Vec<Option<Batch>> = Vec::with_capacity(r_len);
-        for (k, c) in collecting.into_iter().enumerate() {
-            let Some(mut c) = c else {
-                batches.push(None);
-                continue;
-            };
-            let v = &values[k * (rows + n_envs)..(k + 1) * (rows + n_envs)];
-            let mut next = v[n_envs..].to_vec();
-            for (j, (row, _)) in c.truncated.iter().enumerate() {
-                next[*row] = final_values[k * most_truncated + j];
-            }
-            let (mut adv, mut targets) = (vec![0.0f32; rows], vec![0.0f32; rows]);
-            let column = |xs: &[f32], i: usize| -> Vec<f32> {
-                xs.iter().skip(i).step_by(n_envs).copied().collect()
-            };
-            for i in 0..n_envs {
-                let rewards: Vec<f64> = c.rewards.iter().skip(i).step_by(n_envs).copied().collect();
-                let terminated: Vec<bool> = c
-                    .terminated
-                    .iter()
-                    .skip(i)
-                    .step_by(n_envs)
-                    .copied()
-                    .collect();
-                let ended: Vec<bool> = c.ended.iter().skip(i).step_by(n_envs).copied().collect();
-                let (a, t) = gae(
-                    &EnvSteps {
-                        rewards: &rewards,
-                        values: &column(&v[..rows], i),
-                        next_values: &column(&next, i),
-                        terminated: &terminated,
-                        ended: &ended,
-                    },
-                    cohort.settings[k].gamma,
-                    settings.lambda,
-                );
-                for step in 0..n_steps {
-                    adv[step * n_envs + i] = a[step];
-                    targets[step * n_envs + i] = t[step];
+            if matches!(horizon, Horizon::Steps(_)) {
+                let (_, _, state) = runs[r].parts();
+                batch.last_states = vec![0.0; n_envs * obs_dim];
+                for (e, seen) in envs.iter().zip(batch.last_states.chunks_exact_mut(obs_dim)) {
+                    state.observe_into(&e.obs, seen);
                 }
             }
-            c.batch.values = v[..rows].to_vec();
-            c.batch.advantages = adv;
-            c.batch.targets = targets;
-            batches.push(Some(c.batch));
         }
-
-        // 3. The algorithm's update of every run that completed its rollout.
-        let mut rngs: Vec<PgrlRng> = positions
+        if batches.iter().all(Option::is_none) {
+            continue;
+        }
+        let mut parts: Vec<RunParts> = positions
             .iter()
-            .map(|&r| runs[r].parts().1.actions.clone())
+            .map(|&r| {
+                let (_, rngs, state) = runs[r].parts();
+                RunParts {
+                    rng: rngs.actions.clone(),
+                    learning: std::mem::take(&mut state.learning),
+                }
+            })
             .collect();
-        let sums = update(cohort, &batches, &mut rngs, settings);
-        for (k, &r) in positions.iter().enumerate() {
-            if batches[k].is_none() {
-                continue;
-            }
+        let reports = update.update(cohort, &mut batches, &mut parts);
+        for (((k, &r), report), part) in positions.iter().enumerate().zip(reports).zip(parts) {
             let run = &mut runs[r];
-            let (_, run_rngs, state) = run.parts();
-            run_rngs.actions = rngs[k].clone();
+            let (_, rngs, state) = run.parts();
+            rngs.actions = part.rng;
+            state.learning = part.learning;
+            let Some(batch) = &batches[k] else {
+                continue;
+            };
+            let report = match report {
+                Ok(report) => report,
+                Err(e) => {
+                    run.failed(e);
+                    live[k] = None;
+                    continue;
+                }
+            };
+            let (_, _, state) = run.parts();
             state.updates += 1;
-            state.last = sums[k].finish(&cohort.settings[k]);
-            run.rollout_done(rows as u64, cohort, k);
+            if let Some(last) = report.last {
+                state.last = last;
+            }
+            let mut ended = Vec::with_capacity(finished[k].len());
+            for (i, mut episode) in finished[k].drain(..) {
+                if let Some(Some(diagnostics)) = report.ended.get(i) {
+                    episode.diagnostics = *diagnostics;
+                }
+                if let Some(learning) = state.learning.get_mut(i) {
+                    *learning = EnvLearning::default();
+                }
+                ended.push(episode);
+            }
+            for episode in ended {
+                run.episode_done(episode);
+            }
+            run.rollout_done(batch.rows() as u64, cohort, k);
         }
     }
 }

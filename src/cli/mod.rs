@@ -21,7 +21,7 @@ use clap::{Parser, Subcommand};
 #[command(
     name = "pgrl",
     version,
-    about = "Policy-gradient RL on Burn: REINFORCE with baseline and one-step actor-critic",
+    about = "Policy-gradient RL on Burn: REINFORCE, actor-critic (one-step, traces), A2C and PPO",
     after_help = crate::error::EXIT_CODES_HELP
 )]
 pub struct Cli {

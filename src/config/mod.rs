@@ -485,7 +485,8 @@ pub struct Config {
     /// actor-critic-traces: the traces' decay rates (required there, refused elsewhere).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub traces: Option<TracesConfig>,
-    /// Envs per run, stepped in lockstep (a2c and ppo; default 1).
+    /// Envs per run, stepped in lockstep (default 1): reinforce updates on their N episodes,
+    /// actor-critic on their N transitions per step, a2c and ppo on their rollouts.
     #[serde(default = "default_n_envs", skip_serializing_if = "is_one_env")]
     pub n_envs: usize,
     /// Steps per env in one rollout (a2c: default 5, ppo: default 128).
@@ -701,9 +702,11 @@ impl Config {
 
     /// Refuses rollout keys an algorithm does not use, and checks their values.
     fn validate_rollout(&self) -> Result<()> {
+        if !(1..=MAX_ROLLOUT_ENVS).contains(&self.n_envs) {
+            bail!("n_envs: {} is outside 1..={MAX_ROLLOUT_ENVS}", self.n_envs);
+        }
         let Some(r) = self.rollout() else {
             let given = [
-                ("n_envs", self.n_envs != 1),
                 ("n_steps", self.n_steps.is_some()),
                 ("advantage", self.advantage.is_some()),
                 ("normalize", !self.normalize.is_off()),
@@ -718,9 +721,6 @@ impl Config {
         };
         if self.algorithm != Algorithm::Ppo {
             self.refuse_ppo_keys()?;
-        }
-        if !(1..=MAX_ROLLOUT_ENVS).contains(&r.n_envs) {
-            bail!("n_envs: {} is outside 1..={MAX_ROLLOUT_ENVS}", r.n_envs);
         }
         if r.n_steps == 0 {
             bail!("n_steps: must be at least 1");

@@ -177,22 +177,30 @@ pub struct Image {
     pub rgb: Vec<u8>,
 }
 
-/// Steps each env with its action and returns the steps in order: every action is sent
-/// before any step is awaited, so envs in child processes step at the same time. Each sent
-/// action's step is awaited whatever another env's fails with, so that no env is left
-/// with a reply unread.
+/// Steps each env with its action and returns the steps in order (see [`act_each`]).
 pub fn act_all(envs: &mut [Box<dyn Env>], actions: &[&Action]) -> Vec<anyhow::Result<Step>> {
-    let sent: Vec<anyhow::Result<bool>> = envs
-        .iter_mut()
-        .zip(actions)
-        .map(|(env, action)| env.send_action(action))
+    let indexed: Vec<(usize, &Action)> = actions.iter().copied().enumerate().collect();
+    act_each(envs, &indexed)
+}
+
+/// Steps env `i` of `envs` with its action for each `(i, action)` (distinct `i`) and
+/// returns the steps in that order: every action is sent before any step is awaited, so
+/// envs in child processes step at the same time. Each sent action's step is awaited
+/// whatever another env's fails with, so that no env is left with a reply unread.
+pub fn act_each(
+    envs: &mut [Box<dyn Env>],
+    actions: &[(usize, &Action)],
+) -> Vec<anyhow::Result<Step>> {
+    let sent: Vec<anyhow::Result<bool>> = actions
+        .iter()
+        .map(|&(i, action)| envs[i].send_action(action))
         .collect();
-    envs.iter_mut()
-        .zip(actions)
+    actions
+        .iter()
         .zip(sent)
-        .map(|((env, action), sent)| match sent? {
-            true => env.receive_step(),
-            false => env.act(action),
+        .map(|(&(i, action), sent)| match sent? {
+            true => envs[i].receive_step(),
+            false => envs[i].act(action),
         })
         .collect()
 }
