@@ -726,12 +726,23 @@ fn the_episode_algorithms_train_eight_gymnasium_envs_in_one_child_and_resume_exa
             .arg(&straight)
             .assert()
             .success();
-        common::same_runs(
-            &straight,
-            &killed,
-            1,
-            &["episodes", "env_steps", "lengths", "entropy"],
+        // (Not `common::same_runs`: loading the weights would start a child without the venv.)
+        let (a, b) = (
+            straight.join("run-0/metrics.json"),
+            killed.join("run-0/metrics.json"),
         );
+        let (a, b) = (common::read_json(&a), common::read_json(&b));
+        for key in [
+            "returns",
+            "lengths",
+            "episodes",
+            "env_steps",
+            "entropy",
+            "critic_loss",
+        ] {
+            assert_eq!(a[key], b[key], "{algorithm}: {key}");
+        }
+        assert_eq!(a["episodes"], 120, "{algorithm}");
     }
 }
 
@@ -808,21 +819,8 @@ fn a_stopped_child_times_out_child() {
     if std::env::var_os("PGRL_GYM_TEST_CHILD").is_none() {
         return;
     }
-    // The 1 s limit is for the step: the start (Python importing gymnasium) may take longer
-    // on a busy machine, so it runs with the default limit.
-    let limit = std::env::var_os(gymnasium::TIMEOUT_VAR);
-    // SAFETY: this process runs this one test, on one thread (the harness's), and reads the
-    // variable only through the calls below.
-    unsafe { std::env::remove_var(gymnasium::TIMEOUT_VAR) };
     let mut env = GymnasiumEnv::start("CartPole-v1", &json!({})).unwrap();
     env.reset(&mut ChaCha8Rng::seed_from_u64(6)).unwrap();
-    // SAFETY: as above.
-    unsafe {
-        std::env::set_var(
-            gymnasium::TIMEOUT_VAR,
-            limit.expect("set by the parent test"),
-        )
-    };
     run(Command::new("kill").args(["-STOP", &env.child_pid().to_string()]));
     let t0 = Instant::now();
     let msg = format!("{:#}", env.step(0).unwrap_err());
