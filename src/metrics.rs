@@ -23,6 +23,72 @@ pub struct RunMetrics {
     /// Set when the run stopped on an error (e.g. the networks diverged).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error: Option<String>,
+    /// A failed run's last good checkpoint (the one a resume continues from), so that a
+    /// later checkpoint shows these metrics stale ([`metrics_are_current`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub last_checkpoint: Option<CheckpointMark>,
+}
+
+/// What tells one checkpoint of a run from another: its counters and its wall time (set
+/// afresh at every save, so no two saves of a run share it).
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
+pub struct CheckpointMark {
+    pub episodes: usize,
+    pub env_steps: u64,
+    pub wall_seconds: f64,
+}
+
+impl CheckpointMark {
+    pub fn of(record: &RunRecord) -> Self {
+        Self {
+            episodes: record.episodes,
+            env_steps: record.env_steps,
+            wall_seconds: record.wall_seconds,
+        }
+    }
+}
+
+/// Whether a run's `metrics.json` belongs to its checkpoint's `record`. A run's save
+/// writes the checkpoint first and `metrics.json` last, so a kill between the two leaves
+/// metrics that do not: those without an error must hold the checkpoint's record (same
+/// counters, wall time and returns), a failed run's must name the checkpoint as its last
+/// good one (metrics from before that field: at least the checkpoint's episodes).
+pub fn metrics_are_current(metrics: &RunMetrics, record: &RunRecord) -> bool {
+    let m = &metrics.record;
+    match (&metrics.error, &metrics.last_checkpoint) {
+        (None, _) => {
+            CheckpointMark::of(m) == CheckpointMark::of(record) && m.returns == record.returns
+        }
+        (Some(_), Some(mark)) => *mark == CheckpointMark::of(record),
+        (Some(_), None) => m.episodes >= record.episodes,
+    }
+}
+
+/// A run's metrics as its files hold them now: `metrics.json` where it belongs to the
+/// run's checkpoint (or there is no checkpoint), else the checkpoint's record (a kill
+/// between the two writes of a save); `None` with neither file. Reads only.
+pub fn current_metrics(rdir: &std::path::Path) -> anyhow::Result<Option<RunMetrics>> {
+    use crate::experiment::{CHECKPOINT_FILE, METRICS_FILE};
+    let path = rdir.join(METRICS_FILE);
+    let ckpt = rdir.join(CHECKPOINT_FILE);
+    let saved: Option<RunMetrics> = if path.exists() {
+        Some(crate::util::read_json(&path)?)
+    } else {
+        None
+    };
+    if !ckpt.exists() {
+        return Ok(saved);
+    }
+    let state = match (crate::checkpoint::load_state(&ckpt), &saved) {
+        (Ok(state), _) => state,
+        // An unreadable checkpoint cannot say; its metrics are all there is.
+        (Err(_), Some(_)) => return Ok(saved),
+        (Err(e), None) => return Err(e),
+    };
+    Ok(Some(match saved {
+        Some(m) if metrics_are_current(&m, &state.record) => m,
+        _ => RunMetrics::of(&state.record, None),
+    }))
 }
 
 /// The mean of the last [`FINAL_WINDOW`] returns, `None` without any.
@@ -37,6 +103,7 @@ impl RunMetrics {
             record: record.clone(),
             final_mean: final_mean(&record.returns),
             error,
+            last_checkpoint: None,
         }
     }
 }
@@ -295,22 +362,14 @@ pub fn for_each_run_curve(
     dir: &std::path::Path,
     mut f: impl FnMut(RunCurve) -> anyhow::Result<()>,
 ) -> anyhow::Result<()> {
-    use crate::experiment::{CHECKPOINT_FILE, METRICS_FILE, existing_runs};
-    for (run, rdir) in existing_runs(dir)? {
-        let metrics = rdir.join(METRICS_FILE);
-        let ckpt = rdir.join(CHECKPOINT_FILE);
-        if metrics.exists() {
-            let mut curve: RunCurve = crate::util::read_json(&metrics)?;
-            curve.run = run;
-            f(curve)?;
-        } else if ckpt.exists() {
-            let state = crate::checkpoint::load_state(&ckpt)?;
+    for (run, rdir) in crate::experiment::existing_runs(dir)? {
+        if let Some(m) = current_metrics(&rdir)? {
             f(RunCurve {
                 run,
-                seed: state.record.seed,
-                returns: state.record.returns,
-                lengths: state.record.lengths,
-                error: None,
+                seed: m.record.seed,
+                returns: m.record.returns,
+                lengths: m.record.lengths,
+                error: m.error,
             })?;
         }
     }

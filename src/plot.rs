@@ -105,15 +105,23 @@ pub fn load_metric_curve(dir: &Path, metric: Option<&str>) -> Result<Curve> {
             dir.display()
         );
     }
-    // A summary older than the runs' metrics (a resume killed before it wrote one) is
-    // rebuilt first, unless another process is writing the experiment (it will).
-    if dir.join(crate::experiment::CONFIG_FILE).exists()
-        && let Ok(Ok(_lock)) = crate::experiment::DirLock::try_acquire(dir)
-    {
+    // The summary of the runs' files as they are now: a `summary.json` that is not (a kill
+    // before it was written) is rebuilt, or, while another process holds the experiment,
+    // left to it and not read.
+    let current = if dir.join(crate::experiment::CONFIG_FILE).exists() {
         let config = crate::experiment::load_experiment_config(dir)?;
-        crate::train::summary_from_files(dir, &config)?;
-    }
-    let mut s: SummaryCurves = read_json(&path)?;
+        match crate::experiment::DirLock::try_acquire(dir) {
+            Ok(Ok(_lock)) => crate::train::summary_from_files(dir, &config)?,
+            _ => crate::train::current_summary(dir, &config)?,
+        }
+    } else {
+        None
+    };
+    let mut s: SummaryCurves = match current {
+        Some(summary) => serde_json::from_value(serde_json::to_value(summary)?)
+            .with_context(|| format!("summarising {}", dir.display()))?,
+        None => read_json(&path)?,
+    };
     if let Some(name) = metric {
         if !crate::diagnostics::NAMES.contains(&name) {
             bail!(

@@ -212,7 +212,10 @@ fn row(
     eval_episodes: usize,
     jobs: usize,
 ) -> Result<Row> {
-    let summary: Summary = read_json(&dir.join(SUMMARY_FILE))?;
+    let summary: Summary = match crate::train::summary_from_files(dir, config)? {
+        Some(summary) => summary,
+        None => read_json(&dir.join(SUMMARY_FILE))?,
+    };
     let mut greedy = Vec::new();
     let mut cells_off = Vec::new();
     let run_dirs = run_dirs_with_checkpoints(dir)?;

@@ -13,7 +13,7 @@ use crate::experiment::{
     CHECKPOINT_FILE, CONFIG_CHANGES_FILE, METRICS_FILE, SUMMARY_FILE, run_dir,
 };
 use crate::jobs::{Member, RunOutcome, Task, WorkerJob};
-use crate::metrics::{FINAL_WINDOW, RunFailure, RunMetrics, Summary};
+use crate::metrics::{CheckpointMark, FINAL_WINDOW, RunFailure, RunMetrics, Summary};
 use crate::progress::{ProgressBoard, RunProgress};
 use crate::rng::RunRngs;
 use crate::signal;
@@ -84,7 +84,7 @@ pub fn default_jobs() -> usize {
 pub struct ExperimentOutcome {
     pub runs: Vec<RunOutcome>,
     pub summary: Option<Summary>,
-    /// `summary.json` was missing, unreadable or older than the runs, and was rebuilt
+    /// `summary.json` was missing, unreadable or not the summary of the runs' files, and was rebuilt
     /// although no run trained.
     pub summary_repaired: bool,
 }
@@ -573,7 +573,7 @@ impl RolloutRun for Slot {
 }
 
 /// The summary of an experiment's runs, written to `summary.json` when any run trained or
-/// the file is missing, unreadable or older than the runs (so that it heals). `None` in
+/// the file is missing, unreadable or not the summary of the runs (so that it heals). `None` in
 /// `outcomes`: a run not trained now (left alone by a one-run resume), whose saved metrics
 /// still belong in the summary.
 fn summarize(
@@ -605,7 +605,7 @@ fn summarize(
     }
     let summary = summary_of_outcomes(config, &summarized);
     let trained = !runs.iter().all(|r| matches!(r, RunOutcome::AlreadyDone(_)));
-    let repaired = !trained && summary_is_stale(dir);
+    let repaired = !trained && summary_is_stale(dir, &summary);
     if (trained || repaired) && !summarized.is_empty() {
         write_json_atomic(&dir.join(SUMMARY_FILE), &summary)?;
     }
@@ -617,9 +617,19 @@ fn summarize(
 }
 
 /// The summary of an experiment from its runs' files (`None`: no run has any), rebuilding
-/// `summary.json` where it is missing, unreadable or older than the runs.
+/// `summary.json` where it is missing, unreadable or not the summary of the runs.
 pub fn summary_from_files(dir: &Path, config: &Config) -> Result<Option<Summary>> {
     Ok(summarize(dir, config, vec![None; config.runs])?.summary)
+}
+
+/// The summary of an experiment's runs as their files hold them now (`None`: no run has
+/// any), writing nothing (for a reader while another process holds the experiment).
+pub fn current_summary(dir: &Path, config: &Config) -> Result<Option<Summary>> {
+    let mut runs = Vec::new();
+    for run in 0..config.runs {
+        runs.extend(saved_outcome(dir, run)?);
+    }
+    Ok((!runs.is_empty()).then(|| summary_of_outcomes(config, &runs)))
 }
 
 /// The summary of an experiment's run outcomes (runs without metrics are left out).
@@ -648,17 +658,15 @@ fn summary_of_outcomes(config: &Config, outcomes: &[RunOutcome]) -> Summary {
 /// or its checkpoint's state; `None` if it has neither.
 fn saved_outcome(dir: &Path, run: usize) -> Result<Option<RunOutcome>> {
     let rdir = run_dir(dir, run);
-    let metrics_path = rdir.join(METRICS_FILE);
-    let ckpt = rdir.join(CHECKPOINT_FILE);
-    let metrics: Option<RunMetrics> = if metrics_path.exists() {
-        read_json(&metrics_path).ok()
-    } else {
-        None
-    };
-    let metrics = match metrics {
-        Some(m) => m,
-        None if ckpt.exists() => RunMetrics::of(&checkpoint::load_state(&ckpt)?.record, None),
-        None => return Ok(None),
+    let metrics = match crate::metrics::current_metrics(&rdir) {
+        Ok(Some(m)) => m,
+        Ok(None) => return Ok(None),
+        // An unreadable metrics.json: the checkpoint's record, as before.
+        Err(_) if rdir.join(CHECKPOINT_FILE).exists() => RunMetrics::of(
+            &checkpoint::load_state(&rdir.join(CHECKPOINT_FILE))?.record,
+            None,
+        ),
+        Err(_) => return Ok(None),
     };
     Ok(Some(match &metrics.error {
         Some(error) => RunOutcome::Failed {
@@ -673,23 +681,35 @@ fn saved_outcome(dir: &Path, run: usize) -> Result<Option<RunOutcome>> {
     }))
 }
 
-/// Whether `summary.json` is missing, unreadable, or older than one of the runs' metrics.
-fn summary_is_stale(dir: &Path) -> bool {
-    let path = dir.join(SUMMARY_FILE);
-    let Ok(written) = std::fs::metadata(&path).and_then(|m| m.modified()) else {
-        return true;
-    };
-    if read_json::<Summary>(&path).is_err() {
-        return true;
+/// Whether `summary.json` is missing, unreadable, or not the summary of the runs as their
+/// files hold them now (`current`): a kill before it was written, or after a run's later
+/// checkpoint.
+fn summary_is_stale(dir: &Path, current: &Summary) -> bool {
+    read_json::<Summary>(&dir.join(SUMMARY_FILE)).map_or(true, |s| s != *current)
+}
+
+/// A run's logs and `metrics.json` as its checkpoint's `state` makes them, `metrics.json`
+/// last (see [`RunTracker::save`]).
+fn write_derived_files(rdir: &Path, state: &RunState) -> Result<()> {
+    crate::logs::write_run_logs(rdir, state)?;
+    write_json_atomic(
+        &rdir.join(METRICS_FILE),
+        &RunMetrics::of(&state.record, None),
+    )
+}
+
+/// Rewrites a run's logs and `metrics.json` from its checkpoint's `state` where
+/// `metrics.json` is missing or does not belong to it (a kill inside a save); true if it
+/// did.
+fn heal_run_files(rdir: &Path, state: &RunState) -> Result<bool> {
+    let path = rdir.join(METRICS_FILE);
+    let current = path.exists()
+        && read_json::<RunMetrics>(&path)
+            .is_ok_and(|m| crate::metrics::metrics_are_current(&m, &state.record));
+    if !current {
+        write_derived_files(rdir, state)?;
     }
-    crate::experiment::existing_runs(dir)
-        .unwrap_or_default()
-        .iter()
-        .any(|(_, rdir)| {
-            std::fs::metadata(rdir.join(METRICS_FILE))
-                .and_then(|m| m.modified())
-                .is_ok_and(|t| t > written)
-        })
+    Ok(!current)
 }
 
 /// Loads every existing checkpoint of the experiment once before any training starts, so
@@ -814,6 +834,8 @@ pub struct RunTracker {
     /// Episodes and env steps in the last checkpoint written.
     saved_at: usize,
     saved_steps: u64,
+    /// That checkpoint's mark (a failed run's metrics name it).
+    saved_mark: CheckpointMark,
 }
 
 /// A run opened for training.
@@ -845,6 +867,11 @@ impl RunTracker {
         let state = if resumed {
             let mut state = checkpoint::load_into(&ckpt, agent)?;
             check_fits(&ckpt, &state, config, run)?;
+            if heal_run_files(&rdir, &state)? {
+                board.println(&format!(
+                    "{label}: {METRICS_FILE} did not belong to {CHECKPOINT_FILE} (a kill between their writes); rewritten from the checkpoint"
+                ));
+            }
             if state.record.diagnostics.is_empty() {
                 // A checkpoint from before diagnostics: they start where it left off.
                 state.record.diagnostics.first_episode = state.record.episodes;
@@ -876,6 +903,7 @@ impl RunTracker {
             steps_before: state.record.env_steps,
             saved_at: state.record.episodes,
             saved_steps: state.record.env_steps,
+            saved_mark: CheckpointMark::of(&state.record),
             state,
             target,
             checkpoint_every: config.checkpoint_every,
@@ -945,18 +973,18 @@ impl RunTracker {
         );
     }
 
-    /// Writes the checkpoint (the run's networks and optimisers are `agent`'s) and metrics.
+    /// Writes the checkpoint (the run's networks and optimisers are `agent`'s), then the
+    /// files derived from it: the logs, and `metrics.json` last. The checkpoint is the
+    /// run's truth; `metrics.json` matching it vouches for the logs too, so a kill between
+    /// any two of the writes is healed on the next open ([`heal_run_files`]) and never read
+    /// ([`current_metrics`](crate::metrics::current_metrics)).
     pub fn save(&mut self, agent: &Agent) -> Result<()> {
         self.state.record.wall_seconds = self.wall_before + self.started.elapsed().as_secs_f64();
         checkpoint::save(&self.ckpt, agent, &self.state)?;
-        write_json_atomic(
-            &self.rdir.join(METRICS_FILE),
-            &RunMetrics::of(&self.state.record, None),
-        )?;
-        crate::logs::write_run_logs(&self.rdir, &self.state)?;
         self.saved_at = self.state.record.episodes;
         self.saved_steps = self.state.record.env_steps;
-        Ok(())
+        self.saved_mark = CheckpointMark::of(&self.state.record);
+        write_derived_files(&self.rdir, &self.state)
     }
 
     /// The outcome of a run whose next episode failed: its metrics so far, with the error,
@@ -966,7 +994,8 @@ impl RunTracker {
         let episode = self.state.record.episodes + 1;
         let error = format!("{error} (last good checkpoint: episode {})", self.saved_at);
         self.state.record.wall_seconds = self.wall_before + self.started.elapsed().as_secs_f64();
-        let metrics = RunMetrics::of(&self.state.record, Some(error.clone()));
+        let mut metrics = RunMetrics::of(&self.state.record, Some(error.clone()));
+        metrics.last_checkpoint = Some(self.saved_mark);
         let error = match write_json_atomic(&self.rdir.join(METRICS_FILE), &metrics) {
             Ok(()) => error,
             Err(e) => format!("{error}; and {e:#}"),

@@ -11,6 +11,20 @@ use std::path::Path;
 /// writing the temp file and before renaming it, as a kill at the worst moment would.
 const FAULT_ABORT_BEFORE_RENAME: &str = "PGRL_FAULT_ABORT_BEFORE_RENAME";
 
+/// The test hook of the kill-between-writes tests: with `PGRL_FAULT_ABORT_AFTER_WRITE=N`
+/// set, the process aborts right after its N-th atomic write (of any file) is in place, as
+/// a kill between two writes would.
+const FAULT_ABORT_AFTER_WRITE: &str = "PGRL_FAULT_ABORT_AFTER_WRITE";
+
+/// Whether the after-write hook asks to abort now that a write is complete.
+fn after_write_hook_fires() -> bool {
+    static WRITES: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    std::env::var(FAULT_ABORT_AFTER_WRITE)
+        .ok()
+        .and_then(|n| n.parse::<usize>().ok())
+        .is_some_and(|n| WRITES.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1 == n)
+}
+
 /// Whether the fault hook asks to abort this write of a file called `name`.
 fn fault_hook_fires(name: &std::ffi::OsStr) -> bool {
     static WRITES: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
@@ -46,6 +60,9 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
             std::process::abort();
         }
         std::fs::rename(&tmp, path)?;
+        if after_write_hook_fires() {
+            std::process::abort();
+        }
         Ok(())
     })();
     if result.is_err() {

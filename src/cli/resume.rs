@@ -131,7 +131,7 @@ pub fn run(args: ResumeArgs) -> Result<i32> {
     if outcome.all_already_done() && outcome.failures().is_empty() {
         if outcome.summary_repaired {
             println!(
-                "{}: summary.json was missing, unreadable or older than the runs: rebuilt from the runs' files",
+                "{}: summary.json was missing, unreadable or not the summary of the runs' checkpoints: rebuilt from the runs' files",
                 dir.display()
             );
         }
