@@ -2,11 +2,12 @@
 //! exactly — both networks and both optimiser states (Burn's burnpack records), every RNG
 //! state, the counters and the metrics so far.
 //!
-//! Layout of `checkpoint.pgrl`: the magic `PGRLCKPT`, a format version (u32 LE), then five
+//! Layout of `checkpoint.pgrl`: the magic `PGRLCKPT`, a format version (u32 LE), then six
 //! sections each prefixed by its length (u64 LE) — the run state as JSON, the policy, the
 //! value network, the actor optimiser, the critic optimiser (each optimiser as the record
-//! Burn's own Adam/SGD would write, see `optim.rs`) — and an FNV-1a 64 checksum of
-//! everything before it. It is written atomically (temp file + rename), so a kill at any
+//! Burn's own Adam/SGD would write, see `optim.rs`), the actions a rollout run's envs
+//! replay on resume (binary, `replay.rs`; version 1, before 2026-12-22, has no such section
+//! and holds them in the JSON) — and an FNV-1a 64 checksum of everything before it. It is written atomically (temp file + rename), so a kill at any
 //! moment leaves the previous complete checkpoint or the new one.
 
 use crate::algo::Agent;
@@ -24,8 +25,10 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 const MAGIC: &[u8; 8] = b"PGRLCKPT";
-const VERSION: u32 = 1;
-const SECTIONS: usize = 5;
+const VERSION: u32 = 2;
+/// Version 1: the same sections but the replayed actions.
+const VERSION_1: u32 = 1;
+const SECTIONS: usize = 6;
 
 /// Everything about a run that is not a tensor: its record (as `metrics.json` has it) and
 /// what resuming it needs beside.
@@ -86,12 +89,14 @@ fn fnv1a(bytes: &[u8]) -> u64 {
 
 /// Writes the checkpoint of `agent` and `state` atomically into `path`.
 pub fn save(path: &Path, agent: &Agent, state: &RunState) -> Result<()> {
+    let (json, replay) = crate::replay::collect(|| serde_json::to_vec(state));
     let sections: [Vec<u8>; SECTIONS] = [
-        serde_json::to_vec(state).context("serialising run state")?,
+        json.context("cannot checkpoint the run state")?,
         agent.policy.clone().into_record().into_bytes()?.to_vec(),
         agent.value.clone().into_record().into_bytes()?.to_vec(),
         agent.actor_opt.run_record(0, &agent.policy)?,
         agent.critic_opt.run_record(0, &agent.value)?,
+        replay,
     ];
     let mut out = Vec::with_capacity(sections.iter().map(Vec::len).sum::<usize>() + 64);
     out.extend_from_slice(MAGIC);
@@ -121,15 +126,17 @@ fn read_sections(path: &Path) -> Result<Sections> {
         return Err(corrupt("checksum mismatch (truncated or modified file)"));
     }
     let version = u32::from_le_bytes(body[8..12].try_into().expect("4 bytes"));
-    if version != VERSION {
-        bail!(
-            "checkpoint {} has format version {version}, this pgrl reads {VERSION}",
+    let count = match version {
+        VERSION => SECTIONS,
+        VERSION_1 => SECTIONS - 1,
+        _ => bail!(
+            "checkpoint {} has format version {version}, this pgrl reads {VERSION_1} and {VERSION}",
             path.display()
-        );
-    }
+        ),
+    };
     let mut pos = 12;
     let mut sections = Vec::with_capacity(SECTIONS);
-    for _ in 0..SECTIONS {
+    for _ in 0..count {
         let len_end = pos + 8;
         if len_end > body.len() {
             return Err(corrupt("section table runs past the end"));
@@ -145,16 +152,21 @@ fn read_sections(path: &Path) -> Result<Sections> {
     if pos != body.len() {
         return Err(corrupt("trailing bytes"));
     }
+    // Version 1: no replayed actions beside the JSON.
+    sections.resize(SECTIONS, Vec::new());
     Ok(Sections(sections))
 }
 
 /// Reads only the run state (metrics, counters) of a checkpoint.
 pub fn load_state(path: &Path) -> Result<RunState> {
-    parse_state(path, &read_sections(path)?.0[0])
+    let Sections(mut s) = read_sections(path)?;
+    let replay = std::mem::take(&mut s[5]);
+    parse_state(path, &s[0], replay)
 }
 
-fn parse_state(path: &Path, json: &[u8]) -> Result<RunState> {
-    let mut state: RunState = serde_json::from_slice(json)
+/// The run state from its JSON and the section of its replayed actions.
+fn parse_state(path: &Path, json: &[u8], replay: Vec<u8>) -> Result<RunState> {
+    let mut state: RunState = crate::replay::with_section(replay, || serde_json::from_slice(json))
         .with_context(|| format!("corrupted checkpoint {}: bad run state", path.display()))?;
     if let Some(diagnostics) = state.nested_diagnostics.take() {
         state.record.diagnostics = diagnostics;
@@ -166,8 +178,9 @@ fn parse_state(path: &Path, json: &[u8]) -> Result<RunState> {
 /// are loaded before the optimisers: Burn keys optimiser state by parameter id, and the ids
 /// come back with the weights.
 pub fn load_into(path: &Path, agent: &mut Agent) -> Result<RunState> {
-    let Sections(s) = read_sections(path)?;
-    let state = parse_state(path, &s[0])?;
+    let Sections(mut s) = read_sections(path)?;
+    let replay = std::mem::take(&mut s[5]);
+    let state = parse_state(path, &s[0], replay)?;
     let fit = |what: &str, err: burn::store::RecordError| {
         anyhow::anyhow!(
             "checkpoint {} does not fit the config ({what}): {err}",

@@ -33,6 +33,7 @@ pub mod plot;
 pub mod progress;
 pub mod record;
 pub mod render;
+pub mod replay;
 pub mod reproduce;
 pub mod rng;
 pub mod shard;

@@ -721,10 +721,34 @@ fn preflight(dir: &Path, config: &Config, accept_changes: bool) -> Result<()> {
         let rdir = run_dir(dir, run);
         let ckpt = rdir.join(CHECKPOINT_FILE);
         if ckpt.exists() {
+            let state = checkpoint::load_state(&ckpt)?;
+            let changed = state
+                .config
+                .as_ref()
+                .map(|trained| crate::config::differing_keys(trained, &config.trained_value()))
+                .unwrap_or_default();
+            refuse_changes_not_honoured(dir, &state, config, &changed)?;
             let mut agent = Agent::for_shape(config, &shape, 0)?;
-            let state = checkpoint::load_into(&ckpt, &mut agent)?;
+            checkpoint::load_into(&ckpt, &mut agent).map_err(|e| {
+                let shaping: Vec<&str> = changed
+                    .iter()
+                    .map(|(k, _, _)| k.as_str())
+                    .filter(|k| ["env.", "policy.", "value."].iter().any(|p| k.starts_with(p)))
+                    .collect();
+                if shaping.is_empty() {
+                    e
+                } else {
+                    crate::error::Refused(format!(
+                        "{}: run {run} cannot continue with the edited {}: its checkpoint's networks do not fit the new shapes ({e:#}); restore {}, or start over with `pgrl train --force`",
+                        dir.display(),
+                        shaping.join(", "),
+                        crate::experiment::CONFIG_FILE
+                    ))
+                    .into()
+                }
+            })?;
             check_fits(&ckpt, &state, config, run)?;
-            check_same_config(dir, &state, config, accept_changes)?;
+            check_same_config(dir, &state, &changed, accept_changes)?;
         } else if rdir.join(METRICS_FILE).exists() {
             bail!(
                 "{} has metrics but no {CHECKPOINT_FILE}: it cannot be continued (restore the checkpoint, or start over with --force)",
@@ -738,17 +762,18 @@ fn preflight(dir: &Path, config: &Config, accept_changes: bool) -> Result<()> {
 /// Refuses a run whose checkpoint was trained with another config than this one (a
 /// `config.json` edited by hand between train and resume), naming the keys; with
 /// `accept`, records the change instead and lets the run continue with the new values.
-fn check_same_config(dir: &Path, state: &RunState, config: &Config, accept: bool) -> Result<()> {
-    let Some(trained) = &state.config else {
-        return Ok(());
-    };
-    let changed = crate::config::differing_keys(trained, &config.trained_value());
+fn check_same_config(
+    dir: &Path,
+    state: &RunState,
+    changed: &[(String, serde_json::Value, serde_json::Value)],
+    accept: bool,
+) -> Result<()> {
     if changed.is_empty() {
         return Ok(());
     }
     let shown: Vec<String> = changed
         .iter()
-        .map(|(k, was, now)| format!("{k} (trained with {was}, now {now})"))
+        .map(|(k, was, now)| format!("{k} ({})", describe_change(was, now)))
         .collect();
     if !accept {
         return Err(crate::error::Refused(format!(
@@ -784,6 +809,94 @@ fn check_same_config(dir: &Path, state: &RunState, config: &Config, accept: bool
         shown.join(", "),
         path.display()
     );
+    Ok(())
+}
+
+/// "trained with 1, now 2", saying "not set" for an absent key (`null` in the diff).
+fn describe_change(was: &serde_json::Value, now: &serde_json::Value) -> String {
+    let shown = |v: &serde_json::Value| match v {
+        serde_json::Value::Null => "not set".to_string(),
+        v => v.to_string(),
+    };
+    match was {
+        serde_json::Value::Null => format!("not set when trained, now {}", shown(now)),
+        _ => format!("trained with {was}, now {}", shown(now)),
+    }
+}
+
+/// Why an edit of `key` between train and resume cannot take effect on a run resumed from
+/// its checkpoint (`None`: it can; the networks' shapes are checked as the checkpoint
+/// loads).
+fn not_honoured(key: &str) -> Option<&'static str> {
+    let is = |prefix: &str| key == prefix || key.starts_with(&format!("{prefix}."));
+    if is("n_envs") {
+        Some("the checkpoint holds where each of its envs is in its episode")
+    } else if is("env.name") || is("env.file") || is("env.gymnasium") {
+        Some("the run was trained on another env")
+    } else if is("policy.hidden") || is("value.hidden") || is("policy.distribution") {
+        Some("the checkpoint's networks have the trained shapes")
+    } else if is("policy.output_init_scale")
+        || is("policy.output_init_bias")
+        || is("value.output_init_scale")
+        || is("value.output_init_bias")
+        || is("policy.log_std.init")
+    {
+        Some(
+            "it sets only a fresh network's initial weights, and a resumed run's come from its checkpoint",
+        )
+    } else if is("normalize") {
+        Some("the checkpoint holds the normalisation statistics the run was trained with")
+    } else {
+        None
+    }
+}
+
+/// Refuses (exit 2, with or without `--force`) the edits of `config.json` that a resume
+/// cannot honour, naming each key and why, before anything is written or recorded; and an
+/// `env.max_episode_steps` lowered to or below the steps an env of a rollout run is into
+/// its episode (its replay would be cut short).
+fn refuse_changes_not_honoured(
+    dir: &Path,
+    state: &RunState,
+    config: &Config,
+    changed: &[(String, serde_json::Value, serde_json::Value)],
+) -> Result<()> {
+    let refused: Vec<String> = changed
+        .iter()
+        .filter_map(|(k, was, now)| {
+            not_honoured(k).map(|why| format!("{k} ({}): {why}", describe_change(was, now)))
+        })
+        .collect();
+    if !refused.is_empty() {
+        return Err(crate::error::Refused(format!(
+            "{}: run {} cannot continue with an edited {}; restore {}, or start over with `pgrl train --force`",
+            dir.display(),
+            state.record.run,
+            refused.join("; "),
+            crate::experiment::CONFIG_FILE
+        ))
+        .into());
+    }
+    let cap_changed = changed.iter().any(|(k, _, _)| k == "env.max_episode_steps");
+    if let (true, Some(rollout), Some(cap)) = (
+        cap_changed,
+        &state.rollout,
+        config.env.options().max_episode_steps,
+    ) && let Some((i, env)) = rollout
+        .envs
+        .iter()
+        .enumerate()
+        .find(|(_, e)| e.actions.len() >= cap)
+    {
+        return Err(crate::error::Refused(format!(
+            "{}: env.max_episode_steps: {cap} is at or below the {} steps env {i} of run {} is into its episode, which a resume replays; restore {}, or raise it",
+            dir.display(),
+            env.actions.len(),
+            state.record.run,
+            crate::experiment::CONFIG_FILE
+        ))
+        .into());
+    }
     Ok(())
 }
 

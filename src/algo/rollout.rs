@@ -34,6 +34,7 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EnvProgress {
     pub episode_rng: PgrlRng,
+    #[serde(with = "crate::replay")]
     pub actions: Vec<Action>,
 }
 
