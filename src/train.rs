@@ -712,11 +712,24 @@ fn heal_run_files(rdir: &Path, state: &RunState) -> Result<bool> {
     Ok(!current)
 }
 
+/// Refuses (exit 2) a config whose networks or rollout are too large for its env's `shape`
+/// ([`Config::check_sizes`]), and a policy distribution that does not fit its actions.
+pub fn check_size_limits(config: &Config, shape: &crate::env::EnvShape) -> Result<()> {
+    let head = algo::distribution::PolicyHead::new(&config.policy, &shape.action_space)
+        .map_err(crate::error::refused)?;
+    let action_values = match &shape.action_space {
+        crate::env::ActionSpace::Discrete(_) => 1,
+        crate::env::ActionSpace::Box { low, .. } => low.len(),
+    };
+    config.check_sizes(shape.observation_dim, head.outputs(), action_values)
+}
+
 /// Loads every existing checkpoint of the experiment once before any training starts, so
 /// that a corrupt checkpoint or one that does not fit the config is one clear error and
 /// nothing is touched.
 fn preflight(dir: &Path, config: &Config, accept_changes: bool) -> Result<()> {
     let shape = config.env.shape()?;
+    check_size_limits(config, &shape)?;
     for run in 0..config.runs {
         let rdir = run_dir(dir, run);
         let ckpt = rdir.join(CHECKPOINT_FILE);

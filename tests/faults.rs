@@ -4,6 +4,7 @@
 //! mixed; every refusal is one line.
 
 mod common;
+use common::one_line_error;
 use common::{read_json, returns_of, snapshot, write_config};
 use serde_json::Value;
 use std::path::Path;
@@ -29,19 +30,6 @@ fn wait_for(what: impl Fn() -> bool) {
     while !what() {
         assert!(Instant::now() < deadline, "timed out");
         std::thread::sleep(Duration::from_millis(10));
-    }
-}
-
-fn one_line_error(out: &std::process::Output, code: i32, needles: &[&str]) {
-    let err = String::from_utf8_lossy(&out.stderr).to_string();
-    assert_eq!(out.status.code(), Some(code), "{err}");
-    assert_eq!(
-        err.trim_end().lines().count(),
-        1,
-        "one line expected: {err}"
-    );
-    for n in needles {
-        assert!(err.contains(n), "{n:?} not in {err}");
     }
 }
 

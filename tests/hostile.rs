@@ -3,24 +3,11 @@
 //! input is bounded, and each error names its cause.
 
 mod common;
+use common::{one_line_error, script};
 use common::{pgrl, read_json, snapshot, tiny_config, write_config};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
-
-/// Asserts exit `code` and one line on stderr holding every needle.
-fn one_line_error(out: &std::process::Output, code: i32, needles: &[&str]) {
-    let err = String::from_utf8_lossy(&out.stderr).to_string();
-    assert_eq!(out.status.code(), Some(code), "{err}");
-    assert_eq!(
-        err.trim_end().lines().count(),
-        1,
-        "one line expected: {err}"
-    );
-    for n in needles {
-        assert!(err.contains(n), "{n:?} not in {err}");
-    }
-}
 
 fn train(cfg: &Path, out: Option<&Path>, extra: &[&str]) -> std::process::Output {
     let mut c = pgrl()
@@ -290,15 +277,6 @@ fn a_gridworld_that_cannot_end_needs_a_step_cap() {
             .status
             .success()
     );
-}
-
-/// An executable script `name` in `dir` with `body` (a fake Python for the bridge).
-fn script(dir: &Path, name: &str, body: &str) -> std::path::PathBuf {
-    use std::os::unix::fs::PermissionsExt;
-    let path = dir.join(name);
-    std::fs::write(&path, body).unwrap();
-    std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o755)).unwrap();
-    path
 }
 
 fn gymnasium_config(dir: &Path) -> std::path::PathBuf {

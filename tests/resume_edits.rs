@@ -3,22 +3,10 @@
 //! --force` refuses the edits it cannot honour, naming the key, recording nothing.
 
 mod common;
+use common::one_line_error;
 use common::{read_json, snapshot, write_config};
 use serde_json::{Value, json};
 use std::path::Path;
-
-fn one_line_error(out: &std::process::Output, code: i32, needles: &[&str]) {
-    let err = String::from_utf8_lossy(&out.stderr).to_string();
-    assert_eq!(out.status.code(), Some(code), "{err}");
-    assert_eq!(
-        err.trim_end().lines().count(),
-        1,
-        "one line expected: {err}"
-    );
-    for n in needles {
-        assert!(err.contains(n), "{n:?} not in {err}");
-    }
-}
 
 /// Pendulum A2C whose episodes never end within the test (a 10⁶-step cap), 2 envs.
 fn endless_pendulum() -> Value {

@@ -83,11 +83,10 @@ pub fn run(args: TrainArgs) -> Result<i32> {
     let config = resolve_config(&args)?;
     // A stop from here on ends the work in an orderly way (a child env's start included).
     signal::install_handler(true);
-    // A policy distribution that does not fit the env's actions is refused before anything
-    // is written.
+    // A policy distribution that does not fit the env's actions, and networks or a rollout
+    // too large for its sizes, are refused before anything is written.
     let shape = config.env.shape()?;
-    crate::algo::distribution::PolicyHead::new(&config.policy, &shape.action_space)
-        .map_err(crate::error::refused)?;
+    crate::train::check_size_limits(&config, &shape)?;
     let dir = args
         .out
         .clone()

@@ -425,6 +425,30 @@ pub const MAX_HIDDEN_WEIGHTS: usize = 100_000_000;
 pub const MAX_ROLLOUT_ENVS: usize = 1024;
 /// Transitions one rollout holds (`n_steps × n_envs`).
 pub const MAX_ROLLOUT_STEPS: usize = 1 << 20;
+/// Bytes of observations and actions one rollout holds (rows × values × 4).
+pub const MAX_ROLLOUT_BYTES: u64 = 1 << 30;
+/// Weights of one network, every layer counted (the input and output ones included).
+pub const MAX_NETWORK_WEIGHTS: u64 = 100_000_000;
+
+/// The weights of an MLP through layers of `widths` units (input first, output last), in
+/// checked arithmetic (`None`: past u64).
+pub fn network_weights(widths: &[usize]) -> Option<u64> {
+    widths.windows(2).try_fold(0u64, |sum, w| {
+        (w[0] as u64)
+            .checked_mul(w[1] as u64)
+            .and_then(|n| n.checked_add(w[1] as u64))
+            .and_then(|n| sum.checked_add(n))
+    })
+}
+
+/// The bytes of a rollout of `rows` transitions, each an observation of `obs_dim` values and
+/// an action of `action_values` (4 bytes each), in checked arithmetic.
+pub fn rollout_bytes(rows: usize, obs_dim: usize, action_values: usize) -> Option<u64> {
+    (obs_dim as u64)
+        .checked_add(action_values as u64)
+        .and_then(|v| v.checked_mul(rows as u64))
+        .and_then(|v| v.checked_mul(4))
+}
 
 fn default_runs() -> usize {
     5
@@ -725,11 +749,14 @@ impl Config {
         if r.n_steps == 0 {
             bail!("n_steps: must be at least 1");
         }
-        if r.n_steps * r.n_envs > MAX_ROLLOUT_STEPS {
-            bail!(
-                "n_steps × n_envs: {} is above the limit {MAX_ROLLOUT_STEPS}",
-                r.n_steps * r.n_envs
-            );
+        match r.n_steps.checked_mul(r.n_envs) {
+            Some(rows) if rows <= MAX_ROLLOUT_STEPS => {}
+            rows => bail!(
+                "n_steps × n_envs: {} × {} = {} is above the limit {MAX_ROLLOUT_STEPS}",
+                r.n_steps,
+                r.n_envs,
+                rows.map_or("more than 2^64".to_string(), |n| n.to_string())
+            ),
         }
         if let Some(a) = self.advantage {
             match (a.kind, a.lambda) {
@@ -760,6 +787,49 @@ impl Config {
                 && !(v.is_finite() && v > 0.0)
             {
                 bail!("{key}: {v} must be finite and > 0");
+            }
+        }
+        Ok(())
+    }
+
+    /// Refuses (exit 2) networks and rollouts too large for an env of `obs_dim` observation
+    /// values whose policy has `policy_outputs` outputs and whose actions have
+    /// `action_values` values: every layer is counted, the input one included, and the
+    /// rollout in bytes, all in checked arithmetic. Called once the env's shape is known,
+    /// before anything is written.
+    pub fn check_sizes(
+        &self,
+        obs_dim: usize,
+        policy_outputs: usize,
+        action_values: usize,
+    ) -> Result<()> {
+        for (name, net, outputs) in [
+            ("policy", &self.policy, policy_outputs),
+            ("value", &self.value, 1),
+        ] {
+            let mut widths = vec![obs_dim];
+            widths.extend(&net.hidden);
+            widths.push(outputs);
+            let weights = network_weights(&widths);
+            if weights.is_none_or(|w| w > MAX_NETWORK_WEIGHTS) {
+                return Err(Refused(format!(
+                    "{name}: layers of {widths:?} units (the env's {obs_dim} observation values in, {outputs} out) need {} weights, above the limit {MAX_NETWORK_WEIGHTS}",
+                    weights.map_or("more than 2^64".to_string(), |n| n.to_string())
+                ))
+                .into());
+            }
+        }
+        if let Some(r) = self.rollout() {
+            let rows = r.n_steps.saturating_mul(r.n_envs);
+            let bytes = rollout_bytes(rows, obs_dim, action_values);
+            if bytes.is_none_or(|b| b > MAX_ROLLOUT_BYTES) {
+                return Err(Refused(format!(
+                    "n_steps × n_envs: a rollout of {} × {} transitions of {obs_dim} observation and {action_values} action values holds {} bytes, above the limit {MAX_ROLLOUT_BYTES}",
+                    r.n_steps,
+                    r.n_envs,
+                    bytes.map_or("more than 2^64".to_string(), |n| n.to_string())
+                ))
+                .into());
             }
         }
         Ok(())
@@ -892,10 +962,14 @@ impl Config {
                     net.hidden[i]
                 );
             }
-            let weights: usize = net.hidden.windows(2).map(|w| w[0] * w[1]).sum();
-            if weights > MAX_HIDDEN_WEIGHTS {
+            let weights = net
+                .hidden
+                .windows(2)
+                .try_fold(0usize, |sum, w| w[0].checked_mul(w[1])?.checked_add(sum));
+            if weights.is_none_or(|w| w > MAX_HIDDEN_WEIGHTS) {
                 bail!(
-                    "{name}.hidden: {weights} weights between hidden layers is above the limit {MAX_HIDDEN_WEIGHTS}"
+                    "{name}.hidden: {} weights between hidden layers is above the limit {MAX_HIDDEN_WEIGHTS}",
+                    weights.map_or("more than 2^64".to_string(), |n| n.to_string())
                 );
             }
         }
@@ -1038,6 +1112,31 @@ pub fn set_path(root: &mut Value, key: &str, new: Value) -> Result<()> {
         node = next;
     }
     bail!("empty key")
+}
+
+#[cfg(test)]
+mod size_tests {
+    use super::*;
+
+    /// Every product of the size limits is checked: a layer's weights, their sum, a
+    /// rollout's values and its bytes.
+    #[test]
+    fn size_products_that_overflow_are_none() {
+        assert_eq!(network_weights(&[4, 16, 2]), Some(4 * 16 + 16 + 16 * 2 + 2));
+        assert_eq!(network_weights(&[usize::MAX, 2]), None, "a layer's product");
+        assert_eq!(network_weights(&[1 << 32, 1 << 32]), None, "past u64");
+        let big = u32::MAX as usize;
+        assert!(network_weights(&[big, big]).is_some());
+        assert_eq!(network_weights(&[big, big, big]), None, "the sum");
+        assert_eq!(rollout_bytes(10, 3, 1), Some(160));
+        assert_eq!(rollout_bytes(usize::MAX, 2, 0), None, "rows × values");
+        assert_eq!(rollout_bytes(1 << 40, 1 << 22, 0), None, "× 4 bytes");
+        assert_eq!(
+            rollout_bytes(1, usize::MAX, usize::MAX),
+            None,
+            "obs + action values"
+        );
+    }
 }
 
 #[cfg(test)]

@@ -365,3 +365,27 @@ fn optional_series(name: &str) -> bool {
     let common = &pgrl::diagnostics::NAMES[..pgrl::diagnostics::COMMON];
     !common.contains(&name)
 }
+
+/// Asserts that a command failed with `code` and one line of stderr holding each of
+/// `needles`.
+pub fn one_line_error(out: &std::process::Output, code: i32, needles: &[&str]) {
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_eq!(out.status.code(), Some(code), "{err}");
+    assert_eq!(
+        err.trim_end().lines().count(),
+        1,
+        "one line expected: {err}"
+    );
+    for n in needles {
+        assert!(err.contains(n), "{n:?} not in {err}");
+    }
+}
+
+/// An executable script `name` in `dir` with `body` (a fake Python for the bridge).
+pub fn script(dir: &Path, name: &str, body: &str) -> std::path::PathBuf {
+    use std::os::unix::fs::PermissionsExt;
+    let path = dir.join(name);
+    std::fs::write(&path, body).unwrap();
+    std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o755)).unwrap();
+    path
+}
