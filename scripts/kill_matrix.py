@@ -117,7 +117,11 @@ def main():
                         child.wait()
                         kills += 1
                         instants.append(round(at, 2))
-                        cmd = [pgrl, "resume", "-q", "-j", "1", exp]
+                        # Killed before config.json was written: the experiment is not
+                        # there yet, so it is trained again (into what the kill left).
+                        started = os.path.exists(os.path.join(exp, "config.json"))
+                        cmd = ([pgrl, "resume", "-q", "-j", "1", exp] if started else
+                               [pgrl, "train", "-q", "-j", "1", "--config", cfg, "--out", exp])
                         continue
                 _, err = child.communicate()
                 if child.returncode != 0:

@@ -282,6 +282,12 @@ struct Scored {
     scored: Vec<(u64, f64)>,
     failed: Vec<FailedRun>,
     episodes: [usize; 2],
+    /// The fewest and most env steps of its runs.
+    env_steps: [u64; 2],
+    /// Its config's budget, env (label) and env section.
+    budget: crate::config::Budget,
+    env: String,
+    env_section: serde_json::Value,
     /// Per-run curves, kept only for the figure.
     curves: Vec<RunCurve>,
 }
@@ -308,6 +314,7 @@ fn score_runs(input: &Input, options: &CompareOptions, keep_curves: bool) -> Res
     let mut scored = Vec::new();
     let mut failed = Vec::new();
     let mut episodes = [usize::MAX, 0];
+    let mut env_steps = [u64::MAX, 0];
     let mut curves = Vec::new();
     // One run in memory at a time unless the figure needs the curves.
     for_each_run_curve(dir, |r| {
@@ -315,6 +322,7 @@ fn score_runs(input: &Input, options: &CompareOptions, keep_curves: bool) -> Res
             episodes[0].min(r.returns.len()),
             episodes[1].max(r.returns.len()),
         ];
+        env_steps = [env_steps[0].min(r.env_steps), env_steps[1].max(r.env_steps)];
         let score = match options.metric {
             _ if r.error.is_some() => None,
             ScoreMetric::Final => final_mean(&r.returns),
@@ -366,6 +374,10 @@ fn score_runs(input: &Input, options: &CompareOptions, keep_curves: bool) -> Res
         scored,
         failed,
         episodes,
+        env_steps,
+        budget: config.budget(),
+        env: config.env.label(),
+        env_section: serde_json::to_value(&config.env).unwrap_or_default(),
         curves,
     })
 }
@@ -415,11 +427,21 @@ fn compare_keeping(
         if s.scored.len() == 1 {
             notes.push(format!("{name}: one run only, so no confidence interval"));
         }
-        if s.episodes[0] != s.episodes[1] {
-            notes.push(format!(
-                "{name}: its runs trained {} to {} episodes (unfinished runs?)",
-                s.episodes[0], s.episodes[1]
-            ));
+        // A step budget ends each run at the end of an episode: episode counts differ.
+        match s.budget {
+            crate::config::Budget::Episodes(_) if s.episodes[0] != s.episodes[1] => {
+                notes.push(format!(
+                    "{name}: its runs trained {} to {} episodes (unfinished runs?)",
+                    s.episodes[0], s.episodes[1]
+                ));
+            }
+            crate::config::Budget::EnvSteps(n) if s.env_steps[0] < n => {
+                notes.push(format!(
+                    "{name}: its runs trained {} to {} of {n} env steps (unfinished runs?)",
+                    s.env_steps[0], s.env_steps[1]
+                ));
+            }
+            _ => {}
         }
         let scores: Vec<f64> = s.scored.iter().map(|&(_, v)| v).collect();
         let mut rng = stream(options.seed, STREAM_EXPERIMENT);
@@ -448,8 +470,15 @@ fn compare_keeping(
             }),
         });
     }
+    notes.extend(setting_notes(&scored));
     let budgets: Vec<usize> = scored.iter().map(|s| s.episodes[1]).collect();
-    if budgets.iter().any(|&b| b != budgets[0]) && options.metric != ScoreMetric::Greedy {
+    let episode_budgets = scored
+        .iter()
+        .all(|s| matches!(s.budget, crate::config::Budget::Episodes(_)));
+    if episode_budgets
+        && budgets.iter().any(|&b| b != budgets[0])
+        && options.metric != ScoreMetric::Greedy
+    {
         notes.push(format!(
             "the experiments trained different numbers of episodes ({}): their scores are over different budgets",
             experiments
@@ -481,6 +510,42 @@ fn compare_keeping(
     };
     let curves = scored.into_iter().map(|s| s.curves).collect();
     Ok((comparison, curves))
+}
+
+/// Notes on what the experiments differ in beyond their algorithms and hyperparameters:
+/// the env (its settings and spaces with it), and a budget of another size or kind.
+fn setting_notes(scored: &[Scored]) -> Vec<String> {
+    let mut notes = Vec::new();
+    let listed = |f: &dyn Fn(&Scored) -> String| {
+        scored
+            .iter()
+            .map(|s| format!("{} {}", s.input.label, f(s)))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let first = &scored[0];
+    if scored.iter().any(|s| s.env != first.env) {
+        notes.push(format!(
+            "the experiments trained on different envs ({}): their returns are on different scales and their verdicts compare the envs as much as the configs",
+            listed(&|s| s.env.clone())
+        ));
+    } else if scored.iter().any(|s| s.env_section != first.env_section) {
+        notes.push(format!(
+            "the experiments' env settings differ ({}): their spaces, step caps or dynamics may not be the same",
+            listed(&|s| s.env_section.to_string())
+        ));
+    }
+    if scored.iter().any(|s| s.budget != first.budget)
+        && !scored
+            .iter()
+            .all(|s| matches!(s.budget, crate::config::Budget::Episodes(_)))
+    {
+        notes.push(format!(
+            "the experiments have different budgets ({}): their scores are over different amounts of training",
+            listed(&|s| s.budget.describe())
+        ));
+    }
+    notes
 }
 
 fn experiments_scores(s: &Scored) -> Vec<f64> {
@@ -996,6 +1061,7 @@ mod tests {
             seed: 0,
             returns: vec![1.0, 2.0, 3.0],
             lengths: vec![10, 10, 10],
+            env_steps: 30,
             error: None,
         };
         let (x, cols) = step_columns(&[&r, &r], 1);

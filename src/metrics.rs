@@ -341,6 +341,9 @@ pub struct RunCurve {
     pub seed: u64,
     pub returns: Vec<f64>,
     pub lengths: Vec<usize>,
+    /// Env steps trained (a rollout run's count the steps of its episodes in progress too).
+    #[serde(default)]
+    pub env_steps: u64,
     #[serde(default)]
     pub error: Option<String>,
 }
@@ -369,6 +372,7 @@ pub fn for_each_run_curve(
                 seed: m.record.seed,
                 returns: m.record.returns,
                 lengths: m.record.lengths,
+                env_steps: m.record.env_steps,
                 error: m.error,
             })?;
         }

@@ -246,10 +246,10 @@ impl Format {
             Some("png") => Ok(Self::Png),
             Some("svg") => Ok(Self::Svg),
             Some(other) => bail!(
-                "--out {}: unsupported extension .{other} (use .png or .svg)",
+                "{}: unsupported extension .{other} (use .png or .svg)",
                 path.display()
             ),
-            None => bail!("--out {}: no extension (use .png or .svg)", path.display()),
+            None => bail!("{}: no extension (use .png or .svg)", path.display()),
         }
     }
 }

@@ -444,20 +444,52 @@ pub fn welch_t_test(x: &[f64], y: &[f64]) -> Option<Welch> {
 /// runs each uses the Welch degrees of freedom and the shifted central t in place of the
 /// noncentral one — `P(T > t_crit − λ) + P(T < −t_crit − λ)`, λ = δ / √((σ_a² + σ_b²)/n)
 /// — which is within one run of the exact (noncentral) figure for the sizes reported here.
-/// `None` if more than `max` runs would be needed.
+/// `None` if more than `max` runs would be needed. The power grows with n: up to 64 runs
+/// each n is tried in turn, beyond that the first n is found by doubling and bisection (a
+/// tiny `delta` needing millions of runs took seconds run by run).
 pub fn runs_needed(delta: f64, std_a: f64, std_b: f64, max: usize) -> Option<usize> {
     let var = std_a * std_a + std_b * std_b;
     if var == 0.0 {
         return Some(2);
     }
-    (2..=max).find(|&n| {
+    let enough = |n: usize| {
         let nf = n as f64;
         let df = var * var * (nf - 1.0) / (std_a.powi(4) + std_b.powi(4));
         let lambda = delta.abs() / (var / nf).sqrt();
         let crit = student_t_quantile(1.0 - ALPHA / 2.0, df);
         let power = student_t_sf(crit - lambda, df) + student_t_sf(crit + lambda, df);
         power >= POWER
-    })
+    };
+    const LINEAR: usize = 64;
+    if let Some(n) = (2..=max.min(LINEAR)).find(|&n| enough(n)) {
+        return Some(n);
+    }
+    // Not enough at LINEAR: the first n above it that is, within max.
+    let (mut lo, mut hi) = (LINEAR, LINEAR);
+    loop {
+        if hi >= max {
+            if max <= LINEAR || !enough(max) {
+                return None;
+            }
+            hi = max;
+            break;
+        }
+        hi = hi.saturating_mul(2).min(max);
+        if enough(hi) {
+            break;
+        }
+        lo = hi;
+    }
+    // enough(hi), not enough(lo).
+    while hi - lo > 1 {
+        let mid = lo + (hi - lo) / 2;
+        if enough(mid) {
+            hi = mid;
+        } else {
+            lo = mid;
+        }
+    }
+    Some(hi)
 }
 
 /// P(T > t) for Student's t with `df` degrees of freedom.

@@ -220,7 +220,7 @@ fn bad_input_is_one_line_and_exit_2() {
         (vec![sa.into(), "--power=-1".into()], "--power"),
         (
             vec![sa.into(), "--plot".into(), "f.jpg".into()],
-            "unsupported extension",
+            "--plot f.jpg: unsupported extension",
         ),
         (
             vec![tmp.path().display().to_string()],

@@ -245,7 +245,7 @@ impl Gaussian {
             .map(|(j, &u)| {
                 let (lo, hi) = (self.low[j], self.high[j]);
                 if self.squash {
-                    lo + (u.tanh() + 1.0) * 0.5 * (hi - lo)
+                    squash_onto(u, lo, hi)
                 } else {
                     u.clamp(lo, hi)
                 }
@@ -315,6 +315,17 @@ impl Gaussian {
     }
 }
 
+/// u squashed onto [lo, hi]: lo + (tanh u + 1)/2 · (hi − lo) in f32, or, where hi − lo
+/// overflows f32 (bounds such as −1e38 and 3e38), in f64 and kept inside the box.
+fn squash_onto(u: f32, lo: f32, hi: f32) -> f32 {
+    let span = hi - lo;
+    if span.is_finite() {
+        return lo + (u.tanh() + 1.0) * 0.5 * span;
+    }
+    let (lo, hi) = (f64::from(lo), f64::from(hi));
+    (lo + (f64::from(u.tanh()) + 1.0) * 0.5 * (hi - lo)).clamp(lo, hi) as f32
+}
+
 /// −Σ_j ln(1 − tanh(u_j)² + 10⁻⁶), the change of variables of a tanh-squashed sample u.
 pub fn squash_correction(raw: &[f32]) -> f32 {
     -raw.iter()
@@ -359,6 +370,22 @@ pub fn gaussian_entropy(log_std: Tensor<3>, rows: usize) -> Tensor<2> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Bounds whose span overflows f32 (Box(−1e38, 3e38)) squash to finite actions in the
+    /// box (hi − lo was inf, and the env got inf); ordinary bounds keep their f32 result.
+    #[test]
+    fn squashing_onto_extreme_finite_bounds_stays_finite() {
+        for u in [-30.0f32, -1.0, 0.0, 0.5, 30.0] {
+            let a = squash_onto(u, -1e38, 3e38);
+            assert!(a.is_finite() && (-1e38..=3e38).contains(&a), "{u}: {a}");
+            let a = squash_onto(u, -f32::MAX, f32::MAX);
+            assert!(a.is_finite(), "{u}: {a}");
+            assert_eq!(
+                squash_onto(u, -2.0, 1.0),
+                -2.0 + (u.tanh() + 1.0) * 0.5 * 3.0
+            );
+        }
+    }
 
     fn head(squash: bool, state_dependent: bool) -> Gaussian {
         Gaussian {

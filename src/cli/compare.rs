@@ -63,7 +63,7 @@ pub fn run(args: CompareArgs) -> Result<i32> {
         .parse()
         .map_err(|e: String| Refused(format!("--metric: {e}")))?;
     if let Some(path) = &args.plot {
-        crate::plot::Format::from_path(path).map_err(|e| Refused(format!("--plot: {e:#}")))?;
+        crate::plot::Format::from_path(path).map_err(|e| Refused(format!("--plot {e:#}")))?;
     }
     let options = CompareOptions {
         metric,

@@ -92,7 +92,7 @@ pub fn run(args: PlotArgs) -> Result<i32> {
         ))
         .into());
     }
-    Format::from_path(&out).map_err(crate::error::refused)?;
+    Format::from_path(&out).map_err(|e| crate::error::Refused(format!("--out {e:#}")))?;
     if let Some(labels) = &args.labels
         && labels.len() != args.dirs.len()
     {

@@ -233,6 +233,13 @@ impl NetworkConfig {
             if !v.is_finite() {
                 bail!("policy.log_std.{key}: {v} must be finite");
             }
+            // σ = e^{log σ} overflows f32 at 88.7; far below that a sample is already
+            // beyond any action box (e^20 ≈ 5·10^8).
+            if v.abs() > MAX_ABS_LOG_STD {
+                bail!(
+                    "policy.log_std.{key}: {v} is outside ±{MAX_ABS_LOG_STD} (σ = e^{v} would overflow float32 or dwarf any action)"
+                );
+            }
         }
         if l.min >= l.max {
             bail!(
@@ -427,6 +434,8 @@ pub const MAX_ROLLOUT_ENVS: usize = 1024;
 pub const MAX_ROLLOUT_STEPS: usize = 1 << 20;
 /// Bytes of observations and actions one rollout holds (rows × values × 4).
 pub const MAX_ROLLOUT_BYTES: u64 = 1 << 30;
+/// The largest |log σ| a Gaussian policy may start at or be kept within.
+pub const MAX_ABS_LOG_STD: f64 = 20.0;
 /// Weights of one network, every layer counted (the input and output ones included).
 pub const MAX_NETWORK_WEIGHTS: u64 = 100_000_000;
 
@@ -635,6 +644,17 @@ impl Config {
                 "episodes"
             });
         }
+        // Sections an assignment makes on the way (absent from the config).
+        let made: Vec<String> = assignments
+            .iter()
+            .filter_map(|a| {
+                a.split_once('=')?
+                    .0
+                    .split_once('.')
+                    .map(|(s, _)| s.to_string())
+            })
+            .filter(|s| value.get(s).is_none_or(Value::is_null))
+            .collect();
         for assignment in assignments {
             let (key, raw) = assignment
                 .split_once('=')
@@ -662,7 +682,18 @@ impl Config {
         // A gridworld file named by an override is read now, relative to the working
         // directory (a file named in a config file is read relative to that file).
         resolve_env_file(&mut value, Path::new("."))?;
-        Self::from_value(value)
+        Self::from_value(value).map_err(|e| {
+            let msg = format!("{e:#}");
+            match made
+                .iter()
+                .find(|s| msg.starts_with(&format!("{s}: missing field")))
+            {
+                Some(section) => anyhow::anyhow!(
+                    "{msg}: the config has no {section} section, so --set made one with only the keys given; set that field too"
+                ),
+                None => e,
+            }
+        })
     }
 
     /// The entropy coefficient of the episode that follows `episodes_done` episodes of
@@ -835,6 +866,47 @@ impl Config {
         Ok(())
     }
 
+    /// Refuses a key whose value would change nothing here: a textbook factor on an
+    /// algorithm it is not of, an entropy schedule for an `entropy_coef` of 0.
+    fn refuse_keys_that_change_nothing(&self) -> Result<()> {
+        let a = self.algorithm;
+        let unused = [
+            (
+                "textbook.reinforce_gamma_t",
+                self.textbook.reinforce_gamma_t && a != Algorithm::Reinforce,
+                "\"reinforce\"",
+            ),
+            (
+                "textbook.actor_critic_discount_i",
+                self.textbook.actor_critic_discount_i
+                    && !matches!(a, Algorithm::ActorCritic | Algorithm::ActorCriticTraces),
+                "\"actor-critic\" or \"actor-critic-traces\"",
+            ),
+        ];
+        if let Some((key, _, only)) = unused.iter().find(|(_, given, _)| *given) {
+            bail!(
+                "{key}: only for \"algorithm\": {only}; this config trains {}, where it would change nothing",
+                a.as_str()
+            );
+        }
+        if self.entropy_coef == 0.0 {
+            for (key, given) in [
+                (
+                    "entropy_decay_episodes",
+                    self.entropy_decay_episodes.is_some(),
+                ),
+                ("entropy_decay_steps", self.entropy_decay_steps.is_some()),
+            ] {
+                if given {
+                    bail!(
+                        "{key}: decays entropy_coef, which is 0 here, so it would change nothing (give entropy_coef > 0, or drop {key})"
+                    );
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// The PPO-only keys are refused for every other algorithm.
     fn refuse_ppo_keys(&self) -> Result<()> {
         let given = [
@@ -858,6 +930,7 @@ impl Config {
 
     pub fn validate(&self) -> Result<()> {
         self.validate_rollout()?;
+        self.refuse_keys_that_change_nothing()?;
         match (self.algorithm, self.traces) {
             (Algorithm::ActorCriticTraces, None) => bail!(
                 "traces: actor-critic-traces needs {{\"lambda_actor\": λ, \"lambda_critic\": λ}}"

@@ -211,7 +211,10 @@ fn read_line_timed(reader: &mut BufReader<ChildStdout>, timeout: Duration) -> io
             Err(e) => return Err(e),
         }
         if line.len() > 1 << 20 {
-            return Err(io::Error::other("a handshake line longer than 1 MB"));
+            return Err(io::Error::new(
+                io::ErrorKind::InvalidData,
+                "a handshake line longer than 1 MB",
+            ));
         }
     }
     Ok(String::from_utf8_lossy(&line).into_owned())
@@ -630,6 +633,13 @@ impl GymnasiumEnv {
                     stderr_suffix(stderr.last_line(Duration::ZERO))
                 );
             }
+            Err(e) if e.kind() == io::ErrorKind::InvalidData => {
+                kill_and_reap(&mut child);
+                bail!(
+                    "{}: the Python child's handshake line passed the 1 MB limit (its spaces are too large to describe: an action box's bounds take 16 hex digits a value) and the child was killed",
+                    prefix()
+                );
+            }
             _ => {
                 let status = wait_for_exit(&mut child, EXIT_GRACE)
                     .map_or_else(|| "no exit status".to_string(), |s| s.to_string());
@@ -885,7 +895,8 @@ impl Handshake {
             (Some(low), Some(high))
                 if low.len() == high.len()
                     && !low.is_empty()
-                    && low.len() <= MAX_OBSERVATION_DIM =>
+                    && low.len() <= MAX_OBSERVATION_DIM
+                    && low.iter().zip(&high).all(|(l, h)| l <= h) =>
             {
                 Ok(ActionSpace::Box { low, high })
             }

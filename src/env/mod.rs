@@ -494,11 +494,12 @@ pub struct ScaledObservations {
 impl ScaledObservations {
     pub fn new(inner: Box<dyn Env>, scale: &[f64]) -> anyhow::Result<Self> {
         if scale.len() != inner.observation_dim() {
-            anyhow::bail!(
+            return Err(crate::error::Refused(format!(
                 "env.observation_scale: {} factors for observations of {} components",
                 scale.len(),
                 inner.observation_dim()
-            );
+            ))
+            .into());
         }
         Ok(Self {
             inner,
