@@ -68,23 +68,17 @@ fn a_kill_between_any_two_writes_is_healed_and_never_read_stale() {
                     assert_eq!(curve.mean, truth, "{algorithm} kill {n}: plot's read");
                 }
             }
-            common::pgrl()
-                .args(["resume", "-q"])
-                .arg(&out)
-                .assert()
-                .success();
+            common::resume_ok(&out, &[]);
             assert_eq!(
                 metrics_without_wall(&rdir),
                 metrics_without_wall(&straight.join("run-0")),
                 "{algorithm} kill {n}"
             );
-            for file in ["progress.csv"] {
-                assert_eq!(
-                    std::fs::read(rdir.join(file)).unwrap(),
-                    std::fs::read(straight.join("run-0").join(file)).unwrap(),
-                    "{algorithm} kill {n}: {file}"
-                );
-            }
+            assert_eq!(
+                std::fs::read(rdir.join("progress.csv")).unwrap(),
+                std::fs::read(straight.join("run-0/progress.csv")).unwrap(),
+                "{algorithm} kill {n}: progress.csv"
+            );
             let (s, t) = (
                 read_json(&out.join("summary.json")),
                 read_json(&straight.join("summary.json")),
@@ -107,19 +101,13 @@ fn a_kill_between_any_two_writes_is_healed_and_never_read_stale() {
 #[test]
 fn stale_metrics_beside_a_finished_checkpoint_are_never_read_and_resume_heals_them() {
     let tmp = common::tempdir();
-    let mut c = common::tiny_config("actor-critic");
-    c["episodes"] = 20.into();
-    let cfg = write_config(tmp.path(), "c.json", &c);
+    let cfg = write_config(tmp.path(), "c.json", &common::tiny_config("actor-critic"));
     let straight = tmp.path().join("straight");
-    common::train_ok(&cfg, &straight, &[]);
+    common::train_ok(&cfg, &straight, &["--episodes", "20"]);
     let out = tmp.path().join("e");
     common::train_ok(&cfg, &out, &["--episodes", "10"]);
     let early = std::fs::read(out.join("run-0/metrics.json")).unwrap();
-    common::pgrl()
-        .args(["resume", "-q", "--episodes", "20"])
-        .arg(&out)
-        .assert()
-        .success();
+    common::resume_ok(&out, &["--episodes", "20"]);
     std::fs::write(out.join("run-0/metrics.json"), &early).unwrap();
     let compare = |a: &Path| {
         let done = common::pgrl()

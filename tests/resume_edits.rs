@@ -45,11 +45,7 @@ fn replayed_actions_are_binary_and_capped() {
     let exp = tmp.path().join("e");
     common::train_ok(&cfg, &exp, &[]);
     let at_2000 = checkpoint_bytes(&exp);
-    common::pgrl()
-        .args(["resume", "-q", "--env-steps", "6000"])
-        .arg(&exp)
-        .assert()
-        .success();
+    common::resume_ok(&exp, &["--env-steps", "6000"]);
     let per_step = (checkpoint_bytes(&exp) - at_2000) as f64 / 4000.0;
     assert!(per_step <= 4.1, "{per_step} bytes per env step");
 
@@ -162,11 +158,7 @@ fn resume_force_refuses_the_edits_it_cannot_honour() {
     );
     let err = String::from_utf8_lossy(&refused.get_output().stderr).to_string();
     assert!(!err.contains("null"), "{err}");
-    common::pgrl()
-        .args(["resume", "-q", "--force", "--env-steps", "512"])
-        .arg(&exp)
-        .assert()
-        .success();
+    common::resume_ok(&exp, &["--force", "--env-steps", "512"]);
     let record = std::fs::read_to_string(exp.join("config-changes.jsonl")).unwrap();
     assert_eq!(record.lines().count(), 1, "{record}");
     assert!(record.contains("actor_optimizer.max_grad_norm"), "{record}");

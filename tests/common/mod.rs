@@ -176,6 +176,16 @@ pub fn train_ok(cfg: &Path, out: &Path, extra: &[&str]) {
         .success();
 }
 
+/// `pgrl resume -q [extra...] DIR`, which must succeed.
+pub fn resume_ok(dir: &Path, extra: &[&str]) {
+    pgrl()
+        .args(["resume", "-q"])
+        .args(extra)
+        .arg(dir)
+        .assert()
+        .success();
+}
+
 pub fn write_config(dir: &Path, name: &str, config: &Value) -> PathBuf {
     let path = dir.join(name);
     std::fs::write(&path, serde_json::to_string_pretty(config).unwrap()).unwrap();
