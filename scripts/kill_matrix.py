@@ -4,7 +4,10 @@ bridge included), each killed training resumed (and killed again, `--kills` time
 row) until it finishes, then compared with a straight run of the same config.
 
 Usage: scripts/kill_matrix.py --pgrl target/release/pgrl --out /tmp/km \
-           [--python target/tmp/gym-venv/bin/python] [--sequences 4] [--kills 2] [--seed 0]
+           [--python target/tmp/gym-venv/bin/python] [--per-config 7] [--kills 2] [--seed 0]
+
+Each config gets sequences until `--per-config` SIGKILLs have landed in it (an instant
+drawn after the training ended kills nothing, and the sequence counts as a straight run).
 
 Each SIGKILL goes to the training's whole process group (pgrl, its worker processes and
 its Gymnasium children), as a machine losing power would. A sequence passes when every
@@ -71,7 +74,8 @@ def main():
     ap.add_argument("--pgrl", required=True)
     ap.add_argument("--out", required=True)
     ap.add_argument("--python")
-    ap.add_argument("--sequences", type=int, default=4)
+    ap.add_argument("--per-config", type=int, default=7)
+    ap.add_argument("--max-sequences", type=int, default=20)
     ap.add_argument("--kills", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--only", nargs="*")
@@ -101,7 +105,10 @@ def main():
         run([pgrl, "train", "-q", "-j", "1", "--config", cfg, "--out", straight], env)
         seconds = time.time() - start
         truth = fingerprint(pgrl, straight, config["runs"], env)
-        for seq in range(args.sequences):
+        landed = 0
+        for seq in range(args.max_sequences):
+            if landed >= args.per_config:
+                break
             exp = os.path.join(args.out, name, f"seq-{seq}")
             cmd = [pgrl, "train", "-q", "-j", "1", "--config", cfg, "--out", exp]
             instants, kills = [], 0
@@ -128,6 +135,7 @@ def main():
                     raise RuntimeError(f"{name} seq {seq}: exit {child.returncode}: {err.strip()}")
                 break
             total_kills += kills
+            landed += kills
             got = fingerprint(pgrl, exp, config["runs"], env)
             differ = [k for k in truth if truth[k] != got[k]]
             ok = not differ
