@@ -90,6 +90,21 @@ struct SummaryCurves {
     diagnostics: std::collections::BTreeMap<String, crate::metrics::MeanStd>,
 }
 
+impl From<crate::metrics::Summary> for SummaryCurves {
+    /// Without a JSON round trip, which would turn a non-finite figure into `null`.
+    fn from(s: crate::metrics::Summary) -> Self {
+        Self {
+            name: s.name,
+            env: s.env,
+            algorithm: s.algorithm,
+            runs: vec![serde::de::IgnoredAny; s.runs.len()],
+            mean_returns: s.mean_returns,
+            std_returns: s.std_returns,
+            diagnostics: s.diagnostics,
+        }
+    }
+}
+
 /// Loads an experiment's learning curve from `DIR/summary.json`; errors name the file.
 pub fn load_curve(dir: &Path) -> Result<Curve> {
     load_metric_curve(dir, None)
@@ -106,15 +121,22 @@ pub fn load_metric_curve(dir: &Path, metric: Option<&str>) -> Result<Curve> {
             dir.display()
         );
     }
-    // A summary older than the runs' metrics (a resume killed before it wrote one) is
-    // rebuilt first, unless another process is writing the experiment (it will).
-    if dir.join(crate::experiment::CONFIG_FILE).exists()
-        && let Ok(Ok(_lock)) = crate::experiment::DirLock::try_acquire(dir)
-    {
+    // The summary of the runs' files as they are now: a `summary.json` that is not (a kill
+    // before it was written) is rebuilt, or, while another process holds the experiment,
+    // left to it and not read.
+    let current = if dir.join(crate::experiment::CONFIG_FILE).exists() {
         let config = crate::experiment::load_experiment_config(dir)?;
-        crate::train::summary_from_files(dir, &config)?;
-    }
-    let mut s: SummaryCurves = read_json(&path)?;
+        match crate::experiment::DirLock::try_acquire(dir) {
+            Ok(Ok(_lock)) => crate::train::summary_from_files(dir, &config)?,
+            _ => crate::train::current_summary(dir, &config)?,
+        }
+    } else {
+        None
+    };
+    let mut s: SummaryCurves = match current {
+        Some(summary) => SummaryCurves::from(summary),
+        None => read_json(&path)?,
+    };
     if let Some(name) = metric {
         if !crate::diagnostics::NAMES.contains(&name) {
             bail!(
@@ -145,8 +167,8 @@ pub fn load_metric_curve(dir: &Path, metric: Option<&str>) -> Result<Curve> {
         .find(|&e| !s.mean_returns[e].is_finite() || !s.std_returns[e].is_finite())
     {
         bail!(
-            "invalid {}: non-finite value at episode {}",
-            path.display(),
+            "cannot plot {}: the mean ± std of its runs' returns is not finite at episode {} (returns beyond the range of an f64?)",
+            dir.display(),
             e + 1
         );
     }
@@ -239,10 +261,10 @@ impl Format {
             Some("png") => Ok(Self::Png),
             Some("svg") => Ok(Self::Svg),
             Some(other) => bail!(
-                "--out {}: unsupported extension .{other} (use .png or .svg)",
+                "{}: unsupported extension .{other} (use .png or .svg)",
                 path.display()
             ),
-            None => bail!("--out {}: no extension (use .png or .svg)", path.display()),
+            None => bail!("{}: no extension (use .png or .svg)", path.display()),
         }
     }
 }

@@ -13,7 +13,7 @@ use crate::experiment::{
     CHECKPOINT_FILE, CONFIG_CHANGES_FILE, METRICS_FILE, SUMMARY_FILE, run_dir,
 };
 use crate::jobs::{Member, RunOutcome, Task, WorkerJob};
-use crate::metrics::{FINAL_WINDOW, RunFailure, RunMetrics, Summary};
+use crate::metrics::{CheckpointMark, FINAL_WINDOW, RunFailure, RunMetrics, Summary};
 use crate::progress::{ProgressBoard, RunProgress};
 use crate::rng::RunRngs;
 use crate::signal;
@@ -84,7 +84,7 @@ pub fn default_jobs() -> usize {
 pub struct ExperimentOutcome {
     pub runs: Vec<RunOutcome>,
     pub summary: Option<Summary>,
-    /// `summary.json` was missing, unreadable or older than the runs, and was rebuilt
+    /// `summary.json` was missing, unreadable or not the summary of the runs' files, and was rebuilt
     /// although no run trained.
     pub summary_repaired: bool,
 }
@@ -542,7 +542,7 @@ impl RolloutRun for Slot {
 }
 
 /// The summary of an experiment's runs, written to `summary.json` when any run trained or
-/// the file is missing, unreadable or older than the runs (so that it heals). `None` in
+/// the file is missing, unreadable or not the summary of the runs (so that it heals). `None` in
 /// `outcomes`: a run not trained now (left alone by a one-run resume), whose saved metrics
 /// still belong in the summary.
 fn summarize(
@@ -574,7 +574,7 @@ fn summarize(
     }
     let summary = summary_of_outcomes(config, &summarized);
     let trained = !runs.iter().all(|r| matches!(r, RunOutcome::AlreadyDone(_)));
-    let repaired = !trained && summary_is_stale(dir);
+    let repaired = !trained && summary_is_stale(dir, &summary);
     if (trained || repaired) && !summarized.is_empty() {
         write_json_atomic(&dir.join(SUMMARY_FILE), &summary)?;
     }
@@ -586,9 +586,19 @@ fn summarize(
 }
 
 /// The summary of an experiment from its runs' files (`None`: no run has any), rebuilding
-/// `summary.json` where it is missing, unreadable or older than the runs.
+/// `summary.json` where it is missing, unreadable or not the summary of the runs.
 pub fn summary_from_files(dir: &Path, config: &Config) -> Result<Option<Summary>> {
     Ok(summarize(dir, config, vec![None; config.runs])?.summary)
+}
+
+/// The summary of an experiment's runs as their files hold them now (`None`: no run has
+/// any), writing nothing (for a reader while another process holds the experiment).
+pub fn current_summary(dir: &Path, config: &Config) -> Result<Option<Summary>> {
+    let mut runs = Vec::new();
+    for run in 0..config.runs {
+        runs.extend(saved_outcome(dir, run)?);
+    }
+    Ok((!runs.is_empty()).then(|| summary_of_outcomes(config, &runs)))
 }
 
 /// The summary of an experiment's run outcomes (runs without metrics are left out).
@@ -617,17 +627,15 @@ fn summary_of_outcomes(config: &Config, outcomes: &[RunOutcome]) -> Summary {
 /// or its checkpoint's state; `None` if it has neither.
 fn saved_outcome(dir: &Path, run: usize) -> Result<Option<RunOutcome>> {
     let rdir = run_dir(dir, run);
-    let metrics_path = rdir.join(METRICS_FILE);
-    let ckpt = rdir.join(CHECKPOINT_FILE);
-    let metrics: Option<RunMetrics> = if metrics_path.exists() {
-        read_json(&metrics_path).ok()
-    } else {
-        None
-    };
-    let metrics = match metrics {
-        Some(m) => m,
-        None if ckpt.exists() => RunMetrics::of(&checkpoint::load_state(&ckpt)?.record, None),
-        None => return Ok(None),
+    let metrics = match crate::metrics::current_metrics(&rdir) {
+        Ok(Some(m)) => m,
+        Ok(None) => return Ok(None),
+        // An unreadable metrics.json: the checkpoint's record, as before.
+        Err(_) if rdir.join(CHECKPOINT_FILE).exists() => RunMetrics::of(
+            &checkpoint::load_state(&rdir.join(CHECKPOINT_FILE))?.record,
+            None,
+        ),
+        Err(_) => return Ok(None),
     };
     Ok(Some(match &metrics.error {
         Some(error) => RunOutcome::Failed {
@@ -642,23 +650,47 @@ fn saved_outcome(dir: &Path, run: usize) -> Result<Option<RunOutcome>> {
     }))
 }
 
-/// Whether `summary.json` is missing, unreadable, or older than one of the runs' metrics.
-fn summary_is_stale(dir: &Path) -> bool {
-    let path = dir.join(SUMMARY_FILE);
-    let Ok(written) = std::fs::metadata(&path).and_then(|m| m.modified()) else {
-        return true;
-    };
-    if read_json::<Summary>(&path).is_err() {
-        return true;
+/// Whether `summary.json` is missing, unreadable, or not the summary of the runs as their
+/// files hold them now (`current`): a kill before it was written, or after a run's later
+/// checkpoint.
+fn summary_is_stale(dir: &Path, current: &Summary) -> bool {
+    read_json::<Summary>(&dir.join(SUMMARY_FILE)).map_or(true, |s| s != *current)
+}
+
+/// A run's logs and `metrics.json` as its checkpoint's `state` makes them, `metrics.json`
+/// last (see [`RunTracker::save`]).
+fn write_derived_files(rdir: &Path, state: &RunState) -> Result<()> {
+    crate::logs::write_run_logs(rdir, state)?;
+    write_json_atomic(
+        &rdir.join(METRICS_FILE),
+        &RunMetrics::of(&state.record, None),
+    )
+}
+
+/// Rewrites a run's logs and `metrics.json` from its checkpoint's `state` where
+/// `metrics.json` is missing or does not belong to it (a kill inside a save); true if it
+/// did.
+fn heal_run_files(rdir: &Path, state: &RunState) -> Result<bool> {
+    let path = rdir.join(METRICS_FILE);
+    let current = path.exists()
+        && read_json::<RunMetrics>(&path)
+            .is_ok_and(|m| crate::metrics::metrics_are_current(&m, &state.record));
+    if !current {
+        write_derived_files(rdir, state)?;
     }
-    crate::experiment::existing_runs(dir)
-        .unwrap_or_default()
-        .iter()
-        .any(|(_, rdir)| {
-            std::fs::metadata(rdir.join(METRICS_FILE))
-                .and_then(|m| m.modified())
-                .is_ok_and(|t| t > written)
-        })
+    Ok(!current)
+}
+
+/// Refuses (exit 2) a config whose networks or rollout are too large for its env's `shape`
+/// ([`Config::check_sizes`]), and a policy distribution that does not fit its actions.
+pub fn check_size_limits(config: &Config, shape: &crate::env::EnvShape) -> Result<()> {
+    let head = algo::distribution::PolicyHead::new(&config.policy, &shape.action_space)
+        .map_err(crate::error::refused)?;
+    let action_values = match &shape.action_space {
+        crate::env::ActionSpace::Discrete(_) => 1,
+        crate::env::ActionSpace::Box { low, .. } => low.len(),
+    };
+    config.check_sizes(shape.observation_dim, head.outputs(), action_values)
 }
 
 /// Loads every existing checkpoint of the experiment once before any training starts, so
@@ -666,14 +698,39 @@ fn summary_is_stale(dir: &Path) -> bool {
 /// nothing is touched.
 fn preflight(dir: &Path, config: &Config, accept_changes: bool) -> Result<()> {
     let shape = config.env.shape()?;
+    check_size_limits(config, &shape)?;
     for run in 0..config.runs {
         let rdir = run_dir(dir, run);
         let ckpt = rdir.join(CHECKPOINT_FILE);
         if ckpt.exists() {
+            let state = checkpoint::load_state(&ckpt)?;
+            let changed = state
+                .config
+                .as_ref()
+                .map(|trained| crate::config::differing_keys(trained, &config.trained_value()))
+                .unwrap_or_default();
+            refuse_changes_not_honoured(dir, &state, config, &changed)?;
             let mut agent = Agent::for_shape(config, &shape, 0)?;
-            let state = checkpoint::load_into(&ckpt, &mut agent)?;
+            checkpoint::load_into(&ckpt, &mut agent).map_err(|e| {
+                let shaping: Vec<&str> = changed
+                    .iter()
+                    .map(|(k, _, _)| k.as_str())
+                    .filter(|k| ["env.", "policy.", "value."].iter().any(|p| k.starts_with(p)))
+                    .collect();
+                if shaping.is_empty() {
+                    e
+                } else {
+                    crate::error::Refused(format!(
+                        "{}: run {run} cannot continue with the edited {}: its checkpoint's networks do not fit the new shapes ({e:#}); restore {}, or start over with `pgrl train --force`",
+                        dir.display(),
+                        shaping.join(", "),
+                        crate::experiment::CONFIG_FILE
+                    ))
+                    .into()
+                }
+            })?;
             check_fits(&ckpt, &state, config, run)?;
-            check_same_config(dir, &state, config, accept_changes)?;
+            check_same_config(dir, &state, &changed, accept_changes)?;
         } else if rdir.join(METRICS_FILE).exists() {
             bail!(
                 "{} has metrics but no {CHECKPOINT_FILE}: it cannot be continued (restore the checkpoint, or start over with --force)",
@@ -687,17 +744,18 @@ fn preflight(dir: &Path, config: &Config, accept_changes: bool) -> Result<()> {
 /// Refuses a run whose checkpoint was trained with another config than this one (a
 /// `config.json` edited by hand between train and resume), naming the keys; with
 /// `accept`, records the change instead and lets the run continue with the new values.
-fn check_same_config(dir: &Path, state: &RunState, config: &Config, accept: bool) -> Result<()> {
-    let Some(trained) = &state.config else {
-        return Ok(());
-    };
-    let changed = crate::config::differing_keys(trained, &config.trained_value());
+fn check_same_config(
+    dir: &Path,
+    state: &RunState,
+    changed: &[(String, serde_json::Value, serde_json::Value)],
+    accept: bool,
+) -> Result<()> {
     if changed.is_empty() {
         return Ok(());
     }
     let shown: Vec<String> = changed
         .iter()
-        .map(|(k, was, now)| format!("{k} (trained with {was}, now {now})"))
+        .map(|(k, was, now)| format!("{k} ({})", describe_change(was, now)))
         .collect();
     if !accept {
         return Err(crate::error::Refused(format!(
@@ -733,6 +791,94 @@ fn check_same_config(dir: &Path, state: &RunState, config: &Config, accept: bool
         shown.join(", "),
         path.display()
     );
+    Ok(())
+}
+
+/// "trained with 1, now 2", saying "not set" for an absent key (`null` in the diff).
+fn describe_change(was: &serde_json::Value, now: &serde_json::Value) -> String {
+    let shown = |v: &serde_json::Value| match v {
+        serde_json::Value::Null => "not set".to_string(),
+        v => v.to_string(),
+    };
+    match was {
+        serde_json::Value::Null => format!("not set when trained, now {}", shown(now)),
+        _ => format!("trained with {was}, now {}", shown(now)),
+    }
+}
+
+/// Why an edit of `key` between train and resume cannot take effect on a run resumed from
+/// its checkpoint (`None`: it can; the networks' shapes are checked as the checkpoint
+/// loads).
+fn not_honoured(key: &str) -> Option<&'static str> {
+    let is = |prefix: &str| key == prefix || key.starts_with(&format!("{prefix}."));
+    if is("n_envs") {
+        Some("the checkpoint holds where each of its envs is in its episode")
+    } else if is("env.name") || is("env.file") || is("env.gymnasium") {
+        Some("the run was trained on another env")
+    } else if is("policy.hidden") || is("value.hidden") || is("policy.distribution") {
+        Some("the checkpoint's networks have the trained shapes")
+    } else if is("policy.output_init_scale")
+        || is("policy.output_init_bias")
+        || is("value.output_init_scale")
+        || is("value.output_init_bias")
+        || is("policy.log_std.init")
+    {
+        Some(
+            "it sets only a fresh network's initial weights, and a resumed run's come from its checkpoint",
+        )
+    } else if is("normalize") {
+        Some("the checkpoint holds the normalisation statistics the run was trained with")
+    } else {
+        None
+    }
+}
+
+/// Refuses (exit 2, with or without `--force`) the edits of `config.json` that a resume
+/// cannot honour, naming each key and why, before anything is written or recorded; and an
+/// `env.max_episode_steps` lowered to or below the steps an env of a rollout run is into
+/// its episode (its replay would be cut short).
+fn refuse_changes_not_honoured(
+    dir: &Path,
+    state: &RunState,
+    config: &Config,
+    changed: &[(String, serde_json::Value, serde_json::Value)],
+) -> Result<()> {
+    let refused: Vec<String> = changed
+        .iter()
+        .filter_map(|(k, was, now)| {
+            not_honoured(k).map(|why| format!("{k} ({}): {why}", describe_change(was, now)))
+        })
+        .collect();
+    if !refused.is_empty() {
+        return Err(crate::error::Refused(format!(
+            "{}: run {} cannot continue with an edited {}; restore {}, or start over with `pgrl train --force`",
+            dir.display(),
+            state.record.run,
+            refused.join("; "),
+            crate::experiment::CONFIG_FILE
+        ))
+        .into());
+    }
+    let cap_changed = changed.iter().any(|(k, _, _)| k == "env.max_episode_steps");
+    if let (true, Some(rollout), Some(cap)) = (
+        cap_changed,
+        &state.rollout,
+        config.env.options().max_episode_steps,
+    ) && let Some((i, env)) = rollout
+        .envs
+        .iter()
+        .enumerate()
+        .find(|(_, e)| e.actions.len() >= cap)
+    {
+        return Err(crate::error::Refused(format!(
+            "{}: env.max_episode_steps: {cap} is at or below the {} steps env {i} of run {} is into its episode, which a resume replays; restore {}, or raise it",
+            dir.display(),
+            env.actions.len(),
+            state.record.run,
+            crate::experiment::CONFIG_FILE
+        ))
+        .into());
+    }
     Ok(())
 }
 
@@ -785,6 +931,8 @@ pub struct RunTracker {
     /// Episodes and env steps in the last checkpoint written.
     saved_at: usize,
     saved_steps: u64,
+    /// That checkpoint's mark (a failed run's metrics name it).
+    saved_mark: CheckpointMark,
 }
 
 /// A run opened for training.
@@ -825,6 +973,11 @@ impl RunTracker {
                     agent.obs_dim,
                 ));
             }
+            if heal_run_files(&rdir, &state)? {
+                board.println(&format!(
+                    "{label}: {METRICS_FILE} did not belong to {CHECKPOINT_FILE} (a kill between their writes); rewritten from the checkpoint"
+                ));
+            }
             if state.record.diagnostics.is_empty() {
                 // A checkpoint from before diagnostics: they start where it left off.
                 state.record.diagnostics.first_episode = state.record.episodes;
@@ -855,6 +1008,7 @@ impl RunTracker {
             saved_at: state.record.episodes,
             saved_steps: state.record.env_steps,
             per_rollout: config.rollout().is_some(),
+            saved_mark: CheckpointMark::of(&state.record),
             state,
             target,
             checkpoint_every: config.checkpoint_every,
@@ -920,18 +1074,18 @@ impl RunTracker {
         );
     }
 
-    /// Writes the checkpoint (the run's networks and optimisers are `agent`'s) and metrics.
+    /// Writes the checkpoint (the run's networks and optimisers are `agent`'s), then the
+    /// files derived from it: the logs, and `metrics.json` last. The checkpoint is the
+    /// run's truth; `metrics.json` matching it vouches for the logs too, so a kill between
+    /// any two of the writes is healed on the next open ([`heal_run_files`]) and never read
+    /// ([`current_metrics`](crate::metrics::current_metrics)).
     pub fn save(&mut self, agent: &Agent) -> Result<()> {
         self.state.record.wall_seconds = self.wall_before + self.started.elapsed().as_secs_f64();
         checkpoint::save(&self.ckpt, agent, &self.state)?;
-        write_json_atomic(
-            &self.rdir.join(METRICS_FILE),
-            &RunMetrics::of(&self.state.record, None),
-        )?;
-        crate::logs::write_run_logs(&self.rdir, &self.state)?;
         self.saved_at = self.state.record.episodes;
         self.saved_steps = self.state.record.env_steps;
-        Ok(())
+        self.saved_mark = CheckpointMark::of(&self.state.record);
+        write_derived_files(&self.rdir, &self.state)
     }
 
     /// The outcome of a run whose next episode failed: its metrics so far, with the error,
@@ -941,7 +1095,8 @@ impl RunTracker {
         let episode = self.state.record.episodes + 1;
         let error = format!("{error} (last good checkpoint: episode {})", self.saved_at);
         self.state.record.wall_seconds = self.wall_before + self.started.elapsed().as_secs_f64();
-        let metrics = RunMetrics::of(&self.state.record, Some(error.clone()));
+        let mut metrics = RunMetrics::of(&self.state.record, Some(error.clone()));
+        metrics.last_checkpoint = Some(self.saved_mark);
         let error = match write_json_atomic(&self.rdir.join(METRICS_FILE), &metrics) {
             Ok(()) => error,
             Err(e) => format!("{error}; and {e:#}"),

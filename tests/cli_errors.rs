@@ -250,9 +250,19 @@ fn checkpoint_errors_leave_files_untouched() {
     c["policy"]["hidden"] = json!([32]);
     std::fs::write(&config_path, serde_json::to_string(&c).unwrap()).unwrap();
     let before = snapshot(&out);
-    resume_and_eval_fail(
-        &out,
-        &["does not fit the config", "policy"],
+    // resume names the edited key before it loads anything (exit 2); eval, which takes the
+    // config as it is, finds the checkpoint does not fit it.
+    fails_cleanly(
+        pgrl()
+            .args(["resume", "-q", "--episodes", "40"])
+            .arg(&out)
+            .assert(),
+        2,
+        &["policy.hidden", "trained with [16], now [32]"],
+    );
+    fails_cleanly(
+        pgrl().args(["eval"]).arg(&out).assert(),
+        1,
         &["does not fit the config"],
     );
     assert_eq!(before, snapshot(&out));

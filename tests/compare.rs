@@ -21,6 +21,7 @@ fn experiment(dir: &Path, name: &str, scores: &[f64], seeds: &[u64], errors: &[O
         let mut metrics = json!({
             "run": k, "seed": seeds[k],
             "returns": vec![score; 100], "lengths": vec![10; 100],
+            "episodes": 100, "env_steps": 1000, "wall_seconds": 1.0,
         });
         if let Some(e) = errors.get(k).copied().flatten() {
             metrics["error"] = json!(e);
@@ -220,7 +221,7 @@ fn bad_input_is_one_line_and_exit_2() {
         (vec![sa.into(), "--power=-1".into()], "--power"),
         (
             vec![sa.into(), "--plot".into(), "f.jpg".into()],
-            "unsupported extension",
+            "--plot f.jpg: unsupported extension",
         ),
         (
             vec![tmp.path().display().to_string()],

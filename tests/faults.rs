@@ -4,6 +4,7 @@
 //! mixed; every refusal is one line.
 
 mod common;
+use common::one_line_error;
 use common::{read_json, returns_of, snapshot, write_config};
 use serde_json::Value;
 use std::path::Path;
@@ -29,19 +30,6 @@ fn wait_for(what: impl Fn() -> bool) {
     while !what() {
         assert!(Instant::now() < deadline, "timed out");
         std::thread::sleep(Duration::from_millis(10));
-    }
-}
-
-fn one_line_error(out: &std::process::Output, code: i32, needles: &[&str]) {
-    let err = String::from_utf8_lossy(&out.stderr).to_string();
-    assert_eq!(out.status.code(), Some(code), "{err}");
-    assert_eq!(
-        err.trim_end().lines().count(),
-        1,
-        "one line expected: {err}"
-    );
-    for n in needles {
-        assert!(err.contains(n), "{n:?} not in {err}");
     }
 }
 
@@ -338,11 +326,17 @@ fn limits_instead_of_aborts() {
     one_line_error(runs.get_output(), 2, &["runs", "limit"]);
     assert!(!tmp.path().join("many").exists());
 
-    let mut summary = read_json(&out.join("summary.json"));
-    let n = summary["mean_returns"].as_array().unwrap().len();
-    summary["mean_returns"] = Value::from(vec![1.7e308; n]);
-    summary["std_returns"] = Value::from(vec![1.7e308; n]);
-    std::fs::write(out.join("summary.json"), summary.to_string()).unwrap();
+    // Returns of ±1.7e308 (metrics without a checkpoint are the runs' truth): their std
+    // overflows f64.
+    for run in 0..2 {
+        let rdir = out.join(format!("run-{run}"));
+        std::fs::remove_file(rdir.join("checkpoint.pgrl")).unwrap();
+        let mut metrics = read_json(&rdir.join("metrics.json"));
+        let n = metrics["returns"].as_array().unwrap().len();
+        let sign = if run == 0 { 1.0 } else { -1.0 };
+        metrics["returns"] = Value::from(vec![sign * 1.7e308; n]);
+        std::fs::write(rdir.join("metrics.json"), metrics.to_string()).unwrap();
+    }
     let started = Instant::now();
     let plot = common::pgrl()
         .arg("plot")
@@ -351,7 +345,11 @@ fn limits_instead_of_aborts() {
         .arg(tmp.path().join("p.png"))
         .assert();
     assert!(started.elapsed() < Duration::from_secs(20));
-    one_line_error(plot.get_output(), 1, &["cannot plot"]);
+    one_line_error(
+        plot.get_output(),
+        2,
+        &["cannot plot", "not finite at episode 1"],
+    );
 }
 
 /// Finding 6: clear messages and strict input.

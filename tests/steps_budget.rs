@@ -102,6 +102,7 @@ fn both_budgets_or_both_schedule_forms_are_refused() {
     warmup["critic_optimizer"]["lr_warmup_episodes"] = 10.into();
     warmup["critic_optimizer"]["lr_warmup_steps"] = 100.into();
     let mut entropy = steps_config("reinforce", 500);
+    entropy["entropy_coef"] = 0.01.into();
     entropy["entropy_decay_episodes"] = 10.into();
     entropy["entropy_decay_steps"] = 100.into();
     let mut zero = steps_config("reinforce", 500);

@@ -18,8 +18,8 @@ fn config(algorithm: &str, lambdas: Option<(f64, f64)>, episodes: usize) -> Conf
         "seed": 4,
         "policy": {"hidden": [16]},
         "value": {"hidden": [16]},
-        "actor_optimizer": {"kind": "sgd", "lr": 1e-2},
-        "critic_optimizer": {"kind": "sgd", "lr": 1e-2},
+        "actor_optimizer": {"kind": "sgd", "lr": 3e-3},
+        "critic_optimizer": {"kind": "sgd", "lr": 3e-3},
         "checkpoint_every": 2
     });
     if let Some((a, w)) = lambdas {

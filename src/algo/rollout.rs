@@ -45,6 +45,7 @@ pub struct EpisodeResult {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EnvProgress {
     pub episode_rng: PgrlRng,
+    #[serde(with = "crate::replay")]
     pub actions: Vec<Action>,
 }
 

@@ -176,6 +176,16 @@ pub fn train_ok(cfg: &Path, out: &Path, extra: &[&str]) {
         .success();
 }
 
+/// `pgrl resume -q [extra...] DIR`, which must succeed.
+pub fn resume_ok(dir: &Path, extra: &[&str]) {
+    pgrl()
+        .args(["resume", "-q"])
+        .args(extra)
+        .arg(dir)
+        .assert()
+        .success();
+}
+
 pub fn write_config(dir: &Path, name: &str, config: &Value) -> PathBuf {
     let path = dir.join(name);
     std::fs::write(&path, serde_json::to_string_pretty(config).unwrap()).unwrap();
@@ -364,4 +374,28 @@ pub fn same_runs(a: &Path, b: &Path, runs: usize, keys: &[&str]) {
 fn optional_series(name: &str) -> bool {
     let common = &pgrl::diagnostics::NAMES[..pgrl::diagnostics::COMMON];
     !common.contains(&name)
+}
+
+/// Asserts that a command failed with `code` and one line of stderr holding each of
+/// `needles`.
+pub fn one_line_error(out: &std::process::Output, code: i32, needles: &[&str]) {
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_eq!(out.status.code(), Some(code), "{err}");
+    assert_eq!(
+        err.trim_end().lines().count(),
+        1,
+        "one line expected: {err}"
+    );
+    for n in needles {
+        assert!(err.contains(n), "{n:?} not in {err}");
+    }
+}
+
+/// An executable script `name` in `dir` with `body` (a fake Python for the bridge).
+pub fn script(dir: &Path, name: &str, body: &str) -> std::path::PathBuf {
+    use std::os::unix::fs::PermissionsExt;
+    let path = dir.join(name);
+    std::fs::write(&path, body).unwrap();
+    std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o755)).unwrap();
+    path
 }
