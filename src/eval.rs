@@ -21,6 +21,16 @@ use std::path::{Path, PathBuf};
 const STREAM_EVAL_ENV: u64 = 10;
 const STREAM_EVAL_ACTIONS: u64 = 11;
 
+/// The generator of `pgrl eval --seed seed`'s initial states (and env noise).
+pub fn eval_env_rng(seed: u64) -> PgrlRng {
+    stream(seed, STREAM_EVAL_ENV)
+}
+
+/// The generator of `pgrl eval --seed seed`'s sampled actions (unused when greedy).
+pub fn eval_action_rng(seed: u64) -> PgrlRng {
+    stream(seed, STREAM_EVAL_ACTIONS)
+}
+
 /// Results of evaluating one run's policy.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct EvalResult {
@@ -178,8 +188,8 @@ pub fn evaluate_run(
     let (agent, run, trained) = load_agent_for(config, env.as_ref(), run_dir)?;
     let policy = agent.inference_policy();
     let device = agent.device.clone().without_autodiff();
-    let mut env_rng = stream(seed, STREAM_EVAL_ENV);
-    let mut action_rng = stream(seed, STREAM_EVAL_ACTIONS);
+    let mut env_rng = eval_env_rng(seed);
+    let mut action_rng = eval_action_rng(seed);
     let mut returns = Vec::with_capacity(episodes);
     let mut lengths = Vec::with_capacity(episodes);
     for _ in 0..episodes {

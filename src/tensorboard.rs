@@ -7,12 +7,17 @@
 //! `Summary.value = 1` (repeated message), `Summary.Value.tag = 1` (string) and
 //! `Summary.Value.simple_value = 2` (float).
 //!
-//! Own code rather than the `crc32c` and `prost` crates: the format is about a hundred
+//! The wire format is `protobuf.rs` (shared with the ONNX writer). Own code rather than the `crc32c` and `prost` crates: the format is about a hundred
 //! lines, and a dependency (with its build time and supply chain) is not worth it for the
 //! roughly 1 KB/s a trainer logs. The table-driven CRC is far faster than that rate needs.
 //!
 //! TensorBoard only loads files whose name contains `tfevents` (pgrl's is `experiment::TENSORBOARD_FILE`) and
 //! reads a directory's files in name order, so each run gets its own directory.
+
+use crate::protobuf::{
+    Cursor, WIRE_FIXED32, WIRE_FIXED64, WIRE_LEN, WIRE_VARINT, put_bytes, put_f64, put_key,
+    put_varint,
+};
 
 /// One scalar point: what TensorBoard plots as (step, value) on the curve named `tag`.
 ///
@@ -211,39 +216,6 @@ fn records(bytes: &[u8]) -> Result<Vec<(usize, &[u8])>, String> {
     Ok(out)
 }
 
-// ---------------------------------------------------------------------------------------
-// Protobuf wire format, only as much as Event needs.
-
-const WIRE_VARINT: u8 = 0;
-const WIRE_FIXED64: u8 = 1;
-const WIRE_LEN: u8 = 2;
-const WIRE_START_GROUP: u8 = 3;
-const WIRE_END_GROUP: u8 = 4;
-const WIRE_FIXED32: u8 = 5;
-
-fn put_varint(out: &mut Vec<u8>, mut v: u64) {
-    while v >= 0x80 {
-        out.push((v as u8) | 0x80);
-        v >>= 7;
-    }
-    out.push(v as u8);
-}
-
-fn put_key(out: &mut Vec<u8>, field: u32, wire: u8) {
-    put_varint(out, (u64::from(field) << 3) | u64::from(wire));
-}
-
-fn put_f64(out: &mut Vec<u8>, field: u32, v: f64) {
-    put_key(out, field, WIRE_FIXED64);
-    out.extend_from_slice(&v.to_bits().to_le_bytes());
-}
-
-fn put_bytes(out: &mut Vec<u8>, field: u32, bytes: &[u8]) {
-    put_key(out, field, WIRE_LEN);
-    put_varint(out, bytes.len() as u64);
-    out.extend_from_slice(bytes);
-}
-
 /// What the reader keeps of one Event.
 #[derive(Debug, Default)]
 struct DecodedEvent {
@@ -252,150 +224,6 @@ struct DecodedEvent {
     file_version: Option<String>,
     /// (tag, simple_value) of every value that has a `simple_value`.
     values: Vec<(String, f32)>,
-}
-
-/// A position in a message; `base` is the message's offset in the file, for errors.
-struct Cursor<'a> {
-    buf: &'a [u8],
-    pos: usize,
-    base: usize,
-}
-
-impl<'a> Cursor<'a> {
-    fn new(buf: &'a [u8], base: usize) -> Self {
-        Cursor { buf, pos: 0, base }
-    }
-
-    fn at_end(&self) -> bool {
-        self.pos >= self.buf.len()
-    }
-
-    fn err(&self, what: &str) -> String {
-        format!("{what} at byte {}", self.base + self.pos)
-    }
-
-    fn take(&mut self, n: usize, what: &str) -> Result<&'a [u8], String> {
-        if self.buf.len() - self.pos < n {
-            return Err(self.err(&format!("truncated {what}")));
-        }
-        let bytes = &self.buf[self.pos..self.pos + n];
-        self.pos += n;
-        Ok(bytes)
-    }
-
-    fn varint(&mut self) -> Result<u64, String> {
-        let start = self.pos;
-        let mut v = 0u64;
-        for i in 0..10 {
-            let Some(&b) = self.buf.get(self.pos) else {
-                self.pos = start;
-                return Err(self.err("truncated varint"));
-            };
-            self.pos += 1;
-            // The tenth byte holds bit 63 only.
-            if i == 9 && b > 1 {
-                self.pos = start;
-                return Err(self.err("varint overflows 64 bits"));
-            }
-            v |= u64::from(b & 0x7F) << (7 * i);
-            if b < 0x80 {
-                return Ok(v);
-            }
-        }
-        self.pos = start;
-        Err(self.err("varint longer than 10 bytes"))
-    }
-
-    /// (field number, wire type) of the next field.
-    fn key(&mut self) -> Result<(u32, u8), String> {
-        let start = self.pos;
-        let key = self.varint()?;
-        let field = key >> 3;
-        if field == 0 || field > (1 << 29) - 1 {
-            self.pos = start;
-            return Err(self.err(&format!("invalid field number {field}")));
-        }
-        Ok((field as u32, (key & 7) as u8))
-    }
-
-    fn fixed64(&mut self) -> Result<u64, String> {
-        let mut b = [0u8; 8];
-        b.copy_from_slice(self.take(8, "fixed64")?);
-        Ok(u64::from_le_bytes(b))
-    }
-
-    fn fixed32(&mut self) -> Result<u32, String> {
-        let mut b = [0u8; 4];
-        b.copy_from_slice(self.take(4, "fixed32")?);
-        Ok(u32::from_le_bytes(b))
-    }
-
-    /// A length-delimited field's bytes, as a cursor over them.
-    fn len_delimited(&mut self) -> Result<Cursor<'a>, String> {
-        let start = self.pos;
-        let len = self.varint()?;
-        let left = self.buf.len() - self.pos;
-        match usize::try_from(len) {
-            Ok(len) if len <= left => {
-                let base = self.base + self.pos;
-                let bytes = self.take(len, "length-delimited field")?;
-                Ok(Cursor::new(bytes, base))
-            }
-            _ => {
-                self.pos = start;
-                Err(self.err(&format!(
-                    "truncated length-delimited field ({len} bytes declared, {left} left)"
-                )))
-            }
-        }
-    }
-
-    fn string(&mut self) -> Result<String, String> {
-        let sub = self.len_delimited()?;
-        String::from_utf8(sub.buf.to_vec()).map_err(|_| sub.err("invalid UTF-8 in string"))
-    }
-
-    /// Skips a field whose key was just read. Groups (wire types 3 and 4, deprecated but
-    /// valid) nest, so they are skipped with an explicit stack, not recursion: a hostile
-    /// file cannot overflow the call stack.
-    fn skip(&mut self, field: u32, wire: u8) -> Result<(), String> {
-        let mut groups = Vec::new();
-        let (mut field, mut wire) = (field, wire);
-        loop {
-            match wire {
-                WIRE_VARINT => {
-                    self.varint()?;
-                }
-                WIRE_FIXED64 => {
-                    self.take(8, "fixed64")?;
-                }
-                WIRE_LEN => {
-                    self.len_delimited()?;
-                }
-                WIRE_START_GROUP => groups.push(field),
-                WIRE_END_GROUP => match groups.pop() {
-                    Some(open) if open == field => {}
-                    Some(open) => {
-                        return Err(self.err(&format!(
-                            "group {open} closed by end-group of field {field}"
-                        )));
-                    }
-                    None => return Err(self.err(&format!("unmatched end-group {field}"))),
-                },
-                WIRE_FIXED32 => {
-                    self.take(4, "fixed32")?;
-                }
-                other => return Err(self.err(&format!("invalid wire type {other}"))),
-            }
-            if groups.is_empty() {
-                return Ok(());
-            }
-            if self.at_end() {
-                return Err(self.err("unterminated group"));
-            }
-            (field, wire) = self.key()?;
-        }
-    }
 }
 
 /// Decodes an Event. Fields may come in any order and repeat (the last scalar wins, and
@@ -448,6 +276,7 @@ fn decode_value(mut c: Cursor<'_>) -> Result<Option<(String, f32)>, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::protobuf::{WIRE_END_GROUP, WIRE_START_GROUP};
 
     fn scalar(tag: &str, step: i64, value: f32, wall_time: f64) -> Scalar {
         Scalar {

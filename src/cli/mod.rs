@@ -5,6 +5,7 @@ pub mod bench;
 pub mod compare;
 pub mod configs;
 pub mod eval;
+pub mod export;
 pub mod plot;
 pub mod render;
 pub mod reproduce;
@@ -37,6 +38,9 @@ pub enum Command {
     Resume(resume::ResumeArgs),
     /// Evaluate the saved policies of an experiment (or one run) without learning.
     Eval(eval::EvalArgs),
+    /// Write a run's policy as an ONNX model (observation in, action, π's parameters and v̂
+    /// out), as `eval --greedy` plays it.
+    Export(export::ExportArgs),
     /// Measure env, rollout and training throughput (single-threaded).
     Bench(bench::BenchArgs),
     /// List the configs, gridworlds and sweeps shipped in the binary.
@@ -67,6 +71,7 @@ pub fn run(cli: Cli) -> anyhow::Result<i32> {
         Command::Train(args) => train::run(args),
         Command::Resume(args) => resume::run(args),
         Command::Eval(args) => eval::run(args),
+        Command::Export(args) => export::run(args),
         Command::Solve(args) => solve::run(args),
         Command::Configs(args) => configs::run(args),
         Command::Bench(args) => bench::run(args),

@@ -354,6 +354,11 @@ impl EnvConfig {
         Ok(EnvShape::of(self.make()?.as_ref()))
     }
 
+    /// The factors of `observation_scale`, if the config has them.
+    pub fn observation_scale(&self) -> Option<&[f64]> {
+        self.observation_scale.as_deref()
+    }
+
     /// Applies `observation_scale` to an observation made outside an env (a gridworld
     /// cell's one-hot vector in evaluation).
     pub fn scale_observation(&self, obs: &mut [f32]) {
