@@ -2,7 +2,7 @@
 """Checks a policy exported by `pgrl export` against its run.
 
     pgrl export DIR --out policy.onnx --samples samples.json
-    python3 scripts/check_onnx.py policy.onnx samples.json [--json]
+    python3 scripts/check_onnx.py policy.onnx samples.json [MODEL SAMPLES ...] [--json]
 
 `samples.json` holds what pgrl computed at the observations the run's greedy episodes
 visit (and at every gridworld cell): its greedy actions, logits (or mean and log std) and
@@ -67,30 +67,15 @@ def compare(name, outputs, expected, discrete):
     return report
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("model")
-    ap.add_argument("samples")
-    ap.add_argument("--json", action="store_true", help="print the report as JSON")
-    args = ap.parse_args()
-    try:
-        import onnx
-        import onnx.reference
-        import onnxruntime as ort
-    except ImportError as e:
-        print(f"error: {e} (pip install -r scripts/requirements-onnx.txt)", file=sys.stderr)
-        return 2
-    try:
-        model = onnx.load(args.model)
-        with open(args.samples) as f:
-            samples = json.load(f)
-    except Exception as e:  # noqa: BLE001 - one line, whatever the cause
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+def check(model_path, samples_path, onnx, ort):
+    """The reports of one exported file against its samples."""
+    model = onnx.load(model_path)
+    with open(samples_path) as f:
+        samples = json.load(f)
     onnx.checker.check_model(model, full_check=True)
     meta = {p.key: p.value for p in model.metadata_props}
     discrete = meta.get("pgrl.distribution") == "categorical"
-    session = ort.InferenceSession(args.model, providers=["CPUExecutionProvider"])
+    session = ort.InferenceSession(model_path, providers=["CPUExecutionProvider"])
     names = [o.name for o in session.get_outputs()]
     reference = onnx.reference.ReferenceEvaluator(model)
     reports = []
@@ -107,13 +92,42 @@ def main():
         reports.append(compare(f"{name} (onnxruntime, one per call)", single, first, discrete))
         ref = dict(zip(names, reference.run(None, {"observation": obs})))
         reports.append(compare(f"{name} (onnx reference)", ref, expected, discrete))
-    ok = all(r["ok"] for r in reports)
+    return meta, reports
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("files", nargs="+", metavar="MODEL SAMPLES")
+    ap.add_argument("--json", action="store_true", help="print the report as JSON")
+    args = ap.parse_args()
+    if len(args.files) % 2:
+        print("error: give pairs of MODEL SAMPLES", file=sys.stderr)
+        return 2
+    try:
+        import onnx
+        import onnx.reference
+        import onnxruntime as ort
+    except ImportError as e:
+        print(f"error: {e} (pip install -r scripts/requirements-onnx.txt)", file=sys.stderr)
+        return 2
+    results = []
+    for model_path, samples_path in zip(args.files[::2], args.files[1::2]):
+        try:
+            meta, reports = check(model_path, samples_path, onnx, ort)
+        except (OSError, ValueError, KeyError) as e:
+            print(f"error: {model_path}, {samples_path}: {e}", file=sys.stderr)
+            return 2
+        results.append({"model": model_path, "metadata": meta, "checks": reports,
+                        "ok": all(r["ok"] for r in reports)})
+    ok = all(r["ok"] for r in results)
     if args.json:
-        print(json.dumps({"ok": ok, "metadata": meta, "checks": reports}))
-    else:
-        print(f"{args.model}: {meta.get('pgrl.experiment')} run {meta.get('pgrl.run')}, "
+        print(json.dumps({"ok": ok, "models": results}))
+        return 0 if ok else 1
+    for result in results:
+        meta = result["metadata"]
+        print(f"{result['model']}: {meta.get('pgrl.experiment')} run {meta.get('pgrl.run')}, "
               f"{meta.get('pgrl.distribution')}, onnx checker passed")
-        for r in reports:
+        for r in result["checks"]:
             errs = ", ".join(
                 f"{k} {r[k]:.2e}" for k in ("logits", "mean", "log_std", "value") if k in r
             )

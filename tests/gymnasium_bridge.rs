@@ -36,8 +36,8 @@ fn pythons() -> &'static Pythons {
             let requirements =
                 Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/requirements.txt");
             Pythons {
-                gym: ensure_venv(&dir.join("gym-venv"), Some(&requirements)),
-                bare: ensure_venv(&dir.join("gym-venv-bare"), None),
+                gym: common::ensure_venv(&dir.join("gym-venv"), Some(&requirements)),
+                bare: common::ensure_venv(&dir.join("gym-venv-bare"), None),
             }
         })
         .map_err(|e| {
@@ -50,61 +50,6 @@ fn pythons() -> &'static Pythons {
     setup
         .as_ref()
         .unwrap_or_else(|e| panic!("venv setup failed: {e}"))
-}
-
-/// The venv's python, after (re)creating the venv (with `requirements` installed, or
-/// without pip) unless its marker says it is complete.
-fn ensure_venv(venv: &Path, requirements: Option<&Path>) -> PathBuf {
-    let python = if cfg!(windows) {
-        venv.join("Scripts/python.exe")
-    } else {
-        venv.join("bin/python")
-    };
-    let marker = match requirements {
-        Some(path) => std::fs::read_to_string(path).unwrap(),
-        None => "no pip".to_string(),
-    };
-    let marker_file = venv.join("pgrl-marker.txt");
-    if std::fs::read_to_string(&marker_file).ok() == Some(marker.clone()) && python.exists() {
-        return python;
-    }
-    let start = Instant::now();
-    if venv.exists() {
-        std::fs::remove_dir_all(venv).unwrap();
-    }
-    let mut create = Command::new("python3");
-    create.args(["-m", "venv"]);
-    if requirements.is_none() {
-        create.arg("--without-pip");
-    }
-    run(create.arg(venv));
-    if let Some(path) = requirements {
-        run(Command::new(&python)
-            .args([
-                "-m",
-                "pip",
-                "install",
-                "--disable-pip-version-check",
-                "--no-input",
-            ])
-            .args(["--quiet", "-r"])
-            .arg(path));
-    }
-    std::fs::write(&marker_file, marker).unwrap();
-    eprintln!("{}: set up in {:.1?}", venv.display(), start.elapsed());
-    python
-}
-
-fn run(cmd: &mut Command) {
-    let out = cmd
-        .output()
-        .unwrap_or_else(|e| panic!("{cmd:?}: {e} (the tests need python3 with venv and pip)"));
-    assert!(
-        out.status.success(),
-        "{cmd:?}: {}\n{}",
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
 }
 
 fn start(id: &str, kwargs: serde_json::Value) -> GymnasiumEnv {
@@ -547,7 +492,7 @@ fn a_killed_child_makes_the_next_call_fail_with_its_last_stderr_line() {
     // Stepping past termination makes gymnasium warn on stderr.
     while !env.step(1).unwrap().terminated {}
     env.step(1).unwrap();
-    run(Command::new("kill").args(["-KILL", &env.child_pid().to_string()]));
+    common::run_ok(Command::new("kill").args(["-KILL", &env.child_pid().to_string()]));
     let t0 = Instant::now();
     let msg = format!("{:#}", env.step(0).unwrap_err());
     assert!(t0.elapsed() < Duration::from_secs(5));
@@ -571,7 +516,7 @@ fn the_child_ignores_sigint_and_sigterm() {
     let mut env = start("CartPole-v1", json!({}));
     env.reset(&mut ChaCha8Rng::seed_from_u64(4)).unwrap();
     for signal in ["-INT", "-TERM"] {
-        run(Command::new("kill").args([signal, &env.child_pid().to_string()]));
+        common::run_ok(Command::new("kill").args([signal, &env.child_pid().to_string()]));
         std::thread::sleep(Duration::from_millis(100));
         assert_eq!(env.step(0).unwrap().observation.len(), 4, "{signal}");
     }
@@ -726,7 +671,7 @@ fn a_stopped_child_times_out_child() {
     }
     let mut env = GymnasiumEnv::start("CartPole-v1", &json!({})).unwrap();
     env.reset(&mut ChaCha8Rng::seed_from_u64(6)).unwrap();
-    run(Command::new("kill").args(["-STOP", &env.child_pid().to_string()]));
+    common::run_ok(Command::new("kill").args(["-STOP", &env.child_pid().to_string()]));
     let t0 = Instant::now();
     let msg = format!("{:#}", env.step(0).unwrap_err());
     assert!(t0.elapsed() < Duration::from_secs(5), "{:?}", t0.elapsed());

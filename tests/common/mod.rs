@@ -365,3 +365,60 @@ fn optional_series(name: &str) -> bool {
     let common = &pgrl::diagnostics::NAMES[..pgrl::diagnostics::COMMON];
     !common.contains(&name)
 }
+
+/// The venv's python, after (re)creating the venv (with `requirements` installed, or
+/// without pip) unless its marker says it is complete.
+pub fn ensure_venv(venv: &Path, requirements: Option<&Path>) -> PathBuf {
+    let python = if cfg!(windows) {
+        venv.join("Scripts/python.exe")
+    } else {
+        venv.join("bin/python")
+    };
+    let marker = match requirements {
+        Some(path) => std::fs::read_to_string(path).unwrap(),
+        None => "no pip".to_string(),
+    };
+    let marker_file = venv.join("pgrl-marker.txt");
+    if std::fs::read_to_string(&marker_file).ok() == Some(marker.clone()) && python.exists() {
+        return python;
+    }
+    let start = std::time::Instant::now();
+    if venv.exists() {
+        std::fs::remove_dir_all(venv).unwrap();
+    }
+    let mut create = std::process::Command::new("python3");
+    create.args(["-m", "venv"]);
+    if requirements.is_none() {
+        create.arg("--without-pip");
+    }
+    run_ok(create.arg(venv));
+    if let Some(path) = requirements {
+        run_ok(
+            std::process::Command::new(&python)
+                .args([
+                    "-m",
+                    "pip",
+                    "install",
+                    "--disable-pip-version-check",
+                    "--no-input",
+                ])
+                .args(["--quiet", "-r"])
+                .arg(path),
+        );
+    }
+    std::fs::write(&marker_file, marker).unwrap();
+    eprintln!("{}: set up in {:.1?}", venv.display(), start.elapsed());
+    python
+}
+
+pub fn run_ok(cmd: &mut std::process::Command) {
+    let out = cmd
+        .output()
+        .unwrap_or_else(|e| panic!("{cmd:?}: {e} (the tests need python3 with venv and pip)"));
+    assert!(
+        out.status.success(),
+        "{cmd:?}: {}\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
