@@ -95,10 +95,31 @@ def check(model_path, samples_path, onnx, ort):
     return meta, reports
 
 
+def time_calls(model_path, samples_path, n, ort):
+    """Mean µs of `n` single-observation calls, cycling through the visited observations."""
+    import time
+
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = 1
+    options.inter_op_num_threads = 1
+    session = ort.InferenceSession(model_path, options, providers=["CPUExecutionProvider"])
+    with open(samples_path) as f:
+        obs = np.asarray(json.load(f)["visited"]["observations"], dtype=np.float32)
+    rows = [o[None, :] for o in obs[: min(len(obs), 1000)]]
+    for o in rows[:100]:
+        session.run(None, {"observation": o})
+    start = time.perf_counter()
+    for i in range(n):
+        session.run(None, {"observation": rows[i % len(rows)]})
+    return (time.perf_counter() - start) / n * 1e6
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("files", nargs="+", metavar="MODEL SAMPLES")
     ap.add_argument("--json", action="store_true", help="print the report as JSON")
+    ap.add_argument("--time", type=int, default=0, metavar="N",
+                    help="also time N onnxruntime calls of one observation each (one thread)")
     args = ap.parse_args()
     if len(args.files) % 2:
         print("error: give pairs of MODEL SAMPLES", file=sys.stderr)
@@ -117,8 +138,11 @@ def main():
         except (OSError, ValueError, KeyError) as e:
             print(f"error: {model_path}, {samples_path}: {e}", file=sys.stderr)
             return 2
-        results.append({"model": model_path, "metadata": meta, "checks": reports,
-                        "ok": all(r["ok"] for r in reports)})
+        result = {"model": model_path, "metadata": meta, "checks": reports,
+                  "ok": all(r["ok"] for r in reports)}
+        if args.time:
+            result["microseconds_per_call"] = time_calls(model_path, samples_path, args.time, ort)
+        results.append(result)
     ok = all(r["ok"] for r in results)
     if args.json:
         print(json.dumps({"ok": ok, "models": results}))
@@ -134,6 +158,9 @@ def main():
             print(f"  {r['set']}: {r['observations']} observations, "
                   f"{r['action_mismatches']} actions differ; max relative error {errs}"
                   f" -> {'ok' if r['ok'] else 'MISMATCH'}")
+        if "microseconds_per_call" in result:
+            print(f"  onnxruntime {ort.__version__}, one observation per call, one thread: "
+                  f"{result['microseconds_per_call']:.1f} µs per call (mean of {args.time})")
     return 0 if ok else 1
 
 

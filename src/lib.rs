@@ -6,6 +6,38 @@
 //! diagnostics, evaluation, sweeps, plots and renders. Data flows one way: config →
 //! trainer → runs → (env ⇄ agent) → metrics / logs / checkpoints → reports; no module
 //! imports one above it (`python3 scripts/check_module_cycles.py src`).
+//!
+//! # Using a trained policy
+//!
+//! [`Policy`] loads a run's checkpoint (an experiment directory, for its lowest-numbered
+//! trained run, or one of its `run-<k>` directories) and acts on the env's own
+//! observations, applying the run's `observation_scale` and saved observation
+//! normalisation itself. [`Policy::act`] returns the action `pgrl eval --greedy` takes, bit
+//! for bit (the arg-max, or a Gaussian's mean squashed or clipped onto the box);
+//! [`Policy::act_sampled`] draws from π with the generator it is given, as `pgrl eval`
+//! does with its own; [`Policy::evaluate`] adds π's parameters and v̂.
+//!
+//! ```no_run
+//! use pgrl::Policy;
+//!
+//! let policy = Policy::load("assets/policies/cartpole-ppo")?;
+//! let mut env = policy.make_env()?;
+//! let mut rng = pgrl::rng::stream(0, 0);
+//! let mut observation = env.reset(&mut rng)?;
+//! loop {
+//!     let action = policy.act(&observation)?;
+//!     let step = env.act(&action)?;
+//!     observation = step.observation;
+//!     if step.terminated || step.truncated {
+//!         break;
+//!     }
+//! }
+//! # Ok::<(), anyhow::Error>(())
+//! ```
+//!
+//! `examples/deploy.rs` plays an episode of the shipped CartPole policy this way. For a
+//! runtime outside Rust, `pgrl export DIR --out policy.onnx` writes the same computation as
+//! an ONNX model ([`export`]; docs/experiments.md, "Deploying a policy").
 
 // Burn 0.22 deprecates `Device::ndarray()` in favour of flex, but the ndarray CPU device
 // is the default the users asked for; the allowance lives in `device.rs` only.
@@ -52,3 +84,5 @@ pub mod train;
 pub mod tune;
 pub mod util;
 pub mod worker;
+
+pub use policy::Policy;
