@@ -59,7 +59,7 @@ impl TensorValues {
 
     fn from_raw(data_type: i32, raw: &[u8]) -> Result<Self, String> {
         fn chunks<const N: usize>(raw: &[u8]) -> Result<Vec<[u8; N]>, String> {
-            if raw.len() % N != 0 {
+            if !raw.len().is_multiple_of(N) {
                 return Err(format!(
                     "raw_data of {} bytes is not whole {N}-byte values",
                     raw.len()
