@@ -6,8 +6,7 @@
 //! 2. the saved observation normalisation of a2c / ppo runs, in float64 as
 //!    `normalize.rs` computes it: `Cast` to double, `Sub` μ, `Div` √(σ² + ε), `Clip` ±10,
 //!    `Cast` back to float — the same operations, so the same bits;
-//! 3. the policy MLP (`MatMul`, `Add`, and ReLU, or tanh written as pgrl computes it,
-//!    1 − 2/(e^{2x} + 1), in its order);
+//! 3. the policy MLP (`MatMul`, `Add`, and `Relu` or `Tanh`);
 //! 4. the action: `ArgMax` of the logits (ties to the lowest index, as pgrl), or the
 //!    Gaussian's mean squashed onto the box (low + (tanh(μ) + 1)·½·(high − low)) or clipped
 //!    to it (`Max`, `Min`).
@@ -124,21 +123,14 @@ impl Builder {
         x
     }
 
-    /// pgrl's hidden activation (`nets::activate`), op for op.
+    /// pgrl's hidden activation (`nets::activate`). tanh is the standard `Tanh`: pgrl's
+    /// own 1 − 2/(e^{2x} + 1) is within a few ulp of it, less than the rounding of the
+    /// matrix products' other orders, and the six ops it takes made a CartPole policy's
+    /// onnxruntime call 1.6 times as long (docs/performance.md).
     fn activation(&mut self, activation: Activation, x: &str) -> String {
         match activation {
             Activation::Relu => self.op("Relu", &[x], vec![], None),
-            Activation::Tanh => {
-                let two = self.scalar("const.two", 2.0);
-                let one = self.scalar("const.one", 1.0);
-                let minus_two = self.scalar("const.minus_two", -2.0);
-                let doubled = self.op("Mul", &[x, &two], vec![], None);
-                let e = self.op("Exp", &[&doubled], vec![], None);
-                let e1 = self.op("Add", &[&e, &one], vec![], None);
-                let r = self.op("Reciprocal", &[&e1], vec![], None);
-                let m = self.op("Mul", &[&r, &minus_two], vec![], None);
-                self.op("Add", &[&m, &one], vec![], None)
-            }
+            Activation::Tanh => self.op("Tanh", &[x], vec![], None),
         }
     }
 }

@@ -115,7 +115,7 @@ pub enum AttributeValue {
 }
 
 /// One operator of the graph.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct Node {
     pub name: String,
     pub op_type: String,
@@ -133,7 +133,7 @@ pub enum Dim {
 }
 
 /// A graph input or output: a tensor of `elem_type` and `shape`.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct ValueInfo {
     pub name: String,
     pub elem_type: i32,
@@ -151,7 +151,7 @@ pub struct Graph {
     pub outputs: Vec<ValueInfo>,
 }
 
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct Model {
     pub ir_version: i64,
     /// (domain, version); "" is the default domain.
@@ -261,15 +261,7 @@ impl Model {
     pub fn decode(bytes: &[u8]) -> Result<Model, String> {
         use field::*;
         let mut c = Cursor::new(bytes, 0);
-        let mut model = Model {
-            ir_version: 0,
-            opsets: Vec::new(),
-            producer_name: String::new(),
-            producer_version: String::new(),
-            doc: String::new(),
-            graph: Graph::default(),
-            metadata: Vec::new(),
-        };
+        let mut model = Model::default();
         while !c.at_end() {
             match c.key()? {
                 (MODEL_IR_VERSION, WIRE_VARINT) => model.ir_version = c.varint()? as i64,
@@ -418,13 +410,7 @@ fn decode_graph(mut c: Cursor<'_>) -> Result<Graph, String> {
 
 fn decode_node(mut c: Cursor<'_>) -> Result<Node, String> {
     use field::*;
-    let mut node = Node {
-        name: String::new(),
-        op_type: String::new(),
-        inputs: Vec::new(),
-        outputs: Vec::new(),
-        attributes: Vec::new(),
-    };
+    let mut node = Node::default();
     while !c.at_end() {
         match c.key()? {
             (NODE_INPUT, WIRE_LEN) => node.inputs.push(c.string()?),
@@ -490,12 +476,7 @@ fn decode_tensor(mut c: Cursor<'_>) -> Result<Initializer, String> {
 
 fn decode_value_info(mut c: Cursor<'_>) -> Result<ValueInfo, String> {
     use field::*;
-    let mut info = ValueInfo {
-        name: String::new(),
-        elem_type: 0,
-        shape: Vec::new(),
-        doc: String::new(),
-    };
+    let mut info = ValueInfo::default();
     while !c.at_end() {
         match c.key()? {
             (VALUE_INFO_NAME, WIRE_LEN) => info.name = c.string()?,

@@ -73,7 +73,11 @@ pub fn resolve_run(dir: &Path, run: Option<usize>) -> Result<(PathBuf, PathBuf)>
     let (exp_dir, runs) = crate::eval::eval_targets(dir).map_err(crate::error::refused)?;
     let numbered: Vec<(usize, PathBuf)> = if runs.len() == 1 && runs[0] == dir {
         let k = run_number(dir).expect("a run directory's name has its number");
-        vec![(k, dir.to_path_buf())]
+        let trained = dir.join(CHECKPOINT_FILE).exists();
+        trained
+            .then(|| (k, dir.to_path_buf()))
+            .into_iter()
+            .collect()
     } else {
         existing_runs(&exp_dir)?
             .into_iter()

@@ -422,6 +422,8 @@ fn bad_exports_are_refused_in_one_line() {
     .unwrap();
     refused(&[], &broken, &out, "no checkpoint");
     refused(&["--run", "3"], trained, &out, "--run 3");
+    std::fs::create_dir_all(tmp.path().join("bare/run-0")).unwrap();
+    refused(&[], &tmp.path().join("bare/run-0"), &out, "no trained run");
     refused(&["--run", "1"], &trained.join("run-0"), &out, "--run 1");
     refused(
         &[],
