@@ -8,7 +8,6 @@
 //! tuning, plots and renders. Data flows one way: config → trainer → runs → (envs ⇄
 //! policy) → updates → metrics / logs / checkpoints → reports; no module imports one above
 //! it (`python3 scripts/check_module_cycles.py src`).
-
 //!
 //! # From Rust code
 //!
@@ -19,8 +18,39 @@
 //! - Your own tasks: implement [`Env`] (spaces, `reset` from the given RNG, `step`), put it
 //!   in a [`Registry`] with an [`EnvSpec`], and hand that to [`cli::main_with`] for the
 //!   whole command line — `examples/custom_env.rs`.
-//! - A trained run's policy: [`eval::load_agent`] gives its networks, and
-//!   [`algo::InferencePolicy::act`] an action for an observation.
+//! - A trained run's policy: [`Policy::load`] and [`Policy::act`] (below).
+//!
+//! # Using a trained policy
+//!
+//! [`Policy`] loads a run's checkpoint (an experiment directory, for its lowest-numbered
+//! trained run, or one of its `run-<k>` directories) and acts on the env's own
+//! observations, applying the run's `observation_scale` and saved observation
+//! normalisation itself. [`Policy::act`] returns the action `pgrl eval --greedy` takes, bit
+//! for bit (the arg-max, or a Gaussian's mean squashed or clipped onto the box);
+//! [`Policy::act_sampled`] draws from π with the generator it is given, as `pgrl eval`
+//! does with its own; [`Policy::evaluate`] adds π's parameters and v̂.
+//!
+//! ```no_run
+//! use pgrl::Policy;
+//!
+//! let policy = Policy::load("assets/policies/cartpole-ppo")?;
+//! let mut env = policy.make_env()?;
+//! let mut rng = pgrl::rng::stream(0, 0);
+//! let mut observation = env.reset(&mut rng)?;
+//! loop {
+//!     let action = policy.act(&observation)?;
+//!     let step = env.act(&action)?;
+//!     observation = step.observation;
+//!     if step.terminated || step.truncated {
+//!         break;
+//!     }
+//! }
+//! # Ok::<(), anyhow::Error>(())
+//! ```
+//!
+//! `examples/deploy.rs` plays an episode of the shipped CartPole policy this way. For a
+//! runtime outside Rust, `pgrl export DIR --out policy.onnx` writes the same computation as
+//! an ONNX model ([`export`]; docs/experiments.md, "Deploying a policy").
 
 pub use config::Config;
 pub use env::{Action, ActionSpace, Env, EnvSpec, Registry, Step};
@@ -43,14 +73,18 @@ pub mod env;
 pub mod error;
 pub mod eval;
 pub mod experiment;
+pub mod export;
 pub mod jobs;
 pub mod logs;
 pub mod metrics;
 pub mod nets;
 pub mod normalize;
+pub mod onnx;
 pub mod optim;
 pub mod plot;
+pub mod policy;
 pub mod progress;
+pub mod protobuf;
 pub mod record;
 pub mod render;
 pub mod replay;
@@ -69,3 +103,5 @@ pub mod train;
 pub mod tune;
 pub mod util;
 pub mod worker;
+
+pub use policy::Policy;
