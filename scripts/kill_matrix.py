@@ -44,6 +44,10 @@ CONFIGS = {
                          "policy": {"hidden": [32], "distribution": "gaussian"}, "gym": True},
     "gym-actor-critic": {"env": {"gymnasium": "CartPole-v1"}, "algorithm": "actor-critic",
                          "episodes": 40, "gym": True},
+    "actor-critic-4env": {"env": {"name": "acrobot", "max_episode_steps": 120},
+                          "algorithm": "actor-critic", "episodes": 24, "n_envs": 4},
+    "gym-reinforce-4env": {"env": {"gymnasium": "CartPole-v1"}, "algorithm": "reinforce",
+                           "episodes": 60, "n_envs": 4, "gym": True},
 }
 
 

@@ -466,6 +466,35 @@ impl StackedPolicy {
     }
 }
 
+/// A `[rows, cols]` float tensor from host data.
+pub fn tensor2(data: Vec<f32>, rows: usize, cols: usize, device: &Device) -> Tensor<2> {
+    Tensor::from_data(TensorData::new(data, [rows, cols]), device)
+}
+
+/// A `[runs, rows, cols]` float tensor from host data.
+pub fn tensor3(
+    data: Vec<f32>,
+    runs: usize,
+    rows: usize,
+    cols: usize,
+    device: &Device,
+) -> Tensor<3> {
+    Tensor::from_data(TensorData::new(data, [runs, rows, cols]), device)
+}
+
+/// A `[n]` float tensor from host data.
+pub fn tensor1(data: Vec<f32>, device: &Device) -> Tensor<1> {
+    let n = data.len();
+    Tensor::from_data(TensorData::new(data, [n]), device)
+}
+
+/// Copies a tensor's values to the host.
+pub fn to_host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data()
+        .try_into_vec::<f32>()
+        .expect("pgrl tensors are float32")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -515,33 +544,4 @@ mod tests {
             assert_eq!(a - 100.0, *b);
         }
     }
-}
-
-/// A `[rows, cols]` float tensor from host data.
-pub fn tensor2(data: Vec<f32>, rows: usize, cols: usize, device: &Device) -> Tensor<2> {
-    Tensor::from_data(TensorData::new(data, [rows, cols]), device)
-}
-
-/// A `[runs, rows, cols]` float tensor from host data.
-pub fn tensor3(
-    data: Vec<f32>,
-    runs: usize,
-    rows: usize,
-    cols: usize,
-    device: &Device,
-) -> Tensor<3> {
-    Tensor::from_data(TensorData::new(data, [runs, rows, cols]), device)
-}
-
-/// A `[n]` float tensor from host data.
-pub fn tensor1(data: Vec<f32>, device: &Device) -> Tensor<1> {
-    let n = data.len();
-    Tensor::from_data(TensorData::new(data, [n]), device)
-}
-
-/// Copies a tensor's values to the host.
-pub fn to_host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data()
-        .try_into_vec::<f32>()
-        .expect("pgrl tensors are float32")
 }

@@ -88,10 +88,10 @@ fn every_algorithm_trains_with_one_and_with_eight_envs() {
                 _ => assert_eq!(episodes, 40, "{algorithm} {n_envs}"),
             }
             let lengths: Vec<u64> = serde_json::from_value(m["lengths"].clone()).unwrap();
-            assert_eq!(
-                m["env_steps"].as_u64().unwrap() >= lengths.iter().sum::<u64>(),
-                true,
-                "{algorithm} {n_envs}"
+            let (steps, finished) = (m["env_steps"].as_u64().unwrap(), lengths.iter().sum());
+            assert!(
+                steps >= finished,
+                "{algorithm} {n_envs}: {steps} env steps < {finished} in finished episodes"
             );
         }
         let one = tmp.path().join(format!("{algorithm}-1"));
