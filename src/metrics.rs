@@ -175,6 +175,45 @@ impl FinalIntervals {
     }
 }
 
+/// The final figures of a summary as a report row carries them (`sweep.json`,
+/// `tune.json`; flattened, so the keys are `summary.json`'s).
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
+pub struct FinalFigures {
+    /// Mean over the runs that did not fail of each run's mean return over its last 100
+    /// episodes, and their population std.
+    pub final_mean: Option<f64>,
+    pub final_std: Option<f64>,
+    /// The 95 % bootstrap interval of `final_mean`, the IQM of the per-run figures and its
+    /// interval.
+    #[serde(flatten)]
+    pub intervals: FinalIntervals,
+    /// How many runs they are over.
+    #[serde(default)]
+    pub final_runs: usize,
+}
+
+impl FinalFigures {
+    pub fn of(summary: &Summary) -> Self {
+        Self {
+            final_mean: summary.final_mean,
+            final_std: summary.final_std,
+            intervals: summary.intervals,
+            final_runs: summary.final_runs,
+        }
+    }
+
+    /// A table's cells: runs, "mean ± std" (– without), the mean's interval, the IQM with
+    /// its interval.
+    pub fn cells(&self) -> [String; 4] {
+        let (ci, iqm) = self.intervals.cells();
+        let mean = match (self.final_mean, self.final_std) {
+            (Some(m), Some(s)) => format!("{m:.2} ± {s:.2}"),
+            _ => "–".to_string(),
+        };
+        [self.final_runs.to_string(), mean, ci, iqm]
+    }
+}
+
 /// A curve's per-episode mean and population std across runs.
 #[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
 pub struct MeanStd {

@@ -460,6 +460,13 @@ pub fn runs_needed(delta: f64, std_a: f64, std_b: f64, max: usize) -> Option<usi
         let power = student_t_sf(crit - lambda, df) + student_t_sf(crit + lambda, df);
         power >= POWER
     };
+    first_enough(max, enough)
+}
+
+/// The first n in 2..=`max` for which `enough` holds, `enough` growing with n (false, then
+/// true). Up to 64 each n is tried in turn; beyond, the first n is found by doubling and
+/// bisection, so at most 63 + 2·log2(`max`) calls.
+fn first_enough(max: usize, mut enough: impl FnMut(usize) -> bool) -> Option<usize> {
     const LINEAR: usize = 64;
     if let Some(n) = (2..=max.min(LINEAR)).find(|&n| enough(n)) {
         return Some(n);
@@ -747,6 +754,39 @@ mod tests {
         assert!(runs_needed(1.0, 2.0, 2.0, 10_000).unwrap() > n);
         assert_eq!(runs_needed(1.0, 0.0, 0.0, 10), Some(2));
         assert_eq!(runs_needed(1e-6, 1.0, 1.0, 100), None);
+    }
+
+    /// The search finds the first n a run-by-run scan would, in few calls (a tiny power
+    /// difference, needing millions of runs, once took 11 s of `pgrl compare` run by run).
+    #[test]
+    fn the_runs_needed_search_is_the_scan_in_few_calls() {
+        for max in [1, 2, 10, 64, 65, 100, 1000, 10_000_000] {
+            for first in [
+                2,
+                3,
+                63,
+                64,
+                65,
+                66,
+                127,
+                128,
+                129,
+                999,
+                1000,
+                5_000_000,
+                usize::MAX,
+            ] {
+                let mut calls = 0;
+                let found = first_enough(max, |n| {
+                    calls += 1;
+                    n >= first
+                });
+                let scan = (2..=max).find(|&n| n >= first);
+                assert_eq!(found, scan, "max {max}, first {first}");
+                let bound = 63 + 2 * (usize::BITS - max.leading_zeros()) as usize;
+                assert!(calls <= bound, "max {max}, first {first}: {calls} calls");
+            }
+        }
     }
 
     #[test]

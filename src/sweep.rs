@@ -318,15 +318,9 @@ pub struct PointResult {
     pub name: String,
     pub settings: String,
     pub status: PointStatus,
-    /// Mean over runs of each run's mean return over its last 100 episodes.
-    pub final_mean: Option<f64>,
-    pub final_std: Option<f64>,
-    /// The 95 % bootstrap interval of `final_mean`, the IQM of the per-run figures and its
-    /// interval, and how many runs they are over (`summary.json`).
+    /// The final figures of the point's `summary.json`.
     #[serde(flatten)]
-    pub intervals: crate::metrics::FinalIntervals,
-    #[serde(default)]
-    pub final_runs: usize,
+    pub figures: crate::metrics::FinalFigures,
     /// Area under the mean learning curve, normalised by the number of episodes (i.e. the
     /// mean over all episodes of the mean return): rewards learning early as well as well.
     pub auc: Option<f64>,
@@ -351,11 +345,17 @@ pub fn report(dir: &Path, sweep: &Sweep) -> Result<SweepReport> {
         rows.push(point_result(&dir.join(&point.name), point)?);
     }
     rows.sort_by(|a, b| {
-        let key = |r: &PointResult| (r.status != PointStatus::Done, r.final_mean.is_none());
+        let key = |r: &PointResult| {
+            (
+                r.status != PointStatus::Done,
+                r.figures.final_mean.is_none(),
+            )
+        };
         key(a).cmp(&key(b)).then_with(|| {
-            b.final_mean
+            b.figures
+                .final_mean
                 .unwrap_or(f64::NEG_INFINITY)
-                .total_cmp(&a.final_mean.unwrap_or(f64::NEG_INFINITY))
+                .total_cmp(&a.figures.final_mean.unwrap_or(f64::NEG_INFINITY))
         })
     });
     Ok(SweepReport {
@@ -370,10 +370,7 @@ fn point_result(pdir: &Path, point: &Point) -> Result<PointResult> {
         name: point.name.clone(),
         settings: describe(&point.settings),
         status: PointStatus::NotRun,
-        final_mean: None,
-        final_std: None,
-        intervals: Default::default(),
-        final_runs: 0,
+        figures: Default::default(),
         auc: None,
         wall_seconds: None,
         errors: Vec::new(),
@@ -403,10 +400,7 @@ fn point_result(pdir: &Path, point: &Point) -> Result<PointResult> {
     } else {
         PointStatus::Partial
     };
-    row.final_mean = summary.final_mean;
-    row.final_std = summary.final_std;
-    row.intervals = summary.intervals;
-    row.final_runs = summary.final_runs;
+    row.figures = crate::metrics::FinalFigures::of(&summary);
     row.auc = Some(mean_std(&summary.mean_returns).0);
     row.wall_seconds = wall_time(pdir)?;
     Ok(row)
@@ -431,18 +425,12 @@ impl SweepReport {
                 PointStatus::Partial => "unfinished".to_string(),
                 PointStatus::NotRun => "not run".to_string(),
             };
+            let [runs, mean, ci, iqm] = row.figures.cells();
             out.push_str(&format!(
-                "| {} | {} | `{}` | {} | {} | {} | {} | {} | {} | {} |\n",
+                "| {} | {} | `{}` | {runs} | {mean} | {ci} | {iqm} | {} | {} | {} |\n",
                 rank + 1,
                 row.name,
                 row.settings,
-                row.final_runs,
-                match (row.final_mean, row.final_std) {
-                    (Some(m), Some(s)) => format!("{m:.2} ± {s:.2}"),
-                    _ => "–".to_string(),
-                },
-                row.intervals.cells().0,
-                row.intervals.cells().1,
                 row.auc.map_or("–".to_string(), |a| format!("{a:.2}")),
                 row.wall_seconds
                     .map_or("–".to_string(), |w| format!("{w:.0}")),

@@ -25,14 +25,6 @@ fn spawn(args: &[&str], cfg: &Path, out: &Path) -> Child {
         .unwrap()
 }
 
-fn wait_for(what: impl Fn() -> bool) {
-    let deadline = Instant::now() + Duration::from_secs(60);
-    while !what() {
-        assert!(Instant::now() < deadline, "timed out");
-        std::thread::sleep(Duration::from_millis(10));
-    }
-}
-
 /// `pgrl sweep` over actor learning rates around `tmp/c.json`, into `tmp/<name>`.
 fn sweep_lrs(tmp: &Path, name: &str, lrs: &[f64]) -> (std::path::PathBuf, common::Assert) {
     let sweep = serde_json::json!({
@@ -65,7 +57,7 @@ fn a_second_writer_is_refused() {
     let cfg = slow_config(tmp.path());
     let out = tmp.path().join("e");
     let mut first = spawn(&["train", "-q", "--jobs", "1"], &cfg, &out);
-    wait_for(|| out.join("run-0/checkpoint.pgrl").exists());
+    common::wait_for(|| out.join("run-0/checkpoint.pgrl").exists());
     let second = common::pgrl()
         .args([
             "train",
@@ -163,8 +155,8 @@ fn a_stop_stops_with_runs_queued() {
     for (signal, code, jobs) in [("-INT", 130, "1"), ("-TERM", 143, "2")] {
         let out = tmp.path().join(format!("stop{signal}"));
         let mut child = spawn(&["train", "-q", "--jobs", jobs], &cfg, &out);
-        wait_for(|| out.join("run-0/checkpoint.pgrl").exists());
-        std::thread::sleep(Duration::from_millis(150));
+        // A checkpoint: training is under way (the stop handler was installed first).
+        common::wait_for(|| out.join("run-0/checkpoint.pgrl").exists());
         Command::new("kill")
             .args([signal, &child.id().to_string()])
             .status()

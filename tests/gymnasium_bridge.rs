@@ -515,9 +515,10 @@ fn a_killed_child_makes_the_next_call_fail_with_its_last_stderr_line() {
 fn the_child_ignores_sigint_and_sigterm() {
     let mut env = start("CartPole-v1", json!({}));
     env.reset(&mut ChaCha8Rng::seed_from_u64(4)).unwrap();
+    // An ignored signal is discarded when it is sent, so the step after it needs no wait.
+    assert!(common::ignores_stop_signals(env.child_pid()));
     for signal in ["-INT", "-TERM"] {
         common::run_ok(Command::new("kill").args([signal, &env.child_pid().to_string()]));
-        std::thread::sleep(Duration::from_millis(100));
         assert_eq!(env.step(0).unwrap().observation.len(), 4, "{signal}");
     }
 }

@@ -181,14 +181,6 @@ fn spawn(cmd: &mut Command) -> Child {
         .unwrap()
 }
 
-fn wait_for(what: impl Fn() -> bool) {
-    let deadline = Instant::now() + Duration::from_secs(60);
-    while !what() {
-        assert!(Instant::now() < deadline, "timed out");
-        std::thread::sleep(Duration::from_millis(10));
-    }
-}
-
 /// Waits at most `limit` for `child`; kills it and fails if it has not ended by then.
 fn wait_within(child: &mut Child, limit: Duration) -> std::process::Output {
     let deadline = Instant::now() + limit;
@@ -231,7 +223,7 @@ fn a_stop_interrupts_an_episode_that_never_ends() {
                 .arg("--out")
                 .arg(&out),
         );
-        wait_for(|| out.join("run-0/checkpoint.pgrl").exists());
+        common::wait_for(|| out.join("run-0/checkpoint.pgrl").exists());
         kill(signal, child.id());
         let output = wait_within(&mut child, Duration::from_secs(10));
         assert_eq!(
@@ -244,7 +236,7 @@ fn a_stop_interrupts_an_episode_that_never_ends() {
         assert!(read_json(&out.join("run-0/metrics.json"))["error"].is_null());
         // Resumable: the same stop again.
         let mut child = spawn(Command::new(common::bin()).args(["resume", "-q"]).arg(&out));
-        std::thread::sleep(Duration::from_millis(300));
+        common::wait_for(|| common::catches_stop_signals(child.id()));
         kill(signal, child.id());
         let output = wait_within(&mut child, Duration::from_secs(10));
         assert_eq!(output.status.code(), Some(code), "{algorithm} resume");
@@ -327,8 +319,7 @@ fn a_silent_gymnasium_child_times_out_and_a_stop_stops_the_wait() {
             .env("PGRL_PYTHON", &marking)
             .env_remove("PGRL_GYMNASIUM_TIMEOUT"),
     );
-    wait_for(|| started.exists());
-    std::thread::sleep(Duration::from_millis(200));
+    common::wait_for(|| started.exists() && common::catches_stop_signals(child.id()));
     kill("-INT", child.id());
     let out = wait_within(&mut child, Duration::from_secs(10));
     let err = String::from_utf8_lossy(&out.stderr).to_string();
@@ -378,7 +369,7 @@ fn a_double_ctrl_c_is_a_stop_not_a_failure() {
             .arg("--out")
             .arg(&out),
     );
-    wait_for(|| (0..2).all(|k| out.join(format!("run-{k}/checkpoint.pgrl")).exists()));
+    common::wait_for(|| (0..2).all(|k| out.join(format!("run-{k}/checkpoint.pgrl")).exists()));
     let workers = || -> Vec<u32> {
         let mut pids = Vec::new();
         for task in std::fs::read_dir(format!("/proc/{}/task", child.id())).unwrap() {
@@ -392,7 +383,7 @@ fn a_double_ctrl_c_is_a_stop_not_a_failure() {
         }
         pids
     };
-    wait_for(|| workers().len() == 2);
+    common::wait_for(|| workers().len() == 2);
     let pids = workers();
     kill("-INT", child.id());
     for pid in &pids {

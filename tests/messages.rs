@@ -202,7 +202,8 @@ fn the_docs_agree_on_one_gymnasium_child_per_run() {
 }
 
 /// Item 6: `compare --power 1e-12` took 11 s (a run-by-run search to the 10,000-run cap);
-/// it is now a bisection past 64 runs.
+/// it is now a bisection past 64 runs (its call count is `stats`'s unit test; the minute
+/// here only catches a hang).
 #[test]
 fn a_tiny_power_difference_is_quick() {
     let tmp = common::tempdir();
@@ -216,7 +217,7 @@ fn a_tiny_power_difference_is_quick() {
         .assert()
         .success();
     assert!(
-        started.elapsed() < Duration::from_secs(3),
+        started.elapsed() < Duration::from_secs(60),
         "{:?}",
         started.elapsed()
     );

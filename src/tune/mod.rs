@@ -694,7 +694,8 @@ fn train_held(
                     let reference: Vec<f64> = (0..batch_start)
                         .filter_map(|k| records.get(&k)?.reported.get(&target).copied())
                         .collect();
-                    let prune = reference.len() >= tune.min_trials && value < median(&reference);
+                    let prune = reference.len() >= tune.min_trials
+                        && value < crate::stats::median(&reference);
                     prune.then_some((TrialState::Pruned, Some(value), None))
                 } else {
                     let per_run = match tune.objective.metric {
@@ -801,17 +802,6 @@ fn optimal_cells(held: &Held, jobs: usize) -> Result<Vec<f64>> {
         .collect())
 }
 
-fn median(values: &[f64]) -> f64 {
-    let mut v = values.to_vec();
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
-}
-
 /// `host pid N`: who claimed a trial (for the journal's record only; the lock is the claim).
 fn owner() -> String {
     let mut buf = [0u8; 256];
@@ -838,14 +828,9 @@ pub struct TrialResult {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pruned_at: Option<usize>,
     pub params: Params,
-    pub final_mean: Option<f64>,
-    pub final_std: Option<f64>,
-    /// The 95 % bootstrap interval of `final_mean`, the IQM of the per-run figures and its
-    /// interval, and how many runs they are over (`summary.json`).
+    /// The final figures of the trial's `summary.json`.
     #[serde(flatten)]
-    pub intervals: crate::metrics::FinalIntervals,
-    #[serde(default)]
-    pub final_runs: usize,
+    pub figures: crate::metrics::FinalFigures,
     pub worst_run: Option<f64>,
     pub wall_seconds: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -897,10 +882,10 @@ pub fn report(dir: &Path, tune: &Tune) -> Result<TuneReport> {
             state,
             value,
             params,
-            final_mean: summary.as_ref().and_then(|s| s.final_mean),
-            final_std: summary.as_ref().and_then(|s| s.final_std),
-            intervals: summary.as_ref().map(|s| s.intervals).unwrap_or_default(),
-            final_runs: summary.as_ref().map_or(0, |s| s.final_runs),
+            figures: summary
+                .as_ref()
+                .map(crate::metrics::FinalFigures::of)
+                .unwrap_or_default(),
             worst_run: finals.iter().copied().reduce(f64::min),
             wall_seconds: if tdir.exists() {
                 wall_time(&tdir)?
@@ -962,18 +947,12 @@ impl TuneReport {
                 ("failed", _, Some(e)) => format!("failed: {e}"),
                 (s, _, _) => s.to_string(),
             };
+            let [runs, mean, ci, iqm] = t.figures.cells();
             out.push_str(&format!(
-                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | `{}` |\n",
+                "| {} | {} | {} | {runs} | {mean} | {ci} | {iqm} | {} | {} | {} | `{}` |\n",
                 rank + 1,
                 t.dir,
                 f(t.value),
-                t.final_runs,
-                match (t.final_mean, t.final_std) {
-                    (Some(m), Some(s)) => format!("{m:.2} ± {s:.2}"),
-                    _ => "–".to_string(),
-                },
-                t.intervals.cells().0,
-                t.intervals.cells().1,
                 f(t.worst_run),
                 state,
                 t.wall_seconds
@@ -1030,11 +1009,5 @@ mod tests {
         let lower = o.combine(&[1.0, 2.0, 3.0, 4.0, 5.0]);
         assert!(lower > 1.0 && lower < 3.0, "{lower}");
         assert_eq!(o.combine(&[7.0]), 7.0);
-    }
-
-    #[test]
-    fn median_of_odd_and_even() {
-        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
-        assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), 2.5);
     }
 }

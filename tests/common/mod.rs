@@ -265,6 +265,42 @@ pub fn wait_for_marker(child: &mut std::process::Child, marker: impl Fn() -> boo
     }
 }
 
+/// Polls `what` every 5 ms until it holds; fails after a minute.
+pub fn wait_for(what: impl Fn() -> bool) {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    while !what() {
+        assert!(std::time::Instant::now() < deadline, "timed out");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+}
+
+/// SIGINT's and SIGTERM's bits in a `/proc/PID/status` signal mask.
+const STOP_SIGNALS: u64 = (1 << (2 - 1)) | (1 << (15 - 1));
+
+/// Whether the `field` mask (`SigCgt`: caught, `SigIgn`: ignored) of process `pid` holds
+/// both SIGINT and SIGTERM, read from `/proc` (false if the process is gone).
+fn has_stop_signals(pid: u32, field: &str) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/status"))
+        .ok()
+        .and_then(|status| {
+            let mask = status.lines().find_map(|l| l.strip_prefix(field))?;
+            u64::from_str_radix(mask.trim_start_matches(':').trim(), 16).ok()
+        })
+        .is_some_and(|mask| mask & STOP_SIGNALS == STOP_SIGNALS)
+}
+
+/// Whether pgrl process `pid` has installed its stop handler (it catches SIGINT and
+/// SIGTERM): the marker a test waits for before it sends a stop signal, instead of a fixed
+/// sleep.
+pub fn catches_stop_signals(pid: u32) -> bool {
+    has_stop_signals(pid, "SigCgt")
+}
+
+/// Whether process `pid` ignores SIGINT and SIGTERM (the bridge's Python child does).
+pub fn ignores_stop_signals(pid: u32) -> bool {
+    has_stop_signals(pid, "SigIgn")
+}
+
 /// Starts `pgrl train -q` on `cfg` into `out` with `extra` arguments, as a child to stop
 /// with a signal ([`wait_for_marker`], [`interrupt`]).
 pub fn spawn_train(cfg: &Path, out: &Path, extra: &[&str]) -> std::process::Child {
