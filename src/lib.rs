@@ -74,6 +74,7 @@ pub mod error;
 pub mod eval;
 pub mod experiment;
 pub mod export;
+pub mod glyphs;
 pub mod jobs;
 pub mod logs;
 pub mod metrics;

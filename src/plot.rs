@@ -9,14 +9,14 @@
 //! a gridworld's exact optimum from the solver, CartPole-v1's maximum return of 500, the
 //! return that counts as solved on the mountain-car tasks.
 //!
-//! Text is drawn with DejaVu Sans embedded in the binary (`assets/fonts/`, from the
-//! upstream 2.37 release as packaged on npm as `dejavu-fonts-ttf`; Bitstream Vera / Arev
-//! licence beside it), so plotting needs no system fonts.
+//! Text is drawn with the DejaVu Sans embedded in the binary ([`crate::glyphs`]), so
+//! plotting needs no system fonts.
 
 use crate::env::Reference;
 use crate::experiment::SUMMARY_FILE;
+use crate::glyphs::FONT;
 use crate::util::{read_json, write_atomic};
-use ab_glyph::{Font, FontRef, PxScale, ScaleFont, point};
+use ab_glyph::FontRef;
 use anyhow::{Context, Result, anyhow, bail};
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -26,8 +26,6 @@ use plotters_backend::{BackendColor, BackendCoord, DrawingErrorKind};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
-/// The embedded font, registered as plotters' "sans-serif".
-static FONT: &[u8] = include_bytes!("../assets/fonts/DejaVuSans.ttf");
 const FAMILY: &str = "sans-serif";
 
 /// Default image size in pixels.
@@ -432,8 +430,8 @@ fn drawing_error<E: std::fmt::Display>(e: E) -> anyhow::Error {
     anyhow!("drawing the plot: {e}")
 }
 
-/// A bitmap backend whose text is rasterised here with ab_glyph: plotters 0.3.7's ab_glyph
-/// text drops each glyph's left side bearing (uneven letter spacing, "lea rning"). Layout
+/// A bitmap backend whose text is rasterised by [`crate::glyphs`] (plotters 0.3.7's own
+/// drops glyph side bearings). Layout
 /// boxes stay plotters' own (sum of advances and kerning), so anchoring is unchanged; the
 /// baseline sits at the cap height, so capitals fill the box and descenders hang below.
 struct GlyphText<'a> {
@@ -443,9 +441,10 @@ struct GlyphText<'a> {
 
 impl<'a> GlyphText<'a> {
     fn new(inner: BitMapBackend<'a>) -> Result<Self> {
-        let font = FontRef::try_from_slice(FONT)
-            .map_err(|_| anyhow!("the embedded font DejaVuSans.ttf is invalid"))?;
-        Ok(Self { inner, font })
+        Ok(Self {
+            inner,
+            font: crate::glyphs::font()?,
+        })
     }
 }
 
@@ -543,34 +542,10 @@ impl<'a> DrawingBackend for GlyphText<'a> {
             VPos::Center => -height / 2,
             VPos::Bottom => -height,
         };
-        let scale = PxScale::from(style.size() as f32);
-        let font = self.font.as_scaled(scale);
-        let cap = font
-            .outline_glyph(font.scaled_glyph('H'))
-            .map_or(0.75 * scale.y, |g| -g.px_bounds().min.y);
+        let size = style.size() as f32;
+        let cap = crate::glyphs::cap_height(&self.font, size, 0.75);
         // Coverage per pixel of the text box, then composited (one draw per pixel).
-        let mut pixels: Vec<(i32, i32, f32)> = Vec::new();
-        let mut caret = 0.0f32;
-        let mut prev = None;
-        for c in text.chars() {
-            let id = font.glyph_id(c);
-            if let Some(p) = prev {
-                caret += font.kern(p, id);
-            }
-            let glyph = id.with_scale_and_position(scale, point(caret, cap));
-            if let Some(outline) = font.outline_glyph(glyph) {
-                let b = outline.px_bounds();
-                outline.draw(|x, y, coverage| {
-                    pixels.push((
-                        b.min.x as i32 + x as i32,
-                        b.min.y as i32 + y as i32,
-                        coverage,
-                    ));
-                });
-            }
-            caret += font.h_advance(id);
-            prev = Some(id);
-        }
+        let pixels = crate::glyphs::coverage(&self.font, text, size, 0.0, cap);
         let trans = style.transform();
         let (w, h) = self.get_size();
         for (x, y, coverage) in pixels {

@@ -3,22 +3,18 @@
 //! arrows, and any other env's own pictures scaled.
 //!
 //! Frames are drawn with plotters and encoded by its GIF backend (one full frame each).
-//! Text is rasterised here with ab_glyph from the embedded DejaVu Sans, as `plot.rs` does
-//! and for the same reason (plotters 0.3.7 drops glyph side bearings), so rendering needs
-//! no system fonts. Text coverage is rounded to a few levels and edges are mostly hard, so
+//! Text is rasterised by [`crate::glyphs`], as for plots. Text coverage is rounded to a few levels and edges are mostly hard, so
 //! that a frame usually has at most 256 colours: the encoder then keeps them exactly
 //! instead of quantising each frame.
 
 use crate::env::Image;
-use ab_glyph::{Font, FontRef, PxScale, ScaleFont, point};
+use crate::glyphs;
+use ab_glyph::FontRef;
 use anyhow::{Context, Result, anyhow, bail};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::f64::consts::FRAC_PI_2;
 use std::path::{Path, PathBuf};
-
-/// The embedded font (the same file as `plot.rs`).
-static FONT: &[u8] = include_bytes!("../assets/fonts/DejaVuSans.ttf");
 
 /// Frames beyond this make large files for little gain: pass `every_nth(len, DEFAULT_MAX_FRAMES)`.
 pub const DEFAULT_MAX_FRAMES: usize = 250;
@@ -130,8 +126,7 @@ pub fn write_gif(
 ) -> Result<()> {
     let fail = || format!("cannot write {}", path.display());
     check(frames, size).with_context(fail)?;
-    let font = FontRef::try_from_slice(FONT)
-        .map_err(|_| anyhow!("the embedded font DejaVuSans.ttf is invalid"))?;
+    let font = glyphs::font()?;
     let dir = match path.parent() {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
@@ -691,7 +686,7 @@ fn draw_grid(
 
 /// `size`, shrunk so that `s` is at most `width` px wide.
 fn fit(font: &FontRef, s: &str, size: f32, width: f32) -> f32 {
-    let w = wordswidth(font, s, size);
+    let w = glyphs::width(font, s, size);
     if w > width { size * width / w } else { size }
 }
 
@@ -732,22 +727,6 @@ fn arrow(root: &Area, (x, y): (i32, i32), cell: i32, action: usize, c: RGBColor)
     )
 }
 
-/// Width of `s` at `size` px: advances plus kerning, as drawn by [`text`].
-fn wordswidth(font: &FontRef, s: &str, size: f32) -> f32 {
-    let f = font.as_scaled(PxScale::from(size));
-    let mut w = 0.0;
-    let mut prev = None;
-    for c in s.chars() {
-        let id = f.glyph_id(c);
-        if let Some(p) = prev {
-            w += f.kern(p, id);
-        }
-        w += f.h_advance(id);
-        prev = Some(id);
-    }
-    w
-}
-
 /// Draws `s` at `size` px with its capitals centred vertically on `at.1`, starting at
 /// `at.0` (or centred on it). Coverage is rounded to eighths to keep the palette small.
 fn text(
@@ -759,35 +738,13 @@ fn text(
     c: RGBColor,
     centred: bool,
 ) -> Result<()> {
-    let scale = PxScale::from(size);
-    let f = font.as_scaled(scale);
-    let cap = f
-        .outline_glyph(f.scaled_glyph('H'))
-        .map_or(0.73 * size, |g| -g.px_bounds().min.y);
+    let cap = glyphs::cap_height(font, size, 0.73);
     let start = if centred {
-        at.0 as f32 - wordswidth(font, s, size) / 2.0
+        at.0 as f32 - glyphs::width(font, s, size) / 2.0
     } else {
         at.0 as f32
     };
-    let baseline = at.1 as f32 + cap / 2.0;
-    let mut pixels: Vec<(i32, i32, f32)> = Vec::new();
-    let mut caret = start;
-    let mut prev = None;
-    for ch in s.chars() {
-        let id = f.glyph_id(ch);
-        if let Some(p) = prev {
-            caret += f.kern(p, id);
-        }
-        let glyph = id.with_scale_and_position(scale, point(caret, baseline));
-        if let Some(outline) = f.outline_glyph(glyph) {
-            let b = outline.px_bounds();
-            outline.draw(|x, y, v| {
-                pixels.push((b.min.x as i32 + x as i32, b.min.y as i32 + y as i32, v))
-            });
-        }
-        caret += f.h_advance(id);
-        prev = Some(id);
-    }
+    let pixels = glyphs::coverage(font, s, size, start, at.1 as f32 + cap / 2.0);
     for (x, y, v) in pixels {
         let v = (v.clamp(0.0, 1.0) * 8.0).round() / 8.0;
         if v > 0.0 {
