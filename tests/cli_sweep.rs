@@ -7,7 +7,6 @@ mod common;
 use common::{pgrl, read_json, returns_of, snapshot, tiny_config, write_config};
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
-use std::time::Duration;
 
 /// A base config and a sweep file over it in `dir`; the grid is a union with one repeated
 /// point (so 2×2 + 2 − 1 = 5 points).
@@ -175,7 +174,7 @@ fn interrupted_sweep_resumes_exactly() {
             .iter()
             .all(|n| common::episodes_recorded(&split.join(n).join("run-0")) >= 20)
     });
-    let status = common::interrupt(&mut child, Duration::ZERO);
+    let status = common::interrupt(&mut child);
     assert_eq!(status.code(), Some(130));
     assert_eq!(point_names(&split), names);
     let done: Vec<usize> = names

@@ -3,7 +3,6 @@
 
 mod common;
 use common::*;
-use std::time::Duration;
 
 #[test]
 fn train_writes_the_documented_files() {
@@ -137,51 +136,7 @@ fn resume_after_sigint_is_exact() {
     // The first checkpoint after 20 episodes is the marker that every run is under way.
     c["checkpoint_every"] = 20.into();
     let cfg = write_config(tmp.path(), "c.json", &c);
-    let straight = tmp.path().join("straight");
-    let split = tmp.path().join("split");
-    train_ok(&cfg, &straight, &["--jobs", "1"]);
-
-    let bin = common::bin();
-    let mut child = std::process::Command::new(bin)
-        .args(["train", "-q", "--jobs", "2", "--config"])
-        .arg(&cfg)
-        .arg("--out")
-        .arg(&split)
-        .spawn()
-        .unwrap();
-    common::wait_for_marker(&mut child, || {
-        (0..3).all(|k| common::episodes_recorded(&split.join(format!("run-{k}"))) >= 20)
-    });
-    let status = common::interrupt(&mut child, Duration::ZERO);
-    assert_eq!(
-        status.code(),
-        Some(130),
-        "interrupted training exits with 130"
-    );
-    for k in 0..3 {
-        let done = returns_of(&split.join(format!("run-{k}"))).len();
-        assert!(
-            (20..400).contains(&done),
-            "run {k} stopped mid-run, after {done} episodes"
-        );
-    }
-    pgrl()
-        .args(["resume", "-q", "--jobs", "2"])
-        .arg(&split)
-        .assert()
-        .success();
-    for k in 0..3 {
-        assert_eq!(
-            returns_of(&straight.join(format!("run-{k}"))),
-            returns_of(&split.join(format!("run-{k}"))),
-            "run {k}"
-        );
-        assert_eq!(
-            saved_weights(&straight, k),
-            saved_weights(&split, k),
-            "run {k}"
-        );
-    }
+    common::stop_resume_matches(tmp.path(), &cfg, 3, 20, "-INT", &[], "2");
 }
 
 #[test]

@@ -6,8 +6,8 @@
 //! them.
 
 mod common;
-use common::{pgrl, saved_weights, write_config};
 use common::{run_returns, train_batched, train_options, weight_bits};
+use common::{saved_weights, write_config};
 use pgrl::config::Config;
 use pgrl::experiment::create_experiment;
 use pgrl::train::{TrainOptions, run_experiment, run_experiments};
@@ -270,28 +270,5 @@ fn batched_resume_after_sigint_is_exact() {
     c["checkpoint_every"] = 20.into();
     c["batched"] = true.into();
     let cfg = write_config(tmp.path(), "c.json", &c);
-    let (straight, split) = (tmp.path().join("straight"), tmp.path().join("split"));
-    common::train_ok(&cfg, &straight, &["--jobs", "1"]);
-    let mut child = common::spawn_train(&cfg, &split, &["--jobs", "1"]);
-    common::wait_for_marker(&mut child, || {
-        (0..3).all(|k| common::episodes_recorded(&split.join(format!("run-{k}"))) >= 20)
-    });
-    let status = common::interrupt(&mut child, std::time::Duration::ZERO);
-    assert_eq!(status.code(), Some(130));
-    let done: Vec<usize> = (0..3)
-        .map(|k| common::returns_of(&split.join(format!("run-{k}"))).len())
-        .collect();
-    assert!(
-        done.iter().all(|d| (20..400).contains(d)),
-        "stopped mid-run: {done:?}"
-    );
-    pgrl()
-        .args(["resume", "-q", "--jobs", "1"])
-        .arg(&split)
-        .assert()
-        .success();
-    assert_eq!(run_returns(&straight, 3), run_returns(&split, 3));
-    for k in 0..3 {
-        assert_eq!(weight_bits(&straight, k), weight_bits(&split, k), "run {k}");
-    }
+    common::stop_resume_matches(tmp.path(), &cfg, 3, 20, "-INT", &[], "1");
 }

@@ -74,7 +74,7 @@ fn a_second_writer_is_refused() {
     one_line_error(second.get_output(), 2, &["being written by", &pid]);
     let resume = common::pgrl().arg("resume").arg(&out).assert();
     one_line_error(resume.get_output(), 2, &["being written by", &pid]);
-    let status = common::interrupt(&mut first, Duration::from_millis(0));
+    let status = common::interrupt(&mut first);
     assert_eq!(status.code(), Some(130));
     assert_eq!(
         read_json(&out.join("config.json"))["actor_optimizer"]["lr"],

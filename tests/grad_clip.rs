@@ -271,27 +271,5 @@ fn resume_after_sigint_with_clipping_is_exact() {
         "--set",
         "critic_optimizer.max_grad_norm=0.5",
     ];
-    let (straight, split) = (tmp.path().join("straight"), tmp.path().join("split"));
-    let mut extra = vec!["--jobs", "1"];
-    extra.extend(sets);
-    common::train_ok(&cfg, &straight, &extra);
-    let mut child = common::spawn_train(&cfg, &split, &extra);
-    common::wait_for_marker(&mut child, || {
-        (0..2).all(|k| common::episodes_recorded(&split.join(format!("run-{k}"))) >= 20)
-    });
-    let status = common::interrupt(&mut child, std::time::Duration::ZERO);
-    assert_eq!(status.code(), Some(130));
-    let done: Vec<usize> = (0..2)
-        .map(|k| returns_of(&split.join(format!("run-{k}"))).len())
-        .collect();
-    assert!(done.iter().all(|d| (20..300).contains(d)), "{done:?}");
-    common::pgrl()
-        .args(["resume", "-q", "--jobs", "1"])
-        .arg(&split)
-        .assert()
-        .success();
-    assert_eq!(run_returns(&straight, 2), run_returns(&split, 2));
-    for k in 0..2 {
-        assert_eq!(weight_bits(&straight, k), weight_bits(&split, k), "run {k}");
-    }
+    common::stop_resume_matches(tmp.path(), &cfg, 2, 20, "-INT", &sets, "1");
 }

@@ -104,7 +104,7 @@ fn a_rollout_run_resumes_exactly_after_sigint() {
             .and_then(|b| serde_json::from_slice::<Value>(&b).ok())
             .is_some_and(|m| m["episodes"].as_u64().unwrap_or(0) >= 5)
     });
-    let status = common::interrupt(&mut child, std::time::Duration::ZERO);
+    let status = common::interrupt(&mut child);
     assert_eq!(status.code(), Some(130));
     let state = pgrl::checkpoint::load_state(&stopped.join("run-0/checkpoint.pgrl")).unwrap();
     assert!(

@@ -185,35 +185,7 @@ fn resume_after_a_signal_continues_a_step_budget_exactly() {
     common::train_ok(&cfg, &straight, &["--jobs", "1"]);
     stopped_at_budget(&straight, 3, 12_000);
     for signal in ["-INT", "-TERM"] {
-        let split = tmp.path().join(format!("split{signal}"));
-        let mut child = common::spawn_train(&cfg, &split, &["--jobs", "2"]);
-        common::wait_for_marker(&mut child, || {
-            common::episodes_recorded(&split.join("run-0")) >= 10
-        });
-        std::process::Command::new("kill")
-            .args([signal, &child.id().to_string()])
-            .status()
-            .unwrap();
-        let status = child.wait().unwrap();
-        assert!(!status.success(), "{signal}: finished before the signal");
-        pgrl()
-            .args(["resume", "-q", "--jobs", "2"])
-            .arg(&split)
-            .assert()
-            .success();
-        for k in 0..3 {
-            let run = format!("run-{k}");
-            assert_eq!(
-                returns_of(&split.join(&run)),
-                returns_of(&straight.join(&run)),
-                "{signal} run {k}"
-            );
-            assert_eq!(
-                saved_weights(&split, k),
-                saved_weights(&straight, k),
-                "{signal} run {k}"
-            );
-        }
+        common::stop_resume_matches(tmp.path(), &cfg, 3, 10, signal, &[], "2");
     }
 }
 

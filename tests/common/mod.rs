@@ -316,14 +316,11 @@ pub fn spawn_train(cfg: &Path, out: &Path, extra: &[&str]) -> std::process::Chil
         .unwrap()
 }
 
-/// Sends SIGINT to `child` after `after`, then waits (at most a minute) for it to exit.
-pub fn interrupt(
-    child: &mut std::process::Child,
-    after: std::time::Duration,
-) -> std::process::ExitStatus {
-    std::thread::sleep(after);
+/// Sends `signal` (`"-INT"`, `"-TERM"`) to `child`, then waits (at most a minute) for it
+/// to exit.
+pub fn stop(child: &mut std::process::Child, signal: &str) -> std::process::ExitStatus {
     let kill = std::process::Command::new("kill")
-        .args(["-INT", &child.id().to_string()])
+        .args([signal, &child.id().to_string()])
         .status()
         .unwrap();
     assert!(kill.success());
@@ -334,10 +331,70 @@ pub fn interrupt(
         }
         assert!(
             std::time::Instant::now() < deadline,
-            "pgrl did not stop after SIGINT"
+            "pgrl did not stop after {signal}"
         );
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
+}
+
+/// Sends SIGINT to `child`, then waits (at most a minute) for it to exit.
+pub fn interrupt(child: &mut std::process::Child) -> std::process::ExitStatus {
+    stop(child, "-INT")
+}
+
+/// Interrupt, resume, compare: `cfg` (of `runs` runs) trained straight on one job into
+/// `tmp/straight` (once, if not there yet) and on `jobs` into `tmp/split<signal>`, which is
+/// stopped by `signal` once every run has recorded `after` episodes (exit 130 for SIGINT,
+/// 143 for SIGTERM) and then resumed on `jobs`; every run must have stopped before its end,
+/// and end with the straight run's returns and weights, bit for bit. `train_args` go to
+/// both trainings. Returns the split experiment.
+pub fn stop_resume_matches(
+    tmp: &Path,
+    cfg: &Path,
+    runs: usize,
+    after: usize,
+    signal: &str,
+    train_args: &[&str],
+    jobs: &str,
+) -> PathBuf {
+    let straight = tmp.join("straight");
+    let with_jobs = |jobs| [&["--jobs", jobs][..], train_args].concat();
+    if !straight.exists() {
+        train_ok(cfg, &straight, &with_jobs("1"));
+    }
+    let split = tmp.join(format!("split{signal}"));
+    let mut child = spawn_train(cfg, &split, &with_jobs(jobs));
+    let run = |dir: &Path, k: usize| dir.join(format!("run-{k}"));
+    wait_for_marker(&mut child, || {
+        (0..runs).all(|k| episodes_recorded(&run(&split, k)) >= after)
+    });
+    let status = stop(&mut child, signal);
+    let code = if signal == "-TERM" { 143 } else { 130 };
+    assert_eq!(status.code(), Some(code), "{signal}");
+    for k in 0..runs {
+        let (done, all) = (
+            returns_of(&run(&split, k)).len(),
+            returns_of(&run(&straight, k)).len(),
+        );
+        assert!(
+            (after..all).contains(&done),
+            "{signal}: run {k} stopped after {done} of {all} episodes, not mid-run"
+        );
+    }
+    resume_ok(&split, &["--jobs", jobs]);
+    for k in 0..runs {
+        assert_eq!(
+            returns_of(&run(&straight, k)),
+            returns_of(&run(&split, k)),
+            "{signal} run {k}"
+        );
+        assert_eq!(
+            weight_bits(&straight, k),
+            weight_bits(&split, k),
+            "{signal} run {k} weights"
+        );
+    }
+    split
 }
 
 /// `TrainOptions` with `jobs` worker processes, the rest default.
