@@ -1,24 +1,12 @@
-//! `pgrl compare`: whether one config beats another, across seeds, with intervals.
-//!
-//! Each experiment (an experiment directory, or every point of a sweep / trial of a study
-//! given by its root) gives one score per run — its final (last-100) mean, its saved
-//! policy's greedy return, the mean over all its episodes (AUC) or its last-100 mean at a
-//! given episode. For each experiment: mean, median, IQM and (where an optimum is known)
-//! optimality gap with 95 % bootstrap intervals (`stats`). For each pair: the probability
-//! of improvement with its interval; when both trained the same seeds, the paired
-//! difference by seed and the exact sign test, otherwise Welch's t-test; and a verdict
-//! line. Optionally, how many seeds a difference Δ needs, and a figure: performance
-//! profiles and IQM learning curves with bands.
-//!
-//! Everything is deterministic: the bootstrap streams come from `--seed` (and a pair's
-//! position on the command line), so the same inputs give the same output byte for byte.
+//! The scores: each experiment's runs scored and summarised with bootstrap intervals, each
+//! pair compared (probability of improvement, paired or Welch tests, a verdict), and how
+//! many seeds a difference needs.
 
 use crate::error::Refused;
 use crate::experiment::load_experiment_config;
 use crate::metrics::{FINAL_WINDOW, RunCurve, final_mean, for_each_run_curve};
-use crate::plot::{Curve, PlotOptions};
 use crate::rng::{PgrlRng, stream};
-use crate::stats::{self, Center, Estimate};
+use crate::stats::{self, Estimate};
 use crate::util::{mean_std, tail_mean};
 use anyhow::{Context, Result, bail};
 use serde::Serialize;
@@ -169,7 +157,7 @@ pub fn inputs(dirs: &[PathBuf], labels: Option<&[String]>) -> Result<Vec<Input>>
         .collect())
 }
 
-fn dir_name(dir: &Path) -> String {
+pub(super) fn dir_name(dir: &Path) -> String {
     dir.file_name().map_or_else(
         || dir.display().to_string(),
         |n| n.to_string_lossy().into_owned(),
@@ -267,15 +255,15 @@ pub struct Comparison {
 /// Bootstrap stream numbers. Every experiment resamples with the stream `summary.json`
 /// uses (stream 0), so at seed 0 and 10,000 replicates their intervals are the same
 /// figures; each pair has its own stream, and the figure another.
-const STREAM_EXPERIMENT: u64 = 0;
-const STREAM_PAIR: u64 = 1 << 32;
-const STREAM_FIGURE: u64 = 2 << 32;
+pub(super) const STREAM_EXPERIMENT: u64 = 0;
+pub(super) const STREAM_PAIR: u64 = 1 << 32;
+pub(super) const STREAM_FIGURE: u64 = 2 << 32;
 
 /// Most runs the seed count looks for.
-const MAX_RUNS_NEEDED: usize = 10_000;
+pub(super) const MAX_RUNS_NEEDED: usize = 10_000;
 
 /// An experiment's runs, each scored (or failed).
-struct Scored {
+pub(super) struct Scored {
     input: Input,
     optimum: Option<f64>,
     /// (seed, score) of the runs with a score, by run number.
@@ -292,7 +280,11 @@ struct Scored {
     curves: Vec<RunCurve>,
 }
 
-fn score_runs(input: &Input, options: &CompareOptions, keep_curves: bool) -> Result<Scored> {
+pub(super) fn score_runs(
+    input: &Input,
+    options: &CompareOptions,
+    keep_curves: bool,
+) -> Result<Scored> {
     let dir = &input.dir;
     let config = load_experiment_config(dir).map_err(|e| Refused(format!("{e:#}")))?;
     let mut greedy = BTreeMap::new();
@@ -387,7 +379,7 @@ pub fn compare(inputs: &[Input], options: &CompareOptions) -> Result<Comparison>
     Ok(compare_keeping(inputs, options, false)?.0)
 }
 
-fn compare_keeping(
+pub(super) fn compare_keeping(
     inputs: &[Input],
     options: &CompareOptions,
     keep_curves: bool,
@@ -514,7 +506,7 @@ fn compare_keeping(
 
 /// Notes on what the experiments differ in beyond their algorithms and hyperparameters:
 /// the env (its settings and spaces with it), and a budget of another size or kind.
-fn setting_notes(scored: &[Scored]) -> Vec<String> {
+pub(super) fn setting_notes(scored: &[Scored]) -> Vec<String> {
     let mut notes = Vec::new();
     let listed = |f: &dyn Fn(&Scored) -> String| {
         scored
@@ -548,11 +540,16 @@ fn setting_notes(scored: &[Scored]) -> Vec<String> {
     notes
 }
 
-fn experiments_scores(s: &Scored) -> Vec<f64> {
+pub(super) fn experiments_scores(s: &Scored) -> Vec<f64> {
     s.scored.iter().map(|&(_, v)| v).collect()
 }
 
-fn pair(a: &Scored, b: &Scored, options: &CompareOptions, rng: &mut PgrlRng) -> PairStats {
+pub(super) fn pair(
+    a: &Scored,
+    b: &Scored,
+    options: &CompareOptions,
+    rng: &mut PgrlRng,
+) -> PairStats {
     let (xa, xb) = (experiments_scores(a), experiments_scores(b));
     let poi = stats::probability_of_improvement(&xa, &xb, options.reps, rng);
     // Paired when both trained the same seeds (failed runs included); the differences are
@@ -614,7 +611,12 @@ fn pair(a: &Scored, b: &Scored, options: &CompareOptions, rng: &mut PgrlRng) -> 
 }
 
 /// The bootstrap interval of mean(x) − mean(y), x and y resampled independently.
-fn difference_interval(x: &[f64], y: &[f64], reps: usize, rng: &mut PgrlRng) -> Option<[f64; 2]> {
+pub(super) fn difference_interval(
+    x: &[f64],
+    y: &[f64],
+    reps: usize,
+    rng: &mut PgrlRng,
+) -> Option<[f64; 2]> {
     if x.len() < 2 || y.len() < 2 || reps == 0 {
         return None;
     }
@@ -661,413 +663,5 @@ pub fn verdict(a: &str, b: &str, poi: &Estimate) -> String {
             "{a} and {b} not distinguishable at {level}: P({a}>{b}) = {:.2} [{lo:.2}, {hi:.2}]",
             poi.value
         )
-    }
-}
-
-/// A figure with a value and interval: "12.34 [10.00, 14.00]" (or just the value).
-fn fmt_interval(i: &Interval) -> String {
-    match i.ci {
-        Some([lo, hi]) => format!("{:.2} [{lo:.2}, {hi:.2}]", i.value),
-        None => format!("{:.2}", i.value),
-    }
-}
-
-fn fmt_p(p: Option<f64>) -> String {
-    match p {
-        None => "–".to_string(),
-        Some(p) if p < 1e-4 => format!("{p:.1e}"),
-        Some(p) => format!("{p:.4}"),
-    }
-}
-
-fn fmt_needed(n: Option<Option<usize>>) -> String {
-    match n {
-        None => String::new(),
-        Some(None) => format!("> {MAX_RUNS_NEEDED} (or no spread)"),
-        Some(Some(n)) => n.to_string(),
-    }
-}
-
-impl Comparison {
-    /// The comparison as Markdown (what `pgrl compare` prints).
-    pub fn markdown(&self) -> String {
-        let mut out = String::from("# Comparison\n\n");
-        out.push_str(&format!(
-            "Score: {}. Intervals: {:.0} % percentile bootstrap over runs ({} replicates, seed {}). IQM = the mean of the middle half of the runs' scores; std = population std over runs.\n\n",
-            self.metric,
-            self.confidence * 100.0,
-            self.reps,
-            self.seed
-        ));
-        let gap = self.experiments.iter().any(|e| e.optimality_gap.is_some());
-        out.push_str("| experiment | runs | mean [95 % CI] | median [95 % CI] | IQM [95 % CI] | std | worst |");
-        out.push_str(if gap {
-            " optimality gap [95 % CI] |\n"
-        } else {
-            "\n"
-        });
-        out.push_str("|---|---:|---:|---:|---:|---:|---:|");
-        out.push_str(if gap { "---:|\n" } else { "\n" });
-        for e in &self.experiments {
-            let failed = if e.failed_runs.is_empty() {
-                String::new()
-            } else {
-                format!(" (+{} failed)", e.failed_runs.len())
-            };
-            out.push_str(&format!(
-                "| {} | {}{failed} | {} | {} | {} | {:.2} | {:.2} |",
-                e.name,
-                e.runs,
-                fmt_interval(&e.mean),
-                fmt_interval(&e.median),
-                fmt_interval(&e.iqm),
-                e.std,
-                e.worst
-            ));
-            if gap {
-                out.push_str(&match &e.optimality_gap {
-                    Some(g) => format!(
-                        " {} (optimum {:.2}) |\n",
-                        fmt_interval(g),
-                        e.optimum.unwrap_or(f64::NAN)
-                    ),
-                    None => " – |\n".to_string(),
-                });
-            } else {
-                out.push('\n');
-            }
-        }
-        if !self.pairs.is_empty() {
-            out.push_str("\n## Pairs\n\n");
-            for p in &self.pairs {
-                let test = if p.paired {
-                    format!(
-                        "paired by seed: mean difference {}, exact sign test p = {}",
-                        fmt_interval(&p.mean_difference),
-                        fmt_p(p.p_value)
-                    )
-                } else {
-                    format!(
-                        "different seeds: mean difference {}, Welch t-test p = {}",
-                        fmt_interval(&p.mean_difference),
-                        fmt_p(p.p_value)
-                    )
-                };
-                out.push_str(&format!("- {}; {test}\n", p.verdict));
-            }
-        }
-        if let Some(delta) = self.power_delta {
-            out.push_str(&format!(
-                "\n## Seeds needed\n\nRuns each config would need for a two-sided Welch t-test (α = {}) to detect a difference of {delta} in the mean with power {}, from the observed sample std (per config: against a config with the same spread).\n\n| config or pair | runs needed (each) |\n|---|---:|\n",
-                stats::ALPHA,
-                stats::POWER
-            ));
-            for e in &self.experiments {
-                out.push_str(&format!("| {} | {} |\n", e.name, fmt_needed(e.runs_needed)));
-            }
-            for p in &self.pairs {
-                out.push_str(&format!(
-                    "| {} vs {} | {} |\n",
-                    p.a,
-                    p.b,
-                    fmt_needed(p.runs_needed)
-                ));
-            }
-        }
-        if !self.notes.is_empty() {
-            out.push_str("\nNotes:\n");
-            for n in &self.notes {
-                out.push_str(&format!("- {n}\n"));
-            }
-        }
-        out
-    }
-}
-
-/// Which axis the learning curves of the figure use.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Axis {
-    Episodes,
-    EnvSteps,
-}
-
-/// Points of a curve in the figure (the learning curves are thinned to this many).
-const CURVE_POINTS: usize = 200;
-/// Bootstrap replicates per point of a curve band (fewer than the table's: 200 points).
-pub const CURVE_REPS: usize = 1000;
-
-/// `pgrl compare --plot`: the performance profiles (left) and the IQM learning curves with
-/// bands (right) of the experiments, side by side in one PNG or SVG.
-pub fn figure(
-    inputs: &[Input],
-    options: &CompareOptions,
-    out: &Path,
-    axis: Axis,
-    smooth: usize,
-) -> Result<Comparison> {
-    let (comparison, curves) = compare_keeping(inputs, options, true)?;
-    let mut rng = stream(options.seed, STREAM_FIGURE);
-    let reps = options.reps.min(CURVE_REPS);
-    let profiles = profiles(&comparison, reps, &mut rng);
-    let mut learning = Vec::with_capacity(curves.len());
-    for (e, runs) in comparison.experiments.iter().zip(&curves) {
-        let runs: Vec<&RunCurve> = runs.iter().filter(|r| r.error.is_none()).collect();
-        let (x, columns) = match axis {
-            Axis::Episodes => episode_columns(&runs, smooth),
-            Axis::EnvSteps => step_columns(&runs, smooth),
-        };
-        let [center, lo, hi] = stats::curve_with_interval(&columns, Center::Iqm, reps, &mut rng);
-        learning.push(Curve {
-            label: e.name.clone(),
-            env: String::new(),
-            algorithm: String::new(),
-            title: String::new(),
-            references: e
-                .optimum
-                .map(|v| crate::env::Reference {
-                    value: v,
-                    label: format!("optimum {v:.2}"),
-                })
-                .into_iter()
-                .collect(),
-            runs: runs.len(),
-            std: vec![0.0; center.len()],
-            mean: center,
-            x,
-            band: Some((lo, hi)),
-        });
-    }
-    let left = PlotOptions {
-        out: out.to_path_buf(),
-        smooth: 1,
-        title: Some("Performance profile".to_string()),
-        y_label: "fraction of runs with score > τ".to_string(),
-        x_label: format!("τ ({})", short_metric(options.metric)),
-        band_note: Some(format!(
-            "shaded: {:.0} % bootstrap band",
-            stats::CONFIDENCE * 100.0
-        )),
-        width: crate::plot::DEFAULT_WIDTH,
-        height: crate::plot::DEFAULT_HEIGHT,
-    };
-    let right = PlotOptions {
-        title: Some("IQM learning curves".to_string()),
-        y_label: if smooth > 1 {
-            format!("return (trailing mean over {smooth} episodes per run)")
-        } else {
-            "return (undiscounted)".to_string()
-        },
-        x_label: match axis {
-            Axis::Episodes => "episode".to_string(),
-            Axis::EnvSteps => "env steps".to_string(),
-        },
-        band_note: Some(format!(
-            "shaded: {:.0} % bootstrap CI of the IQM",
-            stats::CONFIDENCE * 100.0
-        )),
-        ..left.clone()
-    };
-    crate::plot::plot_panels(&[(profiles, left), (learning, right)], out)?;
-    Ok(comparison)
-}
-
-fn short_metric(m: ScoreMetric) -> String {
-    match m {
-        ScoreMetric::Final => "final".to_string(),
-        ScoreMetric::Greedy => "greedy".to_string(),
-        ScoreMetric::Auc => "auc".to_string(),
-        ScoreMetric::ReturnAt(e) => format!("return-at:{e}"),
-    }
-}
-
-/// Each experiment's performance profile: the fraction of its runs scoring above τ, for τ
-/// over the range of all scores, with a bootstrap band (runs resampled).
-fn profiles(comparison: &Comparison, reps: usize, rng: &mut PgrlRng) -> Vec<Curve> {
-    let all: Vec<f64> = comparison
-        .experiments
-        .iter()
-        .flat_map(|e| e.scores.iter().copied())
-        .collect();
-    let lo = all.iter().copied().fold(f64::INFINITY, f64::min);
-    let hi = all.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    let span = if hi > lo { hi - lo } else { 1.0 };
-    let taus: Vec<f64> = (0..=CURVE_POINTS)
-        .map(|k| lo - 0.02 * span + 1.04 * span * k as f64 / CURVE_POINTS as f64)
-        .collect();
-    comparison
-        .experiments
-        .iter()
-        .map(|e| {
-            let mut sorted = e.scores.clone();
-            sorted.sort_by(f64::total_cmp);
-            let n = sorted.len();
-            let above = |v: &[f64], tau: f64| {
-                v.iter().filter(|&&s| s > tau).count() as f64 / v.len() as f64
-            };
-            let center: Vec<f64> = taus.iter().map(|&t| above(&sorted, t)).collect();
-            let mut band = (center.clone(), center.clone());
-            if n >= 2 && reps > 0 {
-                use rand::RngExt;
-                let mut per_tau: Vec<Vec<f64>> = vec![Vec::with_capacity(reps); taus.len()];
-                let mut sample = vec![0.0; n];
-                for _ in 0..reps {
-                    for s in sample.iter_mut() {
-                        *s = sorted[rng.random_range(0..n)];
-                    }
-                    for (k, &t) in taus.iter().enumerate() {
-                        per_tau[k].push(above(&sample, t));
-                    }
-                }
-                let intervals: Vec<[f64; 2]> = per_tau
-                    .into_iter()
-                    .map(stats::percentile_interval)
-                    .collect();
-                band = (
-                    intervals.iter().map(|i| i[0]).collect(),
-                    intervals.iter().map(|i| i[1]).collect(),
-                );
-            }
-            Curve {
-                label: e.name.clone(),
-                env: String::new(),
-                algorithm: String::new(),
-                title: String::new(),
-                references: Vec::new(),
-                runs: n,
-                std: vec![0.0; center.len()],
-                mean: center,
-                x: taus.clone(),
-                band: Some(band),
-            }
-        })
-        .collect()
-}
-
-/// Per episode (thinned to at most [`CURVE_POINTS`] points): every run's (smoothed) return
-/// at that episode, over the runs that reached it.
-fn episode_columns(runs: &[&RunCurve], smooth: usize) -> (Vec<f64>, Vec<Vec<f64>>) {
-    let curves: Vec<Vec<f64>> = runs
-        .iter()
-        .map(|r| crate::plot::smooth(&r.returns, smooth))
-        .collect();
-    let longest = curves.iter().map(Vec::len).max().unwrap_or(0);
-    let every = longest.div_ceil(CURVE_POINTS).max(1);
-    let mut x = Vec::new();
-    let mut columns = Vec::new();
-    let mut e = every - 1;
-    while e < longest {
-        x.push((e + 1) as f64);
-        columns.push(curves.iter().filter_map(|c| c.get(e).copied()).collect());
-        e += every;
-    }
-    (x, columns)
-}
-
-/// Per env-step count (at most [`CURVE_POINTS`] points up to the fewest steps any run
-/// took): every run's (smoothed) return of the last episode it finished by then, from the
-/// point on where every run has finished one.
-pub fn step_columns(runs: &[&RunCurve], smooth: usize) -> (Vec<f64>, Vec<Vec<f64>>) {
-    let ends: Vec<Vec<u64>> = runs
-        .iter()
-        .map(|r| {
-            r.lengths
-                .iter()
-                .scan(0u64, |total, &l| {
-                    *total += l as u64;
-                    Some(*total)
-                })
-                .collect()
-        })
-        .collect();
-    let curves: Vec<Vec<f64>> = runs
-        .iter()
-        .map(|r| crate::plot::smooth(&r.returns, smooth))
-        .collect();
-    let first = ends
-        .iter()
-        .filter_map(|e| e.first().copied())
-        .max()
-        .unwrap_or(0);
-    let last = ends
-        .iter()
-        .filter_map(|e| e.last().copied())
-        .min()
-        .unwrap_or(0);
-    let mut x = Vec::new();
-    let mut columns = Vec::new();
-    if last < first || last == 0 {
-        return (x, columns);
-    }
-    for k in 0..=CURVE_POINTS {
-        let step = first + (last - first) * k as u64 / CURVE_POINTS as u64;
-        x.push(step as f64);
-        columns.push(
-            ends.iter()
-                .zip(&curves)
-                .filter_map(|(e, c)| {
-                    let done = e.partition_point(|&t| t <= step);
-                    done.checked_sub(1).and_then(|i| c.get(i).copied())
-                })
-                .collect(),
-        );
-    }
-    (x, columns)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn metric_parses() {
-        assert_eq!("final".parse(), Ok(ScoreMetric::Final));
-        assert_eq!("return-at:500".parse(), Ok(ScoreMetric::ReturnAt(500)));
-        assert!("return-at:0".parse::<ScoreMetric>().is_err());
-        assert!("best".parse::<ScoreMetric>().is_err());
-    }
-
-    #[test]
-    fn verdicts_follow_the_interval() {
-        let e = |value, lo, hi| Estimate {
-            value,
-            ci: Some([lo, hi]),
-        };
-        assert_eq!(
-            verdict("a", "b", &e(0.81, 0.66, 0.93)),
-            "a better than b: P(a>b) = 0.81 [0.66, 0.93]"
-        );
-        assert_eq!(
-            verdict("a", "b", &e(0.2, 0.1, 0.3)),
-            "b better than a: P(b>a) = 0.80 [0.70, 0.90]"
-        );
-        assert!(verdict("a", "b", &e(0.55, 0.3, 0.8)).contains("not distinguishable at 95 %"));
-        assert!(
-            verdict(
-                "a",
-                "b",
-                &Estimate {
-                    value: 1.0,
-                    ci: None
-                }
-            )
-            .contains("cannot tell")
-        );
-    }
-
-    #[test]
-    fn step_columns_take_the_last_finished_episode() {
-        let r = RunCurve {
-            run: 0,
-            seed: 0,
-            returns: vec![1.0, 2.0, 3.0],
-            lengths: vec![10, 10, 10],
-            env_steps: 30,
-            error: None,
-        };
-        let (x, cols) = step_columns(&[&r, &r], 1);
-        assert_eq!(x.first(), Some(&10.0));
-        assert_eq!(x.last(), Some(&30.0));
-        assert_eq!(cols[0], vec![1.0, 1.0]);
-        assert_eq!(cols.last().unwrap(), &vec![3.0, 3.0]);
     }
 }
