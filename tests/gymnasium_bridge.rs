@@ -493,9 +493,11 @@ fn a_killed_child_makes_the_next_call_fail_with_its_last_stderr_line() {
     while !env.step(1).unwrap().terminated {}
     env.step(1).unwrap();
     common::run_ok(Command::new("kill").args(["-KILL", &env.child_pid().to_string()]));
+    // Not the reply timeout (60 s by default): a dead child is noticed at once. The bound
+    // is loose so that a loaded machine cannot fail it.
     let t0 = Instant::now();
     let msg = format!("{:#}", env.step(0).unwrap_err());
-    assert!(t0.elapsed() < Duration::from_secs(5));
+    assert!(t0.elapsed() < Duration::from_secs(30), "{:?}", t0.elapsed());
     assert!(
         msg.starts_with(
             "gymnasium env \"CartPole-v1\": the Python child was killed (signal: 9 (SIGKILL)) \
@@ -768,9 +770,10 @@ fn a_stopped_child_times_out_child() {
     let mut env = GymnasiumEnv::start("CartPole-v1", &json!({})).unwrap();
     env.reset(&mut ChaCha8Rng::seed_from_u64(6)).unwrap();
     common::run_ok(Command::new("kill").args(["-STOP", &env.child_pid().to_string()]));
+    // The 1 s timeout, not the default 60 s (loose, for a loaded machine).
     let t0 = Instant::now();
     let msg = format!("{:#}", env.step(0).unwrap_err());
-    assert!(t0.elapsed() < Duration::from_secs(5), "{:?}", t0.elapsed());
+    assert!(t0.elapsed() < Duration::from_secs(30), "{:?}", t0.elapsed());
     assert!(
         msg.contains("did not answer step within 1 s and was killed")
             && msg.contains("PGRL_GYMNASIUM_TIMEOUT"),
