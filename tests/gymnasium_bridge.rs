@@ -11,7 +11,7 @@ use pgrl::env::gymnasium::{self, GymnasiumEnv, NO_TIME_LIMIT};
 use pgrl::env::{ActionSpace, Env, InvalidAction, Pendulum, Step};
 use rand::{Rng, RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use serde_json::json;
+use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::OnceLock;
@@ -618,79 +618,141 @@ fn bridge_children(pid: u32) -> usize {
         .count()
 }
 
-/// REINFORCE and actor-critic on 8 Gymnasium envs per run: the run's envs live in one
-/// child, and a run killed in the middle of training resumes to the bits of a run never
-/// stopped (actor-critic from a checkpoint between two steps of its envs' episodes).
-#[test]
-fn the_episode_algorithms_train_eight_gymnasium_envs_in_one_child_and_resume_exactly() {
-    let python = &pythons().gym;
-    let tmp = common::tempdir();
-    for algorithm in ["reinforce", "actor-critic"] {
-        let mut c = common::tiny_config(algorithm);
-        c["env"] = json!({"gymnasium": "CartPole-v1", "max_episode_steps": 60});
-        c["episodes"] = 120.into();
-        c["runs"] = 1.into();
-        c["n_envs"] = 8.into();
-        c["checkpoint_every"] = 1.into();
-        let cfg = common::write_config(tmp.path(), &format!("{algorithm}.json"), &c);
-        let killed = tmp.path().join(format!("{algorithm}-killed"));
-        let mut child = Command::new(common::bin())
-            .env("PGRL_PYTHON", python)
-            .args(["train", "-q", "--jobs", "1", "--config"])
-            .arg(&cfg)
-            .arg("--out")
-            .arg(&killed)
-            .stdout(std::process::Stdio::null())
-            .spawn()
-            .unwrap();
-        let ckpt = killed.join("run-0/checkpoint.pgrl");
-        common::wait_for_marker(&mut child, || {
-            pgrl::checkpoint::load_state(&ckpt).is_ok_and(|s| {
-                s.record.episodes >= 16
-                    && (algorithm == "reinforce"
-                        || s.rollout
-                            .is_some_and(|r| r.envs.iter().any(|e| !e.actions.is_empty())))
-            })
-        });
-        let live_children = bridge_children(child.id());
-        child.kill().unwrap();
-        child.wait().unwrap();
-        assert_eq!(
-            live_children, 1,
-            "{algorithm}: one child holds the run's 8 envs"
+/// A small Gymnasium CartPole config of `algorithm` with `n_envs` envs per run.
+fn bridge_config(algorithm: &str, n_envs: usize, episodes: usize) -> Value {
+    let mut c = common::tiny_config(algorithm);
+    c["env"] = json!({"gymnasium": "CartPole-v1", "max_episode_steps": 60});
+    c["episodes"] = episodes.into();
+    c["n_envs"] = n_envs.into();
+    c["checkpoint_every"] = 1.into();
+    match algorithm {
+        "actor-critic-traces" => {
+            c["traces"] = json!({"lambda_actor": 0.5, "lambda_critic": 0.5});
+        }
+        "a2c" => c["n_steps"] = 5.into(),
+        "ppo" => {
+            c["n_steps"] = 16.into();
+            c["epochs"] = 2.into();
+            c["minibatches"] = 2.into();
+        }
+        _ => {}
+    }
+    c
+}
+
+/// `pgrl train -q --config CFG --out OUT [extra]` with the bridge's venv, which must succeed.
+fn train_bridged(python: &Path, cfg: &Path, out: &Path, extra: &[&str]) {
+    common::pgrl()
+        .env("PGRL_PYTHON", python)
+        .args(["train", "-q", "--config"])
+        .arg(cfg)
+        .arg("--out")
+        .arg(out)
+        .args(extra)
+        .assert()
+        .success();
+}
+
+/// Runs `runs` of experiments `a` and `b` recorded the same episodes and diagnostics.
+/// (Not `common::same_runs`: loading the weights would start a child without the venv.)
+fn same_metrics(a: &Path, b: &Path, runs: usize, what: &str) {
+    for k in 0..runs {
+        let run = format!("run-{k}/metrics.json");
+        let (ma, mb) = (
+            common::read_json(&a.join(&run)),
+            common::read_json(&b.join(&run)),
         );
-        common::pgrl()
-            .env("PGRL_PYTHON", python)
-            .args(["resume", "-q"])
-            .arg(&killed)
-            .assert()
-            .success();
-        let straight = tmp.path().join(format!("{algorithm}-straight"));
-        common::pgrl()
-            .env("PGRL_PYTHON", python)
-            .args(["train", "-q", "--config"])
-            .arg(&cfg)
-            .arg("--out")
-            .arg(&straight)
-            .assert()
-            .success();
-        // (Not `common::same_runs`: loading the weights would start a child without the venv.)
-        let (a, b) = (
-            straight.join("run-0/metrics.json"),
-            killed.join("run-0/metrics.json"),
-        );
-        let (a, b) = (common::read_json(&a), common::read_json(&b));
         for key in [
             "returns",
             "lengths",
             "episodes",
             "env_steps",
             "entropy",
-            "critic_loss",
+            "actor_loss",
         ] {
-            assert_eq!(a[key], b[key], "{algorithm}: {key}");
+            assert_eq!(ma[key], mb[key], "{what} run {k}: {key}");
         }
-        assert_eq!(a["episodes"], 120, "{algorithm}");
+    }
+}
+
+/// Every algorithm on 1 and on 8 Gymnasium envs per run: a run's envs live in one child; a
+/// run killed mid-training (mid-episode where its checkpoints can be: a rollout run's, and
+/// actor-critic's with several envs) resumes to the bits of a run never stopped; and runs
+/// trained as one cohort equal the same runs trained alone.
+#[test]
+fn every_algorithm_trains_one_and_eight_gymnasium_envs_resumes_and_batches_exactly() {
+    let python = &pythons().gym;
+    let tmp = common::tempdir();
+    for algorithm in [
+        "reinforce",
+        "actor-critic",
+        "actor-critic-traces",
+        "a2c",
+        "ppo",
+    ] {
+        for n_envs in [1, 8] {
+            let name = format!("{algorithm}-{n_envs}");
+            let mut c = bridge_config(algorithm, n_envs, 60);
+            c["runs"] = 1.into();
+            let cfg = common::write_config(tmp.path(), &format!("{name}.json"), &c);
+            let killed = tmp.path().join(format!("{name}-killed"));
+            let mut child = Command::new(common::bin())
+                .env("PGRL_PYTHON", python)
+                .args(["train", "-q", "--jobs", "1", "--config"])
+                .arg(&cfg)
+                .arg("--out")
+                .arg(&killed)
+                .stdout(std::process::Stdio::null())
+                .spawn()
+                .unwrap();
+            let ckpt = killed.join("run-0/checkpoint.pgrl");
+            let needs_mid_episode =
+                algorithm != "reinforce" && !(algorithm.starts_with("actor-critic") && n_envs == 1);
+            common::wait_for_marker(&mut child, || {
+                pgrl::checkpoint::load_state(&ckpt).is_ok_and(|s| {
+                    s.record.episodes >= 16
+                        && (!needs_mid_episode
+                            || s.rollout
+                                .is_some_and(|r| r.envs.iter().any(|e| !e.actions.is_empty())))
+                })
+            });
+            let live_children = bridge_children(child.id());
+            child.kill().unwrap();
+            child.wait().unwrap();
+            assert_eq!(live_children, 1, "{name}: one child holds the run's envs");
+            let state = pgrl::checkpoint::load_state(&ckpt).unwrap();
+            assert!(state.record.episodes < 60, "{name}: killed too late");
+            common::pgrl()
+                .env("PGRL_PYTHON", python)
+                .args(["resume", "-q"])
+                .arg(&killed)
+                .assert()
+                .success();
+            let straight = tmp.path().join(format!("{name}-straight"));
+            train_bridged(python, &cfg, &straight, &[]);
+            same_metrics(&straight, &killed, 1, &format!("{name} resumed"));
+
+            let mut c = bridge_config(algorithm, n_envs, 16);
+            c["runs"] = 3.into();
+            let cfg = common::write_config(tmp.path(), &format!("{name}-3.json"), &c);
+            let (cohort, alone) = (
+                tmp.path().join(format!("{name}-cohort")),
+                tmp.path().join(format!("{name}-alone")),
+            );
+            train_bridged(
+                python,
+                &cfg,
+                &cohort,
+                &["--jobs", "1", "--set", "batched=true"],
+            );
+            train_bridged(
+                python,
+                &cfg,
+                &alone,
+                &["--jobs", "1", "--set", "batched=false"],
+            );
+            same_metrics(&cohort, &alone, 3, &format!("{name} cohort"));
+        }
     }
 }
 

@@ -264,6 +264,39 @@ fn is_one_env(n: &usize) -> bool {
 }
 
 impl Config {
+    /// A file that names a `base` config and `set` assignments on it (a sweep, a search),
+    /// read as [`Config::load`] reads a config (shipped names too, duplicate keys refused)
+    /// and parsed as `F`; with its base loaded relative to it and its `set`, then
+    /// `extra_sets`, applied; and the path it was read from (a shipped name resolved).
+    /// `what` names the kind of file in the messages ("sweep"). Every error is a refusal
+    /// (exit 2).
+    pub fn load_with_base<F: serde::de::DeserializeOwned>(
+        path: &Path,
+        what: &str,
+        base_and_sets: impl Fn(&F) -> (&Path, &[String]),
+        extra_sets: &[String],
+    ) -> Result<(F, Config, std::path::PathBuf)> {
+        let (path, text) = crate::shipped::read(path)
+            .with_context(|| format!("cannot read {what} {}", path.display()))
+            .map_err(refused)?;
+        crate::util::check_unique_keys(&text)
+            .with_context(|| format!("invalid {}", path.display()))
+            .map_err(refused)?;
+        let file: F = serde_json::from_str(&text)
+            .with_context(|| format!("invalid {}", path.display()))
+            .map_err(refused)?;
+        let context = || format!("invalid {what} {}", path.display());
+        let (base, sets) = base_and_sets(&file);
+        let base_path = path.parent().unwrap_or(Path::new(".")).join(base);
+        let mut all = sets.to_vec();
+        all.extend_from_slice(extra_sets);
+        let base = Config::load(&base_path)
+            .and_then(|c| c.with_overrides(&all))
+            .with_context(context)
+            .map_err(refused)?;
+        Ok((file, base, path))
+    }
+
     /// Reads and validates a config file; errors name the file. A gridworld `env.file` is
     /// read relative to the config file's folder.
     /// A path that is not on disk may name a shipped config (`shipped.rs`).

@@ -3,7 +3,7 @@
 //! A built-in env is one file here with a `spec()` (name, title, constructor, reference
 //! lines) and one line in [`Registry::builtin`]; a program built on pgrl adds its own with
 //! [`Registry::with`] and `cli::main_with`. Gridworld files (`gridworld.rs`) and Gymnasium
-//! ids (`gymnasium.rs`) get their spec from the config.
+//! ids (`gymnasium/`) get their spec from the config.
 //!
 //! Every environment owns its time limit: `truncated` is set on the step that reaches the
 //! cap (and on every later step), exactly as Gymnasium's `TimeLimit` wrapper does, and is

@@ -214,27 +214,13 @@ impl Tune {
     /// Reads a search file, resolves its base config (with `extra_sets` after the file's
     /// own `set`) and checks the space against it.
     pub fn from_file(path: &Path, extra_sets: &[String], trials: Option<usize>) -> Result<Self> {
-        let (path, text) = crate::shipped::read(path)
-            .with_context(|| format!("cannot read search file {}", path.display()))
-            .map_err(crate::error::refused)?;
-        let path = path.as_path();
-        crate::util::check_unique_keys(&text)
-            .with_context(|| format!("invalid {}", path.display()))
-            .map_err(crate::error::refused)?;
-        let file: TuneFile = serde_json::from_str(&text)
-            .with_context(|| format!("invalid {}", path.display()))
-            .map_err(crate::error::refused)?;
+        let (file, base, path) = Config::load_with_base(
+            path,
+            "search file",
+            |f: &TuneFile| (f.base.as_path(), f.set.as_slice()),
+            extra_sets,
+        )?;
         let context = || format!("invalid search file {}", path.display());
-        let base_path = path.parent().unwrap_or(Path::new(".")).join(&file.base);
-        let base = Config::load(&base_path)
-            .with_context(context)
-            .map_err(crate::error::refused)?;
-        let mut sets = file.set.clone();
-        sets.extend_from_slice(extra_sets);
-        let base = base
-            .with_overrides(&sets)
-            .with_context(context)
-            .map_err(crate::error::refused)?;
         Self::resolve(file, base, trials)
             .with_context(context)
             .map_err(crate::error::refused)
