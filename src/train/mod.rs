@@ -3,6 +3,11 @@
 //! checkpointing as it goes; then writes each experiment's `summary.json`. Each run has its
 //! own env, RNG streams, optimiser state and files, so that its metrics depend only on its
 //! config and seed, not on the tasks or the number of jobs.
+//!
+//! Here: the options and the running of experiments and worker jobs. [`plan`]: which runs
+//! share a cohort. [`preflight`]: the checks before anything is written. [`slots`]: the
+//! trainer of a task and its run slots on the rollout driver. [`tracker`]: one run's
+//! checkpoint and derived files. [`summary`]: an experiment's outcome and `summary.json`.
 
 mod plan;
 mod preflight;
