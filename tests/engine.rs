@@ -36,18 +36,9 @@ fn config(algorithm: &str, n_envs: usize, episodes: usize) -> Value {
         "n_envs": n_envs,
         "checkpoint_every": 1
     });
-    match algorithm {
-        "actor-critic-traces" => {
-            c["traces"] = json!({"lambda_actor": 0.5, "lambda_critic": 0.5});
-            c["entropy_coef"] = 0.0.into();
-        }
-        "a2c" => c["n_steps"] = 5.into(),
-        "ppo" => {
-            c["n_steps"] = 16.into();
-            c["epochs"] = 2.into();
-            c["minibatches"] = 2.into();
-        }
-        _ => {}
+    common::set_algorithm_keys(&mut c, algorithm);
+    if algorithm == "actor-critic-traces" {
+        c["entropy_coef"] = 0.0.into();
     }
     c
 }

@@ -625,18 +625,7 @@ fn bridge_config(algorithm: &str, n_envs: usize, episodes: usize) -> Value {
     c["episodes"] = episodes.into();
     c["n_envs"] = n_envs.into();
     c["checkpoint_every"] = 1.into();
-    match algorithm {
-        "actor-critic-traces" => {
-            c["traces"] = json!({"lambda_actor": 0.5, "lambda_critic": 0.5});
-        }
-        "a2c" => c["n_steps"] = 5.into(),
-        "ppo" => {
-            c["n_steps"] = 16.into();
-            c["epochs"] = 2.into();
-            c["minibatches"] = 2.into();
-        }
-        _ => {}
-    }
+    common::set_algorithm_keys(&mut c, algorithm);
     c
 }
 

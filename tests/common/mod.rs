@@ -163,6 +163,23 @@ pub fn tiny_config(algorithm: &str) -> Value {
     })
 }
 
+/// The per-algorithm settings of the small test configs: traces' λs (0.5 each), a2c's and
+/// ppo's rollout (5 steps; 16 steps, 2 epochs of 2 minibatches).
+pub fn set_algorithm_keys(c: &mut Value, algorithm: &str) {
+    match algorithm {
+        "actor-critic-traces" => {
+            c["traces"] = json!({"lambda_actor": 0.5, "lambda_critic": 0.5});
+        }
+        "a2c" => c["n_steps"] = 5.into(),
+        "ppo" => {
+            c["n_steps"] = 16.into();
+            c["epochs"] = 2.into();
+            c["minibatches"] = 2.into();
+        }
+        _ => {}
+    }
+}
+
 /// `pgrl train -q [extra...] --config CFG --out OUT`, which must succeed.
 pub fn train_ok(cfg: &Path, out: &Path, extra: &[&str]) {
     pgrl()
