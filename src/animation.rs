@@ -62,8 +62,7 @@ pub fn episode_frames(
             &mut env_rng,
             &mut action_rng,
             |m, _| {
-                let mut obs = m.observation.to_vec();
-                config.env.unscale_observation(&mut obs);
+                let obs = config.env.unwrap_observation(m.observation);
                 let torque = match m.action {
                     Some(Action::Box(a)) => Some(f64::from(a[0])),
                     _ => None,

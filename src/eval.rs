@@ -95,6 +95,7 @@ pub fn play_episode(
     mut at: impl FnMut(Moment<'_>, &mut dyn Env) -> Result<()>,
 ) -> Result<Episode> {
     let mut obs = env.reset(env_rng)?;
+    let mut state = policy.start();
     let (mut ret, mut len) = (0.0, 0usize);
     at(
         Moment {
@@ -106,7 +107,7 @@ pub fn play_episode(
         env,
     )?;
     loop {
-        let action = policy.act(&obs, greedy, action_rng, device)?;
+        let action = policy.act(&obs, &mut state, greedy, action_rng, device)?;
         let step = env.act(&action)?;
         ret += step.reward;
         len += 1;
@@ -145,7 +146,7 @@ pub fn greedy_grid_policy(
                 let mut onehot = vec![0.0f32; n];
                 onehot[i] = 1.0;
                 env.scale_observation(&mut onehot);
-                greedy_action(&policy.logits(&onehot, device))
+                greedy_action(&policy.logits(&onehot, &mut Vec::new(), device))
             })
         })
         .collect()

@@ -5,12 +5,13 @@
 //! which is process-global: parallel runs would otherwise race for it and a run's initial
 //! weights would depend on which other runs share the process.
 
-use crate::config::{Activation, NetworkConfig};
+use crate::config::{Activation, NetworkConfig, RecurrentConfig};
+pub use crate::layers::{StackedLinear, activate, host, tensor1, tensor2, tensor3, to_host};
+use crate::recurrent::{Memory, Resets, Unrolled};
 use crate::rng::PgrlRng;
 use burn::config::Config;
 use burn::module::{Module, Param};
 use burn::nn::Linear;
-use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::RngExt;
 
@@ -123,21 +124,6 @@ impl Mlp {
     }
 }
 
-/// The hidden-layer activation, for tensors of any rank. tanh is computed as
-/// 1 − 2 / (e^{2x} + 1): Burn's CPU devices call the C library's scalar `tanhf` per
-/// element, which made tanh most of a PPO update's time (docs/performance.md, "Rollout
-/// algorithms"); `exp` is several times cheaper, and the composition is exact to within a
-/// few ulp of tanh (saturating correctly: e^{2x} = ∞ gives 1, 0 gives −1).
-pub fn activate<const D: usize>(activation: Activation, x: Tensor<D>) -> Tensor<D> {
-    match activation {
-        Activation::Relu => relu(x),
-        Activation::Tanh => {
-            let e = x.mul_scalar(2.0).exp().add_scalar(1.0);
-            e.recip().mul_scalar(-2.0).add_scalar(1.0)
-        }
-    }
-}
-
 /// An [`Mlp`] prepared for many forwards without learning (rollouts, evaluation): plain
 /// (non-autodiff) weights, and each bias stored already shaped `[1, d_out]` — Burn's
 /// `Linear::forward` reshapes it on every call, one op of the ~8 a single-state forward
@@ -182,12 +168,15 @@ impl InferenceMlp {
 
 /// π(a|s,θ): an MLP whose outputs parameterise the action distribution
 /// (`algo::distribution`: logits, or a Gaussian's mean and maybe log σ), and a Gaussian's
-/// state-independent log σ vector where it has one.
+/// state-independent log σ vector where it has one; a recurrent policy's MLP reads its
+/// memory's h instead of the observation.
 #[derive(Module, Debug)]
 pub struct PolicyNet {
     pub mlp: Mlp,
     /// `[d]`: the log σ of a Gaussian policy whose σ does not depend on the state.
     pub log_std: Option<Param<Tensor<1>>>,
+    /// One run's memory (`[1, …]` parameters), if the policy is recurrent.
+    pub memory: Option<Memory>,
 }
 
 /// Shape of a [`PolicyNet`].
@@ -207,6 +196,8 @@ pub struct PolicyNetConfig {
     pub log_std: Option<(usize, f32)>,
     /// A log σ head (the last d outputs): d and the initial log σ added to its biases.
     pub log_std_head: Option<(usize, f32)>,
+    /// A recurrent cell before the MLP.
+    pub recurrent: Option<RecurrentConfig>,
 }
 
 impl PolicyNetConfig {
@@ -217,10 +208,19 @@ impl PolicyNetConfig {
             .with_activation(net.activation)
             .with_output_init_scale(net.output_init_scale as f32)
             .with_output_init_bias(net.output_init_bias as f32)
+            .with_recurrent(net.recurrent.clone())
     }
 
+    /// Draws the memory (if any), then the MLP.
     pub fn init(&self, device: &Device, rng: &mut PgrlRng) -> PolicyNet {
-        let mut mlp = MlpConfig::new(self.obs_dim, self.hidden.clone(), self.outputs)
+        let (memory, d_input) = init_memory(
+            self.recurrent.as_ref(),
+            self.obs_dim,
+            self.activation,
+            device,
+            rng,
+        );
+        let mut mlp = MlpConfig::new(d_input, self.hidden.clone(), self.outputs)
             .with_activation(self.activation)
             .with_output_init_scale(self.output_init_scale)
             .with_output_init_bias(self.output_init_bias)
@@ -236,7 +236,28 @@ impl PolicyNetConfig {
         let log_std = self
             .log_std
             .map(|(d, init)| Param::from_data(TensorData::new(vec![init; d], [d]), device));
-        PolicyNet { mlp, log_std }
+        PolicyNet {
+            mlp,
+            log_std,
+            memory,
+        }
+    }
+}
+
+/// A network's memory, drawn first, and the width its MLP then reads.
+fn init_memory(
+    recurrent: Option<&RecurrentConfig>,
+    obs_dim: usize,
+    activation: Activation,
+    device: &Device,
+    rng: &mut PgrlRng,
+) -> (Option<Memory>, usize) {
+    match recurrent {
+        Some(cell) => (
+            Some(cell.init(obs_dim, activation, device, rng)),
+            cell.hidden,
+        ),
+        None => (None, obs_dim),
     }
 }
 
@@ -254,10 +275,11 @@ impl PolicyNet {
     }
 }
 
-/// v̂(s,w): an MLP with one output.
+/// v̂(s,w): an MLP with one output, after a memory where the value is recurrent.
 #[derive(Module, Debug)]
 pub struct ValueNet {
     pub mlp: Mlp,
+    pub memory: Option<Memory>,
 }
 
 /// Shape of a [`ValueNet`].
@@ -271,6 +293,7 @@ pub struct ValueNetConfig {
     pub output_init_scale: f32,
     #[config(default = 0.0)]
     pub output_init_bias: f32,
+    pub recurrent: Option<RecurrentConfig>,
 }
 
 impl ValueNetConfig {
@@ -279,15 +302,24 @@ impl ValueNetConfig {
             .with_activation(net.activation)
             .with_output_init_scale(net.output_init_scale as f32)
             .with_output_init_bias(net.output_init_bias as f32)
+            .with_recurrent(net.recurrent.clone())
     }
 
+    /// Draws the memory (if any), then the MLP.
     pub fn init(&self, device: &Device, rng: &mut PgrlRng) -> ValueNet {
-        let mlp = MlpConfig::new(self.obs_dim, self.hidden.clone(), 1)
+        let (memory, d_input) = init_memory(
+            self.recurrent.as_ref(),
+            self.obs_dim,
+            self.activation,
+            device,
+            rng,
+        );
+        let mlp = MlpConfig::new(d_input, self.hidden.clone(), 1)
             .with_activation(self.activation)
             .with_output_init_scale(self.output_init_scale)
             .with_output_init_bias(self.output_init_bias)
             .init(device, rng);
-        ValueNet { mlp }
+        ValueNet { mlp, memory }
     }
 }
 
@@ -302,18 +334,6 @@ impl ValueNet {
 
 // ---- R runs' networks as one module ----------------------------------------------------
 
-/// One layer of R runs: `x @ weight + bias`, per run. Layer by layer this is
-/// [`Linear`]'s matmul-then-add on each run's slice, so each run computes what its own
-/// [`Mlp`] would; runs share no parameter, so their gradients never mix.
-#[derive(Module, Debug)]
-pub struct StackedLinear {
-    /// `[R, d_in, d_out]` (declared before the bias, as in `Linear`: the optimiser walks
-    /// parameters in this order for both).
-    pub weight: Param<Tensor<3>>,
-    /// `[R, 1, d_out]`.
-    pub bias: Param<Tensor<3>>,
-}
-
 /// R runs' copies of one [`Mlp`] shape: every parameter gets a leading run dimension,
 /// inputs are `[R, rows, d_in]`, and each layer is one batched matmul plus one broadcast
 /// add for all runs.
@@ -322,12 +342,6 @@ pub struct StackedMlp {
     pub layers: Vec<StackedLinear>,
     #[module(skip)]
     pub activation: Activation,
-}
-
-fn host(t: Tensor<1>) -> Vec<f32> {
-    t.into_data()
-        .try_into_vec::<f32>()
-        .expect("pgrl tensors are float32")
 }
 
 impl StackedMlp {
@@ -408,12 +422,86 @@ impl StackedMlp {
     }
 }
 
-/// R runs' copies of one [`PolicyNet`] shape: the stacked MLP, and the stacked log σ
-/// vectors `[R, 1, d]` of a Gaussian policy that has them.
+/// R runs' copies of one [`PolicyNet`] shape: the stacked MLP, the stacked log σ
+/// vectors `[R, 1, d]` of a Gaussian policy that has them, and the stacked memories of a
+/// recurrent one.
 #[derive(Module, Debug)]
 pub struct StackedPolicy {
     pub mlp: StackedMlp,
     pub log_std: Option<Param<Tensor<3>>>,
+    pub memory: Option<Memory>,
+}
+
+/// The runs' memories stacked, where the networks have them.
+fn stack_memories<'a>(
+    memories: impl Iterator<Item = Option<&'a Memory>>,
+    device: &Device,
+) -> Option<Memory> {
+    let memories: Option<Vec<&Memory>> = memories.collect();
+    memories.map(|m| Memory::stack(&m, device))
+}
+
+/// The MLP's outputs on what a memory makes of `x` (`[R, T·N, d_input]`) from `state`
+/// (`[R, N, S]`), and the unrolled memory.
+fn forward_with_memory(
+    memory: &Memory,
+    mlp: &StackedMlp,
+    x: Tensor<3>,
+    state: Tensor<3>,
+    resets: Option<&Resets>,
+    n: usize,
+) -> (Tensor<3>, Unrolled) {
+    let unrolled = memory.unroll(x, state, resets, n);
+    (mlp.forward(unrolled.hidden.clone()), unrolled)
+}
+
+/// R runs' copies of one [`ValueNet`] shape.
+#[derive(Module, Debug)]
+pub struct StackedValue {
+    pub mlp: StackedMlp,
+    pub memory: Option<Memory>,
+}
+
+impl StackedValue {
+    pub fn stack(values: &[&ValueNet], device: &Device) -> Self {
+        let mlps: Vec<&Mlp> = values.iter().map(|v| &v.mlp).collect();
+        Self {
+            mlp: StackedMlp::stack(&mlps, device),
+            memory: stack_memories(values.iter().map(|v| v.memory.as_ref()), device),
+        }
+    }
+
+    pub fn unstack(&self, run: usize, device: &Device) -> ValueNet {
+        ValueNet {
+            mlp: self.mlp.unstack(run, device),
+            memory: self.memory.as_ref().map(|m| m.unstack(run, device)),
+        }
+    }
+
+    /// See [`Mlp::placeholder`].
+    pub fn placeholder() -> Self {
+        Self {
+            mlp: StackedMlp::placeholder(),
+            memory: None,
+        }
+    }
+
+    /// `[R, rows, d_input] → [R, rows, 1]` (a value without memory).
+    pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+        self.mlp.forward(x)
+    }
+
+    /// [`forward_with_memory`] of a recurrent value.
+    pub fn forward_sequence(
+        &self,
+        x: Tensor<3>,
+        state: Tensor<3>,
+        resets: Option<&Resets>,
+        n: usize,
+    ) -> (Tensor<3>, Unrolled) {
+        let memory = self.memory.as_ref().expect("a recurrent value");
+        forward_with_memory(memory, &self.mlp, x, state, resets, n)
+    }
 }
 
 impl StackedPolicy {
@@ -427,6 +515,7 @@ impl StackedPolicy {
         Self {
             mlp: StackedMlp::stack(&mlps, device),
             log_std,
+            memory: stack_memories(policies.iter().map(|p| p.memory.as_ref()), device),
         }
     }
 
@@ -441,6 +530,7 @@ impl StackedPolicy {
                     device,
                 )
             }),
+            memory: self.memory.as_ref().map(|m| m.unstack(run, device)),
         }
     }
 
@@ -449,12 +539,25 @@ impl StackedPolicy {
         Self {
             mlp: StackedMlp::placeholder(),
             log_std: None,
+            memory: None,
         }
     }
 
-    /// `[R, rows, d_input] → [R, rows, outputs]`.
+    /// `[R, rows, d_input] → [R, rows, outputs]` (a policy without memory).
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
         self.mlp.forward(x)
+    }
+
+    /// [`forward_with_memory`] of a recurrent policy.
+    pub fn forward_sequence(
+        &self,
+        x: Tensor<3>,
+        state: Tensor<3>,
+        resets: Option<&Resets>,
+        n: usize,
+    ) -> (Tensor<3>, Unrolled) {
+        let memory = self.memory.as_ref().expect("a recurrent policy");
+        forward_with_memory(memory, &self.mlp, x, state, resets, n)
     }
 
     /// Every run's log σ vector (before the clamp), `[R·d]`; empty without one.
@@ -464,35 +567,6 @@ impl StackedPolicy {
             host(p.val().reshape([r * d]))
         })
     }
-}
-
-/// A `[rows, cols]` float tensor from host data.
-pub fn tensor2(data: Vec<f32>, rows: usize, cols: usize, device: &Device) -> Tensor<2> {
-    Tensor::from_data(TensorData::new(data, [rows, cols]), device)
-}
-
-/// A `[runs, rows, cols]` float tensor from host data.
-pub fn tensor3(
-    data: Vec<f32>,
-    runs: usize,
-    rows: usize,
-    cols: usize,
-    device: &Device,
-) -> Tensor<3> {
-    Tensor::from_data(TensorData::new(data, [runs, rows, cols]), device)
-}
-
-/// A `[n]` float tensor from host data.
-pub fn tensor1(data: Vec<f32>, device: &Device) -> Tensor<1> {
-    let n = data.len();
-    Tensor::from_data(TensorData::new(data, [n]), device)
-}
-
-/// Copies a tensor's values to the host.
-pub fn to_host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data()
-        .try_into_vec::<f32>()
-        .expect("pgrl tensors are float32")
 }
 
 #[cfg(test)]

@@ -140,6 +140,13 @@ impl Policy {
         // Any seed: the checkpoint replaces the initial weights.
         let mut agent = Agent::for_shape(&config, &shape, 0)?;
         let state = crate::checkpoint::load_into(&run_dir.join(CHECKPOINT_FILE), &mut agent)?;
+        if config.has_memory() {
+            return Err(crate::error::Refused(format!(
+                "{}: the run's policy remembers its episode (a recurrent network or env.frame_stack); pgrl::Policy and pgrl export act on one observation at a time and take memoryless policies only",
+                run_dir.display()
+            ))
+            .into());
+        }
         let scale = config
             .env
             .observation_scale()
@@ -166,21 +173,22 @@ impl Policy {
         Ok(self
             .inference
             .head
-            .greedy(&self.inference.logits(&seen, &self.device)))
+            .greedy(&self.inference.logits(&seen, &mut Vec::new(), &self.device)))
     }
 
     /// An action drawn from π(·|observation) with `rng` (as `pgrl eval` without
     /// `--greedy`: the same draws from the same generator give the same actions).
     pub fn act_sampled(&self, observation: &[f32], rng: &mut PgrlRng) -> Result<Action> {
         let seen = self.scaled(observation)?;
-        self.inference.act(&seen, false, rng, &self.device)
+        self.inference
+            .act(&seen, &mut Vec::new(), false, rng, &self.device)
     }
 
     /// The greedy action, π's parameters and v̂ for `observation` (what the exported ONNX
     /// graph outputs).
     pub fn evaluate(&self, observation: &[f32]) -> Result<Evaluation> {
         let mut seen = self.scaled(observation)?;
-        let row = self.inference.logits(&seen, &self.device);
+        let row = self.inference.logits(&seen, &mut Vec::new(), &self.device);
         let action = self.inference.head.greedy(&row);
         let distribution = match &self.inference.head {
             PolicyHead::Categorical { .. } => Distribution::Categorical { logits: row },
@@ -205,9 +213,11 @@ impl Policy {
     pub fn greedy_index(&self, observation: &[f32]) -> Result<Option<usize>> {
         let seen = self.scaled(observation)?;
         Ok(match self.inference.head {
-            PolicyHead::Categorical { .. } => {
-                Some(greedy_action(&self.inference.logits(&seen, &self.device)))
-            }
+            PolicyHead::Categorical { .. } => Some(greedy_action(&self.inference.logits(
+                &seen,
+                &mut Vec::new(),
+                &self.device,
+            ))),
             PolicyHead::Gaussian(_) => None,
         })
     }

@@ -2,7 +2,9 @@
 //! For each algorithm with `n_envs` 1 and 8: it trains, a run killed at any moment resumes
 //! to the bits of a run never stopped (from a checkpoint in the middle of the envs'
 //! episodes where the algorithm writes one there), and runs trained as one cohort are bit
-//! for bit the runs trained alone.
+//! for bit the runs trained alone. The rollout algorithms are also tested with recurrent
+//! networks (`a2c+lstm`, `ppo+gru`: the cell after the `+`), whose states a checkpoint in
+//! the middle of an episode holds.
 
 mod common;
 use common::{read_json, returns_of, train_batched, weight_bits, write_config};
@@ -18,10 +20,17 @@ const ALGORITHMS: [&str; 5] = [
     "ppo",
 ];
 
-/// A small CartPole config of `algorithm` with `n_envs` envs per run, `episodes` per run.
-fn config(algorithm: &str, n_envs: usize, episodes: usize) -> Value {
+/// The algorithm of a case (`a2c+lstm`: a2c).
+fn base(case: &str) -> &str {
+    case.split('+').next().unwrap()
+}
+
+/// A small CartPole config of case `algorithm` with `n_envs` envs per run, `episodes` per
+/// run (a recurrent case's policy and value each with their own cell).
+fn config(case: &str, n_envs: usize, episodes: usize) -> Value {
+    let algorithm = base(case);
     let mut c = json!({
-        "name": format!("engine-{algorithm}-{n_envs}"),
+        "name": format!("engine-{case}-{n_envs}"),
         "env": {"name": "cartpole", "max_episode_steps": 100},
         "algorithm": algorithm,
         "gamma": 0.98,
@@ -40,15 +49,22 @@ fn config(algorithm: &str, n_envs: usize, episodes: usize) -> Value {
     if algorithm == "actor-critic-traces" {
         c["entropy_coef"] = 0.0.into();
     }
+    if let Some(cell) = case.split('+').nth(1) {
+        for net in ["policy", "value"] {
+            c[net]["recurrent"] = json!({"kind": cell, "hidden": 8});
+        }
+    }
     c
 }
 
 /// The algorithms and env counts under test.
 fn cases() -> Vec<(&'static str, usize)> {
-    ALGORITHMS
+    let mut cases: Vec<_> = ALGORITHMS
         .iter()
         .flat_map(|&a| [1, 8].map(|n| (a, n)))
-        .collect()
+        .collect();
+    cases.extend([("a2c+lstm", 8), ("ppo+gru", 8), ("ppo+lstm", 2)]);
+    cases
 }
 
 fn same_runs(a: &Path, b: &Path, runs: usize) {
@@ -73,7 +89,7 @@ fn every_algorithm_trains_with_one_and_with_eight_envs() {
         for k in 0..2 {
             let m = read_json(&out.join(format!("run-{k}/metrics.json")));
             let episodes = m["episodes"].as_u64().unwrap();
-            match algorithm {
+            match base(algorithm) {
                 // Rollout runs stop at the first update at or past the budget.
                 "a2c" | "ppo" => assert!(episodes >= 40, "{algorithm} {n_envs}: {episodes}"),
                 _ => assert_eq!(episodes, 40, "{algorithm} {n_envs}"),
@@ -86,7 +102,7 @@ fn every_algorithm_trains_with_one_and_with_eight_envs() {
             );
         }
         let one = tmp.path().join(format!("{algorithm}-1"));
-        if n_envs == 8 {
+        if n_envs == 8 && one.exists() {
             assert_ne!(
                 returns_of(&one.join("run-0")),
                 returns_of(&out.join("run-0")),
@@ -118,7 +134,9 @@ fn every_algorithm_resumes_exactly_after_a_kill() {
         };
         let wanted = |state: &pgrl::checkpoint::RunState| {
             state.record.episodes >= 30
-                && (mid_episode(state) || !(algorithm.starts_with("actor-critic") && n_envs > 1))
+                && (mid_episode(state)
+                    || !(algorithm.starts_with("actor-critic") && n_envs > 1
+                        || algorithm.contains('+')))
         };
         common::wait_for_marker(&mut child, || {
             pgrl::checkpoint::load_state(&ckpt).is_ok_and(|s| wanted(&s))

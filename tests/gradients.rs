@@ -124,7 +124,10 @@ fn reinforce_critic_gradient_matches_finite_differences() {
         let (critic, _) = reinforce_losses(&p, &v, &batch(), 0.0, &dev);
         let analytic = burn_grads(&v.mlp, critic);
         check(&v.mlp, analytic, |m| {
-            let v2 = ValueNet { mlp: m.clone() };
+            let v2 = ValueNet {
+                mlp: m.clone(),
+                memory: None,
+            };
             scalar(reinforce_losses(&p, &v2, &batch(), 0.0, &dev).0)
         });
     }
@@ -142,6 +145,7 @@ fn reinforce_actor_gradient_matches_finite_differences() {
             let p2 = PolicyNet {
                 mlp: m.clone(),
                 log_std: None,
+                memory: None,
             };
             scalar(reinforce_losses(&p2, &v, &batch(), entropy, &dev).1)
         });
@@ -180,8 +184,13 @@ fn actor_critic_gradients_match_finite_differences() {
                 )))[0] as f64;
         let analytic = burn_grads(&v.mlp, critic);
         check(&v.mlp, analytic, |m| {
-            let v_s = to_host(ValueNet { mlp: m.clone() }.values(tensor2(s.to_vec(), 1, OBS, &dev)))
-                [0] as f64;
+            let v_s = to_host(
+                ValueNet {
+                    mlp: m.clone(),
+                    memory: None,
+                }
+                .values(tensor2(s.to_vec(), 1, OBS, &dev)),
+            )[0] as f64;
             0.5 * (target - v_s) * (target - v_s)
         });
         let analytic = burn_grads(&p.mlp, actor);
@@ -191,6 +200,7 @@ fn actor_critic_gradients_match_finite_differences() {
                     &PolicyNet {
                         mlp: m.clone(),
                         log_std: None,
+                        memory: None,
                     },
                     &v,
                     &s,

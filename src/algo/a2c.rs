@@ -31,8 +31,17 @@ impl Update for A2c {
         let settings = &self.0;
         estimate(cohort, batches, settings.n_envs, settings.lambda);
         let rows = settings.n_steps * settings.n_envs;
-        let all: Vec<Vec<usize>> = batches.iter().map(|_| (0..rows).collect()).collect();
-        let mb = Minibatch::gather(cohort, batches, &all, settings.normalize_advantages);
+        let mb = if cohort.state_sizes() == [0, 0] {
+            let all: Vec<Vec<usize>> = batches.iter().map(|_| (0..rows).collect()).collect();
+            Minibatch::gather(cohort, batches, &all, settings.normalize_advantages)
+        } else {
+            let envs: Vec<Vec<usize>> = batches
+                .iter()
+                .map(|_| (0..settings.n_envs).collect())
+                .collect();
+            let n = settings.n_envs;
+            Minibatch::gather_sequences(cohort, batches, &envs, n, settings.normalize_advantages)
+        };
         let out = mb.forward(cohort);
         let actor_loss = (mb.advantages.clone() * out.log_probs).mean_dim(1).neg();
         let critic_loss = mb.value_loss(out.values, None);

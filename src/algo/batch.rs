@@ -66,6 +66,13 @@ pub struct Batch {
     pub values: Vec<f32>,
     pub advantages: Vec<f32>,
     pub targets: Vec<f32>,
+    /// Recurrent networks: each env's state at the rollout's start, `[n_envs, S]`, of the
+    /// policy and of the value (empty without memory).
+    pub policy_memory: Vec<f32>,
+    pub value_memory: Vec<f32>,
+    /// A recurrent value's state of each env after the rollout (`advantage::estimate`
+    /// fills it): where the next rollout starts.
+    pub value_memory_after: Vec<f32>,
 }
 
 impl Batch {
@@ -135,7 +142,10 @@ pub trait Update {
     /// per collection): the stacked networks without autodiff by default. `None`: the
     /// algorithm's own [`Update::act`] gives the outputs.
     fn inference(&self, cohort: &Cohort) -> Option<CohortInference> {
-        Some(CohortInference::Many(cohort.policy.mlp.valid()))
+        Some(match &cohort.policy.memory {
+            Some(_) => cohort.inference_policy(),
+            None => CohortInference::Many(cohort.policy.mlp.valid()),
+        })
     }
 
     /// The policy's outputs `[runs, envs, outputs]` for `input` `[runs, envs, obs_dim]`,

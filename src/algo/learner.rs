@@ -15,11 +15,12 @@ use super::settings::AgentSettings;
 use crate::config::{Config, OptimizerConfig, OptimizerKind};
 use crate::env::{Action, Env, EnvShape};
 use crate::nets::{
-    InferenceMlp, PolicyNet, PolicyNetConfig, StackedMlp, StackedPolicy, ValueNet, ValueNetConfig,
-    tensor2, tensor3, to_host,
+    InferenceMlp, PolicyNet, PolicyNetConfig, StackedMlp, StackedPolicy, StackedValue, ValueNet,
+    ValueNetConfig, tensor2, tensor3, to_host,
 };
 use crate::normalize::RunningMeanStd;
 use crate::optim::{AdamHyper, NetOptimizer, Rule};
+use crate::recurrent::{Memory, state_tensor};
 use crate::rng::{PgrlRng, init_rng};
 use crate::subnormals::FlushSubnormals;
 use anyhow::{Result, bail};
@@ -47,9 +48,12 @@ pub struct Agent {
 }
 
 /// A policy that does not learn (evaluation, rendering, benchmarks): the network without
-/// autodiff, its distribution, and the run's observation normalisation, if it has one.
+/// autodiff, its distribution, and the run's observation normalisation, if it has one. A
+/// recurrent policy's state is the caller's: [`InferencePolicy::start`] at each episode's
+/// start, then handed to every step.
 pub struct InferencePolicy {
     pub net: InferenceMlp,
+    pub memory: Option<Memory>,
     pub head: PolicyHead,
     /// A Gaussian policy's state-independent log σ (empty otherwise).
     pub log_std: Vec<f32>,
@@ -57,26 +61,44 @@ pub struct InferencePolicy {
 }
 
 impl InferencePolicy {
+    /// The state at an episode's start: zeros (empty for a policy without memory).
+    pub fn start(&self) -> Vec<f32> {
+        vec![0.0; self.memory.as_ref().map_or(0, Memory::state_size)]
+    }
+
     /// The network's outputs (logits, or a Gaussian's parameters) for one observation (as
-    /// the env gives it).
-    pub fn logits(&self, obs: &[f32], device: &Device) -> Vec<f32> {
+    /// the env gives it), stepping a recurrent policy's `state` ([`Self::start`]).
+    pub fn logits(&self, obs: &[f32], state: &mut Vec<f32>, device: &Device) -> Vec<f32> {
         let mut seen = obs.to_vec();
         if let Some(stats) = &self.observation_stats {
             stats.normalize(&mut seen);
         }
         let n = seen.len();
-        to_host(self.net.forward(tensor2(seen, 1, n, device)))
+        let Some(memory) = &self.memory else {
+            return to_host(self.net.forward(tensor2(seen, 1, n, device)));
+        };
+        let unrolled = memory.unroll(
+            tensor3(seen, 1, 1, n, device),
+            state_tensor(std::mem::take(state), 1, 1, device),
+            None,
+            1,
+        );
+        *state = to_host(unrolled.last);
+        let h = unrolled.hidden.reshape([1, memory.hidden()]);
+        to_host(self.net.forward(h))
     }
 
-    /// The action for one observation: greedy, or drawn from `rng`.
+    /// The action for one observation: greedy, or drawn from `rng` (`state` as in
+    /// [`Self::logits`]).
     pub fn act(
         &self,
         obs: &[f32],
+        state: &mut Vec<f32>,
         greedy: bool,
         rng: &mut PgrlRng,
         device: &Device,
     ) -> Result<Action> {
-        let row = self.logits(obs, device);
+        let row = self.logits(obs, state, device);
         if greedy {
             Ok(self.head.greedy(&row))
         } else {
@@ -149,6 +171,7 @@ impl Agent {
     pub fn inference_policy(&self) -> InferencePolicy {
         InferencePolicy {
             net: InferenceMlp::new(&self.policy.mlp),
+            memory: self.policy.memory.as_ref().map(|m| m.valid()),
             head: self.head.clone(),
             log_std: self.policy.log_std_host(),
             observation_stats: self.observation_stats.clone(),
@@ -159,7 +182,7 @@ impl Agent {
 /// R runs' agents as one learner: stacked networks and optimisers, and each run's settings.
 pub struct Cohort {
     pub policy: StackedPolicy,
-    pub value: StackedMlp,
+    pub value: StackedValue,
     pub actor_opt: NetOptimizer,
     pub critic_opt: NetOptimizer,
     /// Per run (learning rates, γ, textbook switches, entropy bonus may differ).
@@ -175,8 +198,11 @@ impl Cohort {
     pub fn from_agents(agents: &[&Agent]) -> Result<Self> {
         let first = agents.first().expect("a cohort has at least one run");
         for a in agents {
+            let memory = |m: &Option<Memory>| m.as_ref().map(Memory::sizes);
             if a.policy.mlp.hidden_sizes() != first.policy.mlp.hidden_sizes()
                 || a.value.mlp.hidden_sizes() != first.value.mlp.hidden_sizes()
+                || memory(&a.policy.memory) != memory(&first.policy.memory)
+                || memory(&a.value.memory) != memory(&first.value.memory)
                 || (a.obs_dim, &a.head) != (first.obs_dim, &first.head)
             {
                 bail!("runs of one cohort must have the same network shapes");
@@ -187,12 +213,12 @@ impl Cohort {
         }
         let device = first.device.clone();
         let policies: Vec<_> = agents.iter().map(|a| &a.policy).collect();
-        let values: Vec<_> = agents.iter().map(|a| &a.value.mlp).collect();
+        let values: Vec<_> = agents.iter().map(|a| &a.value).collect();
         let actor_opts: Vec<_> = agents.iter().map(|a| &a.actor_opt).collect();
         let critic_opts: Vec<_> = agents.iter().map(|a| &a.critic_opt).collect();
         Ok(Self {
             policy: StackedPolicy::stack(&policies, &device),
-            value: StackedMlp::stack(&values, &device),
+            value: StackedValue::stack(&values, &device),
             actor_opt: NetOptimizer::stack(&actor_opts)?,
             critic_opt: NetOptimizer::stack(&critic_opts)?,
             settings: agents.iter().map(|a| a.settings).collect(),
@@ -206,13 +232,16 @@ impl Cohort {
         self.settings.len()
     }
 
+    /// Values in one env's state of the policy's memory and of the value's (0 without).
+    pub fn state_sizes(&self) -> [usize; 2] {
+        [&self.policy.memory, &self.value.memory].map(|m| m.as_ref().map_or(0, Memory::state_size))
+    }
+
     /// Run `run` as a one-run agent (a copy: for checkpoints and evaluation).
     pub fn agent(&self, run: usize) -> Agent {
         Agent {
             policy: self.policy.unstack(run, &self.device),
-            value: ValueNet {
-                mlp: self.value.unstack(run, &self.device),
-            },
+            value: self.value.unstack(run, &self.device),
             actor_opt: self.actor_opt.run_optimizer(run),
             critic_opt: self.critic_opt.run_optimizer(run),
             settings: self.settings[run],
@@ -227,6 +256,9 @@ impl Cohort {
     /// run takes the one-run network's ops (`InferenceMlp`), which cost fewer instructions
     /// per forward than the stacked ones; the values are the same.
     pub fn inference_policy(&self) -> CohortInference {
+        if let Some(memory) = &self.policy.memory {
+            return CohortInference::Recurrent(Box::new((memory.valid(), self.policy.mlp.valid())));
+        }
         if self.runs() == 1 {
             CohortInference::One(InferenceMlp::new(&self.policy.mlp.unstack(0, &self.device)))
         } else {
@@ -280,7 +312,7 @@ impl Cohort {
         self.policy = self
             .actor_opt
             .step(&actor_lrs, stepping, policy, &mut actor_grads);
-        let value = std::mem::replace(&mut self.value, StackedMlp::placeholder());
+        let value = std::mem::replace(&mut self.value, StackedValue::placeholder());
         self.value = self
             .critic_opt
             .step(&critic_lrs, stepping, value, &mut critic_grads);
@@ -333,11 +365,14 @@ pub type EditGradients<'a> = dyn FnMut(bool, &mut [Vec<f32>]) + 'a;
 pub enum CohortInference {
     One(InferenceMlp),
     Many(StackedMlp),
+    /// Recurrent policies: their memories, then their MLPs.
+    Recurrent(Box<(Memory, StackedMlp)>),
 }
 
 impl CohortInference {
     /// The outputs `[runs, rows, outputs]` of `rows` states per run (`states`:
-    /// `[runs, rows, obs_dim]`).
+    /// `[runs, rows, obs_dim]`), stepping recurrent policies' `memory` (`[runs, rows, S]`,
+    /// one state per row) in place.
     pub fn logits(
         &self,
         states: Vec<f32>,
@@ -345,8 +380,20 @@ impl CohortInference {
         rows: usize,
         obs_dim: usize,
         device: &Device,
+        memory: &mut Vec<f32>,
     ) -> Vec<f32> {
         match self {
+            CohortInference::Recurrent(nets) => {
+                let (cell, mlp) = &**nets;
+                let unrolled = cell.unroll(
+                    tensor3(states, runs, rows, obs_dim, device),
+                    state_tensor(std::mem::take(memory), runs, rows, device),
+                    None,
+                    rows,
+                );
+                *memory = to_host(unrolled.last);
+                to_host(mlp.forward(unrolled.hidden))
+            }
             CohortInference::One(policy) => {
                 to_host(policy.forward(tensor2(states, rows, obs_dim, device)))
             }

@@ -6,11 +6,13 @@
 //! run's parameter slice gets exactly its own loss's gradient (no parameter is shared), and
 //! the actor's and the critic's optimisers step separately on their own networks' slices.
 
+use super::advantage::episode_starts;
 use super::batch::{Batch, RunReport};
 use super::distribution::{PolicyHead, gaussian_entropy, gaussian_log_prob, squash_correction};
 use super::learner::Cohort;
 use crate::diagnostics::EpisodeDiagnostics;
 use crate::nets::{tensor3, to_host};
+use crate::recurrent::{Resets, state_tensor};
 use burn::tensor::Tensor;
 use burn::tensor::activation::log_softmax;
 
@@ -35,6 +37,20 @@ pub struct Minibatch {
     pub stepping: Vec<bool>,
     /// Mean |Â| of each run's rows (before standardisation).
     pub abs_advantage: Vec<f64>,
+    /// Recurrent networks: the rows are whole env sequences, replayed from these states.
+    pub sequences: Option<Sequences>,
+}
+
+/// What recurrent networks replay a minibatch of whole env sequences from: M envs of each
+/// run, their T steps step-major (row t·M + j).
+pub struct Sequences {
+    /// The states at the rollout's start, `[R, M, S]`, of the policy and the value (where
+    /// each is recurrent).
+    pub policy: Option<Tensor<3>>,
+    pub value: Option<Tensor<3>>,
+    /// Where the envs' episodes start inside the rollout.
+    pub resets: Option<Resets>,
+    pub envs: usize,
 }
 
 /// The networks' outputs on a minibatch, `[R, B]` each.
@@ -137,12 +153,77 @@ impl Minibatch {
             ),
             stepping,
             abs_advantage,
+            sequences: None,
         }
+    }
+
+    /// Envs `envs[k]` of run k's rollout of `n_envs` envs, every step of each, for
+    /// recurrent networks (the same count M for each run).
+    pub fn gather_sequences(
+        cohort: &Cohort,
+        batches: &[Option<Batch>],
+        envs: &[Vec<usize>],
+        n_envs: usize,
+        normalize_advantages: bool,
+    ) -> Self {
+        let steps = batches.iter().flatten().map(Batch::rows).max().unwrap_or(0) / n_envs;
+        let rows: Vec<Vec<usize>> = envs
+            .iter()
+            .map(|e| {
+                (0..steps)
+                    .flat_map(|t| e.iter().map(move |&i| t * n_envs + i))
+                    .collect()
+            })
+            .collect();
+        let mut mb = Self::gather(cohort, batches, &rows, normalize_advantages);
+        let m = envs.iter().map(Vec::len).max().unwrap_or(0);
+        let device = &cohort.device;
+        let [policy_size, value_size] = cohort.state_sizes();
+        let states = |size: usize, of: fn(&Batch) -> &Vec<f32>| {
+            (size > 0).then(|| {
+                let mut values = vec![0.0f32; batches.len() * m * size];
+                for (k, b) in batches.iter().enumerate() {
+                    let Some(b) = b else { continue };
+                    for (j, &i) in envs[k].iter().enumerate() {
+                        let at = (k * m + j) * size;
+                        values[at..at + size].copy_from_slice(&of(b)[i * size..(i + 1) * size]);
+                    }
+                }
+                state_tensor(values, batches.len(), m, device)
+            })
+        };
+        let starts: Vec<Option<Vec<bool>>> = batches
+            .iter()
+            .zip(&rows)
+            .map(|(b, rows)| {
+                b.as_ref().map(|b| {
+                    let starts = episode_starts(b, n_envs);
+                    rows.iter().map(|&r| starts[r]).collect()
+                })
+            })
+            .collect();
+        mb.sequences = Some(Sequences {
+            policy: states(policy_size, |b| &b.policy_memory),
+            value: states(value_size, |b| &b.value_memory),
+            resets: Resets::new(&starts, device),
+            envs: m,
+        });
+        mb
     }
 
     /// ln π(A|S), H(π(·|S)) and v̂(S) of every row (with the graph).
     pub fn forward(&self, cohort: &Cohort) -> Outputs {
-        let outputs = cohort.policy.forward(self.states.clone());
+        let seq = self.sequences.as_ref();
+        let outputs = match seq.and_then(|s| Some((s, s.policy.clone()?))) {
+            Some((s, state)) => {
+                let x = self.states.clone();
+                cohort
+                    .policy
+                    .forward_sequence(x, state, s.resets.as_ref(), s.envs)
+                    .0
+            }
+            None => cohort.policy.forward(self.states.clone()),
+        };
         let [r, b, _] = outputs.dims();
         let (log_probs, entropy, action_std) = match &cohort.head {
             PolicyHead::Categorical { .. } => {
@@ -171,7 +252,16 @@ impl Minibatch {
                 )
             }
         };
-        let values = cohort.value.forward(self.states.clone());
+        let values = match seq.and_then(|s| Some((s, s.value.clone()?))) {
+            Some((s, state)) => {
+                let x = self.states.clone();
+                cohort
+                    .value
+                    .forward_sequence(x, state, s.resets.as_ref(), s.envs)
+                    .0
+            }
+            None => cohort.value.forward(self.states.clone()),
+        };
         Outputs {
             log_probs,
             entropy,

@@ -65,21 +65,34 @@ fn update(
     for s in &mut sums {
         (s.approx_kl, s.clip_fraction) = (Some(0.0), Some(0.0));
     }
+    // Recurrent networks learn from whole env sequences: a minibatch is M = N / minibatches
+    // envs of the rollout, every step of each.
+    let sequences = cohort.state_sizes() != [0, 0];
+    let (units, per_minibatch) = if sequences {
+        (settings.n_envs, settings.n_envs / settings.minibatches)
+    } else {
+        (rows, size)
+    };
     for _ in 0..settings.epochs {
         let orders: Vec<Vec<usize>> = batches
             .iter()
             .zip(rngs.iter_mut())
             .map(|(b, rng)| match b {
-                Some(_) => permutation(rows, rng),
-                None => (0..rows).collect(),
+                Some(_) => permutation(units, rng),
+                None => (0..units).collect(),
             })
             .collect();
         for m in 0..settings.minibatches {
             let picked: Vec<Vec<usize>> = orders
                 .iter()
-                .map(|o| o[m * size..(m + 1) * size].to_vec())
+                .map(|o| o[m * per_minibatch..(m + 1) * per_minibatch].to_vec())
                 .collect();
-            let mb = Minibatch::gather(cohort, batches, &picked, settings.normalize_advantages);
+            let normalize = settings.normalize_advantages;
+            let mb = if sequences {
+                Minibatch::gather_sequences(cohort, batches, &picked, settings.n_envs, normalize)
+            } else {
+                Minibatch::gather(cohort, batches, &picked, normalize)
+            };
             let out = mb.forward(cohort);
             let log_ratio = out.log_probs - mb.old_log_probs.clone();
             let host_log_ratio = to_host(log_ratio.clone());

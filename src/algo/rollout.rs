@@ -41,12 +41,20 @@ pub struct EpisodeResult {
 }
 
 /// Where one env of a run is in its episode: its random stream as it was before the
-/// episode's reset, and the actions taken since.
+/// episode's reset, and the actions taken since; with recurrent networks, their states
+/// (replaying the actions cannot rebuild them: the networks that made them have learnt
+/// since).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EnvProgress {
     pub episode_rng: PgrlRng,
     #[serde(with = "crate::replay")]
     pub actions: Vec<Action>,
+    /// The recurrent policy's state and the recurrent value's, before the env's next step
+    /// (empty: zeros, or no memory).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub policy_memory: Vec<f32>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub value_memory: Vec<f32>,
 }
 
 /// What a run keeps between updates (saved in its checkpoints).
@@ -103,6 +111,8 @@ impl RolloutState {
                 .map(|episode_rng| EnvProgress {
                     episode_rng,
                     actions: Vec::new(),
+                    policy_memory: Vec::new(),
+                    value_memory: Vec::new(),
                 })
                 .collect(),
             started: false,
@@ -186,6 +196,7 @@ fn restore(
     state: &mut RolloutState,
     gamma: f64,
     horizon: Horizon,
+    state_sizes: [usize; 2],
 ) -> Result<Vec<LiveEnv>> {
     if envs.len() != state.envs.len() {
         bail!(
@@ -193,6 +204,21 @@ fn restore(
             state.envs.len(),
             envs.len()
         );
+    }
+    for progress in &mut state.envs {
+        for (memory, size) in [&mut progress.policy_memory, &mut progress.value_memory]
+            .into_iter()
+            .zip(state_sizes)
+        {
+            if memory.is_empty() {
+                *memory = vec![0.0; size];
+            } else if memory.len() != size {
+                bail!(
+                    "the run's checkpoint holds recurrent states of {} values, its networks have {size}",
+                    memory.len()
+                );
+            }
+        }
     }
     let mut live = Vec::with_capacity(envs.len());
     for (env, progress) in envs.iter_mut().zip(&state.envs) {
@@ -277,18 +303,22 @@ pub fn train(
     let log_std_dim = cohort.head.log_std_param().unwrap_or(0);
     let plain = cohort.device.clone().without_autodiff();
     let n_envs = runs.first_mut().map_or(1, |r| r.parts().0.len());
+    let state_sizes = cohort.state_sizes();
+    let policy_state = state_sizes[0];
     let mut positions: Vec<usize> = (0..runs.len()).collect();
     let mut live: Vec<Option<Vec<LiveEnv>>> = Vec::with_capacity(runs.len());
     for (k, run) in runs.iter_mut().enumerate() {
         let gamma = cohort.settings[k].gamma;
         let (envs, _, state) = run.parts();
-        live.push(restore(envs, state, gamma, horizon).map_or_else(
-            |e| {
-                run.interrupts(e);
-                None
-            },
-            Some,
-        ));
+        live.push(
+            restore(envs, state, gamma, horizon, state_sizes).map_or_else(
+                |e| {
+                    run.interrupts(e);
+                    None
+                },
+                Some,
+            ),
+        );
     }
     loop {
         // 0. Which runs go on, which envs start an episode, and the runs' settings.
@@ -329,6 +359,14 @@ pub fn train(
         let inference = update.inference(cohort);
         let log_std = cohort.policy.log_std_host();
         let mut batches: Vec<Option<Batch>> = (0..r_len).map(|_| Some(Batch::default())).collect();
+        // Recurrent networks: each env's states at the collection's start.
+        for (batch, &r) in batches.iter_mut().flatten().zip(&positions) {
+            let (_, _, state) = runs[r].parts();
+            for e in &state.envs {
+                batch.policy_memory.extend_from_slice(&e.policy_memory);
+                batch.value_memory.extend_from_slice(&e.value_memory);
+            }
+        }
         // Per run, the episodes that ended (env, result), in the order they ended.
         let mut finished: Vec<Vec<(usize, EpisodeResult)>> = vec![Vec::new(); r_len];
         // This step's final observations, for the normalisation statistics.
@@ -375,10 +413,38 @@ pub fn train(
                     batch.states.extend_from_slice(seen);
                 }
             }
+            // A recurrent policy's states: every env's (zeros where it is not playing),
+            // stepped by the forward, kept for the envs that play.
+            let mut memory = vec![0.0f32; r_len * n_envs * policy_state];
+            if policy_state > 0 {
+                for (k, &r) in positions.iter().enumerate() {
+                    let (_, _, state) = runs[r].parts();
+                    for (i, e) in state.envs.iter().enumerate() {
+                        let at = (k * n_envs + i) * policy_state;
+                        memory[at..at + policy_state].copy_from_slice(&e.policy_memory);
+                    }
+                }
+            }
             let logits = match &inference {
-                Some(policy) => policy.logits(input, r_len, n_envs, obs_dim, &plain),
+                Some(policy) => policy.logits(input, r_len, n_envs, obs_dim, &plain, &mut memory),
                 None => update.act(cohort, input, n_envs),
             };
+            if policy_state > 0 {
+                for (k, &r) in positions.iter().enumerate() {
+                    let Some(envs) = &live[k] else { continue };
+                    let (_, _, state) = runs[r].parts();
+                    for (i, e) in state
+                        .envs
+                        .iter_mut()
+                        .enumerate()
+                        .filter(|(i, _)| envs[*i].playing)
+                    {
+                        let at = (k * n_envs + i) * policy_state;
+                        e.policy_memory
+                            .copy_from_slice(&memory[at..at + policy_state]);
+                    }
+                }
+            }
             for (k, &r) in positions.iter().enumerate() {
                 let (Some(envs), Some(batch)) = (&mut live[k], &mut batches[k]) else {
                     continue;
@@ -450,6 +516,7 @@ pub fn train(
                             }
                             state.envs[i].episode_rng = e.rng.clone();
                             state.envs[i].actions.clear();
+                            state.envs[i].policy_memory.fill(0.0);
                             e.obs = env_set[i].reset(&mut e.rng)?;
                             (e.ret, e.length) = (0.0, 0);
                             e.playing = !horizon.episodic();
@@ -533,6 +600,15 @@ pub fn train(
             let Some(batch) = &batches[k] else {
                 continue;
             };
+            // The recurrent value's states after the rollout (its update computed them).
+            let size = state_sizes[1];
+            for (e, after) in state
+                .envs
+                .iter_mut()
+                .zip(batch.value_memory_after.chunks_exact(size.max(1)))
+            {
+                e.value_memory.copy_from_slice(after);
+            }
             let report = match report {
                 Ok(report) => report,
                 Err(e) => {

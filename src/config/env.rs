@@ -8,7 +8,8 @@
 use super::MAX_EPISODE_STEPS;
 use crate::env::gymnasium::GymnasiumEnv;
 use crate::env::{
-    CheckedEnv, Env, EnvOptions, EnvShape, EnvSpec, GridWorld, Reference, ScaledObservations,
+    CheckedEnv, Env, EnvOptions, EnvShape, EnvSpec, FrameStack, GridWorld, Observations, Reference,
+    ScaleObservations, SelectObservations, VelocityFree,
 };
 use crate::error::Refused;
 use anyhow::{Context, Result, bail};
@@ -37,6 +38,10 @@ pub struct EnvConfig {
     source: EnvSource,
     options: EnvOptions,
     observation_scale: Option<Vec<f64>>,
+    /// `hide_velocity`: only the components that are not velocities.
+    hide_velocity: bool,
+    /// `frame_stack`: the last k observations (1: the observation alone).
+    frame_stack: usize,
     resolved: Arc<Resolved>,
 }
 
@@ -53,14 +58,27 @@ impl std::fmt::Debug for EnvConfig {
             .field("source", &self.source)
             .field("options", &self.options)
             .field("observation_scale", &self.observation_scale)
+            .field("hide_velocity", &self.hide_velocity)
+            .field("frame_stack", &self.frame_stack)
             .finish_non_exhaustive()
     }
 }
 
 impl PartialEq for EnvConfig {
     fn eq(&self, other: &Self) -> bool {
-        (&self.source, &self.options, &self.observation_scale)
-            == (&other.source, &other.options, &other.observation_scale)
+        (
+            &self.source,
+            &self.options,
+            &self.observation_scale,
+            self.hide_velocity,
+            self.frame_stack,
+        ) == (
+            &other.source,
+            &other.options,
+            &other.observation_scale,
+            other.hide_velocity,
+            other.frame_stack,
+        )
     }
 }
 
@@ -101,7 +119,20 @@ pub struct EnvFields {
     /// for `"name": "pendulum"`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     g: Option<f64>,
+    /// Only the observation's components that are not velocities (CartPole [x, θ],
+    /// Pendulum [cos θ, sin θ], MountainCar [position], Acrobot its four trig terms): a
+    /// task that needs memory. The dynamics and rewards are the env's own. Only for the
+    /// built-in envs that register which components those are.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    hide_velocity: Option<bool>,
+    /// The policy and value networks see the last k observations, oldest first, zeros
+    /// before the episode's first (SB3's `VecFrameStack`); default 1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    frame_stack: Option<usize>,
 }
+
+/// The most frames `env.frame_stack` takes.
+pub const MAX_FRAME_STACK: usize = 1024;
 
 /// The keys of `env` that say which env it is (exactly one is given).
 pub(super) const ENV_KINDS: [&str; 4] = ["name", "file", "grid", "gymnasium"];
@@ -184,6 +215,22 @@ impl TryFrom<EnvFields> for EnvConfig {
             frames: false,
         };
         let spec = resolve(&source)?;
+        let hide_velocity = f.hide_velocity.unwrap_or(false);
+        if hide_velocity && spec.velocity_free.is_none() {
+            let names: Vec<&str> = crate::env::registry()
+                .specs()
+                .filter(|s| s.velocity_free.is_some())
+                .map(|s| s.name.as_str())
+                .collect();
+            bail!(
+                "env.hide_velocity: only for the built-in envs {} (a Gymnasium env takes an observation wrapper in a module: docs/environments.md)",
+                names.join(", ")
+            );
+        }
+        let frame_stack = f.frame_stack.unwrap_or(1);
+        if !(1..=MAX_FRAME_STACK).contains(&frame_stack) {
+            bail!("env.frame_stack: {frame_stack} must be from 1 to {MAX_FRAME_STACK}");
+        }
         if let (EnvSource::Grid { .. }, Some(world)) = (&source, &spec.world)
             && options.max_episode_steps.is_none()
             && world.max_steps().is_none()
@@ -199,6 +246,8 @@ impl TryFrom<EnvFields> for EnvConfig {
             source,
             options,
             observation_scale: f.observation_scale,
+            hide_velocity,
+            frame_stack,
             resolved: Arc::new(Resolved {
                 spec,
                 shape: OnceLock::new(),
@@ -214,6 +263,8 @@ impl From<EnvConfig> for EnvFields {
             goal_velocity: c.options.goal_velocity,
             g: c.options.g,
             observation_scale: c.observation_scale,
+            hide_velocity: c.hide_velocity.then_some(true),
+            frame_stack: (c.frame_stack != 1).then_some(c.frame_stack),
             ..Default::default()
         };
         match c.source {
@@ -334,13 +385,27 @@ impl EnvConfig {
         envs.into_iter().map(|env| self.wrap(env)).collect()
     }
 
-    /// The env as training sees it: checked, with `observation_scale` applied.
+    /// The env as training sees it: checked, then its velocities hidden, its observations
+    /// scaled and stacked, as the config says (`env::wrappers`).
     fn wrap(&self, env: Box<dyn Env>) -> Result<Box<dyn Env>> {
-        let env = CheckedEnv::new(env, &self.label());
-        let env: Box<dyn Env> = match &self.observation_scale {
-            None => Box::new(env),
-            Some(scale) => Box::new(ScaledObservations::new(Box::new(env), scale)?),
-        };
+        let mut env: Box<dyn Env> = Box::new(CheckedEnv::new(env, &self.label()));
+        if let Some(hidden) = self.hidden_velocity() {
+            env = Box::new(Observations::new(
+                env,
+                SelectObservations::new(hidden.keep.clone()),
+            ));
+        }
+        if let Some(scale) = &self.observation_scale {
+            let dim = env.observation_dim();
+            env = Box::new(Observations::new(env, ScaleObservations::new(scale, dim)?));
+        }
+        if self.frame_stack > 1 {
+            let dim = env.observation_dim();
+            env = Box::new(Observations::new(
+                env,
+                FrameStack::new(self.frame_stack, dim),
+            ));
+        }
         let _ = self.resolved.shape.set(EnvShape::of(env.as_ref()));
         Ok(env)
     }
@@ -369,14 +434,46 @@ impl EnvConfig {
         }
     }
 
-    /// Undoes [`Self::scale_observation`] (to within rounding; exactly for a one-hot cell):
-    /// the observation as the env made it, for drawing.
-    pub fn unscale_observation(&self, obs: &mut [f32]) {
+    /// The observation as the env made it, for drawing, from one the wrappers made: the
+    /// newest frame, unscaled (to within rounding; exactly for a one-hot cell), with hidden
+    /// velocities put back as zeros.
+    pub fn unwrap_observation(&self, obs: &[f32]) -> Vec<f32> {
+        let d = obs.len() / self.frame_stack;
+        let mut obs = obs[obs.len() - d..].to_vec();
         if let Some(scale) = &self.observation_scale {
             for (x, s) in obs.iter_mut().zip(scale) {
                 *x /= *s as f32;
             }
         }
+        match self.hidden_velocity() {
+            None => obs,
+            Some(hidden) => {
+                let mut full = vec![0.0; hidden.dim];
+                for (&i, x) in hidden.keep.iter().zip(obs) {
+                    full[i] = x;
+                }
+                full
+            }
+        }
+    }
+
+    /// Which components `hide_velocity` keeps, if it is set.
+    fn hidden_velocity(&self) -> Option<&VelocityFree> {
+        self.spec()
+            .velocity_free
+            .as_ref()
+            .filter(|_| self.hide_velocity)
+    }
+
+    /// `frame_stack`: how many observations the networks see at once.
+    pub fn frame_stack(&self) -> usize {
+        self.frame_stack
+    }
+
+    /// Whether the networks see more than the env's current observation: a gridworld's
+    /// policy is then not a function of the cell (no exact evaluation).
+    pub fn stacks_frames(&self) -> bool {
+        self.frame_stack > 1
     }
 
     /// The env's name as summaries, reports and checkpoints show it: the registered name,

@@ -9,7 +9,8 @@ mod rollout;
 
 pub use env::{EnvConfig, EnvSource};
 pub use network::{
-    Activation, DistributionKind, LogStdConfig, MAX_ABS_LOG_STD, NetworkConfig, Squash,
+    Activation, CellKind, DistributionKind, LogStdConfig, MAX_ABS_LOG_STD, NetworkConfig,
+    RecurrentConfig, Squash,
 };
 pub use optimizer::{OptimizerConfig, OptimizerKind};
 use overrides::describe;
@@ -464,7 +465,12 @@ impl Config {
         })
     }
 
-    /// Checks value ranges that the types alone do not express.
+    /// Whether the policy sees more than the env's current observation (a recurrent
+    /// network, or stacked frames): its action is then not a function of one observation.
+    pub fn has_memory(&self) -> bool {
+        self.policy.recurrent.is_some() || self.env.stacks_frames()
+    }
+
     /// The rollout settings of an a2c or ppo config (`None` for the other algorithms).
     pub fn rollout(&self) -> Option<RolloutSettings> {
         let ppo = match self.algorithm {
@@ -551,6 +557,14 @@ impl Config {
                 r.minibatches
             );
         }
+        let recurrent = self.policy.recurrent.is_some() || self.value.recurrent.is_some();
+        if recurrent && !r.n_envs.is_multiple_of(r.minibatches) {
+            bail!(
+                "minibatches: recurrent networks learn from whole env sequences, so {} must divide n_envs = {}",
+                r.minibatches,
+                r.n_envs
+            );
+        }
         for (key, v) in [
             ("clip_range", r.clip_range),
             ("clip_range_value", r.clip_range_value),
@@ -580,9 +594,33 @@ impl Config {
             ("value", &self.value, 1),
         ] {
             let mut widths = vec![obs_dim];
+            // The layers before a recurrent cell, and the cell: input and hidden weights and
+            // biases of every gate.
+            let mut memory_weights = Some(0u64);
+            if let Some(cell) = &net.recurrent {
+                widths.extend(&cell.before);
+                let gates: u64 = match cell.kind {
+                    CellKind::Lstm => 4,
+                    CellKind::Gru => 3,
+                };
+                let (d_in, h) = (
+                    *widths.last().expect("the input width") as u64,
+                    cell.hidden as u64,
+                );
+                memory_weights = network_weights(&widths).and_then(|before| {
+                    d_in.checked_add(h)?
+                        .checked_add(2)?
+                        .checked_mul(h)?
+                        .checked_mul(gates)?
+                        .checked_add(before)
+                });
+                widths = vec![cell.hidden];
+            }
             widths.extend(&net.hidden);
             widths.push(outputs);
-            let weights = network_weights(&widths);
+            let weights = network_weights(&widths)
+                .zip(memory_weights)
+                .and_then(|(a, b)| a.checked_add(b));
             if weights.is_none_or(|w| w > MAX_NETWORK_WEIGHTS) {
                 return Err(Refused(format!(
                     "{name}: layers of {widths:?} units (the env's {obs_dim} observation values in, {outputs} out) need {} weights, above the limit {MAX_NETWORK_WEIGHTS}",
@@ -740,6 +778,23 @@ impl Config {
         }
         for (name, net) in [("policy", &self.policy), ("value", &self.value)] {
             net.validate_distribution(name)?;
+            if let Some(cell) = &net.recurrent {
+                cell.validate(name)?;
+                if let Some(&w) = cell
+                    .before
+                    .iter()
+                    .chain([&cell.hidden])
+                    .find(|&&w| w > MAX_LAYER_UNITS)
+                {
+                    bail!("{name}.recurrent: {w} units is above the limit {MAX_LAYER_UNITS}");
+                }
+                if self.rollout().is_none() {
+                    bail!(
+                        "{name}.recurrent: recurrent networks train with \"algorithm\": \"a2c\" or \"ppo\" (this config trains {})",
+                        self.algorithm.as_str()
+                    );
+                }
+            }
             let s = net.output_init_scale;
             if !(s.is_finite() && s > 0.0) {
                 bail!("{name}.output_init_scale: {s} must be positive and finite");

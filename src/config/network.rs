@@ -46,6 +46,43 @@ pub struct NetworkConfig {
     /// A Gaussian policy's squashing of its samples into the action box (policy only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub squash: Option<Squash>,
+    /// A recurrent cell between the observation and the `hidden` layers: the network
+    /// remembers its episode (a2c and ppo).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recurrent: Option<RecurrentConfig>,
+}
+
+/// A network's recurrent cell: `before` layers (activated) read the observation, the cell
+/// reads them, and the network's `hidden` layers and output read the cell's h.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecurrentConfig {
+    pub kind: CellKind,
+    /// The cell's width H (its state: h, and an LSTM's c).
+    pub hidden: usize,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub before: Vec<usize>,
+}
+
+/// Which recurrent cell.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CellKind {
+    Lstm,
+    Gru,
+}
+
+impl RecurrentConfig {
+    /// Checks the sizes of network `name`'s cell.
+    pub fn validate(&self, name: &str) -> Result<()> {
+        if self.hidden == 0 {
+            bail!("{name}.recurrent.hidden: must be at least 1");
+        }
+        if self.before.contains(&0) {
+            bail!("{name}.recurrent.before: every layer needs at least 1 unit");
+        }
+        Ok(())
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

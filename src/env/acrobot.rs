@@ -202,6 +202,7 @@ pub fn spec() -> EnvSpec {
         Ok(Box::new(Acrobot::new().with_max_episode_steps(cap)))
     })
     .drawn_as(Picture::Acrobot)
+    .velocity_free(6, &[0, 1, 2, 3])
 }
 
 #[cfg(test)]

@@ -159,6 +159,7 @@ pub fn spec() -> EnvSpec {
         }]
     })
     .drawn_as(Picture::CartPole)
+    .velocity_free(4, &[0, 2])
 }
 
 #[cfg(test)]

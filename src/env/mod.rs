@@ -19,6 +19,7 @@ pub mod gymnasium;
 pub mod mountain_car;
 pub mod mountain_car_continuous;
 pub mod pendulum;
+pub mod wrappers;
 
 pub use acrobot::Acrobot;
 pub use cartpole::CartPole;
@@ -28,6 +29,9 @@ pub use gridworld::GridWorld;
 pub use mountain_car::MountainCar;
 pub use mountain_car_continuous::MountainCarContinuous;
 pub use pendulum::Pendulum;
+pub use wrappers::{
+    FrameStack, ObservationMap, Observations, ScaleObservations, SelectObservations,
+};
 
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -306,6 +310,15 @@ pub struct EnvSpec {
     pub picture: Option<Picture>,
     /// The gridworld it is, for the exact solver, grid evaluation and drawing.
     pub world: Option<Arc<GridWorld>>,
+    /// The observation's components that are not velocities (`env.hide_velocity`).
+    pub velocity_free: Option<VelocityFree>,
+}
+
+/// Which of an env's `dim` observation components hold no velocity.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VelocityFree {
+    pub dim: usize,
+    pub keep: Vec<usize>,
 }
 
 impl fmt::Debug for EnvSpec {
@@ -333,7 +346,17 @@ impl EnvSpec {
             make_many: None,
             picture: None,
             world: None,
+            velocity_free: None,
         }
+    }
+
+    /// The same spec, whose observations of `dim` components hold no velocity in `keep`.
+    pub fn velocity_free(mut self, dim: usize, keep: &[usize]) -> Self {
+        self.velocity_free = Some(VelocityFree {
+            dim,
+            keep: keep.to_vec(),
+        });
+        self
     }
 
     /// The same spec, with copies built together by `make_many`.
@@ -489,77 +512,6 @@ pub(crate) fn check_action(action: usize, num_actions: usize) -> Result<(), Inva
             action,
             num_actions,
         })
-    }
-}
-
-/// An env whose observations are multiplied component-wise by fixed factors
-/// (`env.observation_scale`).
-pub struct ScaledObservations {
-    inner: Box<dyn Env>,
-    scale: Vec<f32>,
-}
-
-impl ScaledObservations {
-    pub fn new(inner: Box<dyn Env>, scale: &[f64]) -> anyhow::Result<Self> {
-        if scale.len() != inner.observation_dim() {
-            return Err(crate::error::Refused(format!(
-                "env.observation_scale: {} factors for observations of {} components",
-                scale.len(),
-                inner.observation_dim()
-            ))
-            .into());
-        }
-        Ok(Self {
-            inner,
-            scale: scale.iter().map(|&s| s as f32).collect(),
-        })
-    }
-
-    fn apply(&self, mut obs: Vec<f32>) -> Vec<f32> {
-        for (x, s) in obs.iter_mut().zip(&self.scale) {
-            *x *= s;
-        }
-        obs
-    }
-}
-
-impl Env for ScaledObservations {
-    fn observation_dim(&self) -> usize {
-        self.inner.observation_dim()
-    }
-    fn num_actions(&self) -> usize {
-        self.inner.num_actions()
-    }
-    fn reset(&mut self, rng: &mut dyn Rng) -> anyhow::Result<Vec<f32>> {
-        let obs = self.inner.reset(rng)?;
-        Ok(self.apply(obs))
-    }
-    fn action_space(&self) -> ActionSpace {
-        self.inner.action_space()
-    }
-    fn step(&mut self, action: usize) -> anyhow::Result<Step> {
-        let mut step = self.inner.step(action)?;
-        step.observation = self.apply(std::mem::take(&mut step.observation));
-        Ok(step)
-    }
-    fn step_box(&mut self, action: &[f32]) -> anyhow::Result<Step> {
-        let mut step = self.inner.step_box(action)?;
-        step.observation = self.apply(std::mem::take(&mut step.observation));
-        Ok(step)
-    }
-    fn send_action(&mut self, action: &Action) -> anyhow::Result<bool> {
-        self.inner.send_action(action)
-    }
-    fn receive_step(&mut self) -> anyhow::Result<Step> {
-        let mut step = self.inner.receive_step()?;
-        step.observation = self.apply(std::mem::take(&mut step.observation));
-        Ok(step)
-    }
-    fn frame(&mut self) -> anyhow::Result<Option<Image>> {
-        self.inner.frame()
-    }
-    fn max_episode_steps(&self) -> usize {
-        self.inner.max_episode_steps()
     }
 }
 
@@ -739,7 +691,8 @@ mod tests {
                 log: log.clone(),
                 pending: None,
             };
-            let scaled = ScaledObservations::new(Box::new(inner), &[2.0]).unwrap();
+            let scaled =
+                Observations::new(Box::new(inner), ScaleObservations::new(&[2.0], 1).unwrap());
             Box::new(CheckedEnv::new(Box::new(scaled), name))
         };
         let mut envs = vec![env("a", true), env("b", false), env("c", true)];

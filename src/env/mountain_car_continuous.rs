@@ -322,6 +322,7 @@ pub fn spec() -> EnvSpec {
     .drawn_as(Picture::MountainCar {
         goal: GOAL_POSITION,
     })
+    .velocity_free(2, &[0])
 }
 
 #[cfg(test)]

@@ -203,6 +203,7 @@ pub fn spec() -> EnvSpec {
         ))
     })
     .drawn_as(Picture::Pendulum)
+    .velocity_free(3, &[0, 1])
 }
 
 #[cfg(test)]
