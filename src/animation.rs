@@ -139,7 +139,12 @@ impl Drawing {
     pub fn of(config: &Config, policy: &InferencePolicy, device: &Device) -> Result<Self> {
         let spec = config.env.spec();
         if let Some(world) = &spec.world {
-            let arrows = greedy_grid_policy(&config.env, world, policy, device);
+            // A policy with memory has no action per cell to draw.
+            let arrows = if config.has_memory() {
+                vec![None; world.num_cells()]
+            } else {
+                greedy_grid_policy(&config.env, world, policy, device)
+            };
             return Ok(Drawing::Grid(Box::new(grid_picture(world, arrows))));
         }
         match spec.picture {

@@ -328,7 +328,8 @@ impl EvalReport {
         let means: Vec<f64> = results.iter().map(|r| r.mean_return).collect();
         let (mean_return, std_of_run_means) = mean_std(&means);
         let mean_length = mean_std(&results.iter().map(|r| r.mean_length).collect::<Vec<_>>()).0;
-        let solution = match config.env.grid_world() {
+        // No per-cell comparison for a policy with memory (see `grid_world`).
+        let solution = match config.env.grid_world().filter(|_| !config.has_memory()) {
             Some(world) => Some(crate::env::grid_solution::solve(world, 1e-12)?),
             None => None,
         };
@@ -360,8 +361,13 @@ impl EvalReport {
     }
 }
 
-/// The config's gridworld with the config's step cap (what its episodes run under).
+/// The config's gridworld with the config's step cap (what its episodes run under), where
+/// its policy is a function of the cell (not with memory: a recurrent policy or stacked
+/// frames act on the episode so far, and have no action per cell to evaluate exactly).
 fn grid_world(config: &Config) -> Option<GridWorld> {
+    if config.has_memory() {
+        return None;
+    }
     let world = config.env.grid_world()?.clone();
     Some(match config.env.options().max_episode_steps {
         Some(cap) => world.with_max_episode_steps(cap),

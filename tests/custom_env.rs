@@ -16,13 +16,15 @@ fn example() -> Cmd {
     Cmd(std::process::Command::new(path))
 }
 
-fn config(dir: &std::path::Path) -> PathBuf {
+/// The corridor config, its networks seeing the last `frames` observations.
+fn config(dir: &std::path::Path, frames: usize) -> PathBuf {
     let mut c =
         read_json(&PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("examples/corridor.json"));
     c["episodes"] = 40.into();
     c["runs"] = 2.into();
     c["checkpoint_every"] = 7.into();
-    common::write_config(dir, "corridor.json", &c)
+    c["env"]["frame_stack"] = frames.into();
+    common::write_config(dir, &format!("corridor-{frames}.json"), &c)
 }
 
 /// A Rust env with a box action space (`steer`) trains with a Gaussian policy on worker
@@ -47,11 +49,23 @@ fn a_rust_box_env_trains_with_a_gaussian_policy() {
     }
 }
 
+/// Also with stacked frames, which make the runs differ.
 #[test]
 fn a_rust_env_trains_and_resumes_exactly() {
     let tmp = common::tempdir();
-    let cfg = config(tmp.path());
-    let (straight, split) = (tmp.path().join("straight"), tmp.path().join("split"));
+    for frames in [1, 3] {
+        trains_and_resumes(tmp.path(), frames);
+    }
+    let returns = |frames: usize| returns_of(&tmp.path().join(format!("straight-{frames}/run-0")));
+    assert_ne!(returns(1), returns(3));
+}
+
+fn trains_and_resumes(dir: &std::path::Path, frames: usize) {
+    let cfg = config(dir, frames);
+    let (straight, split) = (
+        dir.join(format!("straight-{frames}")),
+        dir.join(format!("split-{frames}")),
+    );
     example()
         .args(["train", "-q", "--jobs", "2", "--config"])
         .arg(&cfg)
@@ -83,7 +97,7 @@ fn a_rust_env_trains_and_resumes_exactly() {
 #[test]
 fn the_plain_pgrl_binary_does_not_know_it() {
     let tmp = common::tempdir();
-    let cfg = config(tmp.path());
+    let cfg = config(tmp.path(), 1);
     let out = common::pgrl()
         .args(["train", "-q", "--config"])
         .arg(&cfg)

@@ -667,21 +667,40 @@ fn same_metrics(a: &Path, b: &Path, runs: usize, what: &str) {
 /// Every algorithm on 1 and on 8 Gymnasium envs per run: a run's envs live in one child; a
 /// run killed mid-training (mid-episode where its checkpoints can be: a rollout run's, and
 /// actor-critic's with several envs) resumes to the bits of a run never stopped; and runs
-/// trained as one cohort equal the same runs trained alone.
+/// trained as one cohort equal the same runs trained alone. Also ppo with stacked frames and
+/// recurrent networks on 4 envs.
 #[test]
 fn every_algorithm_trains_one_and_eight_gymnasium_envs_resumes_and_batches_exactly() {
     let python = &pythons().gym;
     let tmp = common::tempdir();
-    for algorithm in [
+    let mut cases: Vec<(&str, usize, bool)> = [
         "reinforce",
         "actor-critic",
         "actor-critic-traces",
         "a2c",
         "ppo",
-    ] {
-        for n_envs in [1, 8] {
-            let name = format!("{algorithm}-{n_envs}");
-            let mut c = bridge_config(algorithm, n_envs, 60);
+    ]
+    .iter()
+    .flat_map(|&a| [(a, 1, false), (a, 8, false)])
+    .collect();
+    // Memory on a Gymnasium env: stacked frames and recurrent networks.
+    cases.push(("ppo", 4, true));
+    let with_memory = |mut c: serde_json::Value, memory: bool| {
+        if memory {
+            c["env"]["frame_stack"] = 2.into();
+            for net in ["policy", "value"] {
+                c[net]["recurrent"] = json!({"kind": "gru", "hidden": 8});
+            }
+        }
+        c
+    };
+    for (algorithm, n_envs, memory) in cases {
+        {
+            let name = format!(
+                "{algorithm}-{n_envs}{}",
+                if memory { "-memory" } else { "" }
+            );
+            let mut c = with_memory(bridge_config(algorithm, n_envs, 60), memory);
             c["runs"] = 1.into();
             let cfg = common::write_config(tmp.path(), &format!("{name}.json"), &c);
             let killed = tmp.path().join(format!("{name}-killed"));
@@ -721,7 +740,7 @@ fn every_algorithm_trains_one_and_eight_gymnasium_envs_resumes_and_batches_exact
             train_bridged(python, &cfg, &straight, &[]);
             same_metrics(&straight, &killed, 1, &format!("{name} resumed"));
 
-            let mut c = bridge_config(algorithm, n_envs, 16);
+            let mut c = with_memory(bridge_config(algorithm, n_envs, 16), memory);
             c["runs"] = 3.into();
             let cfg = common::write_config(tmp.path(), &format!("{name}-3.json"), &c);
             let (cohort, alone) = (

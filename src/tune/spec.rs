@@ -247,6 +247,11 @@ impl Tune {
         if o.metric == Metric::OptimalCells && base.env.grid_world().is_none() {
             bail!("objective.metric: optimal-cells needs a gridworld env (a tabular task)");
         }
+        if o.metric == Metric::OptimalCells && base.has_memory() {
+            bail!(
+                "objective.metric: optimal-cells needs a policy of the cell alone, not one with memory (policy.recurrent, env.frame_stack)"
+            );
+        }
         let (marks, min_trials) = match &file.pruner {
             None => (Vec::new(), 0),
             Some(p) => {

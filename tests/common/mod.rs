@@ -252,6 +252,25 @@ pub fn saved_weights(exp_dir: &Path, run: usize) -> Vec<Vec<f32>> {
     }
     // A Gaussian policy's log σ vector, where it has one.
     out.push(agent.policy.log_std_host());
+    // Recurrent networks' memories.
+    for memory in [&agent.policy.memory, &agent.value.memory]
+        .into_iter()
+        .flatten()
+    {
+        let cell = &memory.cell;
+        for layer in &memory.before {
+            out.extend([layer.weight.val(), layer.bias.val()].map(pgrl::algo::to_host));
+        }
+        out.extend(
+            [
+                cell.input_weight.val(),
+                cell.hidden_weight.val(),
+                cell.input_bias.val(),
+                cell.hidden_bias.val(),
+            ]
+            .map(pgrl::algo::to_host),
+        );
+    }
     out
 }
 
