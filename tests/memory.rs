@@ -308,3 +308,45 @@ fn export_refuses_a_policy_with_memory() {
     assert!(!tmp.path().join("p.onnx").exists());
     assert_eq!(read_json(&out.join("run-0/metrics.json"))["run"], 0);
 }
+
+/// PPO's replay of each minibatch's env sequences (from the rollout's start states, episode
+/// starts zeroed) gives back the log-probabilities the rollout sampled with: with one
+/// epoch and a learning rate too small to move anything, the ratio is 1 to float rounding
+/// (approx_kl ~1e-17) and nothing is clipped. A state carried across an episode start, or a
+/// start zeroed one step early or late, would put the ratio far from 1.
+#[test]
+fn ppo_replays_the_log_probabilities_its_rollout_sampled_with() {
+    let tmp = common::tempdir();
+    for cell in ["lstm", "gru"] {
+        let mut c = recurrent_config(cell);
+        c["runs"] = 1.into();
+        c["epochs"] = 1.into();
+        c["normalize"] = json!({"observations": true});
+        for opt in ["actor_optimizer", "critic_optimizer"] {
+            c[opt]["lr"] = 1e-9.into();
+        }
+        let cfg = write_config(tmp.path(), &format!("{cell}.json"), &c);
+        let out = tmp.path().join(cell);
+        common::train_ok(&cfg, &out, &[]);
+        let m = read_json(&out.join("run-0/metrics.json"));
+        let episodes = m["episodes"].as_u64().unwrap();
+        assert!(
+            episodes > 50,
+            "{cell}: {episodes} episodes: too few episode starts to test"
+        );
+        let most = |key: &str| {
+            m[key]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap())
+                .fold(0.0, f64::max)
+        };
+        assert!(
+            most("approx_kl") < 1e-9,
+            "{cell}: approx_kl {}",
+            most("approx_kl")
+        );
+        assert_eq!(most("clip_fraction"), 0.0, "{cell}");
+    }
+}
