@@ -113,3 +113,56 @@ fn cat_monsters_actor_critic_learns_near_the_optimum() {
         s.final_mean.unwrap()
     );
 }
+
+/// CartPole without its velocities needs memory: with the same settings and 30k env steps,
+/// recurrent PPO (an LSTM of 32 per network) clears 100 on every run while the memoryless
+/// MLP stays below 80 (measured 2026-12-22: 162.55 and 125.73 against 52.78 and 45.44).
+#[test]
+fn recurrent_ppo_learns_cartpole_without_velocities_where_an_mlp_cannot() {
+    let mut c = serde_json::json!({
+        "name": "cartpole-novel",
+        "env": {"name": "cartpole", "hide_velocity": true},
+        "algorithm": "ppo",
+        "gamma": 0.98,
+        "env_steps": 30000,
+        "runs": 2,
+        "seed": 0,
+        "device": "flex",
+        "policy": {"hidden": [32], "activation": "relu",
+                   "recurrent": {"kind": "lstm", "hidden": 32}},
+        "value": {"hidden": [32], "activation": "relu",
+                  "recurrent": {"kind": "lstm", "hidden": 32}},
+        "actor_optimizer": {"kind": "adam", "lr": 1e-3, "epsilon": 1e-5,
+                            "lr_decay_steps": 30000, "max_grad_norm": 0.5},
+        "critic_optimizer": {"kind": "adam", "lr": 1e-3, "epsilon": 1e-5,
+                             "lr_decay_steps": 30000, "max_grad_norm": 0.5},
+        "n_envs": 8,
+        "n_steps": 32,
+        "advantage": {"kind": "gae", "lambda": 0.8},
+        "epochs": 10,
+        "minibatches": 1,
+        "normalize": {"observations": true}
+    });
+    let run = |c: &serde_json::Value| {
+        let config = Config::from_value(c.clone()).unwrap();
+        let tmp = common::tempdir();
+        create_experiment(tmp.path(), &config, false).unwrap();
+        let outcome = run_experiment(tmp.path(), &config, &TrainOptions::default()).unwrap();
+        assert!(outcome.failures().is_empty());
+        outcome.summary.unwrap()
+    };
+    let recurrent = run(&c);
+    assert_every_run_above(&recurrent, 100.0);
+    for net in ["policy", "value"] {
+        c[net].as_object_mut().unwrap().remove("recurrent");
+    }
+    let mlp = run(&c);
+    for r in &mlp.runs {
+        assert!(
+            r.final_mean.unwrap() < 80.0,
+            "the MLP run {} reached {:?}",
+            r.run,
+            r.final_mean
+        );
+    }
+}
