@@ -245,6 +245,15 @@ impl RunProgress {
         }
     }
 
+    /// Prints a line above the bars (or plainly), as [`ProgressBoard::println`] does.
+    pub fn println(&self, line: &str) {
+        match (&self.forward, &self.bar) {
+            (Some((_, sink)), _) => sink(ProgressEvent::Line(line.to_string())),
+            (None, Some(bar)) => bar.println(line),
+            (None, None) => eprintln!("{line}"),
+        }
+    }
+
     pub fn finish(&self) {
         if let Some((id, sink)) = &self.forward {
             if let Some((done, last100, entropy, steps_per_second)) = self.unsent {

@@ -1,6 +1,7 @@
 //! A run's record: its counters and learning curve, the one type that a run's
 //! `metrics.json` and its checkpoint both hold.
 
+use crate::algo::rollout::Unreplayed;
 use crate::diagnostics::DiagnosticSeries;
 use serde::{Deserialize, Serialize};
 
@@ -24,6 +25,18 @@ pub struct RunRecord {
     /// Per-episode diagnostics, one array per name (`diagnostics.rs`).
     #[serde(flatten)]
     pub diagnostics: DiagnosticSeries,
+    /// Every env whose episode in progress a resume could not replay, so that the run's
+    /// files say where it is not the run an uninterrupted training would have made.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub not_replayed: Vec<NotReplayed>,
+}
+
+/// An env a resume could not replay, and the run's env steps at that resume.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct NotReplayed {
+    pub env_steps: u64,
+    #[serde(flatten)]
+    pub lost: Unreplayed,
 }
 
 impl RunRecord {
@@ -38,6 +51,7 @@ impl RunRecord {
             env_steps: 0,
             wall_seconds: 0.0,
             diagnostics: DiagnosticSeries::default(),
+            not_replayed: Vec::new(),
         }
     }
 

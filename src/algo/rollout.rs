@@ -12,8 +12,11 @@
 //! schedules). Between updates a run's state is its [`RolloutState`]: what a checkpoint
 //! saves. Where an env is in its episode is saved as the env's random stream before the
 //! episode's reset and the actions since; resuming replays them, which rebuilds every env
-//! (each is deterministic given its reset's randomness) without saving the env itself — so a
-//! run resumes exactly in the middle of its episodes, whatever the env (Gymnasium's too).
+//! that is deterministic given its reset's randomness without saving the env itself — so a
+//! run resumes exactly in the middle of its episodes. An env the replay does not rebuild
+//! (it ends the episode early, or reaches another observation than the one saved) starts a
+//! fresh episode instead, and the run records it ([`Unreplayed`]): a resume never fails
+//! for it.
 //!
 //! A stop lets the collection in progress finish and update (a checkpoint follows); if it
 //! is still running after `signal::EPISODE_GRACE`, it is dropped and the run stays at its
@@ -47,6 +50,28 @@ pub struct EnvProgress {
     pub episode_rng: PgrlRng,
     #[serde(with = "crate::replay")]
     pub actions: Vec<Action>,
+    /// [`observation_hash`] of the env's observation after `actions`, which a replay must
+    /// reach (absent in checkpoints written before it was saved, and between episodes).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub observation: Option<u64>,
+}
+
+/// An env whose episode in progress a resume could not rebuild: it started a fresh episode
+/// instead, so the `steps` it had played of the lost one count in the run's env steps but
+/// in no episode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Unreplayed {
+    pub env: usize,
+    pub steps: usize,
+    /// What the replay did instead.
+    pub why: String,
+}
+
+/// The bits of an observation, hashed: what tells a replay that reached it from one that
+/// did not, in 8 bytes of the checkpoint.
+pub fn observation_hash(obs: &[f32]) -> u64 {
+    let bytes: Vec<u8> = obs.iter().flat_map(|v| v.to_bits().to_le_bytes()).collect();
+    crate::checkpoint::fnv1a(&bytes)
 }
 
 /// What a run keeps between updates (saved in its checkpoints).
@@ -103,6 +128,7 @@ impl RolloutState {
                 .map(|episode_rng| EnvProgress {
                     episode_rng,
                     actions: Vec::new(),
+                    observation: None,
                 })
                 .collect(),
             started: false,
@@ -149,6 +175,9 @@ pub trait RolloutRun {
     fn rollout_done(&mut self, steps: u64, cohort: &Cohort, index: usize);
     /// The run failed (its networks diverged, or an env failed): it wants no more.
     fn failed(&mut self, error: anyhow::Error);
+    /// A resume could not rebuild an env's episode in progress, which starts afresh (a run
+    /// that never resumes need not say).
+    fn not_replayed(&mut self, _lost: Unreplayed) {}
     /// A stop interrupted the run's collection (`signal::interrupt_episodes`), which is
     /// dropped: the run leaves the cohort at its last checkpoint, since its networks or
     /// random streams are mid-way. [`RolloutRun::leave`] follows.
@@ -180,12 +209,14 @@ struct LiveEnv {
     playing: bool,
 }
 
-/// Rebuilds a run's envs where its state says they are (see the module docs).
+/// Rebuilds a run's envs where its state says they are (see the module docs); `lost` gets
+/// each env that replay could not rebuild, which starts a fresh episode.
 fn restore(
     envs: &mut [Box<dyn Env>],
     state: &mut RolloutState,
     gamma: f64,
     horizon: Horizon,
+    lost: &mut Vec<Unreplayed>,
 ) -> Result<Vec<LiveEnv>> {
     if envs.len() != state.envs.len() {
         bail!(
@@ -195,7 +226,7 @@ fn restore(
         );
     }
     let mut live = Vec::with_capacity(envs.len());
-    for (env, progress) in envs.iter_mut().zip(&state.envs) {
+    for (i, (env, progress)) in envs.iter_mut().zip(&mut state.envs).enumerate() {
         let mut rng = progress.episode_rng.clone();
         let mut e = LiveEnv {
             obs: env.reset(&mut rng)?,
@@ -205,18 +236,21 @@ fn restore(
             discounted: 0.0,
             playing: !horizon.episodic() || !progress.actions.is_empty(),
         };
-        for a in &progress.actions {
-            let step = env.act(a)?;
-            if step.terminated || step.truncated {
-                bail!(
-                    "the env ended an episode at step {} while its checkpoint was replayed: it is not deterministic given its reset's randomness",
-                    e.length + 1
-                );
+        if let Some(why) = replay(env.as_mut(), progress, &mut e, gamma)? {
+            // As if the episode had ended: the next reset on the env's stream.
+            lost.push(Unreplayed {
+                env: i,
+                steps: progress.actions.len(),
+                why,
+            });
+            (progress.episode_rng, progress.observation) = (e.rng.clone(), None);
+            progress.actions.clear();
+            e.obs = env.reset(&mut e.rng)?;
+            (e.ret, e.length, e.discounted) = (0.0, 0, 0.0);
+            e.playing = !horizon.episodic();
+            if let Some(learning) = state.learning.get_mut(i) {
+                *learning = EnvLearning::default();
             }
-            e.ret += step.reward;
-            e.length += 1;
-            e.discounted = e.discounted * gamma + step.reward;
-            e.obs = step.observation;
         }
         live.push(e);
     }
@@ -230,6 +264,48 @@ fn restore(
         state.learning.resize(envs.len(), EnvLearning::default());
     }
     Ok(live)
+}
+
+/// Replays `progress`'s actions on the env just reset into `e`; `Some(why)` where the env
+/// does not come back to where the run left it.
+fn replay(
+    env: &mut dyn Env,
+    progress: &EnvProgress,
+    e: &mut LiveEnv,
+    gamma: f64,
+) -> Result<Option<String>> {
+    let n = progress.actions.len();
+    for a in &progress.actions {
+        let step = match env.act(a) {
+            Ok(step) => step,
+            Err(error) if error.is::<crate::signal::Stopped>() => return Err(error),
+            Err(error) => {
+                return Ok(Some(format!(
+                    "step {} of {n} failed: {error:#}",
+                    e.length + 1
+                )));
+            }
+        };
+        if step.terminated || step.truncated {
+            return Ok(Some(format!(
+                "the env ended the episode at step {} of {n}",
+                e.length + 1
+            )));
+        }
+        e.ret += step.reward;
+        e.length += 1;
+        e.discounted = e.discounted * gamma + step.reward;
+        e.obs = step.observation;
+    }
+    if progress
+        .observation
+        .is_some_and(|saved| saved != observation_hash(&e.obs))
+    {
+        return Ok(Some(format!(
+            "after {n} steps the env was not where the run had left it (another observation)"
+        )));
+    }
+    Ok(None)
 }
 
 /// Hands the runs without envs to play (`None` in `live`) their final networks and removes
@@ -282,7 +358,10 @@ pub fn train(
     for (k, run) in runs.iter_mut().enumerate() {
         let gamma = cohort.settings[k].gamma;
         let (envs, _, state) = run.parts();
-        live.push(restore(envs, state, gamma, horizon).map_or_else(
+        let mut lost = Vec::new();
+        let restored = restore(envs, state, gamma, horizon, &mut lost);
+        lost.into_iter().for_each(|l| run.not_replayed(l));
+        live.push(restored.map_or_else(
             |e| {
                 run.interrupts(e);
                 None
@@ -503,8 +582,13 @@ pub fn train(
             let (Some(envs), Some(batch)) = (&live[k], &mut batches[k]) else {
                 continue;
             };
+            let (_, _, state) = runs[r].parts();
+            // Where a resume's replay of each episode in progress must arrive.
+            for (progress, e) in state.envs.iter_mut().zip(envs) {
+                progress.observation =
+                    (!progress.actions.is_empty()).then(|| observation_hash(&e.obs));
+            }
             if matches!(horizon, Horizon::Steps(_)) {
-                let (_, _, state) = runs[r].parts();
                 batch.last_states = vec![0.0; n_envs * obs_dim];
                 for (e, seen) in envs.iter().zip(batch.last_states.chunks_exact_mut(obs_dim)) {
                     state.observe_into(&e.obs, seen);

@@ -2,7 +2,7 @@
 //! checkpoint or fresh, that the rollout driver steps and that checkpoints as it goes.
 
 use super::tracker::{Opened, RunTracker};
-use crate::algo::rollout::{RolloutRun, RolloutState};
+use crate::algo::rollout::{RolloutRun, RolloutState, Unreplayed};
 use crate::algo::{self, Agent, AgentSettings, Cohort, EpisodeResult};
 use crate::config::{Budget, Config};
 use crate::env::Env;
@@ -164,6 +164,24 @@ impl RolloutRun for Slot {
 
     fn failed(&mut self, error: anyhow::Error) {
         self.failure = Some(format!("{error:#}"));
+    }
+
+    fn not_replayed(&mut self, lost: Unreplayed) {
+        let run = self.member.run;
+        self.tracker.warn(&format!(
+            "warning: {} run {run}: env {} could not be replayed to where its checkpoint left it ({}); it starts a fresh episode, and the {} steps of the one it was in are in no episode (run-{run}/{} lists it under not_replayed)",
+            self.config.name,
+            lost.env,
+            lost.why,
+            lost.steps,
+            crate::experiment::METRICS_FILE,
+        ));
+        let env_steps = self.tracker.state.record.env_steps;
+        self.tracker
+            .state
+            .record
+            .not_replayed
+            .push(crate::record::NotReplayed { env_steps, lost });
     }
 
     fn interrupted(&mut self) {

@@ -186,6 +186,11 @@ impl RunTracker {
             || (self.per_rollout && self.reached())
     }
 
+    /// Prints a line about the run above its progress bar.
+    pub fn warn(&self, line: &str) {
+        self.progress.println(line);
+    }
+
     fn show_progress(&mut self) {
         let state = &self.state;
         let rate = (state.record.env_steps - self.steps_before) as f64
