@@ -8,7 +8,7 @@ Everything else this process or the env prints goes to stderr, never into the pr
 
 Handshake: one line of JSON on stdout, then the binary loop below.
   {"ok": true, "obs_dim": N, "num_actions": A, "max_episode_steps": M or null,
-   "gymnasium": VERSION}
+   "reward_threshold": R or null, "gymnasium": VERSION}
   with a Box action space of D components (any shape, flattened in C order, floating
   dtype), "num_actions" is 0 and two more fields give its bounds, each the D float32
   values little-endian in hex (exact, infinities included):
@@ -21,8 +21,12 @@ Requests (little-endian): one command byte, a u64 and the u32 index of the env i
   b"b" + count    a batch: `count` requests follow; their replies are written together, in
                   order, once all are answered (the index is ignored)
   b"r" + seed     reset(seed=seed) -> b"k" + obs
+                  (an env that refuses a seed >= 2**32, as numpy's legacy RandomState
+                  does, gets seed % 2**32 instead: see reset())
   b"f"            render()         -> b"i" + u32 height + u32 width + height*width*3 bytes
-                                      (the RGB frame, uint8, row by row)
+                                      (the RGB frame, uint8, row by row; a float frame is
+                                      taken as [0, 1] if no value is above 1, else as
+                                      [0, 255])
   b"s" + action   step(action)     -> b"k" + obs + reward f64 + terminated u8 + truncated u8
                                       (Discrete action spaces)
   b"a" + D + D float32 values      -> the same reply as b"s": step(array) with the values
@@ -90,6 +94,13 @@ if sys.argv[1:] == ["--probe"]:
 env_id, kwargs, copies = sys.argv[1], json.loads(sys.argv[2]), int(sys.argv[3])
 if sys.argv[4:] == ["frames"]:
     kwargs.setdefault("render_mode", "rgb_array")
+    # MuJoCo draws through GLFW unless MUJOCO_GL says otherwise, which needs a display:
+    # without one, a headless backend (EGL, else OSMesa) that this machine has.
+    if not any(os.environ.get(v) for v in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY")):
+        import ctypes.util
+        headless = [gl for gl, lib in (("egl", "EGL"), ("osmesa", "OSMesa"))
+                    if ctypes.util.find_library(lib)]
+        os.environ["MUJOCO_GL"] = (headless or ["egl"])[0]
 try:
     envs = [gym.make(env_id, **kwargs) for _ in range(copies)]
     env = envs[0]
@@ -138,6 +149,15 @@ elif isinstance(obs_space, spaces.Discrete):
 else:
     fail("observation_space", str(obs_space))
 
+def threshold(spec):
+    """The registered reward_threshold as a finite float, else None."""
+    try:
+        value = float(spec.reward_threshold)
+    except (AttributeError, TypeError, ValueError):
+        return None
+    return value if np.isfinite(value) else None
+
+
 obs_bytes = 4 * obs_dim
 request = struct.Struct("<cQI")
 step_tail = struct.Struct("<dBB")
@@ -146,6 +166,7 @@ handshake(
     obs_dim=obs_dim,
     **act_fields,
     max_episode_steps=env.spec.max_episode_steps if env.spec else None,
+    reward_threshold=threshold(env.spec),
     gymnasium=gym.__version__,
 )
 
@@ -155,6 +176,57 @@ def checked(obs):
     if len(b) != obs_bytes:
         raise ValueError(f"observation has {len(b) // 4} values, expected {obs_dim}")
     return b
+
+
+# Set once an env here has refused a seed of 2**32 or more: every later reset gets the
+# seed's low 32 bits at once (the same seed the refusal would lead to).
+small_seeds = False
+
+
+def reset(index, seed):
+    """envs[index].reset(seed=seed)'s observation. An env that refuses a seed of 2**32 or
+    more (numpy's legacy RandomState, which MinAtar seeds) gets its low 32 bits instead:
+    every seed an env accepts reaches it unchanged, so no result of such an env moves. The
+    copy that refused is made afresh first: a failed first reset leaves Gymnasium's
+    PassiveEnvChecker half-set, and its first step would fail."""
+    global small_seeds
+    if small_seeds:
+        seed &= 0xFFFFFFFF
+    try:
+        return envs[index].reset(seed=seed)[0]
+    except Exception:
+        if seed < 1 << 32:
+            raise
+    try:
+        envs[index].close()
+    except Exception:
+        pass
+    envs[index] = gym.make(env_id, **kwargs)
+    obs = envs[index].reset(seed=seed & 0xFFFFFFFF)[0]
+    small_seeds = True
+    return obs
+
+
+def rgb_frame(frame):
+    """render()'s picture as height x width x 3 uint8: float frames in [0, 1] (no value
+    above 1) or [0, 255] are scaled and rounded; anything else is refused in one line."""
+    if frame is None:
+        raise ValueError("render() gave None: the env draws no picture (make it with "
+                         "render_mode=\"rgb_array\", which pgrl does unless kwargs name "
+                         "another render_mode)")
+    frame = np.asarray(frame)
+    if np.issubdtype(frame.dtype, np.floating) and frame.ndim == 3:
+        if not np.isfinite(frame).all():
+            raise ValueError(f"render() gave a {frame.dtype} frame with non-finite values")
+        scale = 255.0 if frame.size and frame.max() <= 1.0 else 1.0
+        frame = np.clip(np.rint(frame * scale), 0, 255).astype(np.uint8)
+    if (frame.ndim != 3 or frame.shape[2] not in (3, 4) or frame.dtype != np.uint8
+            or not 0 < frame.shape[0] <= 4096 or not 0 < frame.shape[1] <= 4096):
+        raise ValueError(
+            f"render() gave {frame.dtype} {frame.shape}, not an RGB(A) picture: height x "
+            f"width x 3 or 4 (each at most 4096) of uint8, or of floats in [0, 1] or "
+            f"[0, 255]")
+    return np.ascontiguousarray(frame[:, :, :3])
 
 
 def read_request():
@@ -191,15 +263,9 @@ def answer(cmd, arg, index, payload):
             tail = step_tail.pack(float(reward), bool(terminated), bool(truncated))
             return b"k" + checked(obs) + tail
         elif cmd == b"r":
-            return b"k" + checked(env.reset(seed=arg)[0])
+            return b"k" + checked(reset(index, arg))
         elif cmd == b"f":
-            frame = np.asarray(env.render())
-            if (frame.ndim != 3 or frame.shape[2] not in (3, 4) or frame.dtype != np.uint8
-                    or not 0 < frame.shape[0] <= 4096 or not 0 < frame.shape[1] <= 4096):
-                raise ValueError(
-                    f"render() gave {frame.dtype} {frame.shape}, not an RGB frame of uint8 "
-                    f"(make the env with render_mode=\"rgb_array\")")
-            frame = np.ascontiguousarray(frame[:, :, :3])
+            frame = rgb_frame(env.render())
             return (b"i" + struct.pack("<II", frame.shape[0], frame.shape[1])
                     + frame.tobytes())
         else:

@@ -26,6 +26,8 @@ pub const WALL_FILE: &str = "wall.json";
 pub const LOCK_FILE: &str = ".pgrl.lock";
 /// Where `resume --force` records each config change it continued a run with.
 pub const CONFIG_CHANGES_FILE: &str = "config-changes.jsonl";
+/// What the env reported of itself when the experiment trained ([`EnvRecord`]).
+pub const ENV_FILE: &str = "env.json";
 /// A run's per-episode log as CSV (`logs.rs`).
 pub const PROGRESS_FILE: &str = "progress.csv";
 /// A run's TensorBoard event file (TensorBoard reads files whose name holds "tfevents").
@@ -156,6 +158,7 @@ const EXPERIMENT_FILES: &[&str] = &[
     EVAL_FILE,
     WALL_FILE,
     CONFIG_CHANGES_FILE,
+    ENV_FILE,
     "curves.png",
 ];
 const RUN_FILES: &[&str] = &[
@@ -305,6 +308,43 @@ pub fn load_experiment_config(dir: &Path) -> Result<Config> {
         .into());
     }
     Config::load(&path)
+}
+
+/// `env.json`: what only a made env knows of itself and plots need (a Gymnasium id's
+/// registered `reward_threshold`), recorded when the experiment trains so that `pgrl plot`
+/// needs no Python.
+#[derive(Debug, Default, PartialEq, Serialize, Deserialize)]
+struct EnvRecord {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    reward_threshold: Option<f64>,
+}
+
+/// Records in `dir` what `shape` knows that the config does not (nothing is written for an
+/// env that reports nothing).
+pub fn record_env(dir: &Path, shape: &crate::env::EnvShape) -> Result<()> {
+    let record = EnvRecord {
+        reward_threshold: shape.reward_threshold,
+    };
+    let path = dir.join(ENV_FILE);
+    if record == EnvRecord::default()
+        || read_json::<EnvRecord>(&path).ok().as_ref() == Some(&record)
+    {
+        return Ok(());
+    }
+    write_json_atomic(&path, &record)
+}
+
+/// The reference lines of the experiment in `dir`: its env's own, and a recorded
+/// threshold (an unreadable `env.json` draws none).
+pub fn references(dir: &Path, config: &Config) -> Vec<crate::env::Reference> {
+    let mut refs = config.env.references();
+    let recorded = read_json::<EnvRecord>(&dir.join(ENV_FILE)).unwrap_or_default();
+    if let Some(value) = recorded.reward_threshold
+        && !refs.iter().any(|r| r.value == value)
+    {
+        refs.push(crate::env::Reference::solved(value));
+    }
+    refs
 }
 
 #[derive(Debug, Default, Serialize, Deserialize)]

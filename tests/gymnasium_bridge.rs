@@ -1188,6 +1188,360 @@ gym.register("Paint-v0", entry_point=Paint, max_episode_steps=40)
         .assert()
         .code(1);
     let err = String::from_utf8_lossy(&refused.get_output().stderr).to_string();
-    assert!(err.contains("not an RGB frame of uint8"), "{err}");
+    assert!(
+        err.contains("render() gave None: the env draws no picture"),
+        "{err}"
+    );
     assert_eq!(err.trim().lines().count(), 1, "{err}");
+}
+
+/// A module env whose episodes last `$FLAKY_LENGTH` steps (40 unset) and whose
+/// observation is `[t × $FLAKY_SCALE, last action]`, both read at each reset: a run resumed
+/// with other values cannot be replayed, as BipedalWalker-v3 cannot (its Box2D world
+/// outlives its resets).
+const FLAKY: &str = r#"import os
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+
+class Flaky(gym.Env):
+    observation_space = spaces.Box(-1e6, 1e6, (2,), np.float32)
+    action_space = spaces.Discrete(2)
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        self.length = int(os.environ.get("FLAKY_LENGTH", "40"))
+        self.scale = float(os.environ.get("FLAKY_SCALE", "1"))
+        return self.obs(0), {}
+
+    def obs(self, a):
+        return np.array([self.t * self.scale, a], np.float32)
+
+    def step(self, a):
+        self.t += 1
+        return self.obs(a), 1.0, self.t >= self.length, False, {}
+
+
+gym.register("Flaky-v0", entry_point=Flaky, max_episode_steps=1000)
+"#;
+
+/// Issue 36: `resume` failed for good on an env that its replay does not rebuild. Trained
+/// to 32 steps (each of the 2 envs 16 steps into a 40-step episode), then resumed to 128:
+/// with the same env the resume is exact and silent; with episodes of 5 steps each env's
+/// replay ends early, and with observations scaled by 2 it reaches another observation;
+/// either way the resume succeeds, one warning line per env names the run, the env and
+/// what was not replayed, `metrics.json` lists it under `not_replayed`, and the env plays
+/// fresh episodes from there.
+#[test]
+fn a_resume_that_cannot_replay_an_env_starts_it_afresh_and_says_so() {
+    let python = &pythons().gym;
+    let tmp = common::tempdir();
+    std::fs::write(tmp.path().join("flaky_envs.py"), FLAKY).unwrap();
+    let c = json!({
+        "name": "flaky", "env": {"gymnasium": "flaky_envs:Flaky-v0"}, "algorithm": "ppo",
+        "gamma": 0.99, "env_steps": 128, "runs": 1, "n_envs": 2, "n_steps": 8, "epochs": 1,
+        "minibatches": 2, "policy": {"hidden": [8]}, "value": {"hidden": [8]},
+        "actor_optimizer": {"kind": "adam", "lr": 1e-3},
+        "critic_optimizer": {"kind": "adam", "lr": 1e-3}, "checkpoint_every": 1
+    });
+    let cfg = common::write_config(tmp.path(), "c.json", &c);
+    let pgrl = || {
+        common::pgrl()
+            .env("PGRL_PYTHON", python)
+            .env_remove("FLAKY_LENGTH")
+            .env_remove("FLAKY_SCALE")
+            .current_dir(tmp.path())
+    };
+    let train = |out: &str, steps: &str| {
+        pgrl()
+            .args(["train", "-q", "--env-steps", steps, "--config"])
+            .arg(&cfg)
+            .args(["--out", out])
+            .assert()
+            .success();
+    };
+    let resume = |out: &str, var: (&str, &str)| {
+        let done = pgrl()
+            .env(var.0, var.1)
+            .args(["resume", "-q", "--env-steps", "128", out])
+            .assert()
+            .success();
+        String::from_utf8_lossy(&done.get_output().stderr).to_string()
+    };
+    train("straight", "128");
+    let warnings = |stderr: &str| {
+        stderr
+            .lines()
+            .filter(|l| l.contains("could not be replayed"))
+            .map(String::from)
+            .collect::<Vec<_>>()
+    };
+    for (out, var, why) in [
+        ("same", ("FLAKY_LENGTH", "40"), None),
+        (
+            "short",
+            ("FLAKY_LENGTH", "5"),
+            Some("the env ended the episode at step 5 of 16"),
+        ),
+        (
+            "scaled",
+            ("FLAKY_SCALE", "2"),
+            Some("was not where the run had left it"),
+        ),
+    ] {
+        train(out, "32");
+        let state =
+            pgrl::checkpoint::load_state(&tmp.path().join(out).join("run-0/checkpoint.pgrl"))
+                .unwrap();
+        let envs = state.rollout.unwrap().envs;
+        assert!(
+            envs.iter()
+                .all(|e| e.actions.len() == 16 && e.observation.is_some()),
+            "{out}: mid-episode with the observation to reach"
+        );
+        let stderr = resume(out, var);
+        let lines = warnings(&stderr);
+        let metrics = common::read_json(&tmp.path().join(out).join("run-0/metrics.json"));
+        let Some(why) = why else {
+            assert!(lines.is_empty(), "{out}: {stderr}");
+            assert!(metrics.get("not_replayed").is_none(), "{out}");
+            same_metrics(&tmp.path().join("straight"), &tmp.path().join(out), 1, out);
+            continue;
+        };
+        assert_eq!(lines.len(), 2, "{out}: one line per env: {stderr}");
+        for (i, line) in lines.iter().enumerate() {
+            assert!(
+                line.contains(&format!("flaky run 0: env {i} could not be replayed"))
+                    && line.contains(why)
+                    && line.contains("16 steps"),
+                "{out}: {line}"
+            );
+        }
+        let lost = metrics["not_replayed"].as_array().unwrap();
+        assert_eq!(lost.len(), 2, "{out}: {metrics}");
+        for (i, l) in lost.iter().enumerate() {
+            assert_eq!(
+                (l["env"].as_u64(), l["steps"].as_u64()),
+                (Some(i as u64), Some(16))
+            );
+            assert_eq!(l["env_steps"], 32, "{out}");
+            assert!(l["why"].as_str().unwrap().contains(why), "{out}: {l}");
+        }
+        assert!(metrics["env_steps"].as_u64().unwrap() >= 128, "{out}");
+        let lengths: Vec<u64> = metrics["lengths"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|l| l.as_u64().unwrap())
+            .collect();
+        let fresh = if out == "short" { 5 } else { 40 };
+        assert!(
+            !lengths.is_empty() && lengths.iter().all(|&l| l == fresh),
+            "{out}: only fresh episodes: {lengths:?}"
+        );
+    }
+}
+
+/// Issue 36: an env seeded with numpy's legacy `RandomState` (MinAtar) refused pgrl's
+/// 64-bit seeds ("Seed must be between 0 and 2**32 - 1"). It gets each seed's low 32 bits:
+/// every episode's return here is 3 × `RandomState(seed mod 2^32).rand()` for the seeds
+/// of the run's env stream, computed by numpy itself.
+#[test]
+fn an_env_on_numpys_legacy_random_state_gets_seeds_below_2_to_the_32() {
+    let python = &pythons().gym;
+    let tmp = common::tempdir();
+    std::fs::write(
+        tmp.path().join("legacy_envs.py"),
+        r#"import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+
+class Legacy(gym.Env):
+    observation_space = spaces.Box(0, 1, (1,), np.float32)
+    action_space = spaces.Discrete(2)
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        self.random = np.random.RandomState(seed)
+        self.first, self.t = float(self.random.rand()), 0
+        return np.array([self.first], np.float32), {}
+
+    def step(self, a):
+        self.t += 1
+        obs = np.array([self.random.rand()], np.float32)
+        return obs, self.first, self.t >= 3, False, {}
+
+
+gym.register("Legacy-v0", entry_point=Legacy, max_episode_steps=100)
+"#,
+    )
+    .unwrap();
+    let mut c = common::tiny_config("reinforce");
+    c["env"] = json!({"gymnasium": "legacy_envs:Legacy-v0"});
+    c["episodes"] = 4.into();
+    c["runs"] = 1.into();
+    let cfg = common::write_config(tmp.path(), "c.json", &c);
+    common::pgrl()
+        .env("PGRL_PYTHON", python)
+        .current_dir(tmp.path())
+        .args(["train", "-q", "--config"])
+        .arg(&cfg)
+        .args(["--out", "exp"])
+        .assert()
+        .success();
+    let mut stream = pgrl::rng::env_stream(11, 0);
+    let seeds: Vec<u64> = (0..4).map(|_| stream.next_u64()).collect();
+    assert!(seeds.iter().any(|&s| s >= 1 << 32), "{seeds:?}");
+    let script = format!(
+        "import json, numpy as np\nout = []\nfor s in {seeds:?}:\n    f = float(np.random.RandomState(s % 2**32).rand())\n    r = 0.0\n    for _ in range(3):\n        r += f\n    out.append(r)\nprint(json.dumps(out))"
+    );
+    let out = Command::new(python).args(["-c", &script]).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let expected: Vec<f64> = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(common::returns_of(&tmp.path().join("exp/run-0")), expected);
+}
+
+/// A module env that draws a one-colour float frame: orange where `MUJOCO_GL` is a
+/// headless backend, blue for `glfw`, grey where unset; in [0, 1], or in [0, 255] with
+/// `$FRAMES_SCALE=255`. It registers a `reward_threshold` of 2.5.
+const FRAMES: &str = r#"import os
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+
+class Frames(gym.Env):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+    observation_space = spaces.Box(-1, 1, (1,), np.float32)
+    action_space = spaces.Discrete(2)
+
+    def __init__(self, render_mode=None):
+        self.render_mode = render_mode
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.zeros(1, np.float32), {}
+
+    def step(self, a):
+        self.t += 1
+        return np.zeros(1, np.float32), 1.0, self.t >= 3, False, {}
+
+    def render(self):
+        colours = {"egl": (1.0, 0.5, 0.0), "osmesa": (1.0, 0.5, 0.0), "glfw": (0.0, 0.5, 1.0)}
+        frame = np.ones((20, 40, 3)) * np.array(colours.get(os.environ.get("MUJOCO_GL"), (0.5, 0.5, 0.5)))
+        return frame * 255.0 if os.environ.get("FRAMES_SCALE") == "255" else frame
+
+
+gym.register("Frames-v0", entry_point=Frames, max_episode_steps=50, reward_threshold=2.5)
+"#;
+
+/// A trained 3-episode experiment of `frames_envs:Frames-v0` in `dir`.
+fn train_frames(dir: &Path) -> PathBuf {
+    std::fs::write(dir.join("frames_envs.py"), FRAMES).unwrap();
+    let mut c = common::tiny_config("reinforce");
+    c["env"] = json!({"gymnasium": "frames_envs:Frames-v0"});
+    c["episodes"] = 3.into();
+    c["runs"] = 1.into();
+    let cfg = common::write_config(dir, "c.json", &c);
+    let exp = dir.join("exp");
+    common::pgrl()
+        .env("PGRL_PYTHON", &pythons().gym)
+        .current_dir(dir)
+        .args(["train", "-q", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&exp)
+        .assert()
+        .success();
+    exp
+}
+
+/// Issue 36: MuJoCo's renders failed without a display unless `MUJOCO_GL` was set, and
+/// MinAtar's float frames were refused (with advice to use `render_mode="rgb_array"`,
+/// which it did). Without `DISPLAY` and `MUJOCO_GL` the bridge sets a headless backend; a
+/// display or the user's own choice is left alone; float frames in [0, 1] and [0, 255]
+/// draw the same colours.
+#[test]
+fn render_sets_a_headless_mujoco_gl_and_draws_float_frames() {
+    let tmp = common::tempdir();
+    let exp = train_frames(tmp.path());
+    let gif = tmp.path().join("f.gif");
+    let first_pixel = |vars: &[(&str, &str)]| {
+        let mut cmd = common::pgrl()
+            .env("PGRL_PYTHON", &pythons().gym)
+            .env_remove("DISPLAY")
+            .env_remove("WAYLAND_DISPLAY")
+            .env_remove("MUJOCO_GL")
+            .current_dir(tmp.path());
+        for (k, v) in vars {
+            cmd = cmd.env(k, v);
+        }
+        cmd.arg("render")
+            .arg(&exp)
+            .arg("--out")
+            .arg(&gif)
+            .assert()
+            .success();
+        let mut options = gif::DecodeOptions::new();
+        options.set_color_output(gif::ColorOutput::RGBA);
+        let mut decoder = options
+            .read_info(std::fs::File::open(&gif).unwrap())
+            .unwrap();
+        let (w, h) = (decoder.width() as usize, decoder.height() as usize);
+        let frame = decoder.read_next_frame().unwrap().unwrap();
+        let at = ((h * 2 / 3) * w + w / 2) * 4;
+        [frame.buffer[at], frame.buffer[at + 1], frame.buffer[at + 2]]
+    };
+    assert_eq!(first_pixel(&[]), [255, 128, 0], "headless, [0, 1]");
+    assert_eq!(
+        first_pixel(&[("FRAMES_SCALE", "255")]),
+        [255, 128, 0],
+        "[0, 255]"
+    );
+    assert_eq!(
+        first_pixel(&[("DISPLAY", ":0")]),
+        [128, 128, 128],
+        "a display"
+    );
+    assert_eq!(
+        first_pixel(&[("MUJOCO_GL", "glfw")]),
+        [0, 128, 255],
+        "the user's"
+    );
+}
+
+/// Issue 36: no reference line was drawn for envs that register a `reward_threshold`
+/// (LunarLander: 200). The bridge reports it, training records it in `env.json`, and
+/// `pgrl plot` draws it without starting Python.
+#[test]
+fn plots_draw_a_gymnasium_envs_reward_threshold() {
+    let tmp = common::tempdir();
+    let exp = train_frames(tmp.path());
+    assert_eq!(
+        common::read_json(&exp.join("env.json")),
+        json!({"reward_threshold": 2.5})
+    );
+    let svg = tmp.path().join("p.svg");
+    common::pgrl()
+        .env("PGRL_PYTHON", "/nonexistent/python")
+        .arg("plot")
+        .arg(&exp)
+        .arg("--out")
+        .arg(&svg)
+        .assert()
+        .success();
+    let text = std::fs::read_to_string(&svg).unwrap();
+    assert!(
+        text.contains("solved 2.5 (Gymnasium&apos;s threshold)")
+            || text.contains("solved 2.5 (Gymnasium's threshold)"),
+        "no reference line"
+    );
 }

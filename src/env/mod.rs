@@ -167,6 +167,11 @@ pub trait Env: Send {
     fn frame(&mut self) -> anyhow::Result<Option<Image>> {
         Ok(None)
     }
+    /// A return the env registers as solving it (Gymnasium's `reward_threshold`), for the
+    /// reference lines of plots; the built-in envs give theirs in their [`EnvSpec`].
+    fn reward_threshold(&self) -> Option<f64> {
+        None
+    }
 }
 
 /// An RGB picture, row by row, 3 bytes a pixel.
@@ -251,6 +256,16 @@ pub struct Reference {
     pub label: String,
 }
 
+impl Reference {
+    /// The line of a return Gymnasium registers as solving the env.
+    pub fn solved(value: f64) -> Self {
+        Self {
+            value,
+            label: format!("solved {value} (Gymnasium's threshold)"),
+        }
+    }
+}
+
 /// Builds an env with its options.
 pub type MakeEnv = Arc<dyn Fn(EnvOptions) -> anyhow::Result<Box<dyn Env>> + Send + Sync>;
 
@@ -277,6 +292,8 @@ pub enum Picture {
 pub struct EnvShape {
     pub observation_dim: usize,
     pub action_space: ActionSpace,
+    /// [`Env::reward_threshold`], kept with the sizes since only a made env knows it.
+    pub reward_threshold: Option<f64>,
 }
 
 impl EnvShape {
@@ -284,6 +301,7 @@ impl EnvShape {
         Self {
             observation_dim: env.observation_dim(),
             action_space: env.action_space(),
+            reward_threshold: env.reward_threshold(),
         }
     }
 }
@@ -558,6 +576,9 @@ impl Env for ScaledObservations {
     fn frame(&mut self) -> anyhow::Result<Option<Image>> {
         self.inner.frame()
     }
+    fn reward_threshold(&self) -> Option<f64> {
+        self.inner.reward_threshold()
+    }
     fn max_episode_steps(&self) -> usize {
         self.inner.max_episode_steps()
     }
@@ -654,6 +675,9 @@ impl Env for CheckedEnv {
     }
     fn frame(&mut self) -> anyhow::Result<Option<Image>> {
         self.inner.frame()
+    }
+    fn reward_threshold(&self) -> Option<f64> {
+        self.inner.reward_threshold()
     }
     fn max_episode_steps(&self) -> usize {
         self.inner.max_episode_steps()

@@ -313,12 +313,7 @@ pub fn spec() -> EnvSpec {
             ))
         },
     )
-    .with_references(|_| {
-        vec![Reference {
-            value: REWARD_THRESHOLD,
-            label: format!("solved {REWARD_THRESHOLD} (Gymnasium's threshold)"),
-        }]
-    })
+    .with_references(|_| vec![Reference::solved(REWARD_THRESHOLD)])
     .drawn_as(Picture::MountainCar {
         goal: GOAL_POSITION,
     })

@@ -27,6 +27,7 @@ pub fn check_size_limits(config: &Config, shape: &crate::env::EnvShape) -> Resul
 pub(super) fn preflight(dir: &Path, config: &Config, accept_changes: bool) -> Result<()> {
     let shape = config.env.shape()?;
     check_size_limits(config, &shape)?;
+    crate::experiment::record_env(dir, &shape)?;
     for run in 0..config.runs {
         let rdir = run_dir(dir, run);
         let ckpt = rdir.join(CHECKPOINT_FILE);

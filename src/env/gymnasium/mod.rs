@@ -49,6 +49,7 @@ pub struct GymnasiumEnv {
     gymnasium_version: String,
     /// pgrl truncates episodes at `max_episode_steps` itself (no registered time limit).
     default_cap: bool,
+    reward_threshold: Option<f64>,
     /// Steps since the last reset.
     elapsed: usize,
     /// A step was sent whose reply is still to be read ([`Env::send_action`]).
@@ -267,6 +268,7 @@ impl GymnasiumEnv {
                 max_episode_steps,
                 gymnasium_version: handshake.gymnasium.clone(),
                 default_cap,
+                reward_threshold: handshake.reward_threshold.filter(|r| r.is_finite()),
                 elapsed: 0,
                 sent: false,
             })
@@ -311,6 +313,10 @@ impl Env for GymnasiumEnv {
 
     fn max_episode_steps(&self) -> usize {
         self.max_episode_steps
+    }
+
+    fn reward_threshold(&self) -> Option<f64> {
+        self.reward_threshold
     }
 
     fn reset(&mut self, rng: &mut dyn Rng) -> anyhow::Result<Vec<f32>> {

@@ -280,6 +280,9 @@ pub(super) struct Handshake {
     pub(super) action_high: Option<String>,
     #[serde(default)]
     pub(super) max_episode_steps: Option<u64>,
+    /// The registered `reward_threshold`, a reference line of plots.
+    #[serde(default)]
+    pub(super) reward_threshold: Option<f64>,
     #[serde(default)]
     pub(super) gymnasium: String,
 }
