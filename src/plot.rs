@@ -179,7 +179,7 @@ pub fn load_metric_curve(dir: &Path, metric: Option<&str>) -> Result<Curve> {
             .map_or_else(|| env_title(&s.env), |c| c.env.title()),
         references: config
             .filter(|_| metric.is_none())
-            .map(|c| c.env.references())
+            .map(|c| crate::experiment::references(dir, &c))
             .unwrap_or_default(),
         label: s.name,
         env: s.env,
@@ -486,12 +486,45 @@ impl<'a> DrawingBackend for GlyphText<'a> {
     ) -> Result<(), BitmapError<'a>> {
         self.inner.draw_rect(upper_left, bottom_right, style, fill)
     }
+    /// A line wider than a pixel as one quad per segment with round joins. Plotters makes
+    /// the whole path one polygon, whose corner on the inner side of a sharp turn (a noisy
+    /// curve squeezed onto an axis scaled for another experiment) can lie far off the path:
+    /// a spike through the figure, past the axes.
     fn draw_path<S: plotters_backend::BackendStyle, I: IntoIterator<Item = BackendCoord>>(
         &mut self,
         path: I,
         style: &S,
     ) -> Result<(), BitmapError<'a>> {
-        self.inner.draw_path(path, style)
+        let width = style.stroke_width();
+        if width <= 1 || style.color().alpha == 0.0 {
+            return self.inner.draw_path(path, style);
+        }
+        let color = style.color();
+        let half = f64::from(width) / 2.0;
+        let points: Vec<BackendCoord> = path.into_iter().collect();
+        for pair in points.windows(2) {
+            let (a, b) = (pair[0], pair[1]);
+            let (dx, dy) = (f64::from(b.0 - a.0), f64::from(b.1 - a.1));
+            let length = dx.hypot(dy);
+            if length == 0.0 {
+                continue;
+            }
+            let (nx, ny) = (-dy / length * half, dx / length * half);
+            let at = |p: BackendCoord, side: f64| {
+                (
+                    (f64::from(p.0) + side * nx).round() as i32,
+                    (f64::from(p.1) + side * ny).round() as i32,
+                )
+            };
+            self.inner
+                .fill_polygon([at(a, 1.0), at(b, 1.0), at(b, -1.0), at(a, -1.0)], &color)?;
+        }
+        let inner = points.len().saturating_sub(1);
+        for &joint in points.iter().take(inner).skip(1) {
+            self.inner
+                .draw_circle(joint, (width / 2).max(1), &color, true)?;
+        }
+        Ok(())
     }
     fn draw_circle<S: plotters_backend::BackendStyle>(
         &mut self,
@@ -889,5 +922,68 @@ mod tests {
     #[test]
     fn the_embedded_font_registers() {
         register_embedded_font().unwrap();
+    }
+
+    /// Three experiments of very different scales (one flat, one small, one noisy and
+    /// large): plotters' polygon of a thick noisy line had spikes at its sharp turns that
+    /// ran past the axes to the image's edge. No colour may reach the 8-pixel frame around
+    /// the figure, where only the white margin is.
+    #[test]
+    fn no_line_runs_past_the_axes() {
+        use rand::{RngExt, SeedableRng};
+        register_embedded_font().unwrap();
+        let (w, h) = (1024u32, 640u32);
+        for seed in 0..3u64 {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let curves: Vec<Curve> = [(2000usize, 0.0, 0.0), (50, 1.0, 1.0), (300, 50.0, 100.0)]
+                .iter()
+                .enumerate()
+                .map(|(k, &(n, rise, noise))| Curve {
+                    label: format!("c{k}"),
+                    env: format!("c{k}"),
+                    algorithm: "ppo".into(),
+                    title: "t".into(),
+                    references: vec![],
+                    runs: 1,
+                    mean: (0..n)
+                        .map(|i| rise * i as f64 / n as f64 + noise * (rng.random::<f64>() - 0.5))
+                        .collect(),
+                    std: vec![0.0; n],
+                    x: vec![],
+                    band: None,
+                })
+                .collect();
+            let opts = PlotOptions {
+                out: PathBuf::from("unused.png"),
+                smooth: 1,
+                title: None,
+                y_label: "y".into(),
+                x_label: "x".into(),
+                band_note: None,
+                width: w,
+                height: h,
+            };
+            let mut rgb = vec![0u8; (w * h * 3) as usize];
+            {
+                let backend = GlyphText::new(BitMapBackend::with_buffer(&mut rgb, (w, h))).unwrap();
+                let root = backend.into_drawing_area();
+                draw(&root, &curves, &opts).unwrap();
+                root.present().unwrap();
+            }
+            let coloured: Vec<(u32, u32)> = (0..h)
+                .flat_map(|y| (0..w).map(move |x| (x, y)))
+                .filter(|&(x, y)| x < 8 || y < 8 || x >= w - 8 || y >= h - 8)
+                .filter(|&(x, y)| {
+                    let p = &rgb[((y * w + x) * 3) as usize..][..3];
+                    p[0].abs_diff(p[1]) >= 8 || p[1].abs_diff(p[2]) >= 8
+                })
+                .collect();
+            assert!(
+                coloured.is_empty(),
+                "seed {seed}: {} coloured pixels in the margin, e.g. {:?}",
+                coloured.len(),
+                &coloured[..coloured.len().min(5)]
+            );
+        }
     }
 }
