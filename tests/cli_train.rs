@@ -220,3 +220,59 @@ fn bench_times_a_rollout_algorithms_update() {
         "{us} µs of {us_per_rollout}"
     );
 }
+
+/// Issue 36: `-q` printed nothing, not even the final figure; now it prints the final line
+/// and nothing else (train and resume). A run trained from a config with another env
+/// through `--set` kept the config's name, directory and legend; now they follow the env,
+/// unless `name` is set too.
+#[test]
+fn quiet_prints_the_final_line_and_the_name_follows_the_env() {
+    let tmp = common::tempdir();
+    let cfg = write_config(tmp.path(), "c.json", &tiny_config("reinforce"));
+    let train = |sets: &[&str]| {
+        let mut cmd = pgrl()
+            .current_dir(tmp.path())
+            .args(["train", "-q", "--episodes", "3", "--config"])
+            .arg(&cfg);
+        for set in sets {
+            cmd = cmd.args(["--set", set]);
+        }
+        let out = cmd.assert().success();
+        String::from_utf8_lossy(&out.get_output().stdout).to_string()
+    };
+    let final_line = |stdout: &str| {
+        assert_eq!(stdout.lines().count(), 1, "{stdout}");
+        assert!(
+            stdout.starts_with("final mean (last 100 episodes) over 2 runs: "),
+            "{stdout}"
+        );
+    };
+    final_line(&train(&["env.name=\"cartpole\""]));
+    let exp = tmp.path().join("checkpoints/cartpole-reinforce");
+    assert_eq!(
+        read_json(&exp.join("config.json"))["name"],
+        "cartpole-reinforce"
+    );
+    assert_eq!(
+        read_json(&exp.join("summary.json"))["name"],
+        "cartpole-reinforce"
+    );
+    let resumed = pgrl()
+        .args(["resume", "-q", "--episodes", "4"])
+        .arg(&exp)
+        .assert()
+        .success();
+    final_line(&String::from_utf8_lossy(&resumed.get_output().stdout));
+
+    final_line(&train(&["env.name=\"cartpole\"", "name=mine"]));
+    assert_eq!(
+        read_json(&tmp.path().join("checkpoints/mine/config.json"))["name"],
+        "mine"
+    );
+    final_line(&train(&["env.max_episode_steps=40"]));
+    assert!(
+        tmp.path()
+            .join("checkpoints/tiny-reinforce/config.json")
+            .exists()
+    );
+}

@@ -189,6 +189,48 @@ fn compare_notes_different_envs_and_budgets_and_not_finished_step_runs() {
     );
 }
 
+/// Issue 36: finished runs were called "unfinished runs?" when their counts differed past
+/// the budget (a rollout run's episode budget ends with the rollout in which it is met);
+/// only a run short of its budget gets a note, which says how to continue it.
+#[test]
+fn compare_notes_only_runs_short_of_their_budget() {
+    let tmp = common::tempdir();
+    let mut c = tiny_config("a2c");
+    c["env"] = json!({"name": "cartpole"});
+    c["episodes"] = 12.into();
+    c["runs"] = 3.into();
+    c["n_envs"] = 4.into();
+    common::set_algorithm_keys(&mut c, "a2c");
+    let exp = tmp.path().join("a2c");
+    common::train_ok(&write_config(tmp.path(), "c.json", &c), &exp, &[]);
+    let counts: Vec<u64> = (0..3)
+        .map(|k| {
+            common::read_json(&exp.join(format!("run-{k}/metrics.json")))["episodes"]
+                .as_u64()
+                .unwrap()
+        })
+        .collect();
+    assert!(
+        counts.iter().all(|&n| n >= 12) && counts.iter().any(|&n| n != counts[0]),
+        "finished runs of different counts: {counts:?}"
+    );
+    let notes = compare_notes(&[&exp]);
+    assert!(
+        !notes.contains("short of") && !notes.contains("unfinished"),
+        "{notes}"
+    );
+    // The same runs against a budget raised in config.json are short of it.
+    let mut stored = common::read_json(&exp.join("config.json"));
+    stored["episodes"] = 1000.into();
+    std::fs::write(exp.join("config.json"), stored.to_string()).unwrap();
+    let notes = compare_notes(&[&exp]);
+    assert!(
+        notes.contains("3 of its runs stopped short of its budget of 1000 episodes")
+            && notes.contains("pgrl resume"),
+        "{notes}"
+    );
+}
+
 /// Item 9: docs/configs.md said a Gymnasium env is "one child process each" of a run's
 /// `n_envs`, while docs/environments.md (and the bridge) has one child per run.
 #[test]

@@ -23,7 +23,7 @@ pub struct ResumeArgs {
     /// Runs trained at the same time (default: the number of cores).
     #[arg(long, short)]
     pub jobs: Option<usize>,
-    /// No progress bars or tables.
+    /// No progress bars or tables: only the final line (the final mean) and errors.
     #[arg(long, short)]
     pub quiet: bool,
     /// Continue although config.json was changed since the checkpoints were written (with

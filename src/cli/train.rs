@@ -47,7 +47,7 @@ pub struct TrainArgs {
     /// Overwrite an existing experiment in the output directory.
     #[arg(long)]
     pub force: bool,
-    /// No progress bars or tables.
+    /// No progress bars or tables: only the final line (the final mean) and errors.
     #[arg(long, short)]
     pub quiet: bool,
 }
@@ -148,23 +148,26 @@ pub fn run(args: TrainArgs) -> Result<i32> {
 /// stopped runs, 1 when a run failed (the others still finished), else 0.
 pub fn report(dir: &Path, outcome: &ExperimentOutcome, quiet: bool) -> i32 {
     let number = |v: Option<f64>| v.map_or_else(|| "-".to_string(), |v| format!("{v:.3}"));
-    if !quiet && let Some(summary) = &outcome.summary {
-        println!(
-            "{:>5} {:>6} {:>9} {:>12} {:>10} {:>11}",
-            "run", "seed", "episodes", "final mean", "wall s", "steps/s"
-        );
-        for r in &summary.runs {
-            let status = if r.error.is_some() { "  failed" } else { "" };
+    if let Some(summary) = &outcome.summary {
+        if !quiet {
             println!(
-                "{:>5} {:>6} {:>9} {:>12} {:>10.1} {:>11.0}{status}",
-                r.run,
-                r.seed,
-                r.episodes,
-                number(r.final_mean),
-                r.wall_seconds,
-                r.steps_per_second
+                "{:>5} {:>6} {:>9} {:>12} {:>10} {:>11}",
+                "run", "seed", "episodes", "final mean", "wall s", "steps/s"
             );
+            for r in &summary.runs {
+                let status = if r.error.is_some() { "  failed" } else { "" };
+                println!(
+                    "{:>5} {:>6} {:>9} {:>12} {:>10.1} {:>11.0}{status}",
+                    r.run,
+                    r.seed,
+                    r.episodes,
+                    number(r.final_mean),
+                    r.wall_seconds,
+                    r.steps_per_second
+                );
+            }
         }
+        // The final figure is printed even with -q: it is what the command is for.
         let over = if summary.failed_runs.is_empty() {
             format!("{} runs", summary.final_runs)
         } else {

@@ -270,8 +270,8 @@ pub(super) struct Scored {
     scored: Vec<(u64, f64)>,
     failed: Vec<FailedRun>,
     episodes: [usize; 2],
-    /// The fewest and most env steps of its runs.
-    env_steps: [u64; 2],
+    /// Runs that have not failed and are short of the budget (stopped, not yet resumed).
+    short: usize,
     /// Its config's budget, env (label) and env section.
     budget: crate::config::Budget,
     env: String,
@@ -306,7 +306,8 @@ pub(super) fn score_runs(
     let mut scored = Vec::new();
     let mut failed = Vec::new();
     let mut episodes = [usize::MAX, 0];
-    let mut env_steps = [u64::MAX, 0];
+    let budget = config.budget();
+    let mut short = 0;
     let mut curves = Vec::new();
     // One run in memory at a time unless the figure needs the curves.
     for_each_run_curve(dir, |r| {
@@ -314,7 +315,9 @@ pub(super) fn score_runs(
             episodes[0].min(r.returns.len()),
             episodes[1].max(r.returns.len()),
         ];
-        env_steps = [env_steps[0].min(r.env_steps), env_steps[1].max(r.env_steps)];
+        if r.error.is_none() && !budget.reached(r.returns.len(), r.env_steps) {
+            short += 1;
+        }
         let score = match options.metric {
             _ if r.error.is_some() => None,
             ScoreMetric::Final => final_mean(&r.returns),
@@ -366,8 +369,8 @@ pub(super) fn score_runs(
         scored,
         failed,
         episodes,
-        env_steps,
-        budget: config.budget(),
+        short,
+        budget,
         env: config.env.label(),
         env_section: serde_json::to_value(&config.env).unwrap_or_default(),
         curves,
@@ -419,21 +422,16 @@ pub(super) fn compare_keeping(
         if s.scored.len() == 1 {
             notes.push(format!("{name}: one run only, so no confidence interval"));
         }
-        // A step budget ends each run at the end of an episode: episode counts differ.
-        match s.budget {
-            crate::config::Budget::Episodes(_) if s.episodes[0] != s.episodes[1] => {
-                notes.push(format!(
-                    "{name}: its runs trained {} to {} episodes (unfinished runs?)",
-                    s.episodes[0], s.episodes[1]
-                ));
-            }
-            crate::config::Budget::EnvSteps(n) if s.env_steps[0] < n => {
-                notes.push(format!(
-                    "{name}: its runs trained {} to {} of {n} env steps (unfinished runs?)",
-                    s.env_steps[0], s.env_steps[1]
-                ));
-            }
-            _ => {}
+        // Counts past the budget differ between finished runs (a step budget ends at an
+        // episode's end, a rollout run's episode budget at a rollout's): only a run short
+        // of it is unfinished (a failed one is noted above).
+        if s.short > 0 {
+            notes.push(format!(
+                "{name}: {} of its runs stopped short of its budget of {} (`pgrl resume {}` continues them)",
+                s.short,
+                s.budget.describe(),
+                s.input.dir.display()
+            ));
         }
         let scores: Vec<f64> = s.scored.iter().map(|&(_, v)| v).collect();
         let mut rng = stream(options.seed, STREAM_EXPERIMENT);

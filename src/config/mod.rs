@@ -424,7 +424,10 @@ impl Config {
         // A gridworld file named by an override is read now, relative to the working
         // directory (a file named in a config file is read relative to that file).
         resolve_env_file(&mut value, Path::new("."))?;
-        Self::from_value(value).map_err(|e| {
+        let named = assignments
+            .iter()
+            .any(|a| a.split_once('=').is_some_and(|(k, _)| k == "name"));
+        let mut config = Self::from_value(value).map_err(|e| {
             let msg = format!("{e:#}");
             match made
                 .iter()
@@ -435,7 +438,31 @@ impl Config {
                 ),
                 None => e,
             }
-        })
+        })?;
+        // Another env makes another experiment: its name (and default directory) follow.
+        if !named
+            && config.env.label() != self.env.label()
+            && let Some(name) = config.name_for_env()
+        {
+            config.name = name;
+        }
+        Ok(config)
+    }
+
+    /// "<env>-<algorithm>", as the shipped configs are named ("lunarlander-v3-ppo"): the
+    /// env's label lower-cased, every run of other characters than letters, digits and `_`
+    /// one `-` (a Gymnasium id's `/` and `:` included); `None` for a label with none.
+    fn name_for_env(&self) -> Option<String> {
+        let mut slug = String::new();
+        for c in self.env.label().chars() {
+            if c.is_ascii_alphanumeric() || c == '_' {
+                slug.push(c.to_ascii_lowercase());
+            } else if !slug.is_empty() && !slug.ends_with('-') {
+                slug.push('-');
+            }
+        }
+        let slug = slug.trim_end_matches('-');
+        (!slug.is_empty()).then(|| format!("{slug}-{}", self.algorithm.as_str()))
     }
 
     /// The entropy coefficient of the episode that follows `episodes_done` episodes of
@@ -886,6 +913,33 @@ mod tests {
         "actor_optimizer": {"kind": "adam", "lr": 1e-3},
         "critic_optimizer": {"kind": "sgd", "lr": 1e-2}
     }"#;
+
+    /// A config whose env an override changes is named after its new env (it is another
+    /// experiment, whose directory and legends must not carry the old env's name), unless
+    /// `name` is set too; an option of the same env keeps the name.
+    #[test]
+    fn an_override_of_the_env_renames_the_config() {
+        let base = Config::from_json_str(MINIMAL).unwrap();
+        let name = |sets: &[&str]| {
+            let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+            base.with_overrides(&sets).unwrap().name
+        };
+        assert_eq!(name(&["env.name=\"acrobot\""]), "acrobot-reinforce");
+        assert_eq!(
+            name(&[
+                r#"env={"gymnasium": "my_envs:MinAtar/Breakout-v1"}"#,
+                "algorithm=a2c"
+            ]),
+            "my_envs-minatar-breakout-v1-a2c"
+        );
+        assert_eq!(
+            name(&["env.gymnasium=LunarLander-v3"]),
+            "lunarlander-v3-reinforce"
+        );
+        assert_eq!(name(&["env.name=\"acrobot\"", "name=mine"]), "mine");
+        assert_eq!(name(&["env.max_episode_steps=50"]), "t");
+        assert_eq!(name(&["gamma=0.9"]), "t");
+    }
 
     /// The scale multiplies every observation of the env, and a wrong length or a zero
     /// factor is refused.
