@@ -7,7 +7,8 @@
 //! of `final_mean`), then drawn as a line with a shaded band of ±1 (smoothed) std.
 //! Dashed reference lines mark what each env registers as known (`EnvSpec::references`):
 //! a gridworld's exact optimum from the solver, CartPole-v1's maximum return of 500, the
-//! return that counts as solved on the mountain-car tasks.
+//! return that counts as solved on the mountain-car tasks, and a Gymnasium id's registered
+//! `reward_threshold` (recorded in the experiment's `env.json` when it trained).
 //!
 //! Text is drawn with the DejaVu Sans embedded in the binary ([`crate::glyphs`]), so
 //! plotting needs no system fonts.
