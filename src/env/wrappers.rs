@@ -69,6 +69,9 @@ impl<M: ObservationMap> Env for Observations<M> {
     fn frame(&mut self) -> anyhow::Result<Option<Image>> {
         self.inner.frame()
     }
+    fn reward_threshold(&self) -> Option<f64> {
+        self.inner.reward_threshold()
+    }
     fn max_episode_steps(&self) -> usize {
         self.inner.max_episode_steps()
     }
