@@ -193,6 +193,10 @@ pub const FILES: &[(&str, &str)] = &[
         include_str!("../configs/tuned/acrobot-ppo.json"),
     ),
     (
+        "configs/tuned/cartpole-novel-ppo.json",
+        include_str!("../configs/tuned/cartpole-novel-ppo.json"),
+    ),
+    (
         "configs/tuned/cartpole-ppo.json",
         include_str!("../configs/tuned/cartpole-ppo.json"),
     ),
