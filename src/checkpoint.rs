@@ -16,7 +16,7 @@ use crate::config::Config;
 use crate::diagnostics::DiagnosticSeries;
 use crate::record::RunRecord;
 use crate::rng::RunRngs;
-use crate::util::write_atomic;
+use crate::util::{fnv1a, write_atomic};
 use anyhow::{Context, Result, bail};
 use burn::module::Module;
 use burn::store::ModuleRecord;
@@ -76,16 +76,6 @@ impl RunState {
             rollout,
         }
     }
-}
-
-/// FNV-1a 64 of `bytes` (the checkpoint's checksum; also `pgrl.config_hash` of exports).
-pub fn fnv1a(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 0xcbf29ce484222325;
-    for &b in bytes {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x100000001b3);
-    }
-    h
 }
 
 /// Writes the checkpoint of `agent` and `state` atomically into `path`.

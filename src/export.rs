@@ -343,7 +343,7 @@ pub fn model(policy: &Policy) -> Model {
 /// the keys that change what the run computes (`Config::trained_value`).
 pub fn config_hash(config: &crate::config::Config) -> String {
     let json = serde_json::to_vec(&config.trained_value()).expect("a config serialises");
-    format!("fnv1a64:{:016x}", crate::checkpoint::fnv1a(&json))
+    format!("fnv1a64:{:016x}", crate::util::fnv1a(&json))
 }
 
 fn metadata(policy: &Policy) -> Vec<(String, String)> {

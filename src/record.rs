@@ -1,9 +1,19 @@
 //! A run's record: its counters and learning curve, the one type that a run's
 //! `metrics.json` and its checkpoint both hold.
 
-use crate::algo::rollout::Unreplayed;
 use crate::diagnostics::DiagnosticSeries;
 use serde::{Deserialize, Serialize};
+
+/// An env whose episode in progress a resume could not rebuild: it started a fresh episode
+/// instead, so the `steps` it had played of the lost one count in the run's env steps but
+/// in no episode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Unreplayed {
+    pub env: usize,
+    pub steps: usize,
+    /// What the replay did instead.
+    pub why: String,
+}
 
 /// One run's counters and learning curve: what its `metrics.json` reports and its
 /// checkpoint restores (both flatten it, so the keys are the same in both files).

@@ -257,3 +257,13 @@ pub fn parallel_map<T: Sync, R: Send>(
         })
         .collect()
 }
+
+/// FNV-1a 64 of `bytes` (the checkpoint's checksum; also `pgrl.config_hash` of exports).
+pub fn fnv1a(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf29ce484222325;
+    for &b in bytes {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x100000001b3);
+    }
+    h
+}

@@ -29,6 +29,7 @@ use crate::config::{Config, NormalizeConfig};
 use crate::diagnostics::EpisodeDiagnostics;
 use crate::env::{Action, Env, act_each};
 use crate::normalize::{RewardScaler, RunningMeanStd};
+use crate::record::Unreplayed;
 use crate::rng::{PgrlRng, RunRngs, env_stream};
 use anyhow::{Result, bail};
 use serde::{Deserialize, Serialize};
@@ -64,22 +65,11 @@ pub struct EnvProgress {
     pub observation: Option<u64>,
 }
 
-/// An env whose episode in progress a resume could not rebuild: it started a fresh episode
-/// instead, so the `steps` it had played of the lost one count in the run's env steps but
-/// in no episode.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Unreplayed {
-    pub env: usize,
-    pub steps: usize,
-    /// What the replay did instead.
-    pub why: String,
-}
-
 /// The bits of an observation, hashed: what tells a replay that reached it from one that
 /// did not, in 8 bytes of the checkpoint.
 pub fn observation_hash(obs: &[f32]) -> u64 {
     let bytes: Vec<u8> = obs.iter().flat_map(|v| v.to_bits().to_le_bytes()).collect();
-    crate::checkpoint::fnv1a(&bytes)
+    crate::util::fnv1a(&bytes)
 }
 
 /// What a run keeps between updates (saved in its checkpoints).

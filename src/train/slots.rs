@@ -2,13 +2,14 @@
 //! checkpoint or fresh, that the rollout driver steps and that checkpoints as it goes.
 
 use super::tracker::{Opened, RunTracker};
-use crate::algo::rollout::{RolloutRun, RolloutState, Unreplayed};
+use crate::algo::rollout::{RolloutRun, RolloutState};
 use crate::algo::{self, Agent, AgentSettings, Cohort, EpisodeResult};
 use crate::config::{Budget, Config};
 use crate::env::Env;
 use crate::jobs::{Member, RunOutcome, Task};
 use crate::metrics::RunFailure;
 use crate::progress::ProgressBoard;
+use crate::record::Unreplayed;
 use crate::rng::RunRngs;
 use anyhow::Result;
 use std::path::PathBuf;
