@@ -37,12 +37,17 @@ fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
-/// The configs exported: every tuned one, and the variants no tuned config has.
+/// The configs exported: every tuned one without memory (export refuses recurrent and
+/// frame-stacked policies: tests/memory.rs), and the variants no tuned config has.
 fn cases() -> Vec<(String, String, Vec<String>)> {
+    let has_memory = |p: &PathBuf| {
+        let text = std::fs::read_to_string(p).unwrap();
+        text.contains("\"recurrent\"") || text.contains("\"frame_stack\"")
+    };
     let mut tuned: Vec<PathBuf> = std::fs::read_dir(root().join("configs/tuned"))
         .unwrap()
         .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|e| e == "json"))
+        .filter(|p| p.extension().is_some_and(|e| e == "json") && !has_memory(p))
         .collect();
     tuned.sort();
     let mut cases: Vec<(String, String, Vec<String>)> = tuned
