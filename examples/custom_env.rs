@@ -9,10 +9,20 @@
 //!   x ← x + 0.1·a; reward −x² − 0.01·a²; never terminated, truncated after 50 steps. The
 //!   observation is `[x]`. A Gaussian policy learns it (`examples/steer.json`).
 //!
+//! - `pair` (multi-discrete actions with a mask): two counters x and y on 0..=4 start at
+//!   random (not both at 4) and should both reach 4. Each step moves each counter down,
+//!   not at all or up (`MultiDiscrete([3, 3])`: component 0 moves x, component 1 moves y).
+//!   A move past either end is illegal: the env's action mask forbids it, and if taken
+//!   anyway (`"action_mask": "off"`) it ends the episode (terminated) with reward −1.
+//!   Each step costs 0.1; reaching (4, 4) gives +1 and terminates; truncated after 20
+//!   steps. The observation is the one-hot of x followed by the one-hot of y (10 values).
+//!   PPO learns it (`examples/pair.json`).
+//!
 //! ```sh
 //! cargo run --release --example custom_env -- train --config examples/corridor.json
 //! cargo run --release --example custom_env -- resume checkpoints/corridor-actor-critic --episodes 400
 //! cargo run --release --example custom_env -- train --config examples/steer.json
+//! cargo run --release --example custom_env -- train --config examples/pair.json
 //! ```
 //!
 //! The `Env` contract (see `pgrl::env::Env`): `reset` starts an episode and draws everything
@@ -151,6 +161,90 @@ impl Env for Steer {
     }
 }
 
+/// The pair of counters: where each is, and the step count.
+struct Pair {
+    at: [usize; 2],
+    steps: usize,
+}
+
+/// The top of each counter (and its goal).
+const TOP: usize = 4;
+
+impl Pair {
+    fn observation(&self) -> Vec<f32> {
+        let mut obs = vec![0.0; 2 * (TOP + 1)];
+        obs[self.at[0]] = 1.0;
+        obs[TOP + 1 + self.at[1]] = 1.0;
+        obs
+    }
+}
+
+impl Env for Pair {
+    fn observation_dim(&self) -> usize {
+        2 * (TOP + 1)
+    }
+
+    fn num_actions(&self) -> usize {
+        0
+    }
+
+    fn action_space(&self) -> ActionSpace {
+        ActionSpace::MultiDiscrete(vec![3, 3])
+    }
+
+    /// Down (0), stay (1), up (2) for each counter; the moves past an end are not allowed.
+    fn action_mask(&self) -> Option<Vec<bool>> {
+        let moves = |x: usize| [x > 0, true, x < TOP];
+        Some([moves(self.at[0]), moves(self.at[1])].concat())
+    }
+
+    fn reset(&mut self, rng: &mut dyn Rng) -> anyhow::Result<Vec<f32>> {
+        loop {
+            self.at = [rng.random_range(0..=TOP), rng.random_range(0..=TOP)];
+            if self.at != [TOP, TOP] {
+                break;
+            }
+        }
+        self.steps = 0;
+        Ok(self.observation())
+    }
+
+    fn step(&mut self, action: usize) -> anyhow::Result<Step> {
+        anyhow::bail!("a discrete action {action} given to an env with multi-discrete actions")
+    }
+
+    fn step_multi(&mut self, action: &[usize]) -> anyhow::Result<Step> {
+        pgrl::env::check_multi_action(action, &[3, 3])?;
+        self.steps += 1;
+        let mut illegal = false;
+        for (x, &a) in self.at.iter_mut().zip(action) {
+            match (a, *x) {
+                (0, 0) | (2, TOP) => illegal = true,
+                (0, _) => *x -= 1,
+                (2, _) => *x += 1,
+                _ => {}
+            }
+        }
+        let done = self.at == [TOP, TOP];
+        Ok(Step {
+            observation: self.observation(),
+            reward: if illegal {
+                -1.0
+            } else if done {
+                1.0
+            } else {
+                -0.1
+            },
+            terminated: illegal || done,
+            truncated: self.steps >= 20,
+        })
+    }
+
+    fn max_episode_steps(&self) -> usize {
+        20
+    }
+}
+
 fn main() {
     let corridor = EnvSpec::new("corridor", "Slippery corridor", |options| {
         Ok(Box::new(Corridor::new(
@@ -160,5 +254,11 @@ fn main() {
     let steer = EnvSpec::new("steer", "Steer a point to 0", |_| {
         Ok(Box::new(Steer { x: 0.0, steps: 0 }))
     });
-    pgrl::cli::main_with(Registry::builtin().with(corridor).with(steer))
+    let pair = EnvSpec::new("pair", "Two counters to the top", |_| {
+        Ok(Box::new(Pair {
+            at: [0, 0],
+            steps: 0,
+        }))
+    });
+    pgrl::cli::main_with(Registry::builtin().with(corridor).with(steer).with(pair))
 }

@@ -1,9 +1,10 @@
 """pgrl's Gymnasium bridge: runs N copies of one Gymnasium env in this process for pgrl.
 
-pgrl starts it as `python -c <this file> ENV_ID KWARGS_JSON N [frames]` (or with `--probe`
-as the only argument, which only checks that gymnasium imports) and talks over
-stdin/stdout. With `frames` the envs are made with `render_mode="rgb_array"` (unless
-KWARGS_JSON names a render_mode) and answer b"f".
+pgrl starts it as `python -c <this file> ENV_ID KWARGS_JSON N [frames] [keys=JSON]` (or
+with `--probe` as the only argument, which only checks that gymnasium imports) and talks
+over stdin/stdout. With `frames` the envs are made with `render_mode="rgb_array"` (unless
+KWARGS_JSON names a render_mode) and answer b"f". With `keys=["a", "b"]` a Dict
+observation is cut down to those keys, flattened in that order.
 Everything else this process or the env prints goes to stderr, never into the protocol.
 
 Handshake: one line of JSON on stdout, then the binary loop below.
@@ -13,8 +14,10 @@ Handshake: one line of JSON on stdout, then the binary loop below.
   dtype), "num_actions" is 0 and two more fields give its bounds, each the D float32
   values little-endian in hex (exact, infinities included):
    "action_low": HEX, "action_high": HEX
+  with a MultiDiscrete action space, "num_actions" is 0 and "action_nvec" lists its
+  component sizes (flattened in C order).
   {"ok": false, "kind": "no_gymnasium" | "unknown_id" | "make_failed" | "action_space"
-   | "observation_space", "message": "...", "python": sys.executable}
+   | "observation_space" | "observation_keys", "message": "...", "python": sys.executable}
 
 Requests (little-endian): one command byte, a u64 and the u32 index of the env it is for
 (13 bytes), then for b"a" a payload.
@@ -28,11 +31,21 @@ Requests (little-endian): one command byte, a u64 and the u32 index of the env i
                                       taken as [0, 1] if no value is above 1, else as
                                       [0, 255])
   b"s" + action   step(action)     -> b"k" + obs + reward f64 + terminated u8 + truncated u8
-                                      (Discrete action spaces)
+                                      + mask (Discrete action spaces)
   b"a" + D + D float32 values      -> the same reply as b"s": step(array) with the values
                                       reshaped to the Box's shape, in its dtype (Box spaces;
                                       the values are not clipped here: the env does that)
-  obs is N float32 values: a Box observation flattened (C order), a Discrete one one-hot.
+  b"m" + K + K u32 values          -> the same reply: step(array) of the K choices (from 0;
+                                      the space's start is added) in nvec's shape
+                                      (MultiDiscrete spaces)
+  A reset's reply b"k" + obs is followed by the mask too.
+  obs is N float32 values: a Box observation flattened (C order), a Discrete one one-hot,
+  any other space as gymnasium.spaces.flatten gives it (Dict keys in the space's order,
+  Tuple entries in order, MultiBinary as 0/1, MultiDiscrete one-hot per component).
+  mask is b"\x00" (the env gives none), or b"\x01" + u32 length L + L bytes 0/1: the
+  state's allowed actions, from info["action_mask"] (Gymnasium's convention, Taxi's), else
+  from the env's action_masks() method (sb3-contrib's), a tuple of per-component masks
+  concatenated.
   An exception in the env (or a request that does not fit the action space, its payload
   read all the same) replies b"e" + u32 length + UTF-8 message; the env stays up.
 EOF on stdin ends the process.
@@ -92,7 +105,9 @@ if sys.argv[1:] == ["--probe"]:
     sys.exit(0)
 
 env_id, kwargs, copies = sys.argv[1], json.loads(sys.argv[2]), int(sys.argv[3])
-if sys.argv[4:] == ["frames"]:
+flags = sys.argv[4:]
+keys = next((json.loads(f[5:]) for f in flags if f.startswith("keys=")), None)
+if "frames" in flags:
     kwargs.setdefault("render_mode", "rgb_array")
     # MuJoCo draws through GLFW unless MUJOCO_GL says otherwise, which needs a display:
     # without one, a headless backend (EGL, else OSMesa) that this machine has.
@@ -121,10 +136,44 @@ elif (isinstance(act, spaces.Box) and np.issubdtype(act.dtype, np.floating)
 
     act_fields = {"num_actions": 0, "action_low": hex32(act.low),
                   "action_high": hex32(act.high)}
+elif isinstance(act, spaces.MultiDiscrete):
+    act_start, act_dim = np.asarray(act.start).reshape(-1), 0
+    act_fields = {"num_actions": 0, "action_nvec": [int(n) for n in act.nvec.reshape(-1)]}
 else:
     fail("action_space", str(act))
 
-if isinstance(obs_space, spaces.Box):
+
+def unflattenable(space, path):
+    """The first subspace spaces.flatten cannot take, as "path (Space)", or None."""
+    if isinstance(space, (spaces.Box, spaces.Discrete, spaces.MultiBinary,
+                          spaces.MultiDiscrete)):
+        return None
+    if isinstance(space, spaces.Tuple):
+        subs = [(f"{path}[{i}]", s) for i, s in enumerate(space.spaces)]
+    elif isinstance(space, spaces.Dict):
+        subs = [(f"{path}.{k}" if path else str(k), s) for k, s in space.spaces.items()]
+    else:
+        return f"{path or 'the observation'} ({space})"
+    return next((bad for bad in (unflattenable(s, p) for p, s in subs) if bad), None)
+
+
+if keys is not None:
+    if not isinstance(obs_space, spaces.Dict):
+        fail("observation_keys", f"the observation space {obs_space} is not a Dict")
+    missing = [k for k in keys if k not in obs_space.spaces]
+    if missing:
+        fail("observation_keys", f"the observation has no key {missing[0]!r} (its keys: "
+             + ", ".join(map(str, obs_space.spaces)) + ")")
+    bad = next((b for b in (unflattenable(obs_space[k], k) for k in keys) if b), None)
+    if bad:
+        fail("observation_space", f"{bad} cannot be flattened")
+    obs_dim = sum(int(spaces.flatdim(obs_space[k])) for k in keys)
+
+    def encode(obs):
+        return np.concatenate([np.asarray(spaces.flatten(obs_space[k], obs[k]), dtype="<f4")
+                               .reshape(-1) for k in keys]).tobytes()
+
+elif isinstance(obs_space, spaces.Box):
     obs_dim = int(np.prod(obs_space.shape))
 
     def encode(obs):
@@ -147,7 +196,15 @@ elif isinstance(obs_space, spaces.Discrete):
         return v.tobytes()
 
 else:
-    fail("observation_space", str(obs_space))
+    bad = unflattenable(obs_space, "")
+    if bad:
+        hint = (": select the keys to keep with env.observation_keys"
+                if isinstance(obs_space, spaces.Dict) else "")
+        fail("observation_space", f"{bad} cannot be flattened{hint}")
+    obs_dim = int(spaces.flatdim(obs_space))
+
+    def encode(obs):
+        return np.asarray(spaces.flatten(obs_space, obs), dtype="<f4").reshape(-1).tobytes()
 
 def threshold(spec):
     """The registered reward_threshold as a finite float, else None."""
@@ -183,8 +240,35 @@ def checked(obs):
 small_seeds = False
 
 
+def masks_method(e):
+    """The env's action_masks() (sb3-contrib's convention), through its wrappers, or None."""
+    try:
+        method = e.get_wrapper_attr("action_masks")
+    except AttributeError:
+        return None
+    return method if callable(method) else None
+
+
+methods = [masks_method(e) for e in envs]
+
+
+def mask_bytes(index, info):
+    """The state's action mask as the protocol sends it (see the top)."""
+    mask = info.get("action_mask") if isinstance(info, dict) else None
+    if mask is None and methods[index] is not None:
+        mask = methods[index]()
+    if mask is None:
+        return b"\x00"
+    if isinstance(mask, (tuple, list)):
+        flat = np.concatenate([np.asarray(m).reshape(-1) for m in mask])
+    else:
+        flat = np.asarray(mask).reshape(-1)
+    flat = (flat != 0).astype(np.uint8)
+    return b"\x01" + struct.pack("<I", len(flat)) + flat.tobytes()
+
+
 def reset(index, seed):
-    """envs[index].reset(seed=seed)'s observation. An env that refuses a seed of 2**32 or
+    """envs[index].reset(seed=seed)'s observation and info. An env that refuses a seed of 2**32 or
     more (numpy's legacy RandomState, which MinAtar seeds) gets its low 32 bits instead:
     every seed an env accepts reaches it unchanged, so no result of such an env moves. The
     copy that refused is made afresh first: a failed first reset leaves Gymnasium's
@@ -193,7 +277,7 @@ def reset(index, seed):
     if small_seeds:
         seed &= 0xFFFFFFFF
     try:
-        return envs[index].reset(seed=seed)[0]
+        return envs[index].reset(seed=seed)
     except Exception:
         if seed < 1 << 32:
             raise
@@ -202,9 +286,10 @@ def reset(index, seed):
     except Exception:
         pass
     envs[index] = gym.make(env_id, **kwargs)
-    obs = envs[index].reset(seed=seed & 0xFFFFFFFF)[0]
+    methods[index] = masks_method(envs[index])
+    reply = envs[index].reset(seed=seed & 0xFFFFFFFF)
     small_seeds = True
-    return obs
+    return reply
 
 
 def rgb_frame(frame):
@@ -236,7 +321,7 @@ def read_request():
         return None
     cmd, arg, index = request.unpack(msg)
     payload = None
-    if cmd == b"a":
+    if cmd == b"a" or cmd == b"m":
         payload = inp.read(4 * arg) if arg <= 1 << 24 else b""
         if len(payload) < 4 * arg:
             return None
@@ -248,22 +333,30 @@ def answer(cmd, arg, index, payload):
         if index >= len(envs):
             raise ValueError(f"env {index} of {len(envs)}")
         env = envs[index]
-        if cmd == b"s" or cmd == b"a":
-            if cmd == b"s" and act_dim:
+        if cmd in (b"s", b"a", b"m"):
+            multi = isinstance(act, spaces.MultiDiscrete)
+            if cmd == b"s" and (act_dim or multi):
                 raise ValueError(f"a discrete action {arg} for the action space {act}")
             if cmd == b"s":
                 action = act_start + arg
+            elif cmd == b"m":
+                if not multi or arg != act.nvec.size:
+                    raise ValueError(f"a multi-discrete action of {arg} values for the "
+                                     f"action space {act}")
+                choices = np.frombuffer(payload, dtype="<u4").astype(act.dtype)
+                action = (choices + act_start).reshape(act.nvec.shape)
             elif not act_dim or arg != act_dim:
                 raise ValueError(f"an action of {arg} values for the action space {act}")
             else:
                 action = np.frombuffer(payload, dtype="<f4").reshape(act.shape)
                 if action.dtype != act.dtype:
                     action = action.astype(act.dtype)
-            obs, reward, terminated, truncated, _ = env.step(action)
+            obs, reward, terminated, truncated, info = env.step(action)
             tail = step_tail.pack(float(reward), bool(terminated), bool(truncated))
-            return b"k" + checked(obs) + tail
+            return b"k" + checked(obs) + tail + mask_bytes(index, info)
         elif cmd == b"r":
-            return b"k" + checked(reset(index, arg))
+            obs, info = reset(index, arg)
+            return b"k" + checked(obs) + mask_bytes(index, info)
         elif cmd == b"f":
             frame = rgb_frame(env.render())
             return (b"i" + struct.pack("<II", frame.shape[0], frame.shape[1])

@@ -41,6 +41,9 @@ pub struct BenchRow {
 fn random_action(space: &ActionSpace, rng: &mut crate::rng::PgrlRng) -> Action {
     match space {
         ActionSpace::Discrete(n) => Action::Discrete(rng.random_range(0..*n)),
+        ActionSpace::MultiDiscrete(nvec) => {
+            Action::MultiDiscrete(nvec.iter().map(|&n| rng.random_range(0..n)).collect())
+        }
         ActionSpace::Box { low, high } => Action::Box(
             low.iter()
                 .zip(high)

@@ -5,6 +5,7 @@
 //! greedy action in each gridworld cell, which `eval` reports and `render` draws as arrows.
 //! Both feed the policy the observations training fed it (`env.observation_scale` applied).
 
+use crate::algo::distribution::mask_logits;
 use crate::algo::{Agent, InferencePolicy, greedy_action};
 use crate::checkpoint;
 use crate::config::{Config, EnvConfig};
@@ -107,7 +108,19 @@ pub fn play_episode(
         env,
     )?;
     loop {
-        let action = policy.act(&obs, &mut state, greedy, action_rng, device)?;
+        let mask = if policy.action_masks {
+            env.action_mask()
+        } else {
+            None
+        };
+        let action = policy.act(
+            &obs,
+            &mut state,
+            mask.as_deref(),
+            greedy,
+            action_rng,
+            device,
+        )?;
         let step = env.act(&action)?;
         ret += step.reward;
         len += 1;
@@ -146,7 +159,11 @@ pub fn greedy_grid_policy(
                 let mut onehot = vec![0.0f32; n];
                 onehot[i] = 1.0;
                 env.scale_observation(&mut onehot);
-                greedy_action(&policy.logits(&onehot, &mut Vec::new(), device))
+                let mut logits = policy.logits(&onehot, &mut Vec::new(), device);
+                if let Some(mask) = world.mask_of(i).filter(|_| policy.action_masks) {
+                    mask_logits(&mut logits, &mask);
+                }
+                greedy_action(&logits)
             })
         })
         .collect()

@@ -200,6 +200,9 @@ pub fn model(policy: &Policy) -> Model {
     }
     let mut outputs = Vec::new();
     match &agent.head {
+        PolicyHead::MultiCategorical { .. } => {
+            unreachable!("pgrl export refuses multi-discrete policies")
+        }
         PolicyHead::Categorical { actions } => {
             b.mlp("policy", &agent.policy.mlp, &x, Some("logits"));
             b.op(
@@ -350,7 +353,9 @@ fn metadata(policy: &Policy) -> Vec<(String, String)> {
     let config = policy.config();
     let agent = policy.agent();
     let (distribution, action) = match &agent.head {
-        PolicyHead::Categorical { .. } => ("categorical", "argmax".to_string()),
+        PolicyHead::Categorical { .. } | PolicyHead::MultiCategorical { .. } => {
+            ("categorical", "argmax".to_string())
+        }
         PolicyHead::Gaussian(g) if g.squash => {
             ("gaussian", "mean, tanh-squashed onto the box".into())
         }
@@ -358,6 +363,9 @@ fn metadata(policy: &Policy) -> Vec<(String, String)> {
     };
     let action_space = match policy.action_space() {
         ActionSpace::Discrete(n) => serde_json::json!({"type": "discrete", "n": n}),
+        ActionSpace::MultiDiscrete(nvec) => {
+            serde_json::json!({"type": "multi_discrete", "nvec": nvec})
+        }
         ActionSpace::Box { low, high } => {
             serde_json::json!({"type": "box", "low": low, "high": high})
         }
@@ -437,6 +445,7 @@ impl SampleSet {
         self.observations.push(wide(observation));
         self.actions.push(match &e.action {
             Action::Discrete(a) => serde_json::json!(a),
+            Action::MultiDiscrete(a) => serde_json::json!(a),
             Action::Box(v) => serde_json::json!(wide(v)),
         });
         match &e.distribution {

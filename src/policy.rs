@@ -176,12 +176,22 @@ impl Policy {
             .greedy(&self.inference.logits(&seen, &mut Vec::new(), &self.device)))
     }
 
+    /// [`Policy::act`] among the actions `mask` allows (the env's action mask: one flag
+    /// per discrete action, or per action of each component in turn).
+    pub fn act_masked(&self, observation: &[f32], mask: &[bool]) -> Result<Action> {
+        let seen = self.scaled(observation)?;
+        crate::env::check_mask(mask, &self.action_space).map_err(|why| anyhow::anyhow!("{why}"))?;
+        let mut row = self.inference.logits(&seen, &mut Vec::new(), &self.device);
+        crate::algo::distribution::mask_logits(&mut row, mask);
+        Ok(self.inference.head.greedy(&row))
+    }
+
     /// An action drawn from π(·|observation) with `rng` (as `pgrl eval` without
     /// `--greedy`: the same draws from the same generator give the same actions).
     pub fn act_sampled(&self, observation: &[f32], rng: &mut PgrlRng) -> Result<Action> {
         let seen = self.scaled(observation)?;
         self.inference
-            .act(&seen, &mut Vec::new(), false, rng, &self.device)
+            .act(&seen, &mut Vec::new(), None, false, rng, &self.device)
     }
 
     /// The greedy action, π's parameters and v̂ for `observation` (what the exported ONNX
@@ -191,7 +201,9 @@ impl Policy {
         let row = self.inference.logits(&seen, &mut Vec::new(), &self.device);
         let action = self.inference.head.greedy(&row);
         let distribution = match &self.inference.head {
-            PolicyHead::Categorical { .. } => Distribution::Categorical { logits: row },
+            PolicyHead::Categorical { .. } | PolicyHead::MultiCategorical { .. } => {
+                Distribution::Categorical { logits: row }
+            }
             PolicyHead::Gaussian(g) => Distribution::Gaussian {
                 log_std: g.log_std_of(&row, &self.inference.log_std),
                 mean: row[..g.dim].to_vec(),
@@ -209,7 +221,8 @@ impl Policy {
         })
     }
 
-    /// The greedy action of a categorical policy as an index (`None` for a Gaussian one).
+    /// The greedy action of a categorical policy as an index (`None` for a Gaussian or
+    /// multi-discrete one).
     pub fn greedy_index(&self, observation: &[f32]) -> Result<Option<usize>> {
         let seen = self.scaled(observation)?;
         Ok(match self.inference.head {
@@ -218,7 +231,7 @@ impl Policy {
                 &mut Vec::new(),
                 &self.device,
             ))),
-            PolicyHead::Gaussian(_) => None,
+            _ => None,
         })
     }
 

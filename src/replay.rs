@@ -1,7 +1,7 @@
 //! The actions a rollout run's envs have taken in their episodes in progress, which a resume
 //! replays (`algo::rollout`), stored compactly: a checkpoint keeps them in a binary section
 //! of their own (`checkpoint.rs`) — 4 bytes per box-action value, a varint per discrete
-//! action — and its JSON state names where each env's actions are. Checkpoints written
+//! action or per component of a multi-discrete one — and its JSON state names where each env's actions are. Checkpoints written
 //! before 2026-12-22 hold them as JSON arrays, which still read.
 //!
 //! Used as `#[serde(with = "crate::replay")]` on `Vec<Action>`: while a checkpoint is being
@@ -29,6 +29,20 @@ fn max_replay_bytes() -> u64 {
 
 const DISCRETE: u8 = 0;
 const BOX: u8 = 1;
+const MULTI_DISCRETE: u8 = 2;
+
+/// Appends `v` as a LEB128 varint.
+fn push_varint(out: &mut Vec<u8>, mut v: usize) {
+    loop {
+        let byte = (v & 0x7f) as u8;
+        v >>= 7;
+        if v == 0 {
+            out.push(byte);
+            break;
+        }
+        out.push(byte | 0x80);
+    }
+}
 const PREFIX: &str = "replay:";
 
 thread_local! {
@@ -63,17 +77,25 @@ pub fn encode(actions: &[Action]) -> Result<Vec<u8>, String> {
             out.push(DISCRETE);
             out.extend_from_slice(&(actions.len() as u64).to_le_bytes());
             for a in actions {
-                let Action::Discrete(mut v) = *a else {
-                    return Err("an episode's actions mix discrete and box actions".into());
+                let Action::Discrete(v) = *a else {
+                    return Err("an episode's actions mix discrete and other actions".into());
                 };
-                loop {
-                    let byte = (v & 0x7f) as u8;
-                    v >>= 7;
-                    if v == 0 {
-                        out.push(byte);
-                        break;
+                push_varint(&mut out, v);
+            }
+        }
+        Some(Action::MultiDiscrete(first)) => {
+            let dim = first.len();
+            out.push(MULTI_DISCRETE);
+            out.extend_from_slice(&(actions.len() as u64).to_le_bytes());
+            out.extend_from_slice(
+                &(u32::try_from(dim).map_err(|_| "action too large")?).to_le_bytes(),
+            );
+            for a in actions {
+                match a {
+                    Action::MultiDiscrete(v) if v.len() == dim => {
+                        v.iter().for_each(|&x| push_varint(&mut out, x));
                     }
-                    out.push(byte | 0x80);
+                    _ => return Err("an episode's multi-discrete actions differ in size".into()),
                 }
             }
         }
@@ -119,24 +141,38 @@ pub fn decode(bytes: &[u8]) -> Result<Vec<Action>, String> {
         return Err(short());
     }
     let mut actions = Vec::with_capacity(count as usize);
+    let varint = |pos: &mut usize| -> Result<usize, String> {
+        let mut v: u64 = 0;
+        let mut shift = 0;
+        loop {
+            let byte = take(pos, 1)?[0];
+            if shift > 63 {
+                return Err("replayed actions: a discrete action overflows".into());
+            }
+            v |= u64::from(byte & 0x7f) << shift;
+            shift += 7;
+            if byte & 0x80 == 0 {
+                break;
+            }
+        }
+        usize::try_from(v).map_err(|_| "replayed actions: action too large".into())
+    };
     match tag {
         DISCRETE => {
             for _ in 0..count {
-                let mut v: u64 = 0;
-                let mut shift = 0;
-                loop {
-                    let byte = take(&mut pos, 1)?[0];
-                    if shift > 63 {
-                        return Err("replayed actions: a discrete action overflows".into());
-                    }
-                    v |= u64::from(byte & 0x7f) << shift;
-                    shift += 7;
-                    if byte & 0x80 == 0 {
-                        break;
-                    }
-                }
-                let v = usize::try_from(v).map_err(|_| "replayed actions: action too large")?;
-                actions.push(Action::Discrete(v));
+                actions.push(Action::Discrete(varint(&mut pos)?));
+            }
+        }
+        MULTI_DISCRETE => {
+            let dim = u32::from_le_bytes(take(&mut pos, 4)?.try_into().expect("4 bytes")) as usize;
+            if (count as usize).saturating_mul(dim) > bytes.len() {
+                return Err(short());
+            }
+            for _ in 0..count {
+                let a = (0..dim)
+                    .map(|_| varint(&mut pos))
+                    .collect::<Result<_, _>>()?;
+                actions.push(Action::MultiDiscrete(a));
             }
         }
         BOX => {
@@ -234,6 +270,10 @@ mod tests {
             vec![
                 Action::Box(vec![-0.0, f32::MIN_POSITIVE / 2.0, 3.0e38]),
                 Action::Box(vec![1.0, -1.0, 0.1]),
+            ],
+            vec![
+                Action::MultiDiscrete(vec![0, 300, 2]),
+                Action::MultiDiscrete(vec![1, 0, usize::MAX]),
             ],
         ];
         for actions in cases {

@@ -47,6 +47,9 @@ pub struct TabularMdp {
     pub success: Vec<bool>,
     /// The step cap episodes are truncated at (`None`: none).
     pub time_limit: Option<usize>,
+    /// Per state, the actions allowed there (`None`: all); empty: all, everywhere. A
+    /// forbidden action is never chosen (its Q is −∞).
+    pub masks: Vec<Option<Vec<bool>>>,
 }
 
 /// Value iteration did not converge (γ = 1 with a state that cannot reach a terminal one).
@@ -132,6 +135,11 @@ impl TabularMdp {
 
     /// One-step lookahead: expected reward + discounted value of `action` in `state`.
     fn q(&self, values: &[f64], state: usize, action: usize) -> f64 {
+        if let Some(Some(mask)) = self.masks.get(state)
+            && !mask[action]
+        {
+            return f64::NEG_INFINITY;
+        }
         self.of(state, action)
             .iter()
             .map(|t| {
@@ -151,6 +159,10 @@ impl TabularMdp {
         assert_eq!(self.success.len(), n, "one success flag per state");
         assert!(!self.starts.is_empty(), "at least one start state");
         assert!(self.starts.iter().all(|&s| s < n), "start states in range");
+        assert!(
+            self.masks.is_empty() || self.masks.len() == n,
+            "one mask (or none) per state"
+        );
         for (s, actions) in self.transitions.iter().enumerate() {
             if let Some(actions) = actions {
                 assert!(
@@ -565,6 +577,7 @@ mod tests {
             starts: vec![0],
             success: vec![false, false, true],
             time_limit,
+            masks: Vec::new(),
         }
     }
 

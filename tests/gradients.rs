@@ -111,6 +111,7 @@ fn batch() -> Trajectory {
         ],
         actions: vec![0, 2, 1, 2],
         raw: Vec::new(),
+        masks: Vec::new(),
         returns: vec![1.5, -0.7, 2.0, 0.4],
         actor_weights: vec![1.0, 0.9, 0.81, 0.729],
     }

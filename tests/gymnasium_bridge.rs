@@ -14,43 +14,9 @@ use rand_chacha::ChaCha8Rng;
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
-struct Pythons {
-    /// A venv with the pinned requirements.
-    gym: PathBuf,
-    /// A venv without gymnasium.
-    bare: PathBuf,
-}
-
-fn pythons() -> &'static Pythons {
-    // A failed setup is kept (not retried by every test) and reported by each.
-    static PYTHONS: OnceLock<Result<Pythons, String>> = OnceLock::new();
-    let setup = PYTHONS.get_or_init(|| {
-        std::panic::catch_unwind(|| {
-            let dir = Path::new(env!("CARGO_TARGET_TMPDIR"));
-            std::fs::create_dir_all(dir).unwrap();
-            let lock = std::fs::File::create(dir.join("gym-venv.lock")).unwrap();
-            lock.lock().unwrap();
-            let requirements =
-                Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/requirements.txt");
-            Pythons {
-                gym: common::ensure_venv(&dir.join("gym-venv"), Some(&requirements)),
-                bare: common::ensure_venv(&dir.join("gym-venv-bare"), None),
-            }
-        })
-        .map_err(|e| {
-            let msg = e.downcast_ref::<String>().map(String::as_str);
-            msg.or(e.downcast_ref::<&str>().copied())
-                .unwrap_or("panic")
-                .to_string()
-        })
-    });
-    setup
-        .as_ref()
-        .unwrap_or_else(|e| panic!("venv setup failed: {e}"))
-}
+use common::pythons;
 
 fn start(id: &str, kwargs: serde_json::Value) -> GymnasiumEnv {
     GymnasiumEnv::start_with_python(&pythons().gym, id, &kwargs)

@@ -142,6 +142,7 @@ fn reinforce_lean_gradients_equal_the_loss_graph() {
                 states: random_states(t_len, actions as u64),
                 actions: (0..t_len).map(|t| (t * 7 + 1) % actions).collect(),
                 raw: Vec::new(),
+                masks: Vec::new(),
                 returns: (0..t_len).map(|_| rng.random_range(-5.0f32..5.0)).collect(),
                 actor_weights: (0..t_len).map(|t| 0.9f32.powi(t as i32)).collect(),
             };

@@ -27,6 +27,7 @@ fn action(space: &ActionSpace, rng: &mut pgrl::rng::PgrlRng) -> Action {
                 .map(|(l, h)| rng.random_range(*l..*h))
                 .collect(),
         ),
+        ActionSpace::MultiDiscrete(_) => unreachable!("the built-in envs have none"),
     }
 }
 

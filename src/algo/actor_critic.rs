@@ -32,7 +32,9 @@
 
 use super::batch::{Batch, Horizon, RunParts, RunReport, Update};
 use super::distribution::{Gaussian, PolicyHead, Sampled};
-use super::distribution::{entropy, entropy_upstream, log_softmax_backward, log_softmax_host};
+use super::distribution::{
+    entropy, entropy_upstream, log_softmax_backward, log_softmax_host, mask_logits,
+};
 use super::learner::{Cohort, CohortInference, add_into};
 use crate::diagnostics::StepSums;
 use crate::env::Action;
@@ -75,8 +77,18 @@ impl Update for ActorCritic {
         batches: &mut [Option<Batch>],
         runs: &mut [RunParts],
     ) -> Vec<Result<RunReport>> {
-        let (logits, host_logits) = self.logits.take().expect("the step's forward came first");
+        let (logits, mut host_logits) = self.logits.take().expect("the step's forward came first");
         let [r_len, n_envs, actions] = logits.dims();
+        // Masked actions: their logits as sampling saw them (no gradient reaches them).
+        for (k, batch) in batches.iter().enumerate() {
+            let Some(b) = batch else { continue };
+            for row in 0..b.rows() {
+                if let Some(mask) = b.mask_of(row, actions) {
+                    let at = k * n_envs + b.envs[row];
+                    mask_logits(&mut host_logits[at * actions..(at + 1) * actions], mask);
+                }
+            }
+        }
         let (obs_dim, device) = (cohort.obs_dim, cohort.device.clone());
         let log_std_dim = cohort.head.log_std_param().unwrap_or(0);
         let log_std = cohort.policy.log_std_host();
@@ -129,6 +141,9 @@ impl Update for ActorCritic {
                     PolicyHead::Categorical { .. } => {
                         let (gl, gv, sums) = output_gradients(out, b.actions[row], &t);
                         (gl, Vec::new(), gv, sums)
+                    }
+                    PolicyHead::MultiCategorical { .. } => {
+                        unreachable!("Agent::for_shape refuses multi-discrete actions here")
                     }
                 };
                 let (gl, gs) = match s.traces {
@@ -459,7 +474,7 @@ fn log_prob_gradients(
             log_softmax_backward(row, &upstream, &mut g);
             (g, Vec::new())
         }
-        (PolicyHead::Categorical { .. }, Action::Box(_)) => {
+        (PolicyHead::Categorical { .. } | PolicyHead::MultiCategorical { .. }, _) => {
             unreachable!("a categorical policy samples discrete actions")
         }
     }

@@ -39,8 +39,12 @@ impl Horizon {
 pub struct Batch {
     /// S_t as the networks saw it, `[rows, obs_dim]`.
     pub states: Vec<f32>,
-    /// A categorical policy's actions (empty for a Gaussian).
+    /// A categorical policy's actions (empty for a Gaussian): one per row, or K per row for
+    /// a multi-discrete one.
     pub actions: Vec<usize>,
+    /// The action mask of each row's state, `[rows, outputs]`, where the env gave one
+    /// (empty where none did): what sampling used, and what the update's ln π uses.
+    pub masks: Vec<bool>,
     /// A Gaussian policy's samples u (before clipping or squashing), `[rows, d]` (empty for
     /// a categorical).
     pub raw: Vec<f32>,
@@ -78,6 +82,26 @@ pub struct Batch {
 impl Batch {
     pub fn rows(&self) -> usize {
         self.rewards.len()
+    }
+
+    /// Records the action mask of the row being added (`rows()` rows are in): all allowed
+    /// where the env gave none, once any row has one.
+    pub fn push_mask(&mut self, mask: Option<&[bool]>, width: usize) {
+        match mask {
+            Some(mask) => {
+                if self.masks.is_empty() {
+                    self.masks.resize(self.rows() * width, true);
+                }
+                self.masks.extend_from_slice(mask);
+            }
+            None if !self.masks.is_empty() => self.masks.resize(self.masks.len() + width, true),
+            None => {}
+        }
+    }
+
+    /// The mask of row `row`, if the batch has masks.
+    pub fn mask_of(&self, row: usize, width: usize) -> Option<&[bool]> {
+        (!self.masks.is_empty()).then(|| &self.masks[row * width..(row + 1) * width])
     }
 
     /// The rows of env `env`, in order.

@@ -31,12 +31,33 @@ pub const HALF_LN_2PI: f32 = 0.918_938_5;
 /// SB3's ε in the tanh correction ln(1 − tanh² + ε).
 const SQUASH_EPSILON: f32 = 1e-6;
 
+/// The logit a masked action gets: its probability is exactly 0 (the exponential
+/// underflows), ln π and the entropy stay finite (0 · ln 0 is taken as 0 · −10⁸), and no
+/// gradient reaches the network's output for it (sb3-contrib's MaskableCategorical uses the
+/// same value).
+pub const MASKED_LOGIT: f32 = -1e8;
+
+/// Sets the logits of the actions `mask` does not allow to [`MASKED_LOGIT`].
+pub fn mask_logits(row: &mut [f32], mask: &[bool]) {
+    for (logit, &allowed) in row.iter_mut().zip(mask) {
+        if !allowed {
+            *logit = MASKED_LOGIT;
+        }
+    }
+}
+
 /// What the policy network's outputs mean.
 #[derive(Debug, Clone, PartialEq)]
 pub enum PolicyHead {
     /// Logits of `actions` discrete actions.
     Categorical {
         actions: usize,
+    },
+    /// A product of independent categoricals, one per component of a `MultiDiscrete`
+    /// space: the logits of component k's `nvec[k]` actions, the components one after the
+    /// other. ln π and the entropy are sums over the components.
+    MultiCategorical {
+        nvec: Vec<usize>,
     },
     Gaussian(Gaussian),
 }
@@ -80,6 +101,17 @@ impl PolicyHead {
             (true, ActionSpace::Discrete(n)) => bail!(
                 "policy.distribution: \"gaussian\" needs continuous actions, and the env has {n} discrete ones"
             ),
+            (false, ActionSpace::MultiDiscrete(nvec)) => {
+                if let Some(k) = nvec.iter().position(|&n| n == 0) {
+                    bail!(
+                        "the env's MultiDiscrete action space {nvec:?} has a component ({k}) with no action"
+                    );
+                }
+                Ok(PolicyHead::MultiCategorical { nvec: nvec.clone() })
+            }
+            (true, ActionSpace::MultiDiscrete(nvec)) => bail!(
+                "policy.distribution: \"gaussian\" needs continuous actions, and the env has multi-discrete ones {nvec:?}"
+            ),
             (true, ActionSpace::Box { low, high }) => {
                 let log_std = policy.log_std.unwrap_or_default();
                 let squash = policy.squash == Some(Squash::Tanh);
@@ -114,6 +146,7 @@ impl PolicyHead {
     pub fn outputs(&self) -> usize {
         match self {
             PolicyHead::Categorical { actions } => *actions,
+            PolicyHead::MultiCategorical { nvec } => nvec.iter().sum(),
             PolicyHead::Gaussian(g) if g.state_dependent => 2 * g.dim,
             PolicyHead::Gaussian(g) => g.dim,
         }
@@ -130,7 +163,27 @@ impl PolicyHead {
     pub fn gaussian(&self) -> Option<&Gaussian> {
         match self {
             PolicyHead::Gaussian(g) => Some(g),
-            PolicyHead::Categorical { .. } => None,
+            _ => None,
+        }
+    }
+
+    /// The sizes of a categorical head's components, whose logits follow one another:
+    /// `[actions]`, or `nvec` (empty for a Gaussian).
+    pub fn components(&self) -> Vec<usize> {
+        match self {
+            PolicyHead::Categorical { actions } => vec![*actions],
+            PolicyHead::MultiCategorical { nvec } => nvec.clone(),
+            PolicyHead::Gaussian(_) => Vec::new(),
+        }
+    }
+
+    /// How many numbers one action is in a batch: 1 (a discrete action), K (a
+    /// multi-discrete one) or d (a Gaussian's sample).
+    pub fn action_width(&self) -> usize {
+        match self {
+            PolicyHead::Categorical { .. } => 1,
+            PolicyHead::MultiCategorical { nvec } => nvec.len(),
+            PolicyHead::Gaussian(g) => g.dim,
         }
     }
 
@@ -147,6 +200,22 @@ impl PolicyHead {
                     log_prob: log_softmax_at(row, a),
                 })
             }
+            PolicyHead::MultiCategorical { nvec } => {
+                let (mut action, mut log_prob, mut at) =
+                    (Vec::with_capacity(nvec.len()), 0.0f32, 0);
+                for &n in nvec {
+                    let logits = &row[at..at + n];
+                    let a = sample_action(logits, rng)?;
+                    log_prob += log_softmax_at(logits, a);
+                    action.push(a);
+                    at += n;
+                }
+                Ok(Sampled {
+                    action: Action::MultiDiscrete(action),
+                    raw: Vec::new(),
+                    log_prob,
+                })
+            }
             PolicyHead::Gaussian(g) => g.sample(row, log_std, rng),
         }
     }
@@ -159,10 +228,14 @@ impl PolicyHead {
         let (mut entropy, mut std) = (0.0, 0.0);
         for row in rows.chunks_exact(width) {
             match self {
-                PolicyHead::Categorical { .. } => {
-                    let mut lp = Vec::with_capacity(width);
-                    log_softmax_host(row, &mut lp);
-                    entropy -= lp.iter().map(|&l| f64::from(l.exp() * l)).sum::<f64>();
+                PolicyHead::Categorical { .. } | PolicyHead::MultiCategorical { .. } => {
+                    let mut at = 0;
+                    for n in self.components() {
+                        let mut lp = Vec::with_capacity(n);
+                        log_softmax_host(&row[at..at + n], &mut lp);
+                        entropy -= lp.iter().map(|&l| f64::from(l.exp() * l)).sum::<f64>();
+                        at += n;
+                    }
                 }
                 PolicyHead::Gaussian(g) => {
                     entropy += f64::from(g.entropy(&g.log_std_of(row, log_std)));
@@ -178,6 +251,17 @@ impl PolicyHead {
     pub fn greedy(&self, row: &[f32]) -> Action {
         match self {
             PolicyHead::Categorical { .. } => Action::Discrete(greedy_action(row)),
+            PolicyHead::MultiCategorical { nvec } => {
+                let mut at = 0;
+                Action::MultiDiscrete(
+                    nvec.iter()
+                        .map(|&n| {
+                            at += n;
+                            greedy_action(&row[at - n..at])
+                        })
+                        .collect(),
+                )
+            }
             PolicyHead::Gaussian(g) => Action::Box(g.env_action(&row[..g.dim])),
         }
     }
@@ -365,6 +449,23 @@ pub fn gaussian_entropy(log_std: Tensor<3>, rows: usize) -> Tensor<2> {
         .sum_dim(2)
         .reshape([r, b]);
     if b == rows { h } else { h.repeat_dim(1, rows) }
+}
+
+/// log π(·|s) of every row, `[R, B, W]`, from the logits `[R, B, W]` of components of sizes
+/// `components` one after the other (one log-softmax per component).
+pub fn categorical_log_probs(logits: Tensor<3>, components: &[usize]) -> Tensor<3> {
+    if components.len() == 1 {
+        return burn::tensor::activation::log_softmax(logits, 2);
+    }
+    let mut at = 0;
+    let parts = components
+        .iter()
+        .map(|&n| {
+            at += n;
+            burn::tensor::activation::log_softmax(logits.clone().narrow(2, at - n, n), 2)
+        })
+        .collect();
+    Tensor::cat(parts, 2)
 }
 
 // The categorical distribution: host-side maths in Burn's f32 order.
@@ -660,6 +761,132 @@ mod tests {
                 for (a, lp) in all.iter().enumerate() {
                     assert_eq!(crate::algo::log_softmax_at(&row, a).to_bits(), lp.to_bits());
                 }
+            }
+        }
+    }
+
+    /// ln π and H of the distribution a mask leaves, computed directly in f64: the
+    /// softmax over the allowed logits alone.
+    fn restricted(row: &[f32], mask: &[bool]) -> (Vec<f64>, f64) {
+        let max = row
+            .iter()
+            .zip(mask)
+            .filter(|(_, m)| **m)
+            .map(|(&l, _)| f64::from(l))
+            .fold(f64::NEG_INFINITY, f64::max);
+        let total: f64 = row
+            .iter()
+            .zip(mask)
+            .filter(|(_, m)| **m)
+            .map(|(&l, _)| (f64::from(l) - max).exp())
+            .sum();
+        let lp: Vec<f64> = row
+            .iter()
+            .zip(mask)
+            .map(|(&l, &m)| {
+                if m {
+                    f64::from(l) - max - total.ln()
+                } else {
+                    f64::NEG_INFINITY
+                }
+            })
+            .collect();
+        let h = -lp
+            .iter()
+            .filter(|l| l.is_finite())
+            .map(|&l| l.exp() * l)
+            .sum::<f64>();
+        (lp, h)
+    }
+
+    /// A masked action is never sampled nor greedy; ln π and the entropy are those of the
+    /// softmax over the allowed actions alone, for one categorical and for a product of
+    /// them (sums over the components).
+    #[test]
+    fn masked_actions_get_zero_probability() {
+        let row = [0.3f32, -1.2, 2.0, 0.5, 1.0, -0.4, 0.1];
+        let mask = [true, false, false, true, false, true, true];
+        let mut masked = row;
+        mask_logits(&mut masked, &mask);
+        let single = PolicyHead::Categorical { actions: 4 };
+        let (lp, h) = restricted(&row[..4], &mask[..4]);
+        let mut rng = crate::rng::stream(5, 1);
+        let mut counts = [0usize; 4];
+        for _ in 0..20_000 {
+            let s = single.sample(&masked[..4], &[], &mut rng).unwrap();
+            let Action::Discrete(a) = s.action else {
+                panic!()
+            };
+            counts[a] += 1;
+            assert!((f64::from(s.log_prob) - lp[a]).abs() < 1e-6, "{a}");
+        }
+        assert_eq!((counts[1], counts[2]), (0, 0), "{counts:?}");
+        let p0 = counts[0] as f64 / 20_000.0;
+        assert!((p0 - lp[0].exp()).abs() < 0.015, "{p0} vs {}", lp[0].exp());
+        assert_eq!(single.greedy(&masked[..4]), Action::Discrete(3));
+        let (entropy, _) = single.spread(&masked[..4], &[]);
+        assert!((entropy - h).abs() < 1e-6, "{entropy} vs {h}");
+
+        let multi = PolicyHead::MultiCategorical { nvec: vec![4, 3] };
+        let (lp2, h2) = restricted(&row[4..], &mask[4..]);
+        for _ in 0..2_000 {
+            let s = multi.sample(&masked, &[], &mut rng).unwrap();
+            let Action::MultiDiscrete(a) = &s.action else {
+                panic!()
+            };
+            assert!(mask[a[0]] && mask[4 + a[1]], "{a:?}");
+            assert!((f64::from(s.log_prob) - (lp[a[0]] + lp2[a[1]])).abs() < 1e-6);
+        }
+        assert_eq!(multi.greedy(&masked), Action::MultiDiscrete(vec![3, 2]));
+        let (entropy, _) = multi.spread(&masked, &[]);
+        assert!((entropy - (h + h2)).abs() < 1e-6, "{entropy} vs {}", h + h2);
+    }
+
+    /// In the graph (the minibatch updates' form: `mask_fill`, one log-softmax per
+    /// component), ln π(a|s) − β·H of masked logits has zero gradient at every masked
+    /// logit and the gradient of the restricted distribution at the others (central finite
+    /// differences of [`restricted`], in f64), on both CPU devices.
+    #[test]
+    fn masked_graph_gradients_match_finite_differences() {
+        use crate::device::DeviceKind;
+        use burn::tensor::{Bool, TensorData};
+        let row = [0.3f32, -1.2, 2.0, 0.5, 1.0, -0.4, 0.1];
+        let mask = [true, false, true, true, false, true, true];
+        let (taken, beta) = ([0usize, 6], 0.05);
+        let objective = |x: &[f32]| {
+            let (a, ha) = restricted(&x[..4], &mask[..4]);
+            let (b, hb) = restricted(&x[4..], &mask[4..]);
+            a[taken[0]] + b[taken[1] - 4] + beta * (ha + hb)
+        };
+        for kind in [DeviceKind::Ndarray, DeviceKind::Flex] {
+            let device = kind.device().autodiff();
+            let x = Tensor::<1>::from_floats(&row[..], &device).require_grad();
+            let invalid: Vec<bool> = mask.iter().map(|m| !m).collect();
+            let masked = Tensor::<3, Bool>::from_data(TensorData::new(invalid, [1, 1, 7]), &device);
+            let logits = x.clone().reshape([1, 1, 7]).mask_fill(masked, MASKED_LOGIT);
+            let lp = categorical_log_probs(logits, &[4, 3]);
+            let mut onehot = [0.0f32; 7];
+            taken.iter().for_each(|&a| onehot[a] = 1.0);
+            let one = Tensor::<1>::from_floats(&onehot[..], &device).reshape([1, 1, 7]);
+            let h = (lp.clone().exp() * lp.clone()).sum().neg();
+            let loss = (lp * one).sum() + h.mul_scalar(beta);
+            let grads = loss.backward();
+            let g = crate::algo::to_host(x.grad(&grads).unwrap());
+            for i in 0..7 {
+                if !mask[i] {
+                    assert_eq!(g[i], 0.0, "{kind:?}: masked logit {i}");
+                    continue;
+                }
+                let eps = 1e-3f32;
+                let (mut up, mut down) = (row, row);
+                up[i] += eps;
+                down[i] -= eps;
+                let fd = (objective(&up) - objective(&down)) / (2.0 * f64::from(eps));
+                assert!(
+                    (f64::from(g[i]) - fd).abs() < 1e-3,
+                    "{kind:?}: logit {i}: graph {} vs finite differences {fd}",
+                    g[i]
+                );
             }
         }
     }

@@ -10,7 +10,7 @@
 //! [`Agent`] ([`Cohort::agent`]): a run's results depend only on its config and seed, not
 //! on which runs share its cohort (tests/cohort.rs says how exactly on each device).
 
-use super::distribution::PolicyHead;
+use super::distribution::{PolicyHead, mask_logits};
 use super::settings::AgentSettings;
 use crate::config::{Config, OptimizerConfig, OptimizerKind};
 use crate::env::{Action, Env, EnvShape};
@@ -58,6 +58,8 @@ pub struct InferencePolicy {
     /// A Gaussian policy's state-independent log σ (empty otherwise).
     pub log_std: Vec<f32>,
     pub observation_stats: Option<RunningMeanStd>,
+    /// Whether the env's action masks apply (the run's `action_mask`).
+    pub action_masks: bool,
 }
 
 impl InferencePolicy {
@@ -88,17 +90,21 @@ impl InferencePolicy {
         to_host(self.net.forward(h))
     }
 
-    /// The action for one observation: greedy, or drawn from `rng` (`state` as in
-    /// [`Self::logits`]).
+    /// The action for one observation: greedy (the best allowed one), or drawn from `rng`
+    /// among the actions `mask` allows (`state` as in [`Self::logits`]).
     pub fn act(
         &self,
         obs: &[f32],
         state: &mut Vec<f32>,
+        mask: Option<&[bool]>,
         greedy: bool,
         rng: &mut PgrlRng,
         device: &Device,
     ) -> Result<Action> {
-        let row = self.logits(obs, state, device);
+        let mut row = self.logits(obs, state, device);
+        if let Some(mask) = mask {
+            mask_logits(&mut row, mask);
+        }
         if greedy {
             Ok(self.head.greedy(&row))
         } else {
@@ -164,6 +170,13 @@ impl Agent {
     /// A fresh agent for `config` on an env of this shape.
     pub fn for_shape(config: &Config, shape: &EnvShape, seed: u64) -> Result<Self> {
         let head = PolicyHead::new(&config.policy, &shape.action_space)?;
+        if matches!(head, PolicyHead::MultiCategorical { .. }) && config.rollout().is_none() {
+            bail!(
+                "algorithm: multi-discrete actions ({}) are trained by \"a2c\" or \"ppo\", not \"{}\"",
+                shape.action_space.describe(),
+                config.algorithm.as_str()
+            );
+        }
         Ok(Self::new(config, shape.observation_dim, head, seed))
     }
 
@@ -175,6 +188,7 @@ impl Agent {
             head: self.head.clone(),
             log_std: self.policy.log_std_host(),
             observation_stats: self.observation_stats.clone(),
+            action_masks: self.settings.action_masks,
         }
     }
 }

@@ -8,13 +8,15 @@
 
 use super::advantage::episode_starts;
 use super::batch::{Batch, RunReport};
-use super::distribution::{PolicyHead, gaussian_entropy, gaussian_log_prob, squash_correction};
+use super::distribution::{
+    MASKED_LOGIT, PolicyHead, categorical_log_probs, gaussian_entropy, gaussian_log_prob,
+    squash_correction,
+};
 use super::learner::Cohort;
 use crate::diagnostics::EpisodeDiagnostics;
 use crate::nets::{tensor3, to_host};
 use crate::recurrent::{Resets, state_tensor};
-use burn::tensor::Tensor;
-use burn::tensor::activation::log_softmax;
+use burn::tensor::{Bool, Tensor, TensorData};
 
 /// One minibatch of every run of the cohort (zero rows for a run without a batch).
 pub struct Minibatch {
@@ -39,6 +41,9 @@ pub struct Minibatch {
     pub abs_advantage: Vec<f64>,
     /// Recurrent networks: the rows are whole env sequences, replayed from these states.
     pub sequences: Option<Sequences>,
+    /// The actions each row's mask did not allow, `[R, B, outputs]`, where any run's batch
+    /// has masks.
+    pub masked: Option<Tensor<3, Bool>>,
 }
 
 /// What recurrent networks replay a minibatch of whole env sequences from: M envs of each
@@ -80,10 +85,14 @@ impl Minibatch {
     ) -> Self {
         let (r_len, obs_dim) = (cohort.runs(), cohort.obs_dim);
         let width = match &cohort.head {
-            PolicyHead::Categorical { actions } => *actions,
             PolicyHead::Gaussian(g) => g.dim,
+            head => head.outputs(),
         };
+        let components = cohort.head.components();
+        let per_row = cohort.head.action_width();
+        let any_mask = batches.iter().flatten().any(|b| !b.masks.is_empty());
         let b = rows.iter().map(Vec::len).max().unwrap_or(0);
+        let mut masked = Vec::with_capacity(if any_mask { r_len * b * width } else { 0 });
         let device = &cohort.device;
         let mut states = Vec::with_capacity(r_len * b * obs_dim);
         let mut taken = vec![0.0f32; r_len * b * width];
@@ -97,6 +106,18 @@ impl Minibatch {
         let squash = cohort.head.gaussian().is_some_and(|g| g.squash);
         let mut corrections = Vec::with_capacity(if squash { r_len * b } else { 0 });
         for (k, batch) in batches.iter().enumerate() {
+            if any_mask {
+                let at = masked.len();
+                masked.resize(at + b * width, false);
+                if let Some(batch) = batch.as_ref().filter(|b| !b.masks.is_empty()) {
+                    for (j, &r) in rows[k].iter().enumerate() {
+                        let row = batch.mask_of(r, width).expect("the batch has masks");
+                        for (m, &allowed) in masked[at + j * width..].iter_mut().zip(row) {
+                            *m = !allowed;
+                        }
+                    }
+                }
+            }
             let Some(batch) = batch else {
                 states.resize(states.len() + b * obs_dim, 0.0);
                 for column in [&mut old_lp, &mut adv, &mut targets, &mut old_v] {
@@ -112,7 +133,11 @@ impl Minibatch {
             for (j, &r) in rows.iter().enumerate() {
                 let at = (k * b + j) * width;
                 if batch.raw.is_empty() {
-                    taken[at + batch.actions[r]] = 1.0;
+                    let mut offset = at;
+                    for (c, &n) in components.iter().enumerate() {
+                        taken[offset + batch.actions[r * per_row + c]] = 1.0;
+                        offset += n;
+                    }
                 } else {
                     let raw = &batch.raw[r * width..(r + 1) * width];
                     taken[at..at + width].copy_from_slice(raw);
@@ -154,6 +179,8 @@ impl Minibatch {
             stepping,
             abs_advantage,
             sequences: None,
+            masked: any_mask
+                .then(|| Tensor::from_data(TensorData::new(masked, [r_len, b, width]), device)),
         }
     }
 
@@ -226,8 +253,12 @@ impl Minibatch {
         };
         let [r, b, _] = outputs.dims();
         let (log_probs, entropy, action_std) = match &cohort.head {
-            PolicyHead::Categorical { .. } => {
-                let log_probs = log_softmax(outputs, 2);
+            PolicyHead::Categorical { .. } | PolicyHead::MultiCategorical { .. } => {
+                let logits = match &self.masked {
+                    Some(masked) => outputs.mask_fill(masked.clone(), MASKED_LOGIT),
+                    None => outputs,
+                };
+                let log_probs = categorical_log_probs(logits, &cohort.head.components());
                 let taken = (log_probs.clone() * self.taken.clone()).sum_dim(2);
                 let entropy = (log_probs.clone().exp() * log_probs).sum_dim(2).neg();
                 (taken.reshape([r, b]), entropy.reshape([r, b]), None)

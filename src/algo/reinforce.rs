@@ -22,7 +22,9 @@
 
 use super::batch::{Batch, Horizon, RunParts, RunReport, Update};
 use super::distribution::{Gaussian, PolicyHead};
-use super::distribution::{entropy, entropy_upstream, log_softmax_backward, log_softmax_host};
+use super::distribution::{
+    entropy, entropy_upstream, log_softmax_backward, log_softmax_host, mask_logits,
+};
 use super::learner::{Cohort, CohortInference, add_into};
 use super::settings::AgentSettings;
 use crate::diagnostics::{EpisodeAccumulator, StepSums};
@@ -41,6 +43,8 @@ pub struct Trajectory {
     pub actions: Vec<usize>,
     /// A Gaussian policy's samples u, `[T, d]` (empty for a categorical).
     pub raw: Vec<f32>,
+    /// The action mask of each state, `[T, actions]`, where the env gave masks (else empty).
+    pub masks: Vec<bool>,
     /// G_0 … G_{T-1}.
     pub returns: Vec<f32>,
     /// Weight of each actor term: γ^t (textbook) or 1.
@@ -81,6 +85,14 @@ impl Trajectory {
                 .flat_map(|&r| &batch.raw[r * dim..(r + 1) * dim])
                 .copied()
                 .collect(),
+            masks: match batch.masks.len() / batch.rows().max(1) {
+                0 => Vec::new(),
+                width => rows
+                    .iter()
+                    .flat_map(|&r| &batch.masks[r * width..(r + 1) * width])
+                    .copied()
+                    .collect(),
+            },
             actor_weights: (0..rows.len()).map(weight).collect(),
             returns,
         }
@@ -151,7 +163,17 @@ impl Update for Reinforce {
         let states = tensor3(states, r_len, t_max, obs_dim, &device);
         let logits = cohort.policy.forward(states.clone());
         let values = cohort.value.forward(states);
-        let (host_logits, host_values) = (to_host(logits.clone()), to_host(values.clone()));
+        let (mut host_logits, host_values) = (to_host(logits.clone()), to_host(values.clone()));
+        // Masked actions: their logits as sampling saw them (no gradient reaches them).
+        for (k, run) in episodes.iter().enumerate() {
+            let mut row = k * t_max;
+            for (_, t) in run {
+                for mask in t.masks.chunks_exact(actions) {
+                    mask_logits(&mut host_logits[row * actions..(row + 1) * actions], mask);
+                    row += 1;
+                }
+            }
+        }
         let mut g_logits = vec![0.0f32; r_len * t_max * actions];
         let mut g_log_std = vec![0.0f32; r_len * log_std_dim];
         let mut g_values = vec![0.0f32; r_len * t_max];
@@ -169,6 +191,9 @@ impl Update for Reinforce {
                 );
                 let g = match &cohort.head {
                     PolicyHead::Categorical { .. } => output_gradients(logits, values, t, beta),
+                    PolicyHead::MultiCategorical { .. } => {
+                        unreachable!("Agent::for_shape refuses multi-discrete actions here")
+                    }
                     PolicyHead::Gaussian(g) => {
                         gaussian_output_gradients(g, logits, param, values, t, beta)
                     }

@@ -23,6 +23,7 @@
 //! last checkpoint.
 
 use super::batch::{Batch, EnvLearning, Horizon, RunParts, Update};
+use super::distribution::mask_logits;
 use super::learner::Cohort;
 use super::settings::AgentSettings;
 use crate::config::{Config, NormalizeConfig};
@@ -194,6 +195,14 @@ pub trait RolloutRun {
     /// The run leaves the cohort for good (done, stopped or failed); run `index` of
     /// `cohort` holds its final networks (to checkpoint).
     fn leave(&mut self, cohort: &Cohort, index: usize);
+}
+
+/// `row` (a state's logits) with the actions `mask` does not allow set to
+/// [`super::distribution::MASKED_LOGIT`].
+fn masked_logits(row: &[f32], mask: &[bool]) -> Vec<f32> {
+    let mut row = row.to_vec();
+    mask_logits(&mut row, mask);
+    row
 }
 
 /// One env of a run.
@@ -537,10 +546,21 @@ pub fn train(
                     // sample or step ends the run where it happened, as one by one would.
                     let mut samples = Vec::with_capacity(n_envs);
                     let mut sample_error = None;
+                    let masked = cohort.settings[k].action_masks;
                     for (i, _) in envs.iter().enumerate().filter(|(_, e)| e.playing) {
-                        let row = &rows[i * outputs..(i + 1) * outputs];
+                        let mut row = &rows[i * outputs..(i + 1) * outputs];
+                        let mask = if masked {
+                            env_set[i].action_mask()
+                        } else {
+                            None
+                        };
+                        let masked_row;
+                        if let Some(mask) = &mask {
+                            masked_row = masked_logits(row, mask);
+                            row = &masked_row;
+                        }
                         match cohort.head.sample(row, run_log_std, &mut rngs.actions) {
-                            Ok(sampled) => samples.push((i, sampled)),
+                            Ok(sampled) => samples.push((i, sampled, mask)),
                             Err(e) => {
                                 sample_error = Some(e);
                                 break;
@@ -548,10 +568,10 @@ pub fn train(
                         }
                     }
                     let actions: Vec<(usize, &Action)> =
-                        samples.iter().map(|(i, s)| (*i, &s.action)).collect();
+                        samples.iter().map(|(i, s, _)| (*i, &s.action)).collect();
                     let steps = act_each(env_set, &actions);
                     let first = batch.rows();
-                    for ((i, sampled), step) in samples.into_iter().zip(steps) {
+                    for ((i, sampled, mask), step) in samples.into_iter().zip(steps) {
                         let step = step?;
                         let e = &mut envs[i];
                         e.ret += step.reward;
@@ -559,8 +579,10 @@ pub fn train(
                         e.discounted = e.discounted * gamma + step.reward;
                         match &sampled.action {
                             Action::Discrete(a) => batch.actions.push(*a),
+                            Action::MultiDiscrete(a) => batch.actions.extend_from_slice(a),
                             Action::Box(_) => batch.raw.extend_from_slice(&sampled.raw),
                         }
+                        batch.push_mask(mask.as_deref(), outputs);
                         batch.log_probs.push(sampled.log_prob);
                         batch.rewards.push(step.reward);
                         batch.terminated.push(step.terminated);

@@ -15,6 +15,8 @@ pub struct AgentSettings {
     pub entropy_coef: f64,
     /// actor-critic-traces: (λ_θ, λ_w).
     pub traces: Option<(f64, f64)>,
+    /// The env's action masks are used (`action_mask`).
+    pub action_masks: bool,
 }
 
 impl AgentSettings {
@@ -29,6 +31,7 @@ impl AgentSettings {
             textbook: config.textbook,
             entropy_coef: config.entropy_coef_at(episodes_done, env_steps),
             traces: config.traces.map(|t| (t.lambda_actor, t.lambda_critic)),
+            action_masks: config.action_mask.enabled(),
         }
     }
 }

@@ -2,6 +2,7 @@
 //! policy computes at the observations its greedy episodes visit, for
 //! `scripts/check_onnx.py` to check the file against.
 
+use crate::env::ActionSpace;
 use crate::error::Refused;
 use crate::export::{model, samples};
 use crate::policy::{Policy, resolve_run};
@@ -71,6 +72,13 @@ pub fn run(args: ExportArgs) -> Result<i32> {
     }
     resolve_run(&args.dir, args.run)?;
     let policy = Policy::load_run(&args.dir, args.run)?;
+    if let ActionSpace::MultiDiscrete(nvec) = policy.action_space() {
+        return Err(Refused(format!(
+            "{}: the run's actions are multi-discrete {nvec:?}; pgrl export writes policies over Discrete or Box actions only (pgrl::Policy acts on them)",
+            args.dir.display()
+        ))
+        .into());
+    }
     let onnx = model(&policy);
     let bytes = onnx.encode();
     write_atomic(&args.out, &bytes)?;

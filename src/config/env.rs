@@ -28,7 +28,12 @@ pub enum EnvSource {
     Grid { file: Option<PathBuf>, grid: Value },
     /// A Gymnasium id run in a Python child process, with `gymnasium.make`'s keyword
     /// arguments.
-    Gymnasium { id: String, kwargs: Option<Value> },
+    Gymnasium {
+        id: String,
+        kwargs: Option<Value>,
+        /// `observation_keys`: the Dict observation's keys the networks see, in this order.
+        keys: Option<Vec<String>>,
+    },
 }
 
 /// The `env` section: its source and options, and the spec they resolve to.
@@ -100,6 +105,10 @@ pub struct EnvFields {
     /// Keyword arguments of `gymnasium.make`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     kwargs: Option<Value>,
+    /// A Gymnasium env's Dict observation cut down to these keys, each flattened as
+    /// `gymnasium.spaces.flatten` does and concatenated in this order.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    observation_keys: Option<Vec<String>>,
     /// Step cap (truncation). Default: the env's own (500 for CartPole/Acrobot, 200 for
     /// MountainCar, 1000 for Cat-vs-Monsters, the file's `max_steps`, Gymnasium's
     /// registered limit).
@@ -162,6 +171,21 @@ impl TryFrom<EnvFields> for EnvConfig {
         if f.kwargs.is_some() && f.gymnasium.is_none() {
             bail!("env.kwargs: only for a \"gymnasium\" env");
         }
+        if let Some(keys) = &f.observation_keys {
+            if f.gymnasium.is_none() {
+                bail!("env.observation_keys: only for a \"gymnasium\" env with Dict observations");
+            }
+            if keys.is_empty() {
+                bail!("env.observation_keys: give at least one key");
+            }
+            if let Some(k) = keys
+                .iter()
+                .enumerate()
+                .find_map(|(i, k)| keys[..i].contains(k).then_some(k))
+            {
+                bail!("env.observation_keys: the key {k:?} is given twice");
+            }
+        }
         if let Some(k) = &f.kwargs
             && !k.is_object()
         {
@@ -203,6 +227,7 @@ impl TryFrom<EnvFields> for EnvConfig {
             (.., Some(id)) => EnvSource::Gymnasium {
                 id,
                 kwargs: f.kwargs,
+                keys: f.observation_keys,
             },
             (None, None, None) => bail!(
                 "env.file: the gridworld file was not read (load the config with Config::load)"
@@ -270,7 +295,9 @@ impl From<EnvConfig> for EnvFields {
         match c.source {
             EnvSource::Named(name) => f.name = Some(name),
             EnvSource::Grid { file, grid } => (f.file, f.grid) = (file, Some(grid)),
-            EnvSource::Gymnasium { id, kwargs } => (f.gymnasium, f.kwargs) = (Some(id), kwargs),
+            EnvSource::Gymnasium { id, kwargs, keys } => {
+                (f.gymnasium, f.kwargs, f.observation_keys) = (Some(id), kwargs, keys)
+            }
         }
         f
     }
@@ -294,13 +321,15 @@ fn resolve(source: &EnvSource) -> Result<EnvSpec> {
                 .map_err(|e| Refused(format!("{e:#}")))?;
             Ok(world.spec())
         }
-        EnvSource::Gymnasium { id, kwargs } => Ok(gymnasium_spec(id, kwargs.as_ref())),
+        EnvSource::Gymnasium { id, kwargs, keys } => {
+            Ok(gymnasium_spec(id, kwargs.as_ref(), keys.clone()))
+        }
     }
 }
 
 /// A spec that starts `id` in a child process (one for all the copies made together); it
 /// is drawn like the built-in env of the same title, if one is registered.
-fn gymnasium_spec(id: &str, kwargs: Option<&Value>) -> EnvSpec {
+fn gymnasium_spec(id: &str, kwargs: Option<&Value>, keys: Option<Vec<String>>) -> EnvSpec {
     let kwargs = kwargs
         .cloned()
         .unwrap_or_else(|| Value::Object(Default::default()));
@@ -311,11 +340,14 @@ fn gymnasium_spec(id: &str, kwargs: Option<&Value>) -> EnvSpec {
             obj.insert("max_episode_steps".into(), cap.into());
         }
         // A stop while the child starts is no input error.
-        let started = if options.frames {
-            GymnasiumEnv::start_drawing(&child_id, &kwargs)
-        } else {
-            GymnasiumEnv::start_many(&child_id, &kwargs, copies)
-        };
+        let copies = if options.frames { 1 } else { copies };
+        let started = GymnasiumEnv::start_many_with_keys(
+            &child_id,
+            &kwargs,
+            copies,
+            keys.as_deref(),
+            options.frames,
+        );
         let envs = started.map_err(|e| {
             if e.is::<crate::signal::Stopped>() {
                 e

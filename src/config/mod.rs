@@ -255,6 +255,31 @@ pub struct Config {
     /// Running observation / reward normalisation (a2c and ppo; off by default).
     #[serde(default, skip_serializing_if = "NormalizeConfig::is_off")]
     pub normalize: NormalizeConfig,
+    /// Whether the env's action masks are used ([`crate::env::Env::action_mask`]): "auto"
+    /// (the default) whenever the env gives one, "off" never.
+    #[serde(default, skip_serializing_if = "ActionMaskUse::is_auto")]
+    pub action_mask: ActionMaskUse,
+}
+
+/// `action_mask`: whether masked actions get zero probability.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ActionMaskUse {
+    /// Whenever the env gives a mask.
+    #[default]
+    Auto,
+    /// Never: every action may be sampled (the env refuses or ignores illegal ones).
+    Off,
+}
+
+impl ActionMaskUse {
+    fn is_auto(&self) -> bool {
+        *self == ActionMaskUse::Auto
+    }
+
+    pub fn enabled(self) -> bool {
+        self == ActionMaskUse::Auto
+    }
 }
 
 fn default_n_envs() -> usize {
@@ -418,6 +443,7 @@ impl Config {
                 }
                 if kind != "gymnasium" {
                     env.remove("kwargs");
+                    env.remove("observation_keys");
                 }
             }
             set_path(&mut value, key, parsed).with_context(|| format!("--set {assignment}"))?;
@@ -1318,7 +1344,8 @@ mod tests {
             gym.env.source(),
             &EnvSource::Gymnasium {
                 id: "CartPole-v1".into(),
-                kwargs: None
+                kwargs: None,
+                keys: None
             }
         );
         let off_gym = gym

@@ -19,7 +19,9 @@
 //! `map` lists the rows top to bottom; `.` is a plain cell and every other character is a
 //! key of `cells`. A cell type may be `start`, `blocked`, `terminal`, `to_start` and may
 //! carry a `reward`: the reward of every transition that ends in the cell (staying
-//! included), in place of `step_reward`. `moves` gives the probabilities of moving
+//! included), in place of `step_reward`, and `forbidden`: the actions (`"up"`, `"down"`,
+//! `"left"`, `"right"`) the agent may not choose there, which the env's action mask and
+//! the solver honour. `moves` gives the probabilities of moving
 //! `forward`, 90° to the `right` or `left` of the chosen direction, `back`, or to `stay`
 //! (omitted ones are 0). `gamma` is the discount `pgrl solve` uses; `max_steps` the time
 //! limit (omitted: none, as Gymnasium registers CliffWalking). `name` defaults to the file
@@ -176,6 +178,9 @@ pub struct CellType {
     pub terminal: bool,
     /// Entering moves the agent to a start cell at once (CliffWalking's cliff).
     pub to_start: bool,
+    /// The actions the agent may not choose in the cell (`forbidden`): the env's action
+    /// mask there, which the solver honours too.
+    pub forbidden: Vec<GridAction>,
 }
 
 impl CellType {
@@ -200,6 +205,8 @@ struct CellTypeFile {
     terminal: bool,
     #[serde(default)]
     to_start: bool,
+    #[serde(default)]
+    forbidden: Vec<String>,
 }
 
 /// The file as written.
@@ -470,7 +477,23 @@ impl GridWorld {
                 .map(|i| self.cell_type(i).terminal && self.reward_of(i) > 0.0)
                 .collect(),
             time_limit: self.time_limit(),
+            masks: if self.has_masks() {
+                (0..n).map(|i| self.mask_of(i)).collect()
+            } else {
+                Vec::new()
+            },
         }
+    }
+
+    /// Whether some cell forbids an action (then the env gives action masks).
+    pub fn has_masks(&self) -> bool {
+        self.layout.cells.iter().any(|c| !c.forbidden.is_empty())
+    }
+
+    /// The allowed actions in cell `index` (`None`: all are).
+    pub fn mask_of(&self, index: usize) -> Option<Vec<bool>> {
+        let forbidden = &self.layout.cells[index].forbidden;
+        (!forbidden.is_empty()).then(|| GridAction::ALL.map(|a| !forbidden.contains(&a)).to_vec())
     }
 
     /// The agent's cell (index).
@@ -610,6 +633,33 @@ impl Layout {
             {
                 return Err(bad("reward must be finite"));
             }
+            let mut forbidden = Vec::new();
+            for name in &t.forbidden {
+                let action = match name.as_str() {
+                    "up" => GridAction::Up,
+                    "down" => GridAction::Down,
+                    "left" => GridAction::Left,
+                    "right" => GridAction::Right,
+                    other => {
+                        return Err(bad(&format!(
+                            "forbidden: {other:?} is not an action (up, down, left, right)"
+                        )));
+                    }
+                };
+                if !forbidden.contains(&action) {
+                    forbidden.push(action);
+                }
+            }
+            if forbidden.len() == GridAction::ALL.len() {
+                return Err(bad(
+                    "forbidden: every action is forbidden, the agent could not move",
+                ));
+            }
+            if !forbidden.is_empty() && (t.blocked || t.terminal || t.to_start) {
+                return Err(bad(
+                    "forbidden: only for cells where the agent acts (not blocked, terminal or to_start)",
+                ));
+            }
             types.insert(
                 symbol,
                 CellType {
@@ -619,6 +669,7 @@ impl Layout {
                     reward: t.reward,
                     terminal: t.terminal,
                     to_start: t.to_start,
+                    forbidden,
                 },
             );
         }
@@ -723,6 +774,13 @@ impl Env for GridWorld {
 
     fn max_episode_steps(&self) -> usize {
         self.time.max
+    }
+
+    /// The current cell's allowed moves, in a world where some cell forbids one: every move
+    /// elsewhere. (With `"action_mask": "off"` a forbidden move is made like any other.)
+    fn action_mask(&self) -> Option<Vec<bool>> {
+        self.has_masks()
+            .then(|| self.mask_of(self.cell).unwrap_or_else(|| vec![true; 4]))
     }
 
     fn reset(&mut self, rng: &mut dyn Rng) -> Result<Vec<f32>> {

@@ -71,11 +71,13 @@ impl fmt::Display for InvalidAction {
 
 impl std::error::Error for InvalidAction {}
 
-/// An env's action space: Gymnasium's `Discrete(n)`, or a `Box` of d ≥ 1 real components
-/// with float32 bounds (possibly infinite), flattened.
+/// An env's action space: Gymnasium's `Discrete(n)`, `MultiDiscrete(nvec)` (K ≥ 1
+/// independent choices, component k among `nvec[k]` ≥ 1 actions, flattened in C order), or
+/// a `Box` of d ≥ 1 real components with float32 bounds (possibly infinite), flattened.
 #[derive(Debug, Clone, PartialEq)]
 pub enum ActionSpace {
     Discrete(usize),
+    MultiDiscrete(Vec<usize>),
     Box { low: Vec<f32>, high: Vec<f32> },
 }
 
@@ -88,10 +90,30 @@ impl ActionSpace {
         }
     }
 
+    /// The length of an action mask of the space (`None` for a box): one flag per discrete
+    /// action, or per action of each component in turn.
+    pub fn mask_len(&self) -> Option<usize> {
+        match self {
+            ActionSpace::Discrete(n) => Some(*n),
+            ActionSpace::MultiDiscrete(nvec) => Some(nvec.iter().sum()),
+            ActionSpace::Box { .. } => None,
+        }
+    }
+
+    /// The space's discrete components' sizes: `[n]`, or `nvec` (empty for a box).
+    pub fn components(&self) -> Vec<usize> {
+        match self {
+            ActionSpace::Discrete(n) => vec![*n],
+            ActionSpace::MultiDiscrete(nvec) => nvec.clone(),
+            ActionSpace::Box { .. } => Vec::new(),
+        }
+    }
+
     /// How it reads in messages: "3 discrete actions", "a box of 1 component in [-2, 2]".
     pub fn describe(&self) -> String {
         match self {
             ActionSpace::Discrete(n) => format!("{n} discrete actions"),
+            ActionSpace::MultiDiscrete(nvec) => format!("multi-discrete actions {nvec:?}"),
             ActionSpace::Box { low, high } => {
                 let (lo, hi) = (
                     low.iter().copied().fold(f32::INFINITY, f32::min),
@@ -109,6 +131,9 @@ impl ActionSpace {
 #[serde(untagged)]
 pub enum Action {
     Discrete(usize),
+    /// One choice per component of a `MultiDiscrete` space (before `Box`: serde tries the
+    /// variants in order, and a box's values are never written as integers).
+    MultiDiscrete(Vec<usize>),
     Box(Vec<f32>),
 }
 
@@ -146,12 +171,28 @@ pub trait Env: Send {
             self.num_actions()
         )
     }
+    /// Applies one choice per component of a `MultiDiscrete` action space; an env with
+    /// another space refuses it.
+    fn step_multi(&mut self, action: &[usize]) -> anyhow::Result<Step> {
+        anyhow::bail!(
+            "a multi-discrete action {action:?} given to an env with {}",
+            self.action_space().describe()
+        )
+    }
+    /// Which actions are allowed in the current state (after the last reset or step):
+    /// one flag per discrete action, or per action of each `MultiDiscrete` component in
+    /// turn (`ActionSpace::mask_len`). `None`, the default: all are. Masked actions get
+    /// zero probability (unless the config sets `"action_mask": "off"`).
+    fn action_mask(&self) -> Option<Vec<bool>> {
+        None
+    }
     /// The step cap after which episodes are truncated.
     fn max_episode_steps(&self) -> usize;
-    /// Applies `action`, discrete or continuous.
+    /// Applies `action`, discrete, multi-discrete or continuous.
     fn act(&mut self, action: &Action) -> anyhow::Result<Step> {
         match action {
             Action::Discrete(a) => self.step(*a),
+            Action::MultiDiscrete(a) => self.step_multi(a),
             Action::Box(a) => self.step_box(a),
         }
     }
@@ -233,6 +274,69 @@ pub fn check_box_action(action: &[f32], dim: usize) -> anyhow::Result<()> {
     }
     if let Some(v) = action.iter().find(|v| v.is_nan()) {
         anyhow::bail!("the action {action:?} has the component {v}");
+    }
+    Ok(())
+}
+
+/// Checks a multi-discrete action against the space's `nvec`.
+pub fn check_multi_action(action: &[usize], nvec: &[usize]) -> anyhow::Result<()> {
+    if action.len() != nvec.len() {
+        anyhow::bail!(
+            "a multi-discrete action of {} components for an env whose actions have {}",
+            action.len(),
+            nvec.len()
+        );
+    }
+    if let Some(k) = (0..nvec.len()).find(|&k| action[k] >= nvec[k]) {
+        anyhow::bail!(
+            "invalid action {action:?}: component {k} is {}, and it has actions 0..{}",
+            action[k],
+            nvec[k]
+        );
+    }
+    Ok(())
+}
+
+/// An env gave an action mask that does not fit its actions.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct BadMask(pub String);
+
+impl fmt::Display for BadMask {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for BadMask {}
+
+/// Why `mask` is not an action mask of `space` (its length, or a component with no
+/// allowed action), as "an action mask of …".
+pub fn check_mask(mask: &[bool], space: &ActionSpace) -> Result<(), String> {
+    let Some(len) = space.mask_len() else {
+        return Err(format!(
+            "an action mask of {} flags, and its actions are {} (masks are for discrete actions)",
+            mask.len(),
+            space.describe()
+        ));
+    };
+    if mask.len() != len {
+        return Err(format!(
+            "an action mask of {} flags, and its {} need {len}",
+            mask.len(),
+            space.describe()
+        ));
+    }
+    let mut at = 0;
+    for (k, n) in space.components().into_iter().enumerate() {
+        if !mask[at..at + n].iter().any(|&allowed| allowed) {
+            return Err(match space {
+                ActionSpace::MultiDiscrete(_) => {
+                    format!("an action mask with no allowed action in component {k}")
+                }
+                _ => "an action mask with no allowed action".to_string(),
+            });
+        }
+        at += n;
     }
     Ok(())
 }
@@ -556,7 +660,26 @@ impl CheckedEnv {
     fn checked(&mut self, step: Step) -> anyhow::Result<Step> {
         self.elapsed += 1;
         self.check(&step.observation, Some(step.reward))?;
+        // The mask of a state the episode ends in is never used.
+        if !(step.terminated || step.truncated) {
+            self.check_mask()?;
+        }
         Ok(step)
+    }
+
+    /// The env's action mask where it gives one: of its space's length, with an allowed
+    /// action in every component.
+    fn check_mask(&self) -> anyhow::Result<()> {
+        let Some(mask) = self.inner.action_mask() else {
+            return Ok(());
+        };
+        let at = if self.elapsed == 0 {
+            "reset".to_string()
+        } else {
+            format!("step {} of the episode", self.elapsed)
+        };
+        check_mask(&mask, &self.inner.action_space())
+            .map_err(|why| BadMask(format!("env {} gave {why} at {at}", self.name)).into())
     }
 
     fn check(&self, obs: &[f32], reward: Option<f64>) -> anyhow::Result<()> {
@@ -602,10 +725,18 @@ impl Env for CheckedEnv {
         let obs = self.inner.reset(rng)?;
         self.elapsed = 0;
         self.check(&obs, None)?;
+        self.check_mask()?;
         Ok(obs)
     }
     fn action_space(&self) -> ActionSpace {
         self.inner.action_space()
+    }
+    fn step_multi(&mut self, action: &[usize]) -> anyhow::Result<Step> {
+        let step = self.inner.step_multi(action)?;
+        self.checked(step)
+    }
+    fn action_mask(&self) -> Option<Vec<bool>> {
+        self.inner.action_mask()
     }
     fn step(&mut self, action: usize) -> anyhow::Result<Step> {
         let step = self.inner.step(action)?;

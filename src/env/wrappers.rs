@@ -59,6 +59,13 @@ impl<M: ObservationMap> Env for Observations<M> {
         let step = self.inner.step_box(action)?;
         Ok(self.mapped(step))
     }
+    fn step_multi(&mut self, action: &[usize]) -> anyhow::Result<Step> {
+        let step = self.inner.step_multi(action)?;
+        Ok(self.mapped(step))
+    }
+    fn action_mask(&self) -> Option<Vec<bool>> {
+        self.inner.action_mask()
+    }
     fn send_action(&mut self, action: &Action) -> anyhow::Result<bool> {
         self.inner.send_action(action)
     }

@@ -14,11 +14,25 @@ use std::path::Path;
 pub fn check_size_limits(config: &Config, shape: &crate::env::EnvShape) -> Result<()> {
     let head = algo::distribution::PolicyHead::new(&config.policy, &shape.action_space)
         .map_err(crate::error::refused)?;
-    let action_values = match &shape.action_space {
-        crate::env::ActionSpace::Discrete(_) => 1,
-        crate::env::ActionSpace::Box { low, .. } => low.len(),
-    };
-    config.check_sizes(shape.observation_dim, head.outputs(), action_values)
+    config.check_sizes(shape.observation_dim, head.outputs(), head.action_width())
+}
+
+/// Refuses (exit 2) an env whose first state's action mask does not fit its actions (its
+/// length, or no allowed action): one reset of one env, where masks are used and the
+/// actions are discrete.
+fn check_action_mask(config: &Config, shape: &crate::env::EnvShape) -> Result<()> {
+    if !config.action_mask.enabled() || shape.action_space.mask_len().is_none() {
+        return Ok(());
+    }
+    let mut env = config.env.make()?;
+    let mut rng = crate::rng::env_stream(config.seed, 0);
+    match env.reset(&mut rng) {
+        Err(e) if e.is::<crate::env::BadMask>() => {
+            Err(crate::error::Refused(format!("{e:#}")).into())
+        }
+        // Any other failure is the run's to report, as it would be without this check.
+        _ => Ok(()),
+    }
 }
 
 /// Loads every existing checkpoint of the experiment once before any training starts, so
@@ -27,6 +41,7 @@ pub fn check_size_limits(config: &Config, shape: &crate::env::EnvShape) -> Resul
 pub(super) fn preflight(dir: &Path, config: &Config, accept_changes: bool) -> Result<()> {
     let shape = config.env.shape()?;
     check_size_limits(config, &shape)?;
+    check_action_mask(config, &shape)?;
     crate::experiment::record_env(dir, &shape)?;
     for run in 0..config.runs {
         let rdir = run_dir(dir, run);

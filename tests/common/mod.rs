@@ -520,6 +520,45 @@ pub fn one_line_error(out: &std::process::Output, code: i32, needles: &[&str]) {
     }
 }
 
+/// The venvs of the tests that run Gymnasium envs (tests/gymnasium_bridge.rs and others).
+pub struct Pythons {
+    /// A venv with the pinned requirements (`scripts/requirements.txt`).
+    pub gym: PathBuf,
+    /// A venv without gymnasium.
+    pub bare: PathBuf,
+}
+
+/// The venvs under `target/tmp`: the first test to ask creates them, under a file lock so
+/// that concurrent test processes build them once; a marker holding the requirements' text
+/// says a venv is complete.
+pub fn pythons() -> &'static Pythons {
+    // A failed setup is kept (not retried by every test) and reported by each.
+    static PYTHONS: std::sync::OnceLock<Result<Pythons, String>> = std::sync::OnceLock::new();
+    let setup = PYTHONS.get_or_init(|| {
+        std::panic::catch_unwind(|| {
+            let dir = Path::new(env!("CARGO_TARGET_TMPDIR"));
+            std::fs::create_dir_all(dir).unwrap();
+            let lock = std::fs::File::create(dir.join("gym-venv.lock")).unwrap();
+            lock.lock().unwrap();
+            let requirements =
+                Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/requirements.txt");
+            Pythons {
+                gym: ensure_venv(&dir.join("gym-venv"), Some(&requirements)),
+                bare: ensure_venv(&dir.join("gym-venv-bare"), None),
+            }
+        })
+        .map_err(|e| {
+            let msg = e.downcast_ref::<String>().map(String::as_str);
+            msg.or(e.downcast_ref::<&str>().copied())
+                .unwrap_or("panic")
+                .to_string()
+        })
+    });
+    setup
+        .as_ref()
+        .unwrap_or_else(|e| panic!("venv setup failed: {e}"))
+}
+
 /// An executable script `name` in `dir` with `body` (a fake Python for the bridge).
 pub fn script(dir: &Path, name: &str, body: &str) -> std::path::PathBuf {
     use std::os::unix::fs::PermissionsExt;

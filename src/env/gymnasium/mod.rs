@@ -15,7 +15,10 @@
 mod process;
 mod protocol;
 
-use super::{Action, ActionSpace, Env, Image, Step, box_env_step, check_action, check_box_action};
+use super::{
+    Action, ActionSpace, Env, Image, Step, box_env_step, check_action, check_box_action,
+    check_multi_action,
+};
 use anyhow::{anyhow, bail};
 use process::{
     EXIT_GRACE, StderrTail, kill_and_reap, pinning, read_line_timed, reply_timeout, spawn_error,
@@ -54,6 +57,8 @@ pub struct GymnasiumEnv {
     elapsed: usize,
     /// A step was sent whose reply is still to be read ([`Env::send_action`]).
     sent: bool,
+    /// The current state's action mask, as the env gave it (`None`: it gave none).
+    mask: Option<Vec<bool>>,
 }
 
 /// Set in worker processes: their parent, which made the env before training, has warned.
@@ -106,10 +111,30 @@ impl GymnasiumEnv {
         Self::start_many_with_python(python_command(), id, kwargs, copies)
     }
 
+    /// [`start_many`](Self::start_many) for a Dict observation cut down to `keys`
+    /// (`env.observation_keys`), flattened in their order; `frames` as in
+    /// [`start_drawing`](Self::start_drawing).
+    pub fn start_many_with_keys(
+        id: &str,
+        kwargs: &serde_json::Value,
+        copies: usize,
+        keys: Option<&[String]>,
+        frames: bool,
+    ) -> anyhow::Result<Vec<Self>> {
+        let child = Child {
+            id,
+            kwargs,
+            copies,
+            frames,
+            keys,
+        };
+        child.start(&python_command())
+    }
+
     /// One env made with `render_mode="rgb_array"` (unless `kwargs` chose another), whose
     /// [`Env::frame`] is Gymnasium's own picture of it.
     pub fn start_drawing(id: &str, kwargs: &serde_json::Value) -> anyhow::Result<Vec<Self>> {
-        Self::start_child(&python_command(), id, kwargs, 1, true)
+        Self::start_many_with_keys(id, kwargs, 1, None, true)
     }
 
     /// [`start_many`](Self::start_many) with an explicit interpreter.
@@ -119,16 +144,35 @@ impl GymnasiumEnv {
         kwargs: &serde_json::Value,
         copies: usize,
     ) -> anyhow::Result<Vec<Self>> {
-        Self::start_child(python.as_ref(), id, kwargs, copies, false)
+        let child = Child {
+            id,
+            kwargs,
+            copies,
+            frames: false,
+            keys: None,
+        };
+        child.start(python.as_ref())
     }
+}
 
-    fn start_child(
-        python: &OsStr,
-        id: &str,
-        kwargs: &serde_json::Value,
-        copies: usize,
-        frames: bool,
-    ) -> anyhow::Result<Vec<Self>> {
+/// What a child process is started with.
+struct Child<'a> {
+    id: &'a str,
+    kwargs: &'a serde_json::Value,
+    copies: usize,
+    frames: bool,
+    keys: Option<&'a [String]>,
+}
+
+impl Child<'_> {
+    fn start(self, python: &OsStr) -> anyhow::Result<Vec<GymnasiumEnv>> {
+        let Child {
+            id,
+            kwargs,
+            copies,
+            frames,
+            keys,
+        } = self;
         assert!(
             copies > 0 && u32::try_from(copies).is_ok(),
             "1 to 2^32 - 1 envs"
@@ -147,6 +191,7 @@ impl GymnasiumEnv {
             .arg(&kwargs)
             .arg(copies.to_string())
             .args(frames.then_some("frames"))
+            .args(keys.map(|k| format!("keys={}", serde_json::json!(k))))
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped());
@@ -252,6 +297,7 @@ impl GymnasiumEnv {
             batch: Vec::new(),
             batched: Vec::new(),
             replies: vec![None; copies],
+            mask: None,
         }));
         let max_episode_steps = match handshake.max_episode_steps {
             _ if default_cap => DEFAULT_MAX_EPISODE_STEPS,
@@ -259,7 +305,7 @@ impl GymnasiumEnv {
             None => NO_TIME_LIMIT,
         };
         Ok((0..copies as u32)
-            .map(|index| Self {
+            .map(|index| GymnasiumEnv {
                 id: id.to_string(),
                 bridge: bridge.clone(),
                 index,
@@ -271,10 +317,13 @@ impl GymnasiumEnv {
                 reward_threshold: handshake.reward_threshold.filter(|r| r.is_finite()),
                 elapsed: 0,
                 sent: false,
+                mask: None,
             })
             .collect())
     }
+}
 
+impl GymnasiumEnv {
     /// The child's process id (for tests that kill it).
     pub fn child_pid(&self) -> u32 {
         self.bridge().child.id()
@@ -303,8 +352,12 @@ impl Env for GymnasiumEnv {
     fn num_actions(&self) -> usize {
         match self.action_space {
             ActionSpace::Discrete(n) => n,
-            ActionSpace::Box { .. } => 0,
+            _ => 0,
         }
+    }
+
+    fn action_mask(&self) -> Option<Vec<bool>> {
+        self.mask.clone()
     }
 
     fn action_space(&self) -> ActionSpace {
@@ -330,7 +383,17 @@ impl Env for GymnasiumEnv {
         let seed = rng.next_u64();
         self.elapsed = 0;
         let index = self.index;
-        self.bridge().call(b'r', seed, index, 0, "reset")
+        let mut bridge = self.bridge();
+        let obs = bridge.call(b'r', seed, index, 0, "reset");
+        let mask = bridge.mask.take();
+        drop(bridge);
+        self.mask = mask;
+        obs
+    }
+
+    fn step_multi(&mut self, action: &[usize]) -> anyhow::Result<Step> {
+        self.send_action(&Action::MultiDiscrete(action.to_vec()))?;
+        self.receive_step()
     }
 
     fn step(&mut self, action: usize) -> anyhow::Result<Step> {
@@ -356,12 +419,17 @@ impl Env for GymnasiumEnv {
                 let payload = a.iter().flat_map(|v| v.to_le_bytes()).collect();
                 (b'a', a.len() as u64, payload)
             }
+            (Action::MultiDiscrete(a), ActionSpace::MultiDiscrete(nvec)) => {
+                check_multi_action(a, nvec)?;
+                let payload = a.iter().flat_map(|&v| (v as u32).to_le_bytes()).collect();
+                (b'm', a.len() as u64, payload)
+            }
             (Action::Discrete(a), ActionSpace::Box { .. }) => {
                 return box_env_step(*a, &self.action_space).map(|_| true);
             }
-            (Action::Box(a), ActionSpace::Discrete(_)) => bail!(
-                "a continuous action {a:?} given to an env with {}",
-                self.action_space.describe()
+            (action, space) => bail!(
+                "the action {action:?} given to an env with {}",
+                space.describe()
             ),
         };
         if self.sent {
@@ -398,7 +466,7 @@ impl Env for GymnasiumEnv {
         if bridge.replies[index].is_none() && bridge.batched.contains(&self.index) {
             bridge.flush()?;
         }
-        let (observation, tail) = match bridge.replies[index].take() {
+        let (observation, tail, mask) = match bridge.replies[index].take() {
             Some(Ok(reply)) => reply,
             Some(Err(raised)) => bail!("{raised}"),
             None => match &bridge.dead {
@@ -407,6 +475,7 @@ impl Env for GymnasiumEnv {
             },
         };
         drop(bridge);
+        self.mask = mask;
         let reward = f64::from_le_bytes(tail[..8].try_into().expect("8 bytes"));
         self.elapsed += 1;
         let capped = self.default_cap && self.elapsed >= self.max_episode_steps;

@@ -47,11 +47,16 @@ pub(super) struct Bridge {
     pub(super) batched: Vec<u32>,
     /// The batch's replies, by env.
     pub(super) replies: Vec<Option<StepReply>>,
+    /// The action mask of the last reply read (`None`: the env gave none).
+    pub(super) mask: Option<Vec<bool>>,
 }
 
-/// A step's reply: the observation and the 10 bytes after it (reward, flags), or what the
-/// env raised.
-pub(super) type StepReply = Result<(Vec<f32>, [u8; 10]), String>;
+/// A step's reply: the observation, the 10 bytes after it (reward, flags) and the next
+/// state's action mask, or what the env raised.
+pub(super) type StepReply = Result<(Vec<f32>, [u8; 10], Option<Vec<bool>>), String>;
+
+/// The most flags an action mask may have.
+const MAX_MASK_LEN: usize = 1 << 20;
 
 /// A request: the command, its argument, the env it is for, then the payload.
 pub(super) fn request(out: &mut Vec<u8>, cmd: u8, arg: u64, index: u32, payload: &[u8]) {
@@ -136,7 +141,7 @@ impl Bridge {
         for index in batched {
             let reply = self.reply(10, "step")?.map(|obs| {
                 let tail = &self.buf[4 * self.observation_dim..];
-                (obs, tail.try_into().expect("10 bytes"))
+                (obs, tail.try_into().expect("10 bytes"), self.mask.take())
             });
             self.replies[index as usize] = Some(reply);
         }
@@ -172,10 +177,12 @@ impl Bridge {
                 if let Err(e) = read_timed(&mut self.stdout, &mut self.buf, timeout) {
                     return Err(self.child_gone(what, &e));
                 }
-                Ok(Ok(self.buf[..obs_bytes]
+                let obs = self.buf[..obs_bytes]
                     .chunks_exact(4)
                     .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-                    .collect()))
+                    .collect();
+                self.mask = self.read_mask(what)?;
+                Ok(Ok(obs))
             }
             b'e' => {
                 let mut len = [0u8; 4];
@@ -208,6 +215,36 @@ impl Bridge {
                 Err(anyhow!(msg))
             }
         }
+    }
+
+    /// The action mask that ends a reply (see the script).
+    fn read_mask(&mut self, what: &str) -> anyhow::Result<Option<Vec<bool>>> {
+        let timeout = self.timeout;
+        let mut flag = [0u8; 5];
+        if let Err(e) = read_timed(&mut self.stdout, &mut flag[..1], timeout) {
+            return Err(self.child_gone(what, &e));
+        }
+        if flag[0] == 0 {
+            return Ok(None);
+        }
+        if let Err(e) = read_timed(&mut self.stdout, &mut flag[1..], timeout) {
+            return Err(self.child_gone(what, &e));
+        }
+        let len = u32::from_le_bytes(flag[1..].try_into().expect("4 bytes")) as usize;
+        if flag[0] != 1 || len > MAX_MASK_LEN {
+            kill_and_reap(&mut self.child);
+            let msg = format!(
+                "gymnasium env \"{}\": protocol error during {what}: a garbled action mask (the Python child was killed)",
+                self.id
+            );
+            self.dead = Some(msg.clone());
+            bail!(msg);
+        }
+        let mut bytes = vec![0u8; len];
+        if let Err(e) = read_timed(&mut self.stdout, &mut bytes, timeout) {
+            return Err(self.child_gone(what, &e));
+        }
+        Ok(Some(bytes.into_iter().map(|b| b != 0).collect()))
     }
 
     /// The pipe broke: collects the exit status and last stderr line into the error that
@@ -278,6 +315,9 @@ pub(super) struct Handshake {
     pub(super) action_low: Option<String>,
     #[serde(default)]
     pub(super) action_high: Option<String>,
+    /// A MultiDiscrete action space's component sizes.
+    #[serde(default)]
+    pub(super) action_nvec: Option<Vec<usize>>,
     #[serde(default)]
     pub(super) max_episode_steps: Option<u64>,
     /// The registered `reward_threshold`, a reference line of plots.
@@ -290,6 +330,20 @@ pub(super) struct Handshake {
 impl Handshake {
     /// The action space the handshake describes, or why it cannot be used.
     pub(super) fn action_space(&self) -> Result<ActionSpace, String> {
+        if let Some(nvec) = &self.action_nvec {
+            return match nvec.iter().position(|&n| n == 0) {
+                _ if nvec.is_empty() => {
+                    Err("the MultiDiscrete action space has no component".to_string())
+                }
+                Some(k) => Err(format!(
+                    "the MultiDiscrete action space {nvec:?} has a component ({k}) with no action"
+                )),
+                None if nvec.len() > MAX_OBSERVATION_DIM => {
+                    Err("the MultiDiscrete action space has too many components".to_string())
+                }
+                None => Ok(ActionSpace::MultiDiscrete(nvec.clone())),
+            };
+        }
         let (low, high) = match (&self.action_low, &self.action_high) {
             (None, None) if self.num_actions == 0 => {
                 return Err("the action space has no actions".to_string());
@@ -355,11 +409,10 @@ pub(super) fn parse_handshake(line: &str, python: &OsStr) -> Result<Handshake, S
         "unknown_id" => format!("unknown id ({message})"),
         "make_failed" => format!("gym.make failed: {message}"),
         "action_space" => {
-            format!("action space {message} is neither Discrete nor a Box of floats")
+            format!("action space {message} is neither Discrete, MultiDiscrete nor a Box of floats")
         }
-        "observation_space" => {
-            format!("observation space {message} is neither Box nor Discrete")
-        }
+        "observation_space" => format!("observation space: {message}"),
+        "observation_keys" => format!("env.observation_keys: {message}"),
         _ => message,
     })
 }
