@@ -153,7 +153,7 @@ def unflattenable(space, path):
     elif isinstance(space, spaces.Dict):
         subs = [(f"{path}.{k}" if path else str(k), s) for k, s in space.spaces.items()]
     else:
-        return f"{path or 'the observation'} ({space})"
+        return f"{path or 'the observation'} ({type(space).__name__})"
     return next((bad for bad in (unflattenable(s, p) for p, s in subs) if bad), None)
 
 

@@ -108,11 +108,7 @@ pub fn play_episode(
         env,
     )?;
     loop {
-        let mask = if policy.action_masks {
-            env.action_mask()
-        } else {
-            None
-        };
+        let mask = env.action_mask();
         let action = policy.act(
             &obs,
             &mut state,
@@ -160,7 +156,7 @@ pub fn greedy_grid_policy(
                 onehot[i] = 1.0;
                 env.scale_observation(&mut onehot);
                 let mut logits = policy.logits(&onehot, &mut Vec::new(), device);
-                if let Some(mask) = world.mask_of(i).filter(|_| policy.action_masks) {
+                if let Some(mask) = world.mask_of(i).filter(|_| env.action_masks()) {
                     mask_logits(&mut logits, &mask);
                 }
                 greedy_action(&logits)

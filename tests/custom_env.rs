@@ -109,3 +109,70 @@ fn the_plain_pgrl_binary_does_not_know_it() {
     assert!(err.contains("unknown environment \"corridor\""), "{err}");
     assert_eq!(err.trim_end().lines().count(), 1, "{err}");
 }
+
+/// A Rust env with multi-discrete actions and an action mask (`pair`) trains with PPO to
+/// the optimum: every run's greedy policy averages ≥ 0.75 over 100 episodes (the optimal
+/// policy's expected return is 0.808, a uniformly random legal one's below 0); no episode
+/// of the masked runs takes an illegal move (one that ends an episode before step 20 with
+/// a return of −1 or less: a success scores at least −0.8), while with `env.action_mask` off some do. A run stopped mid-way
+/// resumes to the same bits.
+#[test]
+fn a_rust_multidiscrete_env_with_a_mask_learns_with_ppo_and_resumes_exactly() {
+    let tmp = common::tempdir();
+    let cfg = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("examples/pair.json");
+    let train = |out: &str, extra: &[&str]| {
+        let out = tmp.path().join(out);
+        example()
+            .args(["train", "-q", "--config"])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(&out)
+            .args(extra)
+            .assert()
+            .success();
+        out
+    };
+    let illegal = |exp: &std::path::Path| {
+        (0..3)
+            .map(|k| {
+                let m = read_json(&exp.join(format!("run-{k}/metrics.json")));
+                let returns: Vec<f64> = serde_json::from_value(m["returns"].clone()).unwrap();
+                let lengths: Vec<u64> = serde_json::from_value(m["lengths"].clone()).unwrap();
+                returns
+                    .iter()
+                    .zip(&lengths)
+                    .filter(|&(&r, &l)| l < 20 && r < -0.9)
+                    .count()
+            })
+            .sum::<usize>()
+    };
+    let masked = train("pair", &[]);
+    assert_eq!(illegal(&masked), 0);
+    assert!(illegal(&train("pair-off", &["--set", "env.action_mask=off"])) > 0);
+    let eval = example()
+        .args(["eval", "--greedy", "--episodes", "100", "--json"])
+        .arg(&masked)
+        .assert()
+        .success();
+    let report: serde_json::Value = serde_json::from_slice(&eval.get_output().stdout).unwrap();
+    let runs = report["runs"].as_array().expect("runs");
+    assert_eq!(runs.len(), 3);
+    for run in runs {
+        let mean = run["mean_return"].as_f64().unwrap();
+        assert!(mean >= 0.75, "{run}");
+    }
+    let split = train("pair-split", &["--env-steps", "8000"]);
+    example()
+        .args(["resume", "-q", "--env-steps", "20480"])
+        .arg(&split)
+        .assert()
+        .success();
+    for k in 0..3 {
+        let run = format!("run-{k}");
+        assert_eq!(
+            returns_of(&masked.join(&run)),
+            returns_of(&split.join(&run)),
+            "{run}"
+        );
+    }
+}

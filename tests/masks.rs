@@ -58,7 +58,7 @@ fn no_algorithm_takes_a_forbidden_move() {
         );
         for (mask, trapped) in [("auto", false), ("off", true)] {
             let out = tmp.path().join(format!("{algorithm}-{mask}"));
-            common::train_ok(&cfg, &out, &["--set", &format!("action_mask={mask}")]);
+            common::train_ok(&cfg, &out, &["--set", &format!("env.action_mask={mask}")]);
             let entered = (0..2)
                 .flat_map(|k| returns_of(&out.join(format!("run-{k}"))))
                 .filter(|&r| r < -5.0)

@@ -58,8 +58,6 @@ pub struct InferencePolicy {
     /// A Gaussian policy's state-independent log σ (empty otherwise).
     pub log_std: Vec<f32>,
     pub observation_stats: Option<RunningMeanStd>,
-    /// Whether the env's action masks apply (the run's `action_mask`).
-    pub action_masks: bool,
 }
 
 impl InferencePolicy {
@@ -170,13 +168,7 @@ impl Agent {
     /// A fresh agent for `config` on an env of this shape.
     pub fn for_shape(config: &Config, shape: &EnvShape, seed: u64) -> Result<Self> {
         let head = PolicyHead::new(&config.policy, &shape.action_space)?;
-        if matches!(head, PolicyHead::MultiCategorical { .. }) && config.rollout().is_none() {
-            bail!(
-                "algorithm: multi-discrete actions ({}) are trained by \"a2c\" or \"ppo\", not \"{}\"",
-                shape.action_space.describe(),
-                config.algorithm.as_str()
-            );
-        }
+        check_algorithm_fits(config, &head)?;
         Ok(Self::new(config, shape.observation_dim, head, seed))
     }
 
@@ -188,9 +180,22 @@ impl Agent {
             head: self.head.clone(),
             log_std: self.policy.log_std_host(),
             observation_stats: self.observation_stats.clone(),
-            action_masks: self.settings.action_masks,
         }
     }
+}
+
+/// Refuses a policy head the config's algorithm does not train: multi-discrete actions
+/// need a rollout algorithm (a2c, ppo).
+pub fn check_algorithm_fits(config: &Config, head: &PolicyHead) -> Result<()> {
+    if let PolicyHead::MultiCategorical { nvec } = head
+        && config.rollout().is_none()
+    {
+        bail!(
+            "algorithm: multi-discrete actions {nvec:?} are trained by \"a2c\" or \"ppo\", not \"{}\"",
+            config.algorithm.as_str()
+        );
+    }
+    Ok(())
 }
 
 /// R runs' agents as one learner: stacked networks and optimisers, and each run's settings.

@@ -546,14 +546,9 @@ pub fn train(
                     // sample or step ends the run where it happened, as one by one would.
                     let mut samples = Vec::with_capacity(n_envs);
                     let mut sample_error = None;
-                    let masked = cohort.settings[k].action_masks;
                     for (i, _) in envs.iter().enumerate().filter(|(_, e)| e.playing) {
                         let mut row = &rows[i * outputs..(i + 1) * outputs];
-                        let mask = if masked {
-                            env_set[i].action_mask()
-                        } else {
-                            None
-                        };
+                        let mask = env_set[i].action_mask();
                         let masked_row;
                         if let Some(mask) = &mask {
                             masked_row = masked_logits(row, mask);

@@ -15,8 +15,6 @@ pub struct AgentSettings {
     pub entropy_coef: f64,
     /// actor-critic-traces: (λ_θ, λ_w).
     pub traces: Option<(f64, f64)>,
-    /// The env's action masks are used (`action_mask`).
-    pub action_masks: bool,
 }
 
 impl AgentSettings {
@@ -31,7 +29,6 @@ impl AgentSettings {
             textbook: config.textbook,
             entropy_coef: config.entropy_coef_at(episodes_done, env_steps),
             traces: config.traces.map(|t| (t.lambda_actor, t.lambda_critic)),
-            action_masks: config.action_mask.enabled(),
         }
     }
 }

@@ -87,6 +87,7 @@ pub fn run(args: TrainArgs) -> Result<i32> {
     // too large for its sizes, are refused before anything is written.
     let shape = config.env.shape()?;
     crate::train::check_size_limits(&config, &shape)?;
+    crate::train::check_action_mask(&config, &shape)?;
     let dir = args
         .out
         .clone()

@@ -5,7 +5,7 @@
 //! `gymnasium`, beside the options); in memory it is an [`EnvSource`] with its resolved
 //! [`EnvSpec`], so that nothing re-parses a gridworld or re-reads the registry later.
 
-use super::MAX_EPISODE_STEPS;
+use super::{ActionMaskUse, MAX_EPISODE_STEPS};
 use crate::env::gymnasium::GymnasiumEnv;
 use crate::env::{
     CheckedEnv, Env, EnvOptions, EnvShape, EnvSpec, FrameStack, GridWorld, Observations, Reference,
@@ -47,6 +47,8 @@ pub struct EnvConfig {
     hide_velocity: bool,
     /// `frame_stack`: the last k observations (1: the observation alone).
     frame_stack: usize,
+    /// `action_mask`: whether the env's action masks are used.
+    action_mask: ActionMaskUse,
     resolved: Arc<Resolved>,
 }
 
@@ -138,6 +140,10 @@ pub struct EnvFields {
     /// before the episode's first (SB3's `VecFrameStack`); default 1.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     frame_stack: Option<usize>,
+    /// Whether the env's action masks are used: "auto" (the default) whenever the env gives
+    /// one, "off" never (every action may be sampled; the env is not asked).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    action_mask: Option<ActionMaskUse>,
 }
 
 /// The most frames `env.frame_stack` takes.
@@ -273,6 +279,7 @@ impl TryFrom<EnvFields> for EnvConfig {
             observation_scale: f.observation_scale,
             hide_velocity,
             frame_stack,
+            action_mask: f.action_mask.unwrap_or_default(),
             resolved: Arc::new(Resolved {
                 spec,
                 shape: OnceLock::new(),
@@ -290,6 +297,7 @@ impl From<EnvConfig> for EnvFields {
             observation_scale: c.observation_scale,
             hide_velocity: c.hide_velocity.then_some(true),
             frame_stack: (c.frame_stack != 1).then_some(c.frame_stack),
+            action_mask: (c.action_mask != ActionMaskUse::Auto).then_some(c.action_mask),
             ..Default::default()
         };
         match c.source {
@@ -342,6 +350,7 @@ fn gymnasium_spec(id: &str, kwargs: Option<&Value>, keys: Option<Vec<String>>) -
         // A stop while the child starts is no input error.
         let copies = if options.frames { 1 } else { copies };
         let started = GymnasiumEnv::start_many_with_keys(
+            crate::env::gymnasium::python_command(),
             &child_id,
             &kwargs,
             copies,
@@ -420,7 +429,11 @@ impl EnvConfig {
     /// The env as training sees it: checked, then its velocities hidden, its observations
     /// scaled and stacked, as the config says (`env::wrappers`).
     fn wrap(&self, env: Box<dyn Env>) -> Result<Box<dyn Env>> {
-        let mut env: Box<dyn Env> = Box::new(CheckedEnv::new(env, &self.label()));
+        let mut checked = CheckedEnv::new(env, &self.label());
+        if !self.action_masks() {
+            checked = checked.ignoring_masks();
+        }
+        let mut env: Box<dyn Env> = Box::new(checked);
         if let Some(hidden) = self.hidden_velocity() {
             env = Box::new(Observations::new(
                 env,
@@ -449,6 +462,11 @@ impl EnvConfig {
             return Ok(shape.clone());
         }
         Ok(EnvShape::of(self.make()?.as_ref()))
+    }
+
+    /// Whether the env's action masks are used (`action_mask`).
+    pub fn action_masks(&self) -> bool {
+        self.action_mask.enabled()
     }
 
     /// The factors of `observation_scale`, if the config has them.

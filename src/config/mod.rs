@@ -255,13 +255,9 @@ pub struct Config {
     /// Running observation / reward normalisation (a2c and ppo; off by default).
     #[serde(default, skip_serializing_if = "NormalizeConfig::is_off")]
     pub normalize: NormalizeConfig,
-    /// Whether the env's action masks are used ([`crate::env::Env::action_mask`]): "auto"
-    /// (the default) whenever the env gives one, "off" never.
-    #[serde(default, skip_serializing_if = "ActionMaskUse::is_auto")]
-    pub action_mask: ActionMaskUse,
 }
 
-/// `action_mask`: whether masked actions get zero probability.
+/// `env.action_mask`: whether masked actions get zero probability.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ActionMaskUse {
@@ -273,10 +269,6 @@ pub enum ActionMaskUse {
 }
 
 impl ActionMaskUse {
-    fn is_auto(&self) -> bool {
-        *self == ActionMaskUse::Auto
-    }
-
     pub fn enabled(self) -> bool {
         self == ActionMaskUse::Auto
     }

@@ -640,10 +640,12 @@ pub(crate) fn check_action(action: usize, num_actions: usize) -> Result<(), Inva
 /// Checks what an env returns on every reset and step — an observation of the right length
 /// and finite values, a reward finite even in float32 (the losses' precision) — so that an
 /// env's fault is reported as the env's, with the step and the value, not later as a
-/// diverged policy.
+/// diverged policy; and the env's action masks (of the right length, an action allowed).
 pub struct CheckedEnv {
     inner: Box<dyn Env>,
     name: String,
+    /// `env.action_mask` is "off": the env's masks are neither checked nor passed on.
+    ignore_masks: bool,
     /// Steps since the last reset.
     elapsed: usize,
 }
@@ -653,8 +655,16 @@ impl CheckedEnv {
         Self {
             inner,
             name: name.to_string(),
+            ignore_masks: false,
             elapsed: 0,
         }
+    }
+
+    /// The same env, whose action masks are neither checked nor passed on (every action is
+    /// allowed).
+    pub fn ignoring_masks(mut self) -> Self {
+        self.ignore_masks = true;
+        self
     }
 
     fn checked(&mut self, step: Step) -> anyhow::Result<Step> {
@@ -670,7 +680,7 @@ impl CheckedEnv {
     /// The env's action mask where it gives one: of its space's length, with an allowed
     /// action in every component.
     fn check_mask(&self) -> anyhow::Result<()> {
-        let Some(mask) = self.inner.action_mask() else {
+        let Some(mask) = self.action_mask() else {
             return Ok(());
         };
         let at = if self.elapsed == 0 {
@@ -736,6 +746,9 @@ impl Env for CheckedEnv {
         self.checked(step)
     }
     fn action_mask(&self) -> Option<Vec<bool>> {
+        if self.ignore_masks {
+            return None;
+        }
         self.inner.action_mask()
     }
     fn step(&mut self, action: usize) -> anyhow::Result<Step> {

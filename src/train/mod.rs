@@ -23,7 +23,7 @@ use anyhow::Result;
 use std::path::{Path, PathBuf};
 
 pub use plan::plan_tasks;
-pub use preflight::check_size_limits;
+pub use preflight::{check_action_mask, check_size_limits};
 use slots::Trainer;
 use summary::summarize;
 pub use summary::{ExperimentOutcome, current_summary, summary_from_files};

@@ -80,7 +80,6 @@ impl CohortKey {
             entropy_coef: _,
             entropy_decay_episodes: _,
             entropy_decay_steps: _,
-            action_mask: _,
             // Shared (the optimisers in part).
             env,
             algorithm,

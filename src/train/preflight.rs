@@ -14,14 +14,16 @@ use std::path::Path;
 pub fn check_size_limits(config: &Config, shape: &crate::env::EnvShape) -> Result<()> {
     let head = algo::distribution::PolicyHead::new(&config.policy, &shape.action_space)
         .map_err(crate::error::refused)?;
+    algo::learner::check_algorithm_fits(config, &head).map_err(crate::error::refused)?;
     config.check_sizes(shape.observation_dim, head.outputs(), head.action_width())
 }
 
 /// Refuses (exit 2) an env whose first state's action mask does not fit its actions (its
 /// length, or no allowed action): one reset of one env, where masks are used and the
-/// actions are discrete.
-fn check_action_mask(config: &Config, shape: &crate::env::EnvShape) -> Result<()> {
-    if !config.action_mask.enabled() || shape.action_space.mask_len().is_none() {
+/// actions are discrete. (`pgrl train` calls it before anything is written; a later mask
+/// that does not fit fails its run.)
+pub fn check_action_mask(config: &Config, shape: &crate::env::EnvShape) -> Result<()> {
+    if !config.env.action_masks() || shape.action_space.mask_len().is_none() {
         return Ok(());
     }
     let mut env = config.env.make()?;
@@ -41,7 +43,6 @@ fn check_action_mask(config: &Config, shape: &crate::env::EnvShape) -> Result<()
 pub(super) fn preflight(dir: &Path, config: &Config, accept_changes: bool) -> Result<()> {
     let shape = config.env.shape()?;
     check_size_limits(config, &shape)?;
-    check_action_mask(config, &shape)?;
     crate::experiment::record_env(dir, &shape)?;
     for run in 0..config.runs {
         let rdir = run_dir(dir, run);

@@ -111,10 +111,11 @@ impl GymnasiumEnv {
         Self::start_many_with_python(python_command(), id, kwargs, copies)
     }
 
-    /// [`start_many`](Self::start_many) for a Dict observation cut down to `keys`
-    /// (`env.observation_keys`), flattened in their order; `frames` as in
+    /// [`start_many_with_python`](Self::start_many_with_python) for a Dict observation cut
+    /// down to `keys` (`env.observation_keys`), flattened in their order; `frames` as in
     /// [`start_drawing`](Self::start_drawing).
     pub fn start_many_with_keys(
+        python: impl AsRef<OsStr>,
         id: &str,
         kwargs: &serde_json::Value,
         copies: usize,
@@ -128,13 +129,13 @@ impl GymnasiumEnv {
             frames,
             keys,
         };
-        child.start(&python_command())
+        child.start(python.as_ref())
     }
 
     /// One env made with `render_mode="rgb_array"` (unless `kwargs` chose another), whose
     /// [`Env::frame`] is Gymnasium's own picture of it.
     pub fn start_drawing(id: &str, kwargs: &serde_json::Value) -> anyhow::Result<Vec<Self>> {
-        Self::start_many_with_keys(id, kwargs, 1, None, true)
+        Self::start_many_with_keys(python_command(), id, kwargs, 1, None, true)
     }
 
     /// [`start_many`](Self::start_many) with an explicit interpreter.
