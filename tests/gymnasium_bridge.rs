@@ -886,8 +886,10 @@ gym.register("Multi-v0", entry_point=Multi, max_episode_steps=20)
     let multi = train("my_envs:Multi-v0");
     let err = String::from_utf8_lossy(&multi.get_output().stderr).to_string();
     assert!(!multi.get_output().status.success(), "{err}");
+    // MultiDiscrete actions train with a2c and ppo only (tests/structured_spaces.rs).
+    assert_eq!(multi.get_output().status.code(), Some(2), "{err}");
     assert!(
-        err.contains("action space MultiDiscrete([2 3]) is neither Discrete nor a Box of floats"),
+        err.contains("multi-discrete actions [2, 3] are trained by \"a2c\" or \"ppo\""),
         "{err}"
     );
 }

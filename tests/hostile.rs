@@ -509,7 +509,8 @@ fn huge_maps_observations_and_eval_counts_are_refused_before_work() {
 }
 
 /// A fake Gymnasium child speaking the bridge's protocol (scripts/gym_bridge.py) in plain
-/// Python: 2 observation values, 2 actions, 50 steps an episode; `bad` is the Python
+/// Python: 2 observation values, 2 actions, 50 steps an episode, no action masks (the
+/// reply's last byte 0); `bad` is the Python
 /// expression of (observation, reward) at step 3.
 fn fake_gymnasium(dir: &Path, name: &str, bad: &str) -> std::path::PathBuf {
     script(
@@ -529,11 +530,11 @@ while True:
     cmd, arg = struct.unpack("<cQ", msg)
     if cmd == b"r":
         t = 0
-        out.write(b"k" + struct.pack("<2f", 0.0, 0.0))
+        out.write(b"k" + struct.pack("<2f", 0.0, 0.0) + b"\x00")
     else:
         t += 1
         obs, reward = ([0.5, 0.5], 1.0) if t != 3 else {bad}
-        out.write(b"k" + struct.pack("<2f", *obs) + struct.pack("<dBB", reward, 0, int(t == 50)))
+        out.write(b"k" + struct.pack("<2f", *obs) + struct.pack("<dBB", reward, 0, int(t == 50)) + b"\x00")
     out.flush()
 "#
         ),
