@@ -209,6 +209,14 @@ pub const FILES: &[(&str, &str)] = &[
         include_str!("../configs/tuned/pendulum-ppo.json"),
     ),
     (
+        "configs/tuned/taxi-ppo.json",
+        include_str!("../configs/tuned/taxi-ppo.json"),
+    ),
+    (
+        "configs/tuned/blackjack-ppo.json",
+        include_str!("../configs/tuned/blackjack-ppo.json"),
+    ),
+    (
         "configs/tuned/mountaincar-continuous-ppo.json",
         include_str!("../configs/tuned/mountaincar-continuous-ppo.json"),
     ),

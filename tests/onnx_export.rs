@@ -38,11 +38,15 @@ fn root() -> PathBuf {
 }
 
 /// The configs exported: every tuned one without memory (export refuses recurrent and
-/// frame-stacked policies: tests/memory.rs), and the variants no tuned config has.
+/// frame-stacked policies: tests/memory.rs) on a built-in env (a Gymnasium env's policy is
+/// the same network; its tuned configs need the bridge's venv and minutes of training), and
+/// the variants no tuned config has.
 fn cases() -> Vec<(String, String, Vec<String>)> {
     let has_memory = |p: &PathBuf| {
         let text = std::fs::read_to_string(p).unwrap();
-        text.contains("\"recurrent\"") || text.contains("\"frame_stack\"")
+        text.contains("\"recurrent\"")
+            || text.contains("\"frame_stack\"")
+            || text.contains("\"gymnasium\"")
     };
     let mut tuned: Vec<PathBuf> = std::fs::read_dir(root().join("configs/tuned"))
         .unwrap()
