@@ -217,6 +217,10 @@ pub const FILES: &[(&str, &str)] = &[
         include_str!("../configs/tuned/blackjack-ppo.json"),
     ),
     (
+        "configs/tuned/minigrid-doorkey-ppo.json",
+        include_str!("../configs/tuned/minigrid-doorkey-ppo.json"),
+    ),
+    (
         "configs/tuned/mountaincar-continuous-ppo.json",
         include_str!("../configs/tuned/mountaincar-continuous-ppo.json"),
     ),
