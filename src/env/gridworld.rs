@@ -245,6 +245,8 @@ struct Layout {
     max_steps: Option<usize>,
     /// Start cells, row-major.
     starts: Vec<usize>,
+    /// Some cell forbids an action (the env gives action masks), known once.
+    masked: bool,
 }
 
 /// A gridworld environment: the shared layout plus the agent's cell, its noise stream and
@@ -487,7 +489,7 @@ impl GridWorld {
 
     /// Whether some cell forbids an action (then the env gives action masks).
     pub fn has_masks(&self) -> bool {
-        self.layout.cells.iter().any(|c| !c.forbidden.is_empty())
+        self.layout.masked
     }
 
     /// The allowed actions in cell `index` (`None`: all are).
@@ -747,6 +749,7 @@ impl Layout {
                 .file_stem()
                 .map_or_else(|| origin.to_string(), |s| s.to_string_lossy().into_owned())
         });
+        let masked = cells.iter().any(|c| !c.forbidden.is_empty());
         Ok(Layout {
             name,
             rows,
@@ -758,6 +761,7 @@ impl Layout {
             move_list,
             gamma: file.gamma,
             max_steps: file.max_steps,
+            masked,
             starts,
         })
     }

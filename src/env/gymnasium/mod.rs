@@ -145,14 +145,7 @@ impl GymnasiumEnv {
         kwargs: &serde_json::Value,
         copies: usize,
     ) -> anyhow::Result<Vec<Self>> {
-        let child = Child {
-            id,
-            kwargs,
-            copies,
-            frames: false,
-            keys: None,
-        };
-        child.start(python.as_ref())
+        Self::start_many_with_keys(python, id, kwargs, copies, None, false)
     }
 }
 
