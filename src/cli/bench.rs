@@ -1,5 +1,6 @@
 //! `pgrl bench`: throughput table for the shipped configs (single-threaded).
 
+use crate::bench::peak::{self, Peak};
 use crate::bench::{BenchRow, CohortBenchRow, bench_cohort, bench_config};
 use crate::config::Config;
 use crate::device::DeviceKind;
@@ -45,6 +46,8 @@ pub struct BenchArgs {
 /// What `pgrl bench` writes.
 #[derive(Debug, Serialize)]
 struct BenchReport {
+    /// One core's measured FMA peak, the yardstick of the rows' `update_gflops`.
+    peak: Peak,
     rows: Vec<BenchRow>,
     #[serde(skip_serializing_if = "Vec::is_empty")]
     cohorts: Vec<CohortBenchRow>,
@@ -84,26 +87,44 @@ pub fn run(args: BenchArgs) -> Result<i32> {
         .iter()
         .map(|path| Config::load(path)?.with_overrides(&args.set))
         .collect::<Result<Vec<_>>>()?;
+    let peak = peak::measure(0.5);
     let mut rows: Vec<BenchRow> = Vec::new();
     if !args.json {
         println!(
-            "{:<28} {:>8} {:>12} {:>12} {:>12} {:>12} {:>8}",
-            "config", "device", "env st/s", "rollout st/s", "train st/s", "µs/update", "ep len"
+            "one core's FMA peak (measured, {}): {:.1} GFLOP/s\n",
+            peak.kind, peak.gflops
+        );
+        println!(
+            "{:<28} {:>8} {:>12} {:>12} {:>12} {:>12} {:>8} {:>7} {:>12}",
+            "config",
+            "device",
+            "env st/s",
+            "rollout st/s",
+            "train st/s",
+            "µs/update",
+            "ep len",
+            "update",
+            "GFLOP/s"
         );
     }
     for config in &configs {
         for &device in &devices {
             let row = bench_config(config, device, args.steps, args.from.as_deref())?;
             if !args.json {
+                let rate = row.update_gflops.map_or("–".to_string(), |g| {
+                    format!("{g:.2} ({:.1}%)", 100.0 * g / peak.gflops)
+                });
                 println!(
-                    "{:<28} {:>8} {:>12.0} {:>12.0} {:>12.0} {:>12.1} {:>8.1}",
+                    "{:<28} {:>8} {:>12.0} {:>12.0} {:>12.0} {:>12.1} {:>8.1} {:>6.1}% {:>12}",
                     row.config,
                     row.device,
                     row.env_steps_per_second,
                     row.rollout_steps_per_second,
                     row.train_steps_per_second,
                     row.us_per_update,
-                    row.mean_episode_length
+                    row.mean_episode_length,
+                    100.0 * row.update_share,
+                    rate
                 );
             }
             rows.push(row);
@@ -134,7 +155,11 @@ pub fn run(args: BenchArgs) -> Result<i32> {
             }
         }
     }
-    let report = BenchReport { rows, cohorts };
+    let report = BenchReport {
+        peak,
+        rows,
+        cohorts,
+    };
     write_json_atomic(&args.out, &report)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);

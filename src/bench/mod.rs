@@ -1,5 +1,10 @@
 //! `pgrl bench`: single-threaded throughput of the environments, of policy rollouts and of
-//! training, per env × algorithm at the shipped configs' network sizes.
+//! training, per env × algorithm at the shipped configs' network sizes; for the rollout
+//! algorithms also the update's share of training time and its FLOP rate against the
+//! core's measured peak ([`peak`]).
+
+pub mod flops;
+pub mod peak;
 
 use crate::algo::batch::{Batch, Horizon, RunParts, RunReport, Update};
 use crate::algo::learner::CohortInference;
@@ -35,6 +40,13 @@ pub struct BenchRow {
     /// actor-critic's policy forward (the one that samples is the one its loss uses).
     pub us_per_update: f64,
     pub mean_episode_length: f64,
+    /// The updates' share of training's wall time (the rest is the rollout: envs, policy
+    /// forwards, bookkeeping).
+    pub update_share: f64,
+    /// The update's matrix-product FLOPs per second ([`flops::update_flops`]), in units of
+    /// 10⁹; a2c and ppo only.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub update_gflops: Option<f64>,
 }
 
 /// A uniformly random action (a box's infinite bounds read as ±1).
@@ -111,6 +123,7 @@ pub fn bench_config(
     drop(env);
     let mut env = config.env.make()?;
     let agent = bench_agent(&config, env.as_ref(), 0, trained)?;
+    let flops_per_update = flops::update_flops(&config, agent.obs_dim, agent.head.outputs());
     let policy = agent.inference_policy();
     let plain = device.device();
     let mut action_rng = stream(1, 1);
@@ -146,6 +159,7 @@ pub fn bench_config(
     let (steps, episodes) = (run.steps, run.episodes);
     let train_rate = steps as f64 / elapsed;
     let us_per_update = 1e6 * update_seconds / run.updates.max(1) as f64;
+    let update_gflops = flops_per_update.map(|f| f * run.updates as f64 / update_seconds / 1e9);
     Ok(BenchRow {
         config: config.name.clone(),
         device: device.name().to_string(),
@@ -154,6 +168,8 @@ pub fn bench_config(
         train_steps_per_second: train_rate,
         us_per_update,
         mean_episode_length: steps as f64 / episodes as f64,
+        update_share: update_seconds / elapsed,
+        update_gflops,
     })
 }
 
