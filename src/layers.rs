@@ -8,17 +8,15 @@ use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor, TensorData};
 
 /// The hidden-layer activation, for tensors of any rank. tanh is computed as
-/// 1 − 2 / (e^{2x} + 1): Burn's CPU devices call the C library's scalar `tanhf` per
-/// element, which made tanh most of a PPO update's time (docs/performance.md, "Rollout
-/// algorithms"); `exp` is several times cheaper, and the composition is exact to within a
-/// few ulp of tanh (saturating correctly: e^{2x} = ∞ gives 1, 0 gives −1).
+/// 1 − 2 / (e^{2x} + 1) by one fused operation ([`crate::fused_tanh`]): Burn's CPU devices
+/// call the C library's scalar `tanhf` per element, which made tanh most of a PPO update's
+/// time (docs/performance.md, "Rollout algorithms"); the composition is exact to within a
+/// few ulp of tanh (saturating correctly: e^{2x} = ∞ gives 1, 0 gives −1), and the fused
+/// operation computes its bits, forward and backward, in one pass each way.
 pub fn activate<const D: usize>(activation: Activation, x: Tensor<D>) -> Tensor<D> {
     match activation {
         Activation::Relu => relu(x),
-        Activation::Tanh => {
-            let e = x.mul_scalar(2.0).exp().add_scalar(1.0);
-            e.recip().mul_scalar(-2.0).add_scalar(1.0)
-        }
+        Activation::Tanh => crate::fused_tanh::tanh(x),
     }
 }
 
