@@ -70,10 +70,20 @@ pub fn exp_in_place(xs: &mut [f32]) {
         xs.iter_mut().for_each(|x| *x = x.exp());
         return;
     }
+    // SAFETY: `fast_path` found AVX2 and FMA.
+    unsafe { exp_slice(xs) };
+}
+
+/// The kernel over a slice: eight lanes at a time, the rest by the library.
+///
+/// # Safety
+/// The CPU must have AVX2 and FMA.
+#[cfg_attr(target_arch = "x86_64", target_feature(enable = "avx2,fma"))]
+unsafe fn exp_slice(xs: &mut [f32]) {
     let mut chunks = xs.chunks_exact_mut(8);
     for chunk in &mut chunks {
         let lanes: &mut [f32; 8] = chunk.try_into().expect("chunks of 8");
-        // SAFETY: `fast_path` found AVX2 and FMA.
+        // SAFETY: the caller's CPU has AVX2 and FMA.
         unsafe { exp_lanes(lanes) };
     }
     for x in chunks.into_remainder() {
@@ -127,6 +137,7 @@ pub fn fast_path_matches() -> bool {
 /// The CPU must have AVX2 and FMA.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
+#[inline]
 pub unsafe fn exp_lanes(lanes: &mut [f32; 8]) {
     use std::arch::x86_64::*;
     let x = unsafe { _mm256_loadu_ps(lanes.as_ptr()) };
@@ -140,27 +151,7 @@ pub unsafe fn exp_lanes(lanes: &mut [f32; 8]) {
         _mm256_cvtps_pd(_mm256_castps256_ps128(x)),
         _mm256_cvtps_pd(_mm256_extractf128_ps(x, 1)),
     ];
-    let d = |bits: u64| _mm256_set1_pd(f64::from_bits(bits));
-    let (inv_ln2_n, shift, one) = (d(INV_LN2_N), d(SHIFT), _mm256_set1_pd(1.0));
-    let [c0, c1, c2] = C.map(d);
-    let out = halves.map(|xd| {
-        // z = x·N/ln2 = k + r: kd = round(z) by the shift, r = z − kd unrounded.
-        let kd = _mm256_fmadd_pd(inv_ln2_n, xd, shift);
-        let ki = _mm256_castpd_si256(kd);
-        let kd = _mm256_sub_pd(kd, shift);
-        let r = _mm256_fmsub_pd(inv_ln2_n, xd, kd);
-        // s = 2^(k/N): the table's entry for k mod N, with k / N added to its exponent.
-        let index = _mm256_and_si256(ki, _mm256_set1_epi64x(31));
-        // SAFETY: every index is in 0..32.
-        let t = unsafe { _mm256_i64gather_epi64::<8>(TABLE.as_ptr().cast(), index) };
-        let s = _mm256_castsi256_pd(_mm256_add_epi64(t, _mm256_slli_epi64(ki, 47)));
-        // exp(x) ≈ s · (C0 r³ + C1 r² + C2 r + 1), in glibc's order of operations.
-        let z = _mm256_fmadd_pd(r, c0, c1);
-        let r2 = _mm256_mul_pd(r, r);
-        let y = _mm256_fmadd_pd(r, c2, one);
-        let y = _mm256_fmadd_pd(z, r2, y);
-        _mm256_cvtpd_ps(_mm256_mul_pd(y, s))
-    });
+    let out = [exp_half(halves[0]), exp_half(halves[1])];
     let y = _mm256_set_m128(out[1], out[0]);
     let input = *lanes;
     unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), y) };
@@ -171,6 +162,33 @@ pub unsafe fn exp_lanes(lanes: &mut [f32; 8]) {
             }
         }
     }
+}
+
+/// Four lanes in double precision, rounded to f32 (the special range is the caller's).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn exp_half(xd: std::arch::x86_64::__m256d) -> std::arch::x86_64::__m128 {
+    use std::arch::x86_64::*;
+    let d = |bits: u64| _mm256_set1_pd(f64::from_bits(bits));
+    let (inv_ln2_n, shift, one) = (d(INV_LN2_N), d(SHIFT), _mm256_set1_pd(1.0));
+    let (c0, c1, c2) = (d(C[0]), d(C[1]), d(C[2]));
+    // z = x·N/ln2 = k + r: kd = round(z) by the shift, r = z − kd unrounded.
+    let kd = _mm256_fmadd_pd(inv_ln2_n, xd, shift);
+    let ki = _mm256_castpd_si256(kd);
+    let kd = _mm256_sub_pd(kd, shift);
+    let r = _mm256_fmsub_pd(inv_ln2_n, xd, kd);
+    // s = 2^(k/N): the table's entry for k mod N, with k / N added to its exponent.
+    let index = _mm256_and_si256(ki, _mm256_set1_epi64x(31));
+    // SAFETY: every index is in 0..32.
+    let t = unsafe { _mm256_i64gather_epi64::<8>(TABLE.as_ptr().cast(), index) };
+    let s = _mm256_castsi256_pd(_mm256_add_epi64(t, _mm256_slli_epi64(ki, 47)));
+    // exp(x) ≈ s · (C0 r³ + C1 r² + C2 r + 1), in glibc's order of operations.
+    let z = _mm256_fmadd_pd(r, c0, c1);
+    let r2 = _mm256_mul_pd(r, r);
+    let y = _mm256_fmadd_pd(r, c2, one);
+    let y = _mm256_fmadd_pd(z, r2, y);
+    _mm256_cvtpd_ps(_mm256_mul_pd(y, s))
 }
 
 /// Without x86-64 there is no kernel ([`fast_path`] is false).
