@@ -12,7 +12,10 @@
 //! Why the bits do not move: every step is the same IEEE f32 operation in the same order as
 //! Burn's graph of the composition performs it — forward a = 2x, e = exp(a), b = e + 1,
 //! c = 1/b, d = −2c, y = d + 1; backward (Burn's rules for each operation, last first)
-//! g·(−2), times −(1/(b·b)), times e, times 2. tests/fused_tanh.rs checks values and
+//! g·(−2), times −(1/(b·b)), times e, times 2 — except where e^{2x} overflows (x > 44.36),
+//! whose gradient the composition's graph made NaN (0·∞) and this makes 0: a run that met
+//! such an input used to fail as diverged, so no finished run's figures move.
+//! tests/fused_tanh.rs checks values and
 //! gradients against the composition bit for bit on both devices. The flex device runs the
 //! single pass; ndarray runs the same operations as Burn's own, in order.
 
@@ -27,7 +30,7 @@ use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind, unary};
 use burn::backend::flex::{FlexTensor, Layout};
 use burn::backend::{Backend, Dispatch, Flex, NdArray, backend_extension, tensor::FloatTensor};
-use burn::tensor::{Bytes, DType, Tensor};
+use burn::tensor::{BoolStore, Bytes, DType, Tensor};
 
 /// The Burn operation: y = 1 − 2 / (e^{2x} + 1), elementwise.
 #[backend_extension(NdArray, Flex, Autodiff)]
@@ -62,7 +65,8 @@ pub trait TanhKernels: Backend {
 
     /// dL/dx from dL/dy and e = e^{2x}: Burn's backward rules of the composition, last
     /// operation first (add: g; ×−2: g·−2; recip: g·−(b⁻²) with b⁻² as recip(b·b); add: g;
-    /// exp: g·e; ×2: g·2).
+    /// exp: g·e; ×2: g·2), except where e^{2x} overflowed (x > 44.36): there the composition's
+    /// graph gives 0·∞ = NaN, and this gives 0, tanh's slope there in f32.
     fn tanh_grad(grad: FloatTensor<Self>, e: FloatTensor<Self>) -> FloatTensor<Self> {
         composed_grad::<Self>(grad, e)
     }
@@ -82,7 +86,9 @@ fn composed_grad<B: Backend>(grad: FloatTensor<B>, e: FloatTensor<B>) -> FloatTe
     let b = B::float_add_scalar(e.clone(), 1f32.into());
     let inv_b2 = B::float_recip(B::float_mul(b.clone(), b));
     let g = B::float_mul(g, B::float_neg(inv_b2));
-    B::float_mul_scalar(B::float_mul(g, e), 2f32.into())
+    let out = B::float_mul_scalar(B::float_mul(g, e.clone()), 2f32.into());
+    let saturated = B::float_equal_elem(e, f32::INFINITY.into(), BoolStore::Native);
+    B::float_mask_fill(out, saturated, 0f32.into())
 }
 
 impl TanhKernels for NdArray {}
@@ -165,6 +171,9 @@ impl TanhKernels for Flex {
             .iter()
             .zip(ev.iter())
             .map(|(&g, &e)| {
+                if e == f32::INFINITY {
+                    return 0.0;
+                }
                 let b = e + 1.0;
                 (((g * -2.0) * -(1.0 / (b * b))) * e) * 2.0
             })

@@ -64,7 +64,22 @@ fn gradients_are_the_compositions_bits() {
                 x.grad(&grads).expect("x has a gradient"),
             ))
         };
-        assert_eq!(grad_of(tanh), grad_of(composed_tanh), "{name}");
+        let (fused, composed) = (grad_of(tanh), grad_of(composed_tanh));
+        for ((x, f), c) in xs.iter().zip(&fused).zip(&composed) {
+            if (2.0 * x).exp().is_infinite() {
+                // e^{2x} overflows: the composition's graph gives 0·∞ = NaN, the fused op 0.
+                assert!(f32::from_bits(*c).is_nan(), "{name}: x = {x}");
+                assert_eq!(f32::from_bits(*f), 0.0, "{name}: x = {x}");
+            } else {
+                assert_eq!(f, c, "{name}: x = {x}");
+            }
+        }
+        assert!(
+            xs.iter()
+                .filter(|x| (2.0 * **x).exp().is_infinite())
+                .count()
+                >= 3
+        );
     }
 }
 
