@@ -128,15 +128,23 @@ fn a_rollout_run_resumes_exactly_after_sigint() {
 }
 
 /// Runs trained as one cohort (stacked networks, one program) get the bits each gets alone,
-/// with different learning rates and entropy coefficients per run.
+/// with different learning rates and entropy coefficients per run, on both devices (an unset
+/// `batched` puts a2c and ppo runs in cohorts when there are more runs than jobs).
 #[test]
 fn rollout_runs_in_a_cohort_are_bit_identical_to_runs_alone() {
     let tmp = common::tempdir();
-    for algorithm in ["ppo", "a2c"] {
-        let config = Config::from_value(rollout_config(algorithm, 600)).unwrap();
+    for (algorithm, device) in [
+        ("ppo", "ndarray"),
+        ("a2c", "ndarray"),
+        ("ppo", "flex"),
+        ("a2c", "flex"),
+    ] {
+        let mut c = rollout_config(algorithm, 600);
+        c["device"] = device.into();
+        let config = Config::from_value(c).unwrap();
         let (a, b) = (
-            tmp.path().join(format!("{algorithm}-batched")),
-            tmp.path().join(format!("{algorithm}-alone")),
+            tmp.path().join(format!("{algorithm}-{device}-batched")),
+            tmp.path().join(format!("{algorithm}-{device}-alone")),
         );
         let batched = train_batched(&a, &config, true);
         let alone = train_batched(&b, &config, false);

@@ -6,7 +6,8 @@ use std::path::PathBuf;
 
 /// Groups the runs into tasks. Runs share a cohort where that is both faster and exactly
 /// what each computes alone: one-step actor-critic (an update per step, so per-op overhead
-/// dominates and a cohort shares it), more runs than jobs, same shapes — split into `jobs`
+/// dominates and a cohort shares it), A2C and PPO (stacked updates and policy forwards;
+/// docs/performance.md, "Cohorts"), more runs than jobs, same shapes — split into `jobs`
 /// cohorts as even as possible. REINFORCE's update is one larger product per episode whose
 /// cost grows with the runs and the padding, so its runs train as cohorts of one unless the
 /// config says `batched: true` (on flex a padded update rounds differently, so a cohort's
@@ -36,9 +37,12 @@ pub fn plan_tasks(
     let mut tasks = Vec::new();
     for (_, group) in groups {
         let forced = group.iter().all(|m| config(m).batched == Some(true));
-        let gains = group
-            .iter()
-            .all(|m| config(m).algorithm == Algorithm::ActorCritic);
+        let gains = group.iter().all(|m| {
+            matches!(
+                config(m).algorithm,
+                Algorithm::ActorCritic | Algorithm::A2c | Algorithm::Ppo
+            )
+        });
         if !forced && (group.len() <= jobs || !gains) {
             tasks.extend(group.into_iter().map(alone));
             continue;
@@ -135,5 +139,35 @@ impl CohortKey {
             normalize_advantages,
             normalize,
         ]))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sizes(config: &str, runs: usize, jobs: usize) -> Vec<usize> {
+        let config = Config::load(std::path::Path::new(config)).expect("a shipped config");
+        let members: Vec<Member> = (0..runs).map(|run| Member { exp: 0, run }).collect();
+        let experiments = [(config, PathBuf::new())];
+        let mut sizes: Vec<usize> = plan_tasks(&experiments, &members, jobs, false)
+            .iter()
+            .map(|t| t.members.len())
+            .collect();
+        sizes.sort_unstable();
+        sizes
+    }
+
+    #[test]
+    fn rollout_and_actor_critic_runs_share_cohorts_when_runs_outnumber_jobs() {
+        for config in [
+            "configs/tuned/cartpole-ppo.json",
+            "configs/tuned/cartpole-a2c.json",
+            "configs/cartpole-actor-critic.json",
+        ] {
+            assert_eq!(sizes(config, 5, 2), [2, 3], "{config}");
+            assert_eq!(sizes(config, 2, 2), [1, 1], "{config}: as many jobs as runs");
+        }
+        assert_eq!(sizes("configs/cartpole-reinforce.json", 5, 2), [1; 5]);
     }
 }
