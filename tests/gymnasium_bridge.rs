@@ -161,6 +161,17 @@ fn same_env_rng_gives_the_same_trajectories() {
 /// refused action leaves every copy as it was.
 #[test]
 fn copies_in_one_child_step_as_if_each_had_its_own() {
+    copies_step_as_if_each_had_its_own(1);
+}
+
+/// The same, with the copies spread over three children (`env.workers`): each batch goes
+/// to every child before any reply is read, and every copy's steps keep their bits.
+#[test]
+fn copies_spread_over_children_step_as_if_each_had_its_own() {
+    copies_step_as_if_each_had_its_own(3);
+}
+
+fn copies_step_as_if_each_had_its_own(workers: usize) {
     let python = &pythons().gym;
     let alone: Vec<_> = (0..3)
         .map(|k| {
@@ -170,13 +181,19 @@ fn copies_in_one_child_step_as_if_each_had_its_own() {
             )
         })
         .collect();
-    let copies =
-        GymnasiumEnv::start_many_with_python(python, "CartPole-v1", &json!({}), 3).unwrap();
-    assert!(
-        copies
-            .iter()
-            .all(|e| e.child_pid() == copies[0].child_pid())
-    );
+    let copies = GymnasiumEnv::start_many_with_keys(
+        python,
+        "CartPole-v1",
+        &json!({}),
+        3,
+        None,
+        false,
+        workers,
+    )
+    .unwrap();
+    let mut pids: Vec<u32> = copies.iter().map(|e| e.child_pid()).collect();
+    pids.dedup();
+    assert_eq!(pids.len(), workers, "{pids:?}");
     let mut envs: Vec<Box<dyn Env>> = copies
         .into_iter()
         .map(|e| Box::new(e) as Box<dyn Env>)

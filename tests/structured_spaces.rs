@@ -306,6 +306,7 @@ fn dict_and_tuple_observations_are_flattened_as_gymnasium_does() {
             1,
             keys,
             false,
+            1,
         );
         envs.as_mut()
             .map(|e| e.pop().unwrap())

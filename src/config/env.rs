@@ -144,7 +144,15 @@ pub struct EnvFields {
     /// one, "off" never (every action may be sampled; the env is not asked).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     action_mask: Option<ActionMaskUse>,
+    /// A Gymnasium env's child processes per run: the run's envs spread over them, which
+    /// step at the same time. Default 1: one child, pinned to the run's CPU
+    /// (`gymnasium::process::pinning`), which is faster for light envs on small VMs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    workers: Option<usize>,
 }
+
+/// The most child processes `env.workers` takes.
+pub const MAX_WORKERS: usize = 256;
 
 /// The most frames `env.frame_stack` takes.
 pub const MAX_FRAME_STACK: usize = 1024;
@@ -190,6 +198,14 @@ impl TryFrom<EnvFields> for EnvConfig {
                 .find_map(|(i, k)| keys[..i].contains(k).then_some(k))
             {
                 bail!("env.observation_keys: the key {k:?} is given twice");
+            }
+        }
+        if let Some(w) = f.workers {
+            if f.gymnasium.is_none() {
+                bail!("env.workers: only for a \"gymnasium\" env (the others step in pgrl)");
+            }
+            if !(1..=MAX_WORKERS).contains(&w) {
+                bail!("env.workers: {w} must be from 1 to {MAX_WORKERS}");
             }
         }
         if let Some(k) = &f.kwargs
@@ -244,6 +260,7 @@ impl TryFrom<EnvFields> for EnvConfig {
             goal_velocity: f.goal_velocity,
             g: f.g,
             frames: false,
+            workers: f.workers,
         };
         let spec = resolve(&source)?;
         let hide_velocity = f.hide_velocity.unwrap_or(false);
@@ -294,6 +311,7 @@ impl From<EnvConfig> for EnvFields {
             max_episode_steps: c.options.max_episode_steps,
             goal_velocity: c.options.goal_velocity,
             g: c.options.g,
+            workers: c.options.workers,
             observation_scale: c.observation_scale,
             hide_velocity: c.hide_velocity.then_some(true),
             frame_stack: (c.frame_stack != 1).then_some(c.frame_stack),
@@ -349,6 +367,7 @@ fn gymnasium_spec(id: &str, kwargs: Option<&Value>, keys: Option<Vec<String>>) -
         }
         // A stop while the child starts is no input error.
         let copies = if options.frames { 1 } else { copies };
+        let workers = options.workers.unwrap_or(1);
         let started = GymnasiumEnv::start_many_with_keys(
             crate::env::gymnasium::python_command(),
             &child_id,
@@ -356,6 +375,7 @@ fn gymnasium_spec(id: &str, kwargs: Option<&Value>, keys: Option<Vec<String>>) -
             copies,
             keys.as_deref(),
             options.frames,
+            workers,
         );
         let envs = started.map_err(|e| {
             if e.is::<crate::signal::Stopped>() {
@@ -660,6 +680,14 @@ mod tests {
             (
                 r#"{"name": "cartpole", "kwargs": {}}"#,
                 "env.kwargs: only for",
+            ),
+            (
+                r#"{"name": "cartpole", "workers": 2}"#,
+                "env.workers: only for",
+            ),
+            (
+                r#"{"gymnasium": "CartPole-v1", "workers": 0}"#,
+                "env.workers: 0 must be from 1",
             ),
             (
                 r#"{"gymnasium": "CartPole-v1", "kwargs": 3}"#,

@@ -203,6 +203,11 @@ pub trait Env: Send {
     fn send_action(&mut self, _action: &Action) -> anyhow::Result<bool> {
         Ok(false)
     }
+    /// Lets the actions [`Env::send_action`] queued go now (the Gymnasium bridge writes a
+    /// child's batch of steps), so that envs in several child processes step at the same
+    /// time before any reply is awaited ([`act_each`]). A failure surfaces in
+    /// [`Env::receive_step`].
+    fn flush_sent(&mut self) {}
     /// The step of the action [`Env::send_action`] sent.
     fn receive_step(&mut self) -> anyhow::Result<Step> {
         anyhow::bail!("no action was sent to this env")
@@ -234,8 +239,9 @@ pub fn act_all(envs: &mut [Box<dyn Env>], actions: &[&Action]) -> Vec<anyhow::Re
 }
 
 /// Steps env `i` of `envs` with its action for each `(i, action)` (distinct `i`) and
-/// returns the steps in that order: every action is sent before any step is awaited, so
-/// envs in child processes step at the same time. Each sent action's step is awaited
+/// returns the steps in that order: every action is sent, and every child's batch written
+/// ([`Env::flush_sent`]), before any step is awaited, so envs in child processes step at
+/// the same time. Each sent action's step is awaited
 /// whatever another env's fails with, so that no env is left with a reply unread.
 pub fn act_each(
     envs: &mut [Box<dyn Env>],
@@ -245,6 +251,11 @@ pub fn act_each(
         .iter()
         .map(|&(i, action)| envs[i].send_action(action))
         .collect();
+    for (&(i, _), sent) in actions.iter().zip(&sent) {
+        if matches!(sent, Ok(true)) {
+            envs[i].flush_sent();
+        }
+    }
     actions
         .iter()
         .zip(sent)
@@ -355,6 +366,9 @@ pub struct EnvOptions {
     /// Make the env able to draw itself ([`Env::frame`]: a Gymnasium env is made with
     /// `render_mode="rgb_array"`), for `pgrl render`; envs that cannot ignore it.
     pub frames: bool,
+    /// A Gymnasium env's `env.workers`: the child processes a run's envs spread over
+    /// (`None`: one). `EnvConfig` refuses it for other envs.
+    pub workers: Option<usize>,
 }
 
 /// A line plots and reports draw for an env: a return that is known to be reachable.
@@ -762,6 +776,9 @@ impl Env for CheckedEnv {
     fn send_action(&mut self, action: &Action) -> anyhow::Result<bool> {
         self.inner.send_action(action)
     }
+    fn flush_sent(&mut self) {
+        self.inner.flush_sent();
+    }
     fn receive_step(&mut self) -> anyhow::Result<Step> {
         let step = self.inner.receive_step()?;
         self.checked(step)
@@ -834,6 +851,12 @@ mod tests {
             self.pending = Some(*a);
             Ok(true)
         }
+        fn flush_sent(&mut self) {
+            self.log
+                .lock()
+                .unwrap()
+                .push(format!("flush {}", self.name));
+        }
         fn receive_step(&mut self) -> anyhow::Result<Step> {
             self.log
                 .lock()
@@ -844,8 +867,9 @@ mod tests {
         }
     }
 
-    /// Every remote env's action goes out before any step is awaited; steps come back in env
-    /// order, through the wrappers, and a failure leaves no sent step unread.
+    /// Every remote env's action goes out, and is flushed to its child, before any step is
+    /// awaited; steps come back in env order, through the wrappers, and a failure leaves no
+    /// sent step unread.
     #[test]
     fn act_all_sends_every_action_before_awaiting_any_step() {
         let log: Log = Default::default();
@@ -874,7 +898,15 @@ mod tests {
         assert_eq!(got, [(2.0, 1.0), (4.0, 2.0), (6.0, 3.0)]);
         assert_eq!(
             *log.lock().unwrap(),
-            ["send a", "send c", "receive a", "step b", "receive c"]
+            [
+                "send a",
+                "send c",
+                "flush a",
+                "flush c",
+                "receive a",
+                "step b",
+                "receive c"
+            ]
         );
         log.lock().unwrap().clear();
         let failing = [
@@ -891,7 +923,15 @@ mod tests {
         assert!(steps[1].is_ok() && steps[2].is_ok());
         assert_eq!(
             *log.lock().unwrap(),
-            ["send a", "send c", "receive a", "step b", "receive c"]
+            [
+                "send a",
+                "send c",
+                "flush a",
+                "flush c",
+                "receive a",
+                "step b",
+                "receive c"
+            ]
         );
     }
 }

@@ -69,6 +69,9 @@ impl<M: ObservationMap> Env for Observations<M> {
     fn send_action(&mut self, action: &Action) -> anyhow::Result<bool> {
         self.inner.send_action(action)
     }
+    fn flush_sent(&mut self) {
+        self.inner.flush_sent();
+    }
     fn receive_step(&mut self) -> anyhow::Result<Step> {
         let step = self.inner.receive_step()?;
         Ok(self.mapped(step))

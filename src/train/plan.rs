@@ -166,7 +166,11 @@ mod tests {
             "configs/cartpole-actor-critic.json",
         ] {
             assert_eq!(sizes(config, 5, 2), [2, 3], "{config}");
-            assert_eq!(sizes(config, 2, 2), [1, 1], "{config}: as many jobs as runs");
+            assert_eq!(
+                sizes(config, 2, 2),
+                [1, 1],
+                "{config}: as many jobs as runs"
+            );
         }
         assert_eq!(sizes("configs/cartpole-reinforce.json", 5, 2), [1; 5]);
     }

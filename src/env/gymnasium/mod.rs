@@ -113,7 +113,10 @@ impl GymnasiumEnv {
 
     /// [`start_many_with_python`](Self::start_many_with_python) for a Dict observation cut
     /// down to `keys` (`env.observation_keys`), flattened in their order; `frames` as in
-    /// [`start_drawing`](Self::start_drawing).
+    /// [`start_drawing`](Self::start_drawing); the copies spread over `workers` children
+    /// (at most one per copy), each holding a contiguous share, so that their steps run at
+    /// the same time ([`Env::flush_sent`]). Where a copy lives changes none of its bits: each
+    /// is seeded and stepped on its own.
     pub fn start_many_with_keys(
         python: impl AsRef<OsStr>,
         id: &str,
@@ -121,21 +124,29 @@ impl GymnasiumEnv {
         copies: usize,
         keys: Option<&[String]>,
         frames: bool,
+        workers: usize,
     ) -> anyhow::Result<Vec<Self>> {
-        let child = Child {
-            id,
-            kwargs,
-            copies,
-            frames,
-            keys,
-        };
-        child.start(python.as_ref())
+        let workers = workers.clamp(1, copies.max(1));
+        let mut envs = Vec::with_capacity(copies);
+        for w in 0..workers {
+            let child = Child {
+                id,
+                kwargs,
+                copies: copies / workers + usize::from(w < copies % workers),
+                frames,
+                keys,
+                // Children that should step at the same time must not share one CPU.
+                pin: workers == 1,
+            };
+            envs.extend(child.start(python.as_ref())?);
+        }
+        Ok(envs)
     }
 
     /// One env made with `render_mode="rgb_array"` (unless `kwargs` chose another), whose
     /// [`Env::frame`] is Gymnasium's own picture of it.
     pub fn start_drawing(id: &str, kwargs: &serde_json::Value) -> anyhow::Result<Vec<Self>> {
-        Self::start_many_with_keys(python_command(), id, kwargs, 1, None, true)
+        Self::start_many_with_keys(python_command(), id, kwargs, 1, None, true, 1)
     }
 
     /// [`start_many`](Self::start_many) with an explicit interpreter.
@@ -145,7 +156,7 @@ impl GymnasiumEnv {
         kwargs: &serde_json::Value,
         copies: usize,
     ) -> anyhow::Result<Vec<Self>> {
-        Self::start_many_with_keys(python, id, kwargs, copies, None, false)
+        Self::start_many_with_keys(python, id, kwargs, copies, None, false, 1)
     }
 }
 
@@ -156,6 +167,8 @@ struct Child<'a> {
     copies: usize,
     frames: bool,
     keys: Option<&'a [String]>,
+    /// Pin the thread and the child to the thread's CPU (`process::pinning`).
+    pin: bool,
 }
 
 impl Child<'_> {
@@ -166,6 +179,7 @@ impl Child<'_> {
             copies,
             frames,
             keys,
+            pin,
         } = self;
         assert!(
             copies > 0 && u32::try_from(copies).is_ok(),
@@ -197,7 +211,7 @@ impl Child<'_> {
             }
         }
         // Unpins again unless the env is made (then its Drop unpins).
-        let pin = pinning::Pin::new();
+        let pin = pin.then(pinning::Pin::new);
         let mut child = command
             .spawn()
             .map_err(|e| anyhow!("{}: {}", prefix(), spawn_error(python, &e)))?;
@@ -277,6 +291,7 @@ impl Child<'_> {
         if default_cap {
             warn_default_cap(id);
         }
+        let pinned = pin.is_some();
         std::mem::forget(pin);
         let bridge = Arc::new(Mutex::new(Bridge {
             id: id.to_string(),
@@ -290,6 +305,8 @@ impl Child<'_> {
             timeout,
             batch: Vec::new(),
             batched: Vec::new(),
+            awaiting: Vec::new(),
+            pinned,
             replies: vec![None; copies],
             mask: None,
         }));
@@ -444,6 +461,12 @@ impl Env for GymnasiumEnv {
         Ok(true)
     }
 
+    /// Writes this env's child's batch, if it is still queued (an error is the child's
+    /// death, which every later call reports).
+    fn flush_sent(&mut self) {
+        let _ = self.bridge().write_batch();
+    }
+
     fn frame(&mut self) -> anyhow::Result<Option<Image>> {
         let index = self.index;
         self.bridge().frame(index).map(Some)
@@ -457,8 +480,12 @@ impl Env for GymnasiumEnv {
         }
         let index = self.index as usize;
         let mut bridge = self.bridge();
-        if bridge.replies[index].is_none() && bridge.batched.contains(&self.index) {
-            bridge.flush()?;
+        if bridge.replies[index].is_none() {
+            if bridge.batched.contains(&self.index) {
+                bridge.flush()?;
+            } else if bridge.awaiting.contains(&self.index) {
+                bridge.read_batch()?;
+            }
         }
         let (observation, tail, mask) = match bridge.replies[index].take() {
             Some(Ok(reply)) => reply,

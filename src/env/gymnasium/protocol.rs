@@ -45,6 +45,11 @@ pub(super) struct Bridge {
     /// replies is awaited, and the envs they are for, in order.
     pub(super) batch: Vec<u8>,
     pub(super) batched: Vec<u32>,
+    /// The envs of a batch written ([`Bridge::write_batch`]) whose replies are unread.
+    pub(super) awaiting: Vec<u32>,
+    /// The child was started pinned to its thread's CPU (`process::pinning`), one pin to
+    /// undo when it goes.
+    pub(super) pinned: bool,
     /// The batch's replies, by env.
     pub(super) replies: Vec<Option<StepReply>>,
     /// The action mask of the last reply read (`None`: the env gave none).
@@ -121,7 +126,7 @@ impl Bridge {
     pub(super) fn check_alive(&self) -> anyhow::Result<()> {
         match &self.dead {
             Some(msg) => bail!("{msg}"),
-            None if !self.batched.is_empty() => bail!(
+            None if !self.batched.is_empty() || !self.awaiting.is_empty() => bail!(
                 "gymnasium env \"{}\": a request before the sent steps' replies were read",
                 self.id
             ),
@@ -131,14 +136,29 @@ impl Bridge {
 
     /// Writes the batch of sent steps and reads every reply of it into `replies`.
     pub(super) fn flush(&mut self) -> anyhow::Result<()> {
+        self.write_batch()?;
+        self.read_batch()
+    }
+
+    /// Writes the batch of sent steps (if any): the child steps them while the caller
+    /// writes other children's batches ([`Bridge::read_batch`] reads the replies).
+    pub(super) fn write_batch(&mut self) -> anyhow::Result<()> {
+        if self.batched.is_empty() {
+            return Ok(());
+        }
         let mut bytes = Vec::with_capacity(13 + self.batch.len());
         request(&mut bytes, b'b', self.batched.len() as u64, 0, &[]);
         bytes.append(&mut self.batch);
-        let batched = std::mem::take(&mut self.batched);
+        self.awaiting.append(&mut self.batched);
         if let Err(e) = self.stdin.write_all(&bytes) {
             return Err(self.child_gone("step", &e));
         }
-        for index in batched {
+        Ok(())
+    }
+
+    /// Reads every reply of the written batch into `replies`.
+    pub(super) fn read_batch(&mut self) -> anyhow::Result<()> {
+        for index in std::mem::take(&mut self.awaiting) {
             let reply = self.reply(10, "step")?.map(|obs| {
                 let tail = &self.buf[4 * self.observation_dim..];
                 (obs, tail.try_into().expect("10 bytes"), self.mask.take())
@@ -292,7 +312,9 @@ impl Bridge {
 impl Drop for Bridge {
     fn drop(&mut self) {
         kill_and_reap(&mut self.child);
-        pinning::unpin();
+        if self.pinned {
+            pinning::unpin();
+        }
     }
 }
 
