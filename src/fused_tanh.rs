@@ -171,11 +171,10 @@ impl TanhKernels for Flex {
             .iter()
             .zip(ev.iter())
             .map(|(&g, &e)| {
-                if e == f32::INFINITY {
-                    return 0.0;
-                }
                 let b = e + 1.0;
-                (((g * -2.0) * -(1.0 / (b * b))) * e) * 2.0
+                let grad = (((g * -2.0) * -(1.0 / (b * b))) * e) * 2.0;
+                // A select, not a branch, so that the loop vectorises.
+                if e == f32::INFINITY { 0.0 } else { grad }
             })
             .collect();
         flex_from(out, &e)
