@@ -221,6 +221,10 @@ pub const FILES: &[(&str, &str)] = &[
         include_str!("../configs/tuned/minigrid-doorkey-ppo.json"),
     ),
     (
+        "configs/tuned/lunarlander-ppo.json",
+        include_str!("../configs/tuned/lunarlander-ppo.json"),
+    ),
+    (
         "configs/tuned/mountaincar-continuous-ppo.json",
         include_str!("../configs/tuned/mountaincar-continuous-ppo.json"),
     ),
