@@ -872,6 +872,15 @@ mod tests {
     /// sent step unread.
     #[test]
     fn act_all_sends_every_action_before_awaiting_any_step() {
+        const ORDER: [&str; 7] = [
+            "send a",
+            "send c",
+            "flush a",
+            "flush c",
+            "receive a",
+            "step b",
+            "receive c",
+        ];
         let log: Log = Default::default();
         let env = |name, remote| -> Box<dyn Env> {
             let inner = Logged {
@@ -896,18 +905,7 @@ mod tests {
             .map(|s| s.map(|s| (s.observation[0], s.reward)).unwrap())
             .collect();
         assert_eq!(got, [(2.0, 1.0), (4.0, 2.0), (6.0, 3.0)]);
-        assert_eq!(
-            *log.lock().unwrap(),
-            [
-                "send a",
-                "send c",
-                "flush a",
-                "flush c",
-                "receive a",
-                "step b",
-                "receive c"
-            ]
-        );
+        assert_eq!(*log.lock().unwrap(), ORDER);
         log.lock().unwrap().clear();
         let failing = [
             Action::Discrete(9),
@@ -921,17 +919,6 @@ mod tests {
                 .is_err_and(|e| e.to_string() == "a failed")
         );
         assert!(steps[1].is_ok() && steps[2].is_ok());
-        assert_eq!(
-            *log.lock().unwrap(),
-            [
-                "send a",
-                "send c",
-                "flush a",
-                "flush c",
-                "receive a",
-                "step b",
-                "receive c"
-            ]
-        );
+        assert_eq!(*log.lock().unwrap(), ORDER);
     }
 }
