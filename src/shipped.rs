@@ -225,6 +225,10 @@ pub const FILES: &[(&str, &str)] = &[
         include_str!("../configs/tuned/lunarlander-ppo.json"),
     ),
     (
+        "configs/tuned/lunarlander-continuous-ppo.json",
+        include_str!("../configs/tuned/lunarlander-continuous-ppo.json"),
+    ),
+    (
         "configs/tuned/mountaincar-continuous-ppo.json",
         include_str!("../configs/tuned/mountaincar-continuous-ppo.json"),
     ),
