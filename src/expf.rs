@@ -131,14 +131,14 @@ pub fn fast_path_matches() -> bool {
 }
 
 /// The kernel on eight lanes (glibc's `__expf_fma`, instruction for instruction in double
-/// precision; lanes in the special range are left to the library). Public for tests/expf.rs.
+/// precision; lanes in the special range are left to the library).
 ///
 /// # Safety
 /// The CPU must have AVX2 and FMA.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline]
-pub unsafe fn exp_lanes(lanes: &mut [f32; 8]) {
+unsafe fn exp_lanes(lanes: &mut [f32; 8]) {
     use std::arch::x86_64::*;
     let x = unsafe { _mm256_loadu_ps(lanes.as_ptr()) };
     let bits = _mm256_castps_si256(x);
@@ -196,7 +196,7 @@ fn exp_half(xd: std::arch::x86_64::__m256d) -> std::arch::x86_64::__m128 {
 /// # Safety
 /// Never called.
 #[cfg(not(target_arch = "x86_64"))]
-pub unsafe fn exp_lanes(lanes: &mut [f32; 8]) {
+unsafe fn exp_lanes(lanes: &mut [f32; 8]) {
     lanes.iter_mut().for_each(|x| *x = x.exp());
 }
 
