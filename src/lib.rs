@@ -75,6 +75,7 @@ pub mod eval;
 pub mod experiment;
 pub mod expf;
 pub mod export;
+pub mod fused_recurrence;
 pub mod fused_tanh;
 pub mod glyphs;
 pub mod jobs;

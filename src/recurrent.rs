@@ -9,6 +9,7 @@
 //! env's state before the steps where its episode starts.
 
 use crate::config::{Activation, CellKind, RecurrentConfig};
+use crate::fused_recurrence::recurrence;
 use crate::layers::{StackedLinear, activate, tensor3, to_host};
 use crate::rng::PgrlRng;
 use burn::module::{Module, Param};
@@ -255,11 +256,53 @@ impl Memory {
     }
 
     /// Steps `x` (`[R, T·N, d_input]`, step-major) from `state` (`[R, N, S]`), zeroing each
-    /// env's state before the steps `resets` marks (after the first). Each step reads its own rows of `x` (a
-    /// slice of the input, which needs no gradient): slicing a product of the whole
-    /// sequence instead costs, in the backward pass, a zeroed gradient of the whole product
-    /// per step.
+    /// env's state before the steps `resets` marks (after the first): the layers before the
+    /// cell and the cell's input part x·W_x + b_x as one product over the whole sequence,
+    /// then the recurrence as one operation ([`crate::fused_recurrence`]).
     pub fn unroll(
+        &self,
+        x: Tensor<3>,
+        state: Tensor<3>,
+        resets: Option<&Resets>,
+        n: usize,
+    ) -> Unrolled {
+        let c = &self.cell;
+        let hw = self.hidden();
+        let [runs, rows, _] = x.dims();
+        let mut x = x;
+        for layer in &self.before {
+            x = activate(
+                self.activation,
+                x.matmul(layer.weight.val()) + layer.bias.val(),
+            );
+        }
+        let keep = match resets {
+            Some(r) => r.keep.clone(),
+            None => Tensor::ones([runs, rows, 1], &x.device()),
+        };
+        let gx = x.matmul(c.input_weight.val()) + c.input_bias.val();
+        let lstm = c.kind == CellKind::Lstm;
+        let states = recurrence(
+            gx,
+            c.hidden_weight.val(),
+            c.hidden_bias.val(),
+            state,
+            keep,
+            lstm,
+        );
+        Unrolled {
+            hidden: states.clone().narrow(2, 0, hw),
+            cells: lstm.then(|| states.clone().narrow(2, hw, hw)),
+            last: states.narrow(1, rows - n, n),
+        }
+    }
+
+    /// The reference for [`Self::unroll`]: the same function stepped with Burn's own
+    /// operations, one step at a time (tests compare the two; Burn's autodiff gives its
+    /// gradients). Each step reads its own rows of `x` (a slice of the input, which needs no
+    /// gradient): slicing a product of the whole sequence instead costs, in the backward
+    /// pass, a zeroed gradient of the whole product per step.
+    pub fn unroll_composed(
         &self,
         x: Tensor<3>,
         state: Tensor<3>,

@@ -1,6 +1,8 @@
 //! pgrl's recurrent cell against Burn's own `Lstm` and `Gru` (the same weights, the same
-//! outputs), episode starts inside a sequence against sequences started afresh, and the
-//! gradients of a masked sequence against central finite differences.
+//! outputs), the fused recurrence against the same cell stepped with Burn's operations
+//! (values and every gradient, through Burn's graph), episode starts inside a sequence
+//! against sequences started afresh, and the gradients of a masked sequence against
+//! central finite differences.
 
 use burn::module::Param;
 use burn::nn::{GruConfig, LstmConfig};
@@ -278,6 +280,93 @@ fn stacked_memories_compute_each_runs_bits() {
                     bits(&g),
                     "{device_kind:?} {kind:?} run {k} gradient"
                 );
+            }
+        }
+    }
+}
+
+/// The fused recurrence (`Memory::unroll`) against the cell stepped with Burn's own
+/// operations (`Memory::unroll_composed`), whose gradients are Burn's graph: the states, and
+/// the gradients of every parameter and of the initial state, for both cells on both
+/// devices, over a cohort of two runs with episode starts and saturating inputs (|x| up to
+/// 60, where σ and tanh are flat: no NaN).
+#[test]
+fn the_fused_recurrence_matches_burns_graph_of_the_cell() {
+    for device_kind in [DeviceKind::Flex, DeviceKind::Ndarray] {
+        let device = device_kind.autodiff();
+        for kind in [CellKind::Lstm, CellKind::Gru] {
+            let config = RecurrentConfig {
+                kind,
+                hidden: H,
+                before: vec![4],
+            };
+            let runs: Vec<Memory> = (0..2)
+                .map(|k| config.init(D, Activation::Tanh, &device, &mut stream(k, 9)))
+                .collect();
+            let m = Memory::stack(&runs.iter().collect::<Vec<_>>(), &device);
+            let s = m.state_size();
+            let mut rng = stream(3, 3);
+            let mut x: Vec<f32> = (0..2 * T * N * D)
+                .map(|_| rng.random_range(-2.0..2.0))
+                .collect();
+            x[5] = 60.0;
+            x[17] = -60.0;
+            let start: Vec<f32> = (0..2 * N * s)
+                .map(|_| rng.random_range(-1.0..1.0))
+                .collect();
+            let weights: Vec<f32> = (0..2 * T * N * s)
+                .map(|_| rng.random_range(-1.0..1.0))
+                .collect();
+            let mut starts = vec![vec![false; T * N]; 2];
+            starts[0][2 * N + 1] = true;
+            starts[1][4 * N] = true;
+            starts[1][4 * N + 3] = true;
+            let flags: Vec<Option<Vec<bool>>> = starts.into_iter().map(Some).collect();
+            let resets = Resets::new(&flags, &device).unwrap();
+            let run = |fused: bool| {
+                let x = tensor3(x.clone(), 2, T * N, D, &device);
+                let state = state_tensor(start.clone(), 2, N, &device).require_grad();
+                let out = if fused {
+                    m.unroll(x, state.clone(), Some(&resets), N)
+                } else {
+                    m.unroll_composed(x, state.clone(), Some(&resets), N)
+                };
+                let states = match out.cells {
+                    Some(c) => Tensor::cat(vec![out.hidden, c], 2),
+                    None => out.hidden,
+                };
+                let w = tensor3(weights.clone(), 2, T * N, s, &device);
+                let loss = (states.clone() * w).sum() + (out.last.clone() * out.last).sum();
+                let mut grads = loss.backward();
+                let d_state = to_host(state.grad(&grads).unwrap());
+                let g = GradientsParams::from_module(&mut grads, &m);
+                let mut all = vec![to_host(states), d_state];
+                for p in [
+                    &m.before[0].weight,
+                    &m.before[0].bias,
+                    &m.cell.input_weight,
+                    &m.cell.hidden_weight,
+                    &m.cell.input_bias,
+                    &m.cell.hidden_bias,
+                ] {
+                    all.push(to_host(g.get::<3>(p.id).unwrap()));
+                }
+                all
+            };
+            let (fused, composed) = (run(true), run(false));
+            let names = [
+                "states", "d state", "d before.w", "d before.b", "d W_x", "d W_h", "d b_x",
+                "d b_h",
+            ];
+            for ((a, b), what) in fused.iter().zip(&composed).zip(names) {
+                assert_eq!(a.len(), b.len());
+                for (k, (x, y)) in a.iter().zip(b).enumerate() {
+                    assert!(x.is_finite(), "{device_kind:?} {kind:?} {what} {k}: {x}");
+                    assert!(
+                        (x - y).abs() <= 1e-5 + 1e-4 * y.abs(),
+                        "{device_kind:?} {kind:?} {what} element {k}: fused {x}, Burn's graph {y}"
+                    );
+                }
             }
         }
     }
