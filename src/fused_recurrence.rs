@@ -155,7 +155,11 @@ fn host<B: Backend>(t: FloatTensor<B>) -> Vec<f32> {
         .expect("pgrl tensors are float32")
 }
 
-fn device_tensor<B: Backend>(values: Vec<f32>, dims: [usize; 3], device: &B::Device) -> FloatTensor<B> {
+fn device_tensor<B: Backend>(
+    values: Vec<f32>,
+    dims: [usize; 3],
+    device: &B::Device,
+) -> FloatTensor<B> {
     B::float_from_data(TensorData::new(values, Shape::new(dims)), device)
 }
 

@@ -355,7 +355,13 @@ fn the_fused_recurrence_matches_burns_graph_of_the_cell() {
             };
             let (fused, composed) = (run(true), run(false));
             let names = [
-                "states", "d state", "d before.w", "d before.b", "d W_x", "d W_h", "d b_x",
+                "states",
+                "d state",
+                "d before.w",
+                "d before.b",
+                "d W_x",
+                "d W_h",
+                "d b_x",
                 "d b_h",
             ];
             for ((a, b), what) in fused.iter().zip(&composed).zip(names) {
