@@ -109,6 +109,17 @@ impl Dims {
     fn rows(&self) -> usize {
         self.steps * self.envs
     }
+
+    /// (T·N, G·H, S, H, N), the sizes the loops index by.
+    fn sizes(&self) -> (usize, usize, usize, usize, usize) {
+        (
+            self.rows(),
+            self.width(),
+            self.state(),
+            self.hidden,
+            self.envs,
+        )
+    }
 }
 
 /// The inputs on the host.
@@ -275,13 +286,7 @@ fn tanh_in_place(xs: &mut [f32]) {
 }
 
 fn forward_host(inputs: Inputs, dims: Dims) -> (Vec<f32>, Saved) {
-    let (rows, gw, s, hw, n) = (
-        dims.rows(),
-        dims.width(),
-        dims.state(),
-        dims.hidden,
-        dims.envs,
-    );
+    let (rows, gw, s, hw, n) = dims.sizes();
     let mut out = vec![0.0f32; dims.runs * rows * s];
     let mut gates = vec![0.0f32; dims.runs * rows * gw];
     let mut extra = vec![0.0f32; dims.runs * rows * hw];
@@ -380,13 +385,7 @@ struct Grads {
 /// Backpropagation through the sequence, last step first, from the gradient of the output.
 fn backward_host(saved: &Saved, d_out: &[f32]) -> Grads {
     let dims = saved.dims;
-    let (rows, gw, s, hw, n) = (
-        dims.rows(),
-        dims.width(),
-        dims.state(),
-        dims.hidden,
-        dims.envs,
-    );
+    let (rows, gw, s, hw, n) = dims.sizes();
     let mut d_gx = vec![0.0f32; dims.runs * rows * gw];
     let mut d_w = vec![0.0f32; dims.runs * hw * gw];
     let mut d_b = vec![0.0f32; dims.runs * gw];
@@ -499,31 +498,25 @@ fn backward_host(saved: &Saved, d_out: &[f32]) -> Grads {
     }
 }
 
-impl FusedRecurrence for NdArray {
-    fn recurrence(
-        gx: FloatTensor<Self>,
-        w_h: FloatTensor<Self>,
-        b_h: FloatTensor<Self>,
-        state: FloatTensor<Self>,
-        keep: FloatTensor<Self>,
-        lstm: bool,
-    ) -> FloatTensor<Self> {
-        forward::<Self>(gx, w_h, b_h, state, keep, lstm).0
-    }
+/// The concrete devices run [`forward`] (without keeping anything for a backward pass).
+macro_rules! on_the_host {
+    ($($device:ty),*) => {$(
+        impl FusedRecurrence for $device {
+            fn recurrence(
+                gx: FloatTensor<Self>,
+                w_h: FloatTensor<Self>,
+                b_h: FloatTensor<Self>,
+                state: FloatTensor<Self>,
+                keep: FloatTensor<Self>,
+                lstm: bool,
+            ) -> FloatTensor<Self> {
+                forward::<Self>(gx, w_h, b_h, state, keep, lstm).0
+            }
+        }
+    )*};
 }
 
-impl FusedRecurrence for Flex {
-    fn recurrence(
-        gx: FloatTensor<Self>,
-        w_h: FloatTensor<Self>,
-        b_h: FloatTensor<Self>,
-        state: FloatTensor<Self>,
-        keep: FloatTensor<Self>,
-        lstm: bool,
-    ) -> FloatTensor<Self> {
-        forward::<Self>(gx, w_h, b_h, state, keep, lstm).0
-    }
-}
+on_the_host!(NdArray, Flex);
 
 /// The backward pass of the operation; its state is what the forward pass kept.
 #[derive(Debug)]

@@ -229,6 +229,21 @@ fn gradients_through_a_masked_sequence_match_finite_differences() {
     }
 }
 
+/// `runs` memories with a layer of 4 before the cell (run k drawn from stream (k, `key`)),
+/// and the same stacked as one cohort.
+fn cohort(kind: CellKind, runs: u64, key: u64, device: &Device) -> (Vec<Memory>, Memory) {
+    let config = RecurrentConfig {
+        kind,
+        hidden: H,
+        before: vec![4],
+    };
+    let alone: Vec<Memory> = (0..runs)
+        .map(|k| config.init(D, Activation::Tanh, device, &mut stream(k, key)))
+        .collect();
+    let stacked = Memory::stack(&alone.iter().collect::<Vec<_>>(), device);
+    (alone, stacked)
+}
+
 /// Three runs' memories stacked compute, run by run, what each computes alone: the same
 /// bits, forward and backward, on both devices.
 #[test]
@@ -236,15 +251,7 @@ fn stacked_memories_compute_each_runs_bits() {
     for device_kind in [DeviceKind::Flex, DeviceKind::Ndarray] {
         let device = device_kind.autodiff();
         for kind in [CellKind::Lstm, CellKind::Gru] {
-            let config = RecurrentConfig {
-                kind,
-                hidden: H,
-                before: vec![4],
-            };
-            let alone: Vec<Memory> = (0..3)
-                .map(|k| config.init(D, Activation::Tanh, &device, &mut stream(k, 3)))
-                .collect();
-            let stacked = Memory::stack(&alone.iter().collect::<Vec<_>>(), &device);
+            let (alone, stacked) = cohort(kind, 3, 3, &device);
             let mut rng = stream(2, 2);
             let x: Vec<f32> = (0..3 * T * N * D)
                 .map(|_| rng.random_range(-2.0..2.0))
@@ -295,15 +302,7 @@ fn the_fused_recurrence_matches_burns_graph_of_the_cell() {
     for device_kind in [DeviceKind::Flex, DeviceKind::Ndarray] {
         let device = device_kind.autodiff();
         for kind in [CellKind::Lstm, CellKind::Gru] {
-            let config = RecurrentConfig {
-                kind,
-                hidden: H,
-                before: vec![4],
-            };
-            let runs: Vec<Memory> = (0..2)
-                .map(|k| config.init(D, Activation::Tanh, &device, &mut stream(k, 9)))
-                .collect();
-            let m = Memory::stack(&runs.iter().collect::<Vec<_>>(), &device);
+            let (_, m) = cohort(kind, 2, 9, &device);
             let s = m.state_size();
             let mut rng = stream(3, 3);
             let mut x: Vec<f32> = (0..2 * T * N * D)
