@@ -30,6 +30,8 @@ pub struct WorkerJob {
     /// Progress labels name the experiment.
     pub labelled: bool,
     pub task: Task,
+    /// The cores each run of the task may use (`env::gymnasium::set_cores_per_run`).
+    pub cores_per_run: usize,
 }
 
 /// What became of one run.

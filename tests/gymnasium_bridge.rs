@@ -1549,3 +1549,74 @@ fn plots_draw_a_gymnasium_envs_reward_threshold() {
         "no reference line"
     );
 }
+
+/// An env whose observation is the pid of the process stepping it; `Slow-v0` sleeps 2 ms
+/// per step.
+const PID_ENVS: &str = r#"import os, time
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+
+class Pid(gym.Env):
+    observation_space = spaces.Box(0.0, 1e7, (1,), np.float32)
+    action_space = spaces.Discrete(2)
+
+    def __init__(self, pause=0.0):
+        self.pause = pause
+
+    def obs(self):
+        return np.array([os.getpid()], dtype=np.float32)
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        return self.obs(), {}
+
+    def step(self, a):
+        time.sleep(self.pause)
+        return self.obs(), 0.0, False, False, {}
+
+
+gym.register("Slow-v0", entry_point=Pid, kwargs={"pause": 0.002}, max_episode_steps=50)
+gym.register("Fast-v0", entry_point=Pid, max_episode_steps=50)
+"#;
+
+/// With `env.workers` unset, a run's envs spread over its spare cores only where one child
+/// would step them slowly: 4 copies of a 2 ms env over 2 cores take 2 children, over 1 core
+/// one; a fast env stays in one child (`env::gymnasium::workers`: the rule's own cases are
+/// its unit test).
+#[test]
+fn unset_env_workers_spreads_only_slow_envs_over_spare_cores() {
+    let tmp = common::tempdir();
+    std::fs::write(tmp.path().join("pid_envs.py"), PID_ENVS).unwrap();
+    rerun_with(
+        "auto_workers_child",
+        &[
+            ("PGRL_PYTHON", pythons().gym.as_os_str()),
+            ("PYTHONPATH", tmp.path().as_os_str()),
+        ],
+    );
+}
+
+#[test]
+#[ignore = "run by unset_env_workers_spreads_only_slow_envs_over_spare_cores"]
+fn auto_workers_child() {
+    if std::env::var_os("PGRL_GYM_TEST_CHILD").is_none() {
+        return;
+    }
+    let children = |id: &str, cores: usize| {
+        gymnasium::set_cores_per_run(cores);
+        let config: pgrl::config::EnvConfig =
+            serde_json::from_value(json!({"gymnasium": id})).unwrap();
+        let mut envs = config.make_many(4).unwrap();
+        let mut pids: Vec<u32> = envs
+            .iter_mut()
+            .map(|e| e.reset(&mut ChaCha8Rng::seed_from_u64(0)).unwrap()[0] as u32)
+            .collect();
+        pids.dedup();
+        pids.len()
+    };
+    assert_eq!(children("pid_envs:Slow-v0", 2), 2);
+    assert_eq!(children("pid_envs:Slow-v0", 1), 1);
+    assert_eq!(children("pid_envs:Fast-v0", 2), 1);
+}

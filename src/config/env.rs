@@ -367,9 +367,12 @@ fn gymnasium_spec(id: &str, kwargs: Option<&Value>, keys: Option<Vec<String>>) -
         }
         // A stop while the child starts is no input error.
         let copies = if options.frames { 1 } else { copies };
-        let workers = options.workers.unwrap_or(1);
+        let python = crate::env::gymnasium::python_command();
+        let workers = options.workers.unwrap_or_else(|| {
+            crate::env::gymnasium::auto_workers(&python, &child_id, &kwargs, copies)
+        });
         let started = GymnasiumEnv::start_many_with_keys(
-            crate::env::gymnasium::python_command(),
+            python,
             &child_id,
             &kwargs,
             copies,

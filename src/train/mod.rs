@@ -16,7 +16,7 @@ mod summary;
 mod tracker;
 
 use crate::config::{Budget, Config};
-use crate::jobs::{Member, RunOutcome, WorkerJob};
+use crate::jobs::{Member, RunOutcome, Task, WorkerJob};
 use crate::progress::ProgressBoard;
 use crate::signal;
 use anyhow::Result;
@@ -131,6 +131,10 @@ pub fn run_experiments(
         board: &board,
         labelled,
     };
+    // The machine's cores over the runs training at once: what `env.workers` may spread a
+    // run's Gymnasium envs over when it is unset.
+    let at_once = jobs.min(tasks.len()).max(1);
+    let cores_per_run = |task: &Task| (default_jobs() / (at_once * task.members.len())).max(1);
     let trained = crate::util::parallel_map(&tasks, jobs, |task| {
         if signal::stop_requested() {
             return task
@@ -147,10 +151,14 @@ pub fn run_experiments(
                     target: options.target,
                     labelled,
                     task: task.clone(),
+                    cores_per_run: cores_per_run(task),
                 },
                 &board,
             ),
-            None => trainer.train(task),
+            None => {
+                crate::env::gymnasium::set_cores_per_run(cores_per_run(task));
+                trainer.train(task)
+            }
         };
         for (m, outcome) in &trained {
             if let RunOutcome::Failed { failure, .. } = outcome
@@ -200,6 +208,7 @@ pub fn run_experiments(
 
 /// Trains a worker process's job in this process, reporting progress on `board`.
 pub fn train_job(job: &WorkerJob, board: &ProgressBoard) -> Vec<(Member, RunOutcome)> {
+    crate::env::gymnasium::set_cores_per_run(job.cores_per_run);
     Trainer {
         experiments: &job.experiments,
         target: job.target,

@@ -14,6 +14,7 @@
 
 mod process;
 mod protocol;
+mod workers;
 
 use super::{
     Action, ActionSpace, Env, Image, Step, box_env_step, check_action, check_box_action,
@@ -33,6 +34,7 @@ use std::io::{self, BufReader};
 use std::process::{Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
+pub use workers::{auto_workers, set_cores_per_run};
 
 /// The step cap of an env registered without a time limit (and given none in `kwargs` or
 /// `env.max_episode_steps`), so that an episode always ends; one warning line says so.
