@@ -105,22 +105,23 @@ if sys.argv[1:] == ["--probe"]:
     sys.exit(0)
 
 if sys.argv[1:2] == ["--time"] and len(sys.argv) == 4:
-    # `--time ENV_ID KWARGS_JSON`: the mean time of one step of a throwaway copy, reset with
-    # seed 0 and stepped with its action space's own seeded samples for up to 0.2 s (500
-    # steps at most), in this separate process: how pgrl chooses env.workers when it is
-    # unset. No env of a run is touched.
+    # `--time ENV_ID KWARGS_JSON`: the mean CPU time of one step of a throwaway copy, reset
+    # with seed 0 and stepped with its action space's own seeded samples for up to 0.2 s of
+    # wall time (500 steps at most), in this separate process: how pgrl chooses env.workers
+    # when it is unset. CPU time, not wall time: on a busy machine the wall time of a step
+    # counts the waits for a core too. No env of a run is touched.
     import time
     try:
         probe = gym.make(sys.argv[2], **json.loads(sys.argv[3]))
         probe.reset(seed=0)
         probe.action_space.seed(0)
-        steps, start = 0, time.perf_counter()
+        steps, start, cpu = 0, time.perf_counter(), time.process_time()
         while steps < 500 and time.perf_counter() - start < 0.2:
             *_, terminated, truncated, _ = probe.step(probe.action_space.sample())
             steps += 1
             if terminated or truncated:
                 probe.reset()
-        handshake(ok=True, step_us=(time.perf_counter() - start) / steps * 1e6)
+        handshake(ok=True, step_us=(time.process_time() - cpu) / steps * 1e6)
     except Exception as e:
         fail("make_failed", one_line(e))
     sys.exit(0)

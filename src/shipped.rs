@@ -197,6 +197,14 @@ pub const FILES: &[(&str, &str)] = &[
         include_str!("../configs/tuned/cartpole-novel-ppo.json"),
     ),
     (
+        "configs/tuned/pendulum-novel-ppo.json",
+        include_str!("../configs/tuned/pendulum-novel-ppo.json"),
+    ),
+    (
+        "configs/tuned/mountaincar-continuous-novel-ppo.json",
+        include_str!("../configs/tuned/mountaincar-continuous-novel-ppo.json"),
+    ),
+    (
         "configs/tuned/cartpole-ppo.json",
         include_str!("../configs/tuned/cartpole-ppo.json"),
     ),

@@ -1550,8 +1550,8 @@ fn plots_draw_a_gymnasium_envs_reward_threshold() {
     );
 }
 
-/// An env whose observation is the pid of the process stepping it; `Slow-v0` sleeps 2 ms
-/// per step.
+/// An env whose observation is the pid of the process stepping it; `Slow-v0` computes for
+/// 2 ms per step (a busy wait: the step is timed in CPU time).
 const PID_ENVS: &str = r#"import os, time
 import gymnasium as gym
 import numpy as np
@@ -1573,7 +1573,9 @@ class Pid(gym.Env):
         return self.obs(), {}
 
     def step(self, a):
-        time.sleep(self.pause)
+        start = time.process_time()
+        while time.process_time() - start < self.pause:
+            pass
         return self.obs(), 0.0, False, False, {}
 
 

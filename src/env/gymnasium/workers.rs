@@ -52,7 +52,7 @@ pub fn workers_for(copies: usize, cores: usize, step_micros: f64) -> usize {
 }
 
 /// The children for `copies` envs of `id` on this thread's share of the cores: the env's
-/// step timed in a separate child (`gym_bridge.py --time`) when there is a choice. A timing
+/// step timed (CPU time) in a separate child (`gym_bridge.py --time`) when there is a choice. A timing
 /// that fails (the real start will say why) gives one child.
 pub fn auto_workers(python: &OsStr, id: &str, kwargs: &serde_json::Value, copies: usize) -> usize {
     let cores = cores_per_run();
