@@ -396,14 +396,17 @@ fn backward_host(saved: &Saved, d_out: &[f32]) -> Grads {
         let w = &saved.w[r * hw * gw..(r + 1) * hw * gw];
         let mut carry = vec![0.0f32; n * s];
         let mut d_prev = vec![0.0f32; n * s];
+        let mut ds = vec![0.0f32; n * s];
         for t in (0..dims.steps).rev() {
             let row0 = r * rows + t * n;
             let local = t * n;
-            let ds: Vec<f32> = d_out[row0 * s..(row0 + n) * s]
-                .iter()
+            for ((d, a), b) in ds
+                .iter_mut()
+                .zip(&d_out[row0 * s..(row0 + n) * s])
                 .zip(&carry)
-                .map(|(a, b)| a + b)
-                .collect();
+            {
+                *d = a + b;
+            }
             let g = &saved.gates[row0 * gw..(row0 + n) * gw];
             let ex = &saved.extra[row0 * hw..(row0 + n) * hw];
             let prev = &saved.prev[row0 * s..(row0 + n) * s];
